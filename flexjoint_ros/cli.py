@@ -1,0 +1,123 @@
+"""The ``flexjoint`` command: ``paper``, ``sweep`` and friends."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from flexjoint_ros.errors import FlexjointError
+
+__all__ = ["main"]
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        msg = f"expected comma-separated numbers, got {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+    if not vals:
+        msg = "expected at least one number"
+        raise argparse.ArgumentTypeError(msg)
+    return vals
+
+
+def _cmd_paper(args: argparse.Namespace) -> int:
+    from flexjoint_ros.paper import format_table, run_paper
+
+    report = run_paper(args.out, plots=not args.no_plots)
+    print("Shendge & Suryawanshi (WCECS 2011), Section V: unit-step u_m, 10 s, 40 % uncertainty, d = 2 sin t")
+    print(format_table(report))
+    print(f"\nwrote {args.out / 'paper.json'}" + ("" if args.no_plots else " and one PNG per case"))
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from flexjoint_ros.sweep import run_sweep
+
+    report = run_sweep(
+        args.out,
+        k=args.k,
+        tau=args.tau,
+        uncertainty=args.uncertainty,
+        plant=args.plant,
+        reference=args.reference,
+        sample_time=args.sample_time,
+        duration=args.duration,
+        voltage_limit=None if args.voltage_limit <= 0 else args.voltage_limit,
+        counts_per_rev=None if args.counts_per_rev <= 0 else args.counts_per_rev,
+        show_progress=not args.quiet,
+    )
+    worst = max(
+        report["runs"], key=lambda r: float("inf") if r["rms_tracking_error"] is None else r["rms_tracking_error"]
+    )
+    best = min(
+        report["runs"], key=lambda r: float("inf") if r["rms_tracking_error"] is None else r["rms_tracking_error"]
+    )
+    print(
+        f"{len(report['runs'])} runs; best RMS {best['rms_tracking_error']:.4g} rad at k={best['k']:g}, "
+        f"tau={best['tau'] * 1e3:g} ms, uncertainty {best['uncertainty']:.0%}; worst "
+        f"{worst['rms_tracking_error']} rad at k={worst['k']:g}, tau={worst['tau'] * 1e3:g} ms, "
+        f"uncertainty {worst['uncertainty']:.0%}"
+    )
+    print(f"wrote {args.out / 'sweep.json'} and {args.out / 'sweep.png'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from flexjoint_ros.sweep import DEFAULT_K, DEFAULT_TAU, DEFAULT_UNCERTAINTY
+
+    p = argparse.ArgumentParser(
+        prog="flexjoint",
+        description="UDE sliding-mode control of the Quanser rotary flexible joint (Shendge & Suryawanshi 2011).",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sp = sub.add_parser("paper", help="reproduce the paper's numeric example (Sections V-VI)")
+    sp.add_argument("--out", type=Path, default=Path("out/paper"), help="output folder (default: out/paper)")
+    sp.add_argument("--no-plots", action="store_true", help="write paper.json only")
+    sp.set_defaults(func=_cmd_paper)
+
+    ss = sub.add_parser("sweep", help="robustness map over k, tau and plant uncertainty (batched)")
+    ss.add_argument("--out", type=Path, default=Path("out/sweep"), help="output folder (default: out/sweep)")
+    ss.add_argument("--k", type=_floats, default=list(DEFAULT_K), help="k values, 1/s, comma-separated")
+    ss.add_argument("--tau", type=_floats, default=list(DEFAULT_TAU), help="tau values, seconds, comma-separated")
+    ss.add_argument(
+        "--uncertainty",
+        type=_floats,
+        default=list(DEFAULT_UNCERTAINTY),
+        help="plant uncertainty fractions, comma-separated (0.4 = 40 %%)",
+    )
+    ss.add_argument(
+        "--plant",
+        choices=["quanser", "paper"],
+        default="quanser",
+        help="quanser: physical model with encoders and velocity filter; paper: eq. 38, full state",
+    )
+    ss.add_argument("--reference", choices=["paper", "unit_dc"], default="paper", help="reference model preset")
+    ss.add_argument("--sample-time", type=float, default=1e-3, help="controller sample time, s (default 0.001)")
+    ss.add_argument("--duration", type=float, default=10.0, help="run length, s (default 10)")
+    ss.add_argument("--voltage-limit", type=float, default=10.0, help="saturation, V; 0 turns it off")
+    ss.add_argument("--counts-per-rev", type=int, default=4096, help="encoder resolution; 0 turns quantisation off")
+    ss.add_argument("--quiet", action="store_true", help="no progress bar")
+    ss.set_defaults(func=_cmd_sweep)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except FlexjointError as exc:
+        print(f"flexjoint {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"flexjoint {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,41 @@
+"""The command ``u_m(t)`` fed to the reference model: step, square or sine."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from flexjoint_ros.errors import ParameterError
+
+__all__ = ["COMMAND_SHAPES", "Command"]
+
+COMMAND_SHAPES = ("step", "square", "sine")
+
+
+@dataclass(frozen=True)
+class Command:
+    """``shape`` is ``step`` (amplitude from t = 0), ``square`` (+/- amplitude,
+    starting positive) or ``sine``; ``period`` in seconds (unused by ``step``)."""
+
+    shape: str = "step"
+    amplitude: float = 1.0
+    period: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.shape not in COMMAND_SHAPES:
+            msg = f"command shape {self.shape!r} is not one of {list(COMMAND_SHAPES)}"
+            raise ParameterError(msg)
+        if not math.isfinite(self.amplitude):
+            msg = f"command amplitude must be finite, got {self.amplitude!r}"
+            raise ParameterError(msg)
+        if not math.isfinite(self.period) or self.period <= 0:
+            msg = f"command period must be finite and > 0 s, got {self.period!r}"
+            raise ParameterError(msg)
+
+    def __call__(self, t: float) -> float:
+        if self.shape == "step":
+            return self.amplitude if t >= 0.0 else 0.0
+        phase = (t % self.period) / self.period
+        if self.shape == "square":
+            return self.amplitude if phase < 0.5 else -self.amplitude
+        return self.amplitude * math.sin(2.0 * math.pi * phase)

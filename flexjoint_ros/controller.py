@@ -1,0 +1,218 @@
+"""The sliding-mode controller with an uncertainty and disturbance estimator (UDE).
+
+Shendge & Suryawanshi (WCECS 2011), eqs. 9-25, with the signs the text
+extraction lost restored (see the README)::
+
+    sigma    = b'z + zeta,            zeta_dot = -b'A_m z - b'B_m u_m,   zeta(0) = -b'z(0)
+    u_eq     = -L z + M u_m - k sigma / (b'b)
+    u_n      = -(sigma + k * integral(sigma)) / (tau b'b)
+    u        = u_eq + u_n,            e_hat = -u_n
+
+with ``b = B = [0, 0, 0, b4]`` (so ``b'b = b4**2``), ``L = (a - a_m)/b4`` and
+``M = bm4/b4``. In discrete time at a sample time ``Ts`` the voltage is held
+between samples and ``zeta`` and ``integral(sigma)`` advance by forward Euler;
+the reference model advances exactly (its ZOH discretisation).
+
+Changing k or tau keeps ``zeta``, ``integral(sigma)`` and ``z_m``: none of
+them depends on the gains, so the voltage after the change is the same
+function of the same states with the new gains, and jumps only by what the new
+gains imply (``-(dk + d(1/tau)) sigma/b'b - d(k/tau) integral/b'b``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import expm
+
+from flexjoint_ros.errors import ParameterError, StabilityError
+from flexjoint_ros.model import PhaseModel, ReferenceModel
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["ControlStep", "Gains", "UdeSmc", "discretize_zoh"]
+
+
+def _finite_positive(name: str, value: object, unit: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        msg = f"{name} must be a number, got {value!r}"
+        raise ParameterError(msg)
+    v = float(value)
+    if not math.isfinite(v):
+        msg = f"{name} must be finite, got {v!r}"
+        raise ParameterError(msg)
+    if v <= 0.0:
+        msg = f"{name} must be > 0{unit}, got {v!r}"
+        raise ParameterError(msg)
+    return v
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Controller gains, validated on construction.
+
+    ``k`` (1/s) is the sliding-surface pole, ``tau`` (s) the UDE filter time
+    constant; the error dynamics have eigenvalues ``-k`` and ``-1/tau`` (eq. 37).
+    With a ``sample_time`` the gains must also suit that sample time: each error
+    pole ``p`` advanced by forward Euler lands at ``1 - p*Ts``, which diverges at
+    ``p*Ts = 2``; we refuse ``p*Ts > 1`` (``tau < Ts`` or ``k > 1/Ts``), where the
+    discrete pole turns negative and the loop rings.
+    """
+
+    k: float
+    tau: float
+    sample_time: float | None = None
+
+    def __post_init__(self) -> None:
+        k = _finite_positive("k", self.k, " 1/s")
+        tau = _finite_positive("tau", self.tau, " s")
+        object.__setattr__(self, "k", k)
+        object.__setattr__(self, "tau", tau)
+        if self.sample_time is None:
+            return
+        ts = _finite_positive("sample_time", self.sample_time, " s")
+        object.__setattr__(self, "sample_time", ts)
+        if tau < ts * (1.0 - 1e-12):
+            msg = (
+                f"tau={tau:g} s is below the sample time Ts={ts:g} s: the discrete UDE "
+                f"estimator needs tau >= Ts (its pole 1 - Ts/tau = {1 - ts / tau:.3g} "
+                f"rings, and diverges from tau = Ts/2)"
+            )
+            raise StabilityError(msg)
+        if k * ts > 1.0 + 1e-12:
+            msg = (
+                f"k={k:g} 1/s is above 1/Ts={1 / ts:g} 1/s for the sample time Ts={ts:g} s: "
+                f"the discrete sliding-surface pole 1 - k*Ts = {1 - k * ts:.3g} rings, "
+                f"and diverges from k = 2/Ts"
+            )
+            raise StabilityError(msg)
+
+
+def discretize_zoh(A: ArrayLike, B: ArrayLike, Ts: float) -> tuple[FloatArray, FloatArray]:
+    """Exact zero-order-hold discretisation of ``x_dot = A x + B u`` (single input)."""
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    n = A.shape[-1]
+    M = np.zeros((*A.shape[:-2], n + 1, n + 1))
+    M[..., :n, :n] = A
+    M[..., :n, n] = B
+    E = expm(M * Ts)
+    return E[..., :n, :n], E[..., :n, n]
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """What one step computed; arrays have the controller's batch shape."""
+
+    u: FloatArray | float
+    sigma: FloatArray | float
+    e_hat: FloatArray | float
+    u_eq: FloatArray | float
+    u_n: FloatArray | float
+    z_m: FloatArray
+
+
+class UdeSmc:
+    """The discrete UDE sliding-mode controller, for one loop or a batch.
+
+    ``gains`` is one :class:`Gains` (one loop, or the same gains for every loop
+    of a batch) or a sequence of them (one per loop). All must carry the same
+    ``sample_time``. ``batch`` is the number of loops; ``None`` means one loop
+    with scalar outputs.
+    """
+
+    def __init__(
+        self,
+        plant: PhaseModel,
+        reference: ReferenceModel,
+        gains: Gains | Sequence[Gains],
+        *,
+        batch: int | None = None,
+        use_ude: bool = True,
+    ) -> None:
+        self.plant = plant
+        self.reference = reference
+        self.use_ude = use_ude
+        self.batch = batch
+        self._b4 = plant.b4
+        self._inv_btb = 1.0 / plant.b4**2
+        self.L = (np.asarray(plant.a) - np.asarray(reference.am)) / plant.b4
+        self.M = reference.bm4 / plant.b4
+        # zeta_dot = -b'A_m z - b'B_m u_m = -b4 (am . z) - b4 bm4 u_m
+        self._zeta_z = -plant.b4 * np.asarray(reference.am)
+        self._zeta_u = -plant.b4 * reference.bm4
+        self.Ts: float = self._check(gains)[1]
+        self.set_gains(gains)
+        self._Adm, self._Bdm = discretize_zoh(reference.A, reference.B, self.Ts)
+        self._AdmT = np.ascontiguousarray(self._Adm.T)
+        self.reset(np.zeros(4) if batch is None else np.zeros((batch, 4)))
+
+    @property
+    def gains(self) -> Gains | tuple[Gains, ...]:
+        return self._gains
+
+    def _check(self, gains: Gains | Sequence[Gains]) -> tuple[tuple[Gains, ...], float]:
+        if isinstance(gains, Gains):
+            seq: tuple[Gains, ...] = (gains,)
+        else:
+            seq = tuple(gains)
+            if self.batch is None or len(seq) != self.batch:
+                msg = f"got {len(seq)} gain sets for a batch of {self.batch}"
+                raise ParameterError(msg)
+        ts = {g.sample_time for g in seq}
+        if len(ts) != 1 or None in ts:
+            msg = f"every Gains needs the same sample_time, got {sorted(map(str, ts))}"
+            raise ParameterError(msg)
+        new_ts = ts.pop()
+        assert new_ts is not None
+        return seq, new_ts
+
+    def set_gains(self, gains: Gains | Sequence[Gains]) -> None:
+        """Apply new gains from the next step on; states are kept (see module doc)."""
+        seq, new_ts = self._check(gains)
+        if new_ts != self.Ts:
+            msg = f"sample_time cannot change at run time ({self.Ts} s -> {new_ts} s)"
+            raise ParameterError(msg)
+        self._gains = gains if isinstance(gains, Gains) else seq
+        if len(seq) == 1:
+            self._k: FloatArray | float = seq[0].k
+            self._inv_tau: FloatArray | float = 1.0 / seq[0].tau
+        else:
+            self._k = np.array([g.k for g in seq])
+            self._inv_tau = 1.0 / np.array([g.tau for g in seq])
+
+    def reset(self, z0: ArrayLike, z_m0: ArrayLike | None = None) -> None:
+        """Start at plant state ``z0``: ``zeta = -b'z0`` (so sigma = 0), integral 0.
+
+        The reference model starts at ``z_m0``, by default at ``z0`` (zero initial
+        tracking error, as in the paper where both are 0).
+        """
+        z0 = np.array(z0, dtype=np.float64)
+        shape = (4,) if self.batch is None else (self.batch, 4)
+        if z0.shape != shape:
+            z0 = np.broadcast_to(z0, shape).copy()
+        zeta = -self._b4 * z0[..., 3]
+        self.zeta: FloatArray | float = zeta if self.batch is not None else float(zeta)
+        self.integral: FloatArray | float = np.zeros(z0.shape[:-1]) if self.batch is not None else 0.0
+        self.z_m = z0.copy() if z_m0 is None else np.broadcast_to(np.asarray(z_m0, float), shape).copy()
+
+    def step(self, z: ArrayLike, u_m: float | FloatArray) -> ControlStep:
+        """One control step: the voltage for measured ``z`` and command ``u_m``."""
+        z = np.asarray(z, dtype=np.float64)
+        z3 = z[..., 3]
+        sigma = self._b4 * z3 + self.zeta
+        u_eq = -(z @ self.L) + self.M * u_m - self._k * self._inv_btb * sigma
+        if self.use_ude:
+            u_n = -(sigma + self._k * self.integral) * (self._inv_tau * self._inv_btb)
+        else:
+            u_n = 0.0 * sigma
+        out = ControlStep(u_eq + u_n, sigma, -u_n, u_eq, u_n, self.z_m)
+        # Advance the states to the next sample.
+        self.zeta = self.zeta + self.Ts * ((z @ self._zeta_z) + self._zeta_u * u_m)
+        self.integral = self.integral + self.Ts * sigma
+        self.z_m = self.z_m @ self._AdmT + np.multiply.outer(u_m, self._Bdm)
+        return out

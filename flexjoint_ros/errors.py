@@ -1,0 +1,28 @@
+"""Domain exceptions of flexjoint_ros.
+
+Every error the package raises on bad input derives from :class:`FlexjointError`,
+so a command line or a node can catch one type and print the message, which
+always names the offending value and the rule it broke.
+"""
+
+from __future__ import annotations
+
+
+class FlexjointError(Exception):
+    """Base class of every flexjoint_ros error."""
+
+
+class ParameterError(FlexjointError, ValueError):
+    """A parameter value is out of its range, of the wrong type, or unknown."""
+
+
+class StabilityError(ParameterError):
+    """Parameters that would make the sampled loop unstable."""
+
+
+class ConfigError(FlexjointError):
+    """A parameters file that cannot be read, parsed or applied."""
+
+
+class BagError(FlexjointError):
+    """A bag that cannot be written or read as asked."""

@@ -1,0 +1,93 @@
+"""Velocity from encoder positions: Quanser's filtered derivative, sampled.
+
+``H(s) = wc^2 s / (s^2 + 2 zeta wc s + wc^2)`` per channel (Quanser uses
+zeta = 0.9, wc = 2 pi 50 rad/s for the servo and 2 pi 25 rad/s for the arm),
+discretised with the bilinear (Tustin) transform at the controller's sample
+time, as the controller sees encoder readings only at its samples.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.signal import cont2discrete
+
+from flexjoint_ros.errors import ParameterError
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["DEFAULT_CUTOFFS_HZ", "QUANSER_CUTOFFS_HZ", "FilteredDerivative"]
+
+#: Quanser's cut-offs (servo, arm), Hz.
+QUANSER_CUTOFFS_HZ = (50.0, 25.0)
+#: This package's default, (servo, arm) Hz. With Quanser's 50/25 Hz the filter's
+#: group delay (2 zeta / wc, 11 ms on the arm) makes the UDE loop on the
+#: derived plant limit-cycle into the +/-10 V limit at 1 kHz; from about
+#: 100/50 Hz it tracks (see the README, "Velocity filter").
+DEFAULT_CUTOFFS_HZ = (100.0, 50.0)
+
+
+class FilteredDerivative:
+    """One second-order filtered differentiator per channel.
+
+    ``step(position)`` takes the positions (shape ``(..., channels)``) sampled
+    now and returns the velocity estimates at this sample.
+    """
+
+    def __init__(
+        self,
+        cutoffs_hz: Sequence[float],
+        *,
+        sample_time: float,
+        damping: float = 0.9,
+    ) -> None:
+        wc = np.asarray(cutoffs_hz, dtype=np.float64) * 2.0 * math.pi
+        if wc.ndim != 1 or not np.all(np.isfinite(wc)) or np.any(wc <= 0):
+            msg = f"cut-off frequencies must be finite and > 0 Hz, got {list(cutoffs_hz)}"
+            raise ParameterError(msg)
+        nyquist = 0.5 / sample_time
+        if np.any(np.asarray(cutoffs_hz) >= nyquist):
+            msg = f"cut-offs {list(cutoffs_hz)} Hz must be below the Nyquist frequency {nyquist:g} Hz"
+            raise ParameterError(msg)
+        if not math.isfinite(damping) or damping <= 0:
+            msg = f"filter damping must be finite and > 0, got {damping!r}"
+            raise ParameterError(msg)
+        # Tustin (bilinear) discretisation, one biquad per channel. Reading a
+        # ZOH-discretised filter at the samples is biased low once wc*Ts is not
+        # small (the response to each encoder step has decayed by the next sample);
+        # the bilinear filter passes a ramp's slope exactly at any cut-off.
+        coeffs = [
+            cont2discrete(([w**2, 0.0], [1.0, 2.0 * damping * w, w**2]), sample_time, method="bilinear") for w in wc
+        ]
+        self._b = np.array([np.ravel(c[0]) for c in coeffs])  # (channels, 3)
+        self._a = np.array([c[1] for c in coeffs])  # (channels, 3), a[:, 0] == 1
+        self.channels = wc.size
+        self._w: FloatArray | None = None
+
+    def reset(self, position: ArrayLike) -> None:
+        """Start at rest at ``position`` (no velocity transient at start-up)."""
+        p = np.asarray(position, dtype=np.float64)
+        # Transposed direct form II at rest: a constant input p gives output 0
+        # (b0 + b1 + b2 = 0), so w2 = b2 p and w1 = b1 p + w2.
+        b = self._b
+        w2 = b[:, 2] * p
+        w1 = b[:, 1] * p + w2
+        self._w = np.stack([w1, w2], axis=-1)
+
+    def step(self, position: ArrayLike) -> FloatArray:
+        p = np.asarray(position, dtype=np.float64)
+        if p.shape[-1:] != (self.channels,):
+            msg = f"expected {self.channels} positions, got shape {p.shape}"
+            raise ParameterError(msg)
+        if self._w is None:
+            self.reset(p)
+        assert self._w is not None
+        b, a, w = self._b, self._a, self._w
+        y = b[:, 0] * p + w[..., 0]
+        w1 = b[:, 1] * p - a[:, 1] * y + w[..., 1]
+        w2 = b[:, 2] * p - a[:, 2] * y
+        self._w = np.stack([w1, w2], axis=-1)
+        return y

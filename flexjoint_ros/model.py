@@ -1,0 +1,262 @@
+"""The Quanser rotary flexible joint: parameters, state spaces, coordinates.
+
+Two coordinate systems are used throughout:
+
+* the physical state ``s = [theta, alpha, theta_dot, alpha_dot]`` (servo angle,
+  arm deflection, both read by encoders; radians and rad/s), eq. 27-31 of the
+  paper, with the motor voltage ``Vm`` as input;
+* the phase variables ``z = [y, y_dot, y_ddot, y_dddot]`` of the tip angle
+  ``y = theta + alpha``, in which the plant is in companion form
+  ``z_dot = A z + B (u + e)`` with ``B = [0, 0, 0, b4]`` (eq. 38).
+
+Nothing here imports ROS. Arrays are float64 numpy arrays; functions that take a
+state accept one state of shape ``(4,)`` or a batch of shape ``(N, 4)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from flexjoint_ros.errors import ParameterError
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "PAPER_PLANT",
+    "PAPER_REFERENCE",
+    "UNIT_DC_REFERENCE",
+    "PhaseModel",
+    "QuanserParams",
+    "ReferenceModel",
+    "from_phase",
+    "phase_model",
+    "phase_transform",
+    "physical_state_space",
+    "reference_preset",
+    "to_phase",
+]
+
+
+def _require_finite_positive(name: str, value: float) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        msg = f"{name} must be a number, got {value!r}"
+        raise ParameterError(msg)
+    if not math.isfinite(value) or value <= 0.0:
+        msg = f"{name} must be finite and > 0, got {value!r}"
+        raise ParameterError(msg)
+
+
+@dataclass(frozen=True)
+class QuanserParams:
+    """Physical parameters of the Quanser SRV02 + rotary flexible joint (paper, Sec. III).
+
+    Units: N*m/rad, kg*m^2, ohm, N*m/A, V*s/rad, N*m*s/rad.
+    """
+
+    Ks: float = 1.248  # joint stiffness
+    eta_m: float = 0.69  # motor efficiency
+    eta_g: float = 0.9  # gearbox efficiency
+    Kt: float = 0.00767  # motor torque constant
+    Km: float = 0.00767  # back-EMF constant
+    Kg: float = 70.0  # total gear ratio (high gear)
+    Jeq: float = 0.00258  # equivalent servo inertia at the load
+    Jarm: float = 0.00352  # arm inertia
+    Rm: float = 2.6  # armature resistance
+    # The paper does not give Beq. 0.004 reproduces its printed a44 = -28;
+    # Quanser's SRV02 file gives 0.015 (high gear), which makes a44 about -32.5.
+    Beq: float = 0.004
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _require_finite_positive(f.name, getattr(self, f.name))
+        for name in ("eta_m", "eta_g"):
+            if getattr(self, name) > 1.0:
+                msg = f"{name} is an efficiency and must be <= 1, got {getattr(self, name)!r}"
+                raise ParameterError(msg)
+
+    @property
+    def F1(self) -> float:
+        """Viscous + back-EMF damping of the servo, 1/s (eq. 27)."""
+        return (self.eta_m * self.eta_g * self.Kt * self.Km * self.Kg**2 + self.Beq * self.Rm) / (self.Jeq * self.Rm)
+
+    @property
+    def F2(self) -> float:
+        """Voltage-to-acceleration gain, rad/s^2/V (eq. 27; the paper prints Km for Kg)."""
+        return self.eta_m * self.eta_g * self.Kt * self.Kg / (self.Jeq * self.Rm)
+
+    def scaled(self, **factors: float) -> QuanserParams:
+        """A copy with some parameters multiplied, e.g. ``scaled(Ks=1.2)``."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(factors) - names)
+        if unknown:
+            msg = f"unknown Quanser parameter(s) {unknown}; known: {sorted(names)}"
+            raise ParameterError(msg)
+        return replace(self, **{n: getattr(self, n) * float(v) for n, v in factors.items()})
+
+
+def physical_state_space(p: QuanserParams) -> tuple[FloatArray, FloatArray]:
+    """``(A, B)`` of eq. 27 in ``s = [theta, alpha, theta_dot, alpha_dot]``, input Vm."""
+    a_theta = p.Ks / p.Jeq
+    a_alpha = -p.Ks * (p.Jeq + p.Jarm) / (p.Jeq * p.Jarm)
+    A = np.array(
+        [
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [0.0, a_theta, -p.F1, 0.0],
+            [0.0, a_alpha, p.F1, 0.0],
+        ]
+    )
+    B = np.array([0.0, 0.0, p.F2, -p.F2])
+    return A, B
+
+
+def phase_transform(p: QuanserParams) -> FloatArray:
+    """``T`` with ``z = T s``: z1 = theta+alpha, z2 = its rate, z3 = -(Ks/Jarm) alpha, z4 = its rate."""
+    c = -p.Ks / p.Jarm
+    return np.array(
+        [
+            [1.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 1.0],
+            [0.0, c, 0.0, 0.0],
+            [0.0, 0.0, 0.0, c],
+        ]
+    )
+
+
+def _states(x: ArrayLike, name: str) -> FloatArray:
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.shape[-1:] != (4,) or arr.ndim > 2:
+        msg = f"{name} must have shape (4,) or (N, 4), got {arr.shape}"
+        raise ParameterError(msg)
+    return arr
+
+
+def to_phase(s: ArrayLike, p: QuanserParams) -> FloatArray:
+    """Physical state(s) to phase variables."""
+    return _states(s, "s") @ phase_transform(p).T
+
+
+def from_phase(z: ArrayLike, p: QuanserParams) -> FloatArray:
+    """Phase variables back to physical state(s)."""
+    return _states(z, "z") @ np.linalg.inv(phase_transform(p)).T
+
+
+@dataclass(frozen=True)
+class PhaseModel:
+    """A plant in companion form: last row ``a`` of A and input gain ``b4``."""
+
+    a: tuple[float, float, float, float]
+    b4: float
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        row = tuple(float(v) for v in self.a)
+        if len(row) != 4 or not all(math.isfinite(v) for v in row):
+            msg = f"PhaseModel.a must be 4 finite numbers, got {self.a!r}"
+            raise ParameterError(msg)
+        object.__setattr__(self, "a", row)
+        if not math.isfinite(self.b4) or self.b4 == 0.0:
+            msg = f"PhaseModel.b4 must be finite and non-zero, got {self.b4!r}"
+            raise ParameterError(msg)
+
+    @property
+    def A(self) -> FloatArray:
+        return _companion(self.a)
+
+    @property
+    def B(self) -> FloatArray:
+        return np.array([0.0, 0.0, 0.0, self.b4])
+
+    def perturbed(self, uncertainty: float) -> PhaseModel:
+        """The paper's uncertainty: last row of A and b4 scaled by ``1 + uncertainty``."""
+        if not math.isfinite(uncertainty) or uncertainty <= -1.0:
+            msg = f"uncertainty must be finite and > -1, got {uncertainty!r}"
+            raise ParameterError(msg)
+        s = 1.0 + uncertainty
+        return PhaseModel(
+            tuple(s * v for v in self.a),  # type: ignore[arg-type]
+            s * self.b4,
+            f"{self.name}{uncertainty:+.0%}",
+        )
+
+
+def _companion(last_row: tuple[float, ...]) -> FloatArray:
+    A = np.eye(4, k=1)
+    A[3, :] = last_row
+    return A
+
+
+def phase_model(p: QuanserParams) -> PhaseModel:
+    """The Quanser plant in phase variables, derived from the parameters.
+
+    ``a = [0, -Ks F1/Jarm, -Ks (Jeq+Jarm)/(Jeq Jarm), -F1]``, ``b4 = Ks F2 / Jarm``.
+    """
+    a42 = -p.Ks * p.F1 / p.Jarm
+    a43 = -p.Ks * (p.Jeq + p.Jarm) / (p.Jeq * p.Jarm)
+    return PhaseModel((0.0, a42, a43, -p.F1), p.Ks * p.F2 / p.Jarm, "quanser")
+
+
+#: The paper's numeric plant (eq. 38). Its b4 = 10007 repeats a42; the
+#: parameters give about 17 622 (see the README, known differences).
+PAPER_PLANT = PhaseModel((0.0, -10007.0, -837.0, -28.0), 10007.0, "paper")
+
+
+@dataclass(frozen=True)
+class ReferenceModel:
+    """``z_m_dot = A_m z_m + B_m u_m`` in companion form (last row ``am``, gain ``bm4``)."""
+
+    am: tuple[float, float, float, float]
+    bm4: float
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        row = tuple(float(v) for v in self.am)
+        if len(row) != 4 or not all(math.isfinite(v) for v in row):
+            msg = f"ReferenceModel.am must be 4 finite numbers, got {self.am!r}"
+            raise ParameterError(msg)
+        object.__setattr__(self, "am", row)
+        if not math.isfinite(self.bm4):
+            msg = f"ReferenceModel.bm4 must be finite, got {self.bm4!r}"
+            raise ParameterError(msg)
+        if np.any(np.linalg.eigvals(self.A).real > 1e-12):
+            msg = f"reference model {self.name!r} has an unstable pole: {np.linalg.eigvals(self.A)}"
+            raise ParameterError(msg)
+
+    @property
+    def A(self) -> FloatArray:
+        return _companion(self.am)
+
+    @property
+    def B(self) -> FloatArray:
+        return np.array([0.0, 0.0, 0.0, self.bm4])
+
+    @property
+    def dc_gain(self) -> float:
+        """Steady tip angle per unit u_m; infinite when the model has a pole at 0."""
+        return math.inf if self.am[0] == 0.0 else -self.bm4 / self.am[0]
+
+
+#: The paper's reference model (eq. 39). A_m has a pole at 0, so a constant u_m
+#: makes the model's tip angle ramp: u_m acts as a tip-rate command.
+PAPER_REFERENCE = ReferenceModel((0.0, -560.0, -320.0, -85.0), 160.0, "paper")
+
+#: Unit DC gain: u_m is a tip-angle set-point. Poles: the paper's three
+#: (-81.1 and -1.93 +/- 1.78j) with its pole at 0 moved to -2 rad/s, so the
+#: transient stays the paper's and the angle settles (about 3 s to 2 %) instead
+#: of ramping. (s + 2)(s^3 + 85 s^2 + 320 s + 560) = s^4 + 87 s^3 + 490 s^2 + 1200 s + 1120.
+UNIT_DC_REFERENCE = ReferenceModel((-1120.0, -1200.0, -490.0, -87.0), 1120.0, "unit_dc")
+
+_REFERENCES = {"paper": PAPER_REFERENCE, "unit_dc": UNIT_DC_REFERENCE}
+
+
+def reference_preset(name: str) -> ReferenceModel:
+    """A reference model by name: ``paper`` or ``unit_dc``."""
+    try:
+        return _REFERENCES[name]
+    except KeyError:
+        msg = f"unknown reference model {name!r}; choose one of {sorted(_REFERENCES)}"
+        raise ParameterError(msg) from None

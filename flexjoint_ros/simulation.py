@@ -1,0 +1,386 @@
+"""Closed-loop simulations: continuous time (the paper) and sampled (the nodes).
+
+* :func:`simulate_continuous` integrates the paper's continuous-time loop
+  (plant, reference model, zeta, integral of sigma) with an adaptive
+  high-order Runge-Kutta method, for Sections V-VI of the paper.
+* :func:`simulate_sampled` runs the loop the ROS nodes run, for one scenario
+  or a batch of N: the plant advanced exactly per sample (:mod:`.plant`), the
+  encoders quantised, velocities from the filtered derivative (physical plant),
+  the discrete controller (:mod:`.controller`) at the same sample time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.integrate import solve_ivp
+
+from flexjoint_ros.command import Command
+from flexjoint_ros.controller import Gains, UdeSmc
+from flexjoint_ros.errors import ParameterError
+from flexjoint_ros.filters import DEFAULT_CUTOFFS_HZ, FilteredDerivative
+from flexjoint_ros.model import (
+    PhaseModel,
+    QuanserParams,
+    ReferenceModel,
+    phase_model,
+    phase_transform,
+)
+from flexjoint_ros.plant import Disturbance, PlantSimulator
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "ContinuousLoop",
+    "ContinuousResult",
+    "SampledResult",
+    "SampledScenario",
+    "closed_loop_dynamics",
+    "simulate_continuous",
+    "simulate_sampled",
+]
+
+
+# --------------------------------------------------------------------------- continuous
+
+
+@dataclass(frozen=True)
+class ContinuousLoop:
+    """Parameters of the continuous closed loop; ``x = [z(4), z_m(4), zeta, integral]``.
+
+    The disturbance enters the input channel through the *nominal* input
+    vector, ``b d(t)`` (Assumption 1: ``d = B v``), as the brief's reference
+    figures take it; through the perturbed ``b`` the error grows by ``1 + uncertainty``.
+    """
+
+    plant: PhaseModel  # the true plant
+    nominal: PhaseModel  # the controller's model
+    reference: ReferenceModel
+    k: float
+    tau: float
+    disturbance: Disturbance
+    use_ude: bool = True
+    voltage_limit: float | None = None
+
+    def __post_init__(self) -> None:
+        b4 = self.nominal.b4
+        L = (np.asarray(self.nominal.a) - np.asarray(self.reference.am)) / b4
+        # sigma = s_x . x ; u = K_x . x + K_m u_m (before saturation)
+        s_x = np.zeros(10)
+        s_x[3], s_x[8] = b4, 1.0
+        ude = 1.0 if self.use_ude else 0.0
+        K_x = -np.concatenate([L, np.zeros(6)]) - (self.k / b4**2) * s_x
+        K_x = K_x - ude / (self.tau * b4**2) * (s_x + self.k * np.eye(10)[9])
+        F = np.zeros((10, 10))  # everything but the voltage
+        F[:4, :4] = self.plant.A
+        F[4:8, 4:8] = self.reference.A
+        F[8, :4] = -b4 * np.asarray(self.reference.am)
+        F[9] = s_x
+        G_m = np.zeros(10)  # u_m
+        G_m[4:8] = self.reference.B
+        G_m[8] = -b4 * self.reference.bm4
+        G_v = np.zeros(10)
+        G_v[:4] = self.plant.B
+        G_d = np.zeros(10)
+        G_d[:4] = self.nominal.B
+        for name, val in (
+            ("s_x", s_x),
+            ("K_x", K_x),
+            ("K_m", self.reference.bm4 / b4),
+            ("F", F),
+            ("G_m", G_m),
+            ("G_v", G_v),
+            ("G_d", G_d),
+            ("u_n_x", -ude / (self.tau * b4**2) * (s_x + self.k * np.eye(10)[9])),
+        ):
+            object.__setattr__(self, "_" + name, val)
+
+    def voltage(self, x: FloatArray, u_m: float | FloatArray) -> FloatArray:
+        """The applied voltage (saturated if a limit is set); ``x`` is (10,) or (T, 10)."""
+        u = x @ self._K_x + self._K_m * np.asarray(u_m)  # type: ignore[attr-defined]
+        if self.voltage_limit is not None:
+            u = np.clip(u, -self.voltage_limit, self.voltage_limit)
+        return u
+
+    def sigma(self, x: FloatArray) -> FloatArray:
+        return x @ self._s_x  # type: ignore[attr-defined]
+
+    def u_n(self, x: FloatArray) -> FloatArray:
+        return x @ self._u_n_x  # type: ignore[attr-defined]
+
+
+def closed_loop_dynamics(t: float, x: FloatArray, u: float, params: ContinuousLoop) -> FloatArray:
+    """``x_dot`` of the continuous loop for command ``u = u_m``."""
+    p = params
+    return (
+        p._F @ x  # type: ignore[attr-defined]
+        + p._G_m * u  # type: ignore[attr-defined]
+        + p._G_v * float(p.voltage(x, u))  # type: ignore[attr-defined]
+        + p._G_d * float(p.disturbance(t))  # type: ignore[attr-defined]
+    )
+
+
+@dataclass(frozen=True)
+class ContinuousResult:
+    t: FloatArray
+    z: FloatArray  # (T, 4)
+    z_m: FloatArray  # (T, 4)
+    u: FloatArray
+    sigma: FloatArray
+    e_hat: FloatArray
+
+    @property
+    def tracking_error(self) -> FloatArray:
+        return self.z[:, 0] - self.z_m[:, 0]
+
+    def metrics(self) -> dict[str, float]:
+        e = self.tracking_error
+        return {
+            "rms_tracking_error": float(np.sqrt(np.mean(e**2))),
+            "max_abs_tracking_error": float(np.max(np.abs(e))),
+            "max_abs_sigma": float(np.max(np.abs(self.sigma))),
+            "max_abs_voltage": float(np.max(np.abs(self.u))),
+        }
+
+
+def simulate_continuous(
+    loop: ContinuousLoop,
+    *,
+    duration: float,
+    dt_out: float = 1e-3,
+    command: Callable[[float], float] | None = None,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+) -> ContinuousResult:
+    """Integrate the loop from ``z = z_m = 0`` (the paper's initial state).
+
+    ``command`` is ``u_m(t)``, a unit step by default.
+    """
+    if command is None:
+        command = Command()
+    n_out = round(duration / dt_out) + 1
+    t_eval = np.arange(n_out) * dt_out
+    x0 = np.zeros(10)
+    x0[8] = -loop.nominal.b4 * x0[3]  # zeta(0) = -b'z(0): sigma(0) = 0
+    # A step command jumps at t = 0 only, so the right-hand side is smooth on (0, T].
+    sol = solve_ivp(
+        lambda t, x: closed_loop_dynamics(t, x, command(t), loop),
+        (0.0, t_eval[-1]),
+        x0,
+        method="DOP853",
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+    )
+    if not sol.success:
+        msg = f"integration failed: {sol.message}"
+        raise RuntimeError(msg)
+    X = sol.y.T
+    u_m = np.array([command(t) for t in sol.t])
+    return ContinuousResult(sol.t, X[:, :4], X[:, 4:8], loop.voltage(X, u_m), loop.sigma(X), -loop.u_n(X))
+
+
+# --------------------------------------------------------------------------- sampled
+
+
+@dataclass(frozen=True)
+class SampledScenario:
+    """A sampled closed-loop run (or a batch of them).
+
+    The true plant is either the physical Quanser model (``true_params``; the
+    encoders read theta and alpha, velocities come from the filtered derivative)
+    or a phase-variable model (``true_phase``; the full state z is measured, as
+    the paper assumes). ``uncertainty`` scales the true plant's phase-variable
+    last row and b4 (the paper's perturbation); lists give one value per run.
+    """
+
+    nominal: PhaseModel
+    reference: ReferenceModel
+    gains: Gains | Sequence[Gains]
+    duration: float = 10.0
+    true_params: QuanserParams | None = None
+    true_phase: PhaseModel | None = None
+    uncertainty: float | Sequence[float] = 0.0
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    voltage_limit: float | None = 10.0
+    counts_per_rev: int | None = 4096
+    cutoffs_hz: tuple[float, float] = DEFAULT_CUTOFFS_HZ
+    nominal_params: QuanserParams = field(default_factory=QuanserParams)
+    command: Command = field(default_factory=Command)
+    use_ude: bool = True
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.duration) or self.duration < self.sample_time:
+            msg = f"duration must be finite and at least one sample ({self.sample_time} s), got {self.duration!r}"
+            raise ParameterError(msg)
+
+    @property
+    def sample_time(self) -> float:
+        g = self.gains if isinstance(self.gains, Gains) else self.gains[0]
+        assert g.sample_time is not None
+        return g.sample_time
+
+    @property
+    def steps(self) -> int:
+        return round(self.duration / self.sample_time)
+
+    @property
+    def batch(self) -> int | None:
+        sizes = set()
+        if not isinstance(self.gains, Gains):
+            sizes.add(len(self.gains))
+        if not isinstance(self.uncertainty, (int, float)):
+            sizes.add(len(self.uncertainty))
+        if len(sizes) > 1:
+            msg = f"gains and uncertainty lists differ in length: {sorted(sizes)}"
+            raise ParameterError(msg)
+        return sizes.pop() if sizes else None
+
+
+def physical_matrices(params: QuanserParams, uncertainty: float | FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Physical (A, B) of the Quanser plant perturbed as in the paper.
+
+    The perturbation is defined in phase variables and mapped back with ``T``:
+    ``A_s = T^-1 A_z T``, ``B_s = T^-1 B_z``. With no perturbation this equals
+    :func:`~flexjoint_ros.model.physical_state_space` exactly (eq. 31 in z).
+    """
+    T = phase_transform(params)
+    Ti = np.linalg.inv(T)
+    base = phase_model(params)
+    unc = np.atleast_1d(np.asarray(uncertainty, dtype=np.float64))
+    As, Bs = [], []
+    for d in unc:
+        pm = base.perturbed(float(d))
+        As.append(Ti @ pm.A @ T)
+        Bs.append(Ti @ pm.B)
+    if np.ndim(uncertainty) == 0:
+        return As[0], Bs[0]
+    return np.array(As), np.array(Bs)
+
+
+@dataclass
+class SampledResult:
+    """Metrics per run (arrays of shape ``(N,)``, or floats for one run); with
+    ``record=True`` also the trajectories, shape ``(steps,)`` or ``(steps, N)``."""
+
+    sample_time: float
+    rms_tracking_error: FloatArray
+    max_abs_tracking_error: FloatArray
+    max_abs_sigma: FloatArray
+    max_abs_voltage: FloatArray
+    time_at_limit: FloatArray
+    trajectories: dict[str, FloatArray] = field(default_factory=dict)
+
+
+def simulate_sampled(
+    scenario: SampledScenario,
+    *,
+    record: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> SampledResult:
+    """Run the sampled loop; the tracking error is the true tip angle minus y_m.
+
+    ``progress(n)`` is called with the number of steps done since its last call.
+    """
+    sc = scenario
+    Ts = sc.sample_time
+    N = sc.batch
+    unc = np.asarray(sc.uncertainty, dtype=np.float64)
+    physical = sc.true_params is not None
+    if physical == (sc.true_phase is not None):
+        msg = "give exactly one of true_params (physical plant) or true_phase (phase-variable plant)"
+        raise ParameterError(msg)
+    if physical:
+        assert sc.true_params is not None
+        A, B = physical_matrices(sc.true_params, unc)
+        # The controller maps measurements with its *nominal* model's T.
+        T = phase_transform(sc.nominal_params)
+        tip = np.array([1.0, 1.0, 0.0, 0.0])
+        enc: tuple[int, ...] = (0, 1)
+        counts = sc.counts_per_rev
+    else:
+        assert sc.true_phase is not None
+        if unc.ndim == 0:
+            pm = sc.true_phase.perturbed(float(unc))
+            A, B = pm.A, pm.B
+        else:
+            pms = [sc.true_phase.perturbed(float(d)) for d in unc]
+            A, B = np.array([p.A for p in pms]), np.array([p.B for p in pms])
+        tip = np.array([1.0, 0.0, 0.0, 0.0])
+        enc = (0, 1, 2, 3)
+        counts = None  # the paper's full-state measurement
+    if N is not None and A.ndim == 2:
+        A = np.broadcast_to(A, (N, 4, 4))
+        B = np.broadcast_to(B, (N, 4))
+    plant = PlantSimulator(
+        A,
+        B,
+        sample_time=Ts,
+        batch=N,
+        voltage_limit=sc.voltage_limit,
+        disturbance=sc.disturbance,
+        counts_per_rev=counts,
+        encoder_states=enc,
+    )
+    ctrl = UdeSmc(sc.nominal, sc.reference, sc.gains, batch=N, use_ude=sc.use_ude)
+    deriv = FilteredDerivative(sc.cutoffs_hz, sample_time=Ts) if physical else None
+    TT = T.T if physical else None
+
+    shape = () if N is None else (N,)
+    sq = np.zeros(shape)
+    max_e = np.zeros(shape)
+    max_s = np.zeros(shape)
+    max_u = np.zeros(shape)
+    at_limit = np.zeros(shape)
+    rec: dict[str, list[FloatArray]] = {k: [] for k in ("t", "y", "y_m", "u", "sigma", "e_hat", "z", "z_m")}
+    steps = sc.steps
+    for i in range(steps):
+        if progress is not None and i and i % 500 == 0:
+            progress(500)
+        t = i * Ts
+        meas = plant.measure()
+        if deriv is not None:
+            s_hat = np.concatenate([meas, deriv.step(meas)], axis=-1)
+            z = s_hat @ TT
+        else:
+            z = meas
+        out = ctrl.step(z, sc.command(t))
+        e = plant.x @ tip - out.z_m[..., 0]
+        v = plant.step(out.u)
+        sq += e * e
+        np.maximum(max_e, np.abs(e), out=max_e)
+        np.maximum(max_s, np.abs(out.sigma), out=max_s)
+        np.maximum(max_u, np.abs(v), out=max_u)
+        if sc.voltage_limit is not None:
+            at_limit += np.abs(v) >= sc.voltage_limit
+        if record:
+            for key, val in (
+                ("t", t),
+                ("y", e + out.z_m[..., 0]),
+                ("y_m", out.z_m[..., 0]),
+                ("u", v),
+                ("sigma", out.sigma),
+                ("e_hat", out.e_hat),
+                ("z", z),
+                ("z_m", out.z_m),
+            ):
+                rec[key].append(np.array(val, dtype=np.float64))
+    if progress is not None:
+        progress(steps - 500 * ((steps - 1) // 500))
+    res = SampledResult(
+        Ts,
+        np.sqrt(sq / steps),
+        max_e,
+        max_s,
+        max_u,
+        at_limit * Ts,
+    )
+    if record:
+        res.trajectories = {k: np.array(v) for k, v in rec.items()}
+    if not np.all(np.isfinite(res.rms_tracking_error)):
+        res.rms_tracking_error = np.where(np.isfinite(res.rms_tracking_error), res.rms_tracking_error, math.inf)
+    return res
