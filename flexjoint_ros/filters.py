@@ -16,10 +16,11 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.signal import cont2discrete
 
 from flexjoint_ros.errors import ParameterError
+from flexjoint_ros.model import QuanserParams, phase_transform
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["DEFAULT_CUTOFFS_HZ", "QUANSER_CUTOFFS_HZ", "FilteredDerivative"]
+__all__ = ["DEFAULT_CUTOFFS_HZ", "QUANSER_CUTOFFS_HZ", "FilteredDerivative", "PhaseEstimator"]
 
 #: Quanser's cut-offs (servo, arm), Hz.
 QUANSER_CUTOFFS_HZ = (50.0, 25.0)
@@ -91,3 +92,30 @@ class FilteredDerivative:
         w2 = b[:, 2] * p - a[:, 2] * y
         self._w = np.stack([w1, w2], axis=-1)
         return y
+
+
+class PhaseEstimator:
+    """Encoder positions (theta, alpha) to phase variables z, as the controller sees them.
+
+    Velocities come from the :class:`FilteredDerivative` or, when given to
+    :meth:`step`, from the caller; ``z = T s`` with the nominal model's ``T``.
+    """
+
+    def __init__(
+        self,
+        params: QuanserParams,
+        *,
+        sample_time: float,
+        cutoffs_hz: Sequence[float] = DEFAULT_CUTOFFS_HZ,
+        damping: float = 0.9,
+    ) -> None:
+        self._TT = np.ascontiguousarray(phase_transform(params).T)
+        self.derivative = FilteredDerivative(cutoffs_hz, sample_time=sample_time, damping=damping)
+
+    def reset(self, position: ArrayLike) -> None:
+        self.derivative.reset(position)
+
+    def step(self, position: ArrayLike, velocity: ArrayLike | None = None) -> FloatArray:
+        p = np.asarray(position, dtype=np.float64)
+        v = self.derivative.step(p) if velocity is None else np.asarray(velocity, dtype=np.float64)
+        return np.concatenate([p, v], axis=-1) @ self._TT

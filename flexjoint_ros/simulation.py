@@ -22,7 +22,7 @@ from scipy.integrate import solve_ivp
 from flexjoint_ros.command import Command
 from flexjoint_ros.controller import Gains, UdeSmc
 from flexjoint_ros.errors import ParameterError
-from flexjoint_ros.filters import DEFAULT_CUTOFFS_HZ, FilteredDerivative
+from flexjoint_ros.filters import DEFAULT_CUTOFFS_HZ, PhaseEstimator
 from flexjoint_ros.model import (
     PhaseModel,
     QuanserParams,
@@ -210,6 +210,16 @@ class SampledScenario:
     counts_per_rev: int | None = 4096
     cutoffs_hz: tuple[float, float] = DEFAULT_CUTOFFS_HZ
     nominal_params: QuanserParams = field(default_factory=QuanserParams)
+    filter_damping: float = 0.9
+    #: Samples between a measurement and the command computed from it reaching
+    #: the plant: 0 (lockstep, offline) or 1 (free-running nodes apply the
+    #: latest command at the plant's next tick).
+    delay_steps: int = 0
+    #: Gain changes during the run: (time in s, new gains), applied from the
+    #: first sample at or after that time (one loop only).
+    gain_changes: tuple[tuple[float, Gains], ...] = ()
+    #: Initial physical state (physical plant) or z (phase-variable plant).
+    x0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     command: Command = field(default_factory=Command)
     use_ude: bool = True
 
@@ -297,8 +307,6 @@ def simulate_sampled(
     if physical:
         assert sc.true_params is not None
         A, B = physical_matrices(sc.true_params, unc)
-        # The controller maps measurements with its *nominal* model's T.
-        T = phase_transform(sc.nominal_params)
         tip = np.array([1.0, 1.0, 0.0, 0.0])
         enc: tuple[int, ...] = (0, 1)
         counts = sc.counts_per_rev
@@ -325,12 +333,24 @@ def simulate_sampled(
         disturbance=sc.disturbance,
         counts_per_rev=counts,
         encoder_states=enc,
+        x0=sc.x0,
     )
     ctrl = UdeSmc(sc.nominal, sc.reference, sc.gains, batch=N, use_ude=sc.use_ude)
-    deriv = FilteredDerivative(sc.cutoffs_hz, sample_time=Ts) if physical else None
-    TT = T.T if physical else None
-
+    # The controller maps measurements with its *nominal* model's T.
+    est = (
+        PhaseEstimator(sc.nominal_params, sample_time=Ts, cutoffs_hz=sc.cutoffs_hz, damping=sc.filter_damping)
+        if physical
+        else None
+    )
     shape = () if N is None else (N,)
+    first = plant.measure()
+    if est is not None:
+        est.reset(first)
+        ctrl.reset(est.step(first, np.zeros_like(first)))
+    else:
+        ctrl.reset(first)
+    pending: list[FloatArray | float] = [np.zeros(shape)] * sc.delay_steps  # commands in flight
+
     sq = np.zeros(shape)
     max_e = np.zeros(shape)
     max_s = np.zeros(shape)
@@ -338,19 +358,22 @@ def simulate_sampled(
     at_limit = np.zeros(shape)
     rec: dict[str, list[FloatArray]] = {k: [] for k in ("t", "y", "y_m", "u", "sigma", "e_hat", "z", "z_m")}
     steps = sc.steps
+    changes = {int(math.ceil(t / Ts - 1e-9)): g for t, g in sc.gain_changes}
     for i in range(steps):
+        if i in changes:
+            ctrl.set_gains(changes[i])
         if progress is not None and i and i % 500 == 0:
             progress(500)
         t = i * Ts
         meas = plant.measure()
-        if deriv is not None:
-            s_hat = np.concatenate([meas, deriv.step(meas)], axis=-1)
-            z = s_hat @ TT
-        else:
-            z = meas
+        z = est.step(meas) if est is not None else meas
         out = ctrl.step(z, sc.command(t))
         e = plant.x @ tip - out.z_m[..., 0]
-        v = plant.step(out.u)
+        if pending:
+            pending.append(out.u)
+            v = plant.step(pending.pop(0))
+        else:
+            v = plant.step(out.u)
         sq += e * e
         np.maximum(max_e, np.abs(e), out=max_e)
         np.maximum(max_s, np.abs(out.sigma), out=max_s)

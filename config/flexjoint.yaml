@@ -1,0 +1,72 @@
+# Parameters of the flexjoint_ros nodes (ros__parameters form).
+# Load with: ros2 run flexjoint_ros <node> --ros-args --params-file config/flexjoint.yaml
+# Units: seconds, hertz, volts, radians. Read-only parameters are fixed at start;
+# the others (marked 'live') can be changed with ros2 param set while running.
+plant:
+  ros__parameters:
+    # simulation and encoder sample rate, Hz
+    rate_hz: 1000.0
+    # drive simulated time: publish /clock, advance one sample per command
+    lockstep: false
+    # also publish encoder-free true velocities (the real encoders give none)
+    publish_velocities: false
+    # amplifier limit, V (commands beyond it are saturated and counted) (live)
+    voltage_limit: 10.0
+    # encoder resolution, counts per revolution (4096, or 8192 high-res)
+    counts_per_rev: 4096
+    # watchdog: no command for this long -> 0 V and one warning, s (live)
+    command_timeout: 0.05
+    # matched input disturbance amplitude, V (the paper: 2)
+    disturbance_amplitude: 2.0
+    # disturbance frequency, Hz (the paper: 1 rad/s)
+    disturbance_frequency_hz: 0.159154943092
+    # true plant's phase-variable last row and b4 scaled by 1 + this (paper: 0.4)
+    uncertainty: 0.4
+    # true joint stiffness Ks / nominal
+    stiffness_scale: 1.0
+    # true arm inertia Jarm / nominal
+    arm_inertia_scale: 1.0
+    # true viscous damping Beq / nominal
+    damping_scale: 1.0
+    # [theta, alpha, theta_dot, alpha_dot] at start, rad and rad/s
+    initial_state: [0.0, 0.0, 0.0, 0.0]
+    # stop stepping after this much simulated time, s (0: run until stopped)
+    duration: 0.0
+controller:
+  ros__parameters:
+    # control rate, Hz; the sample time Ts = 1/rate_hz
+    rate_hz: 1000.0
+    # sliding-surface pole, 1/s (> 0, <= 1/Ts) (live)
+    k: 5.0
+    # UDE filter time constant, s (>= Ts: the discrete UDE diverges from Ts/2) (live)
+    tau: 0.01
+    # 'measurement': one control step per new joint_states (lowest latency); 'timer': a timer at rate_hz on the latest joint_states
+    trigger: "measurement"
+    # reference model preset: 'paper' (eq. 39, tip-rate command) or 'unit_dc'
+    reference_model: "paper"
+    # u_m(t): 'step', 'square' or 'sine' (live)
+    command_shape: "step"
+    # u_m amplitude (live)
+    command_amplitude: 1.0
+    # u_m period for square and sine, s (live)
+    command_period: 10.0
+    # 'filter': filtered derivative of the encoder positions; 'message': the velocities in joint_states (plant with publish_velocities)
+    velocity_source: "filter"
+    # [servo, arm] cut-offs of the filtered derivative, Hz (Quanser's own 50/25 make this loop limit-cycle)
+    filter_cutoffs_hz: [100.0, 50.0]
+    # damping ratio of the filtered derivative
+    filter_damping: 0.9
+    # no good joint_states for this long -> 0 V and a warning, s (live)
+    measurement_timeout: 0.05
+    # run on the plant's simulated time, one step per measurement
+    lockstep: false
+recorder:
+  ros__parameters:
+    # bag directory to create (empty: flexjoint_YYYYmmdd_HHMMSS in the working directory)
+    output: ""
+    # topics to record
+    topics: ["joint_states", "motor_voltage", "controller/internals", "reference", "plant/state", "plant/diagnostics", "/clock", "/parameter_events"]
+    # MCAP chunk size, bytes: a chunk is written (and survives a kill) once full
+    chunk_size: 1048576
+    # MCAP chunk compression: 'none', 'lz4' or 'zstd'
+    compression: "none"

@@ -1,0 +1,162 @@
+"""What the three nodes share: parameters from the specs, QoS, the entry point."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
+from flexjoint_ros.params import ParamSpec, load_params_file
+
+__all__ = ["CONTROL_QOS", "ParameterBinding", "run_node"]
+
+#: Sensor, command and internals topics: reliable (lockstep needs every message,
+#: and a reliable recorder can then record all), keep-last so that a slow
+#: subscriber never blocks the loop.
+CONTROL_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=50,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+class ParameterBinding:
+    """Declares a node's parameters from its specs and keeps a validated config.
+
+    ``config_cls.from_params`` is the one validator: it checks the start-up
+    values (``ConfigError`` naming the parameter), and every later set in the
+    on-set callback (refused with its reason). Accepted values are applied in
+    the post-set callback through ``on_change(old, new)``.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        specs: tuple[ParamSpec, ...],
+        config_cls: Any,
+        *,
+        ranges: dict[str, tuple[float, float]] | None = None,
+        constraints: dict[str, str] | None = None,
+    ) -> None:
+        self.node = node
+        self.specs = {s.name: s for s in specs}
+        self.config_cls = config_cls
+        self.on_change: Callable[[Any, Any], None] | None = None
+        ranges = ranges or {}
+        constraints = constraints or {}
+        overrides = getattr(node, "_parameter_overrides", {})
+        unknown = sorted(
+            n for n in overrides if n not in self.specs and n not in ("use_sim_time",) and not n.startswith("qos_")
+        )
+        if unknown:
+            msg = f"{node.get_name()}: unknown parameter(s) {unknown}; known: {sorted(self.specs)}"
+            raise ConfigError(msg)
+        for spec in specs:
+            desc = ParameterDescriptor(
+                name=spec.name,
+                description=spec.description,
+                read_only=spec.read_only,
+                additional_constraints=constraints.get(spec.name, ""),
+            )
+            lo_hi = ranges.get(spec.name, spec.range)
+            if lo_hi is not None and spec.type_name == "double":
+                desc.floating_point_range = [FloatingPointRange(from_value=lo_hi[0], to_value=lo_hi[1], step=0.0)]
+            elif lo_hi is not None and spec.type_name == "integer":
+                desc.integer_range = [IntegerRange(from_value=int(lo_hi[0]), to_value=int(lo_hi[1]), step=1)]
+            if spec.name in overrides:
+                try:
+                    spec.check_type(overrides[spec.name].value)
+                except ParameterError as exc:
+                    raise ConfigError(f"{node.get_name()}: {exc}") from None
+            try:
+                node.declare_parameter(spec.name, spec.default, desc)
+            except (InvalidParameterTypeException, ParameterException) as exc:
+                msg = f"{node.get_name()}: parameter {spec.name}: {exc}"
+                raise ConfigError(msg) from None
+        try:
+            self.config = config_cls.from_params(self.values())
+        except ParameterError as exc:
+            raise ConfigError(f"{node.get_name()}: {exc}") from None
+        node.add_on_set_parameters_callback(self._validate)
+        node.add_post_set_parameters_callback(self._apply)
+
+    def values(self, changed: list[Parameter] | None = None) -> dict[str, Any]:
+        vals = {n: self.node.get_parameter(n).value for n in self.specs}
+        for p in changed or []:
+            if p.name in self.specs:
+                vals[p.name] = p.value
+        return vals
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        if not any(p.name in self.specs for p in params):
+            return SetParametersResult(successful=True)
+        try:
+            for p in params:
+                if p.name in self.specs:
+                    self.specs[p.name].check_type(p.value)
+            self.config_cls.from_params(self.values(params))
+        except FlexjointError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply(self, params: list[Parameter]) -> None:
+        if not any(p.name in self.specs for p in params):
+            return
+        old, self.config = self.config, self.config_cls.from_params(self.values())
+        changes = ", ".join(f"{p.name}={p.value!r}" for p in params if p.name in self.specs)
+        self.node.get_logger().info(f"parameters set: {changes}")
+        if self.on_change is not None:
+            self.on_change(old, self.config)
+
+
+def params_files(argv: list[str]) -> list[str]:
+    """The ``--params-file`` arguments after ``--ros-args``."""
+    out, ros = [], False
+    for i, a in enumerate(argv):
+        if a == "--ros-args":
+            ros = True
+        elif a == "--" and ros:
+            ros = False
+        elif ros and a == "--params-file" and i + 1 < len(argv):
+            out.append(argv[i + 1])
+    return out
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """The entry point of each node (ros2/examples talker.py, Jazzy).
+
+    A configuration error is printed as one line naming the file or parameter
+    and the rule, and the process exits 2 without a traceback.
+    """
+    node = None
+    rc = 0
+    argv = sys.argv if args is None else args
+    try:
+        for path in params_files(argv):
+            load_params_file(path)  # a clear message before rclpy's own parser
+        rclpy.init(args=args)
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except FlexjointError as exc:
+        print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
+        rc = 2
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
