@@ -118,7 +118,7 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     ),
     _p(
         "uncertainty",
-        0.0,
+        0.4,
         "true plant's phase-variable last row and b4 scaled by 1 + this (paper: 0.4)",
         range=(-0.9, 5.0),
     ),

@@ -61,6 +61,12 @@ class ParameterBinding:
         if unknown:
             msg = f"{node.get_name()}: unknown parameter(s) {unknown}; known: {sorted(self.specs)}"
             raise ConfigError(msg)
+        # The package's own validator first, so that a bad start-up value gets
+        # the rule in the package's words rather than rclpy's range message.
+        try:
+            config_cls.from_params({n: p.value for n, p in overrides.items() if n in self.specs})
+        except ParameterError as exc:
+            raise ConfigError(f"{node.get_name()}: {exc}") from None
         for spec in specs:
             desc = ParameterDescriptor(
                 name=spec.name,
@@ -73,11 +79,6 @@ class ParameterBinding:
                 desc.floating_point_range = [FloatingPointRange(from_value=lo_hi[0], to_value=lo_hi[1], step=0.0)]
             elif lo_hi is not None and spec.type_name == "integer":
                 desc.integer_range = [IntegerRange(from_value=int(lo_hi[0]), to_value=int(lo_hi[1]), step=1)]
-            if spec.name in overrides:
-                try:
-                    spec.check_type(overrides[spec.name].value)
-                except ParameterError as exc:
-                    raise ConfigError(f"{node.get_name()}: {exc}") from None
             try:
                 node.declare_parameter(spec.name, spec.default, desc)
             except (InvalidParameterTypeException, ParameterException) as exc:

@@ -75,6 +75,8 @@ class ControllerNode(Node):
         self.steps = 0
         self.rejected: dict[str, int] = {}
         self.timeouts = 0
+        #: (step index from which they apply, k, tau) for every accepted change
+        self.gain_changes: list[tuple[int, float, float]] = []
         self._started = False
         self._stale = False
         self._t0_ns = 0
@@ -109,6 +111,7 @@ class ControllerNode(Node):
         self.cfg = new
         if (old.k, old.tau) != (new.k, new.tau):
             self.ctrl.set_gains(new.gains)
+            self.gain_changes.append((self.steps, new.k, new.tau))
         if (old.command_shape, old.command_amplitude, old.command_period) != (
             new.command_shape,
             new.command_amplitude,
@@ -197,8 +200,16 @@ class ControllerNode(Node):
         self.pub_u.publish(self._u_msg)
         zm = out.z_m
         self._int_msg.data = [
-            stamp * 1e-9, u, float(out.sigma), float(out.e_hat), float(out.u_eq), float(out.u_n), float(u_m),
-            float(z[0] - zm[0]), *map(float, z), *map(float, zm),
+            stamp * 1e-9,
+            u,
+            float(out.sigma),
+            float(out.e_hat),
+            float(out.u_eq),
+            float(out.u_n),
+            float(u_m),
+            float(z[0] - zm[0]),
+            *map(float, z),
+            *map(float, zm),
         ]
         self.pub_int.publish(self._int_msg)
         self.steps += 1
@@ -221,8 +232,7 @@ class ControllerNode(Node):
             self._u_msg.data = 0.0
             self.pub_u.publish(self._u_msg)
             self.get_logger().warn(
-                f"no good measurement for {silent:.3f} s (timeout {self.cfg.measurement_timeout:g} s): "
-                "commanding 0 V",
+                f"no good measurement for {silent:.3f} s (timeout {self.cfg.measurement_timeout:g} s): commanding 0 V",
                 throttle_duration_sec=1.0,
             )
 

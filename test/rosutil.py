@@ -1,0 +1,44 @@
+"""Helpers for in-process ROS tests: a private context, its own domain, spin-until."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+
+_ids = itertools.count()
+
+
+def next_domain_id() -> int:
+    """A domain id of this test's own: distinct per test and per pytest process."""
+    return 1 + (os.getpid() * 7 + next(_ids)) % 200
+
+
+@contextmanager
+def ros_context(args: list[str] | None = None) -> Iterator[tuple[Context, SingleThreadedExecutor]]:
+    assert os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=next_domain_id(), args=args)
+    ex = SingleThreadedExecutor(context=ctx)
+    try:
+        yield ctx, ex
+    finally:
+        for node in list(ex.get_nodes()):
+            ex.remove_node(node)
+            node.destroy_node()
+        ex.shutdown()
+        rclpy.try_shutdown(context=ctx)
+
+
+def spin_until(ex: SingleThreadedExecutor, cond: Callable[[], bool], timeout: float) -> bool:
+    """Spin until ``cond()`` holds or ``timeout`` seconds pass; return ``cond()``."""
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)
+    return cond()

@@ -1,0 +1,276 @@
+"""The plant and controller nodes through DDS, in-process with a private context."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rosutil import ros_context, spin_until
+from std_msgs.msg import Float64, Float64MultiArray, String
+
+from flexjoint_ros.command import Command
+from flexjoint_ros.controller import Gains
+from flexjoint_ros.errors import ConfigError
+from flexjoint_ros.model import PAPER_REFERENCE, QuanserParams, phase_model
+from flexjoint_ros.nodes.controller_node import ControllerNode
+from flexjoint_ros.nodes.plant_node import PlantNode
+from flexjoint_ros.plant import Disturbance
+from flexjoint_ros.simulation import SampledScenario, simulate_sampled
+
+TS = 1e-3
+BIG_QUEUE = 100_000
+
+
+def offline(duration: float, *, delay_steps: int = 0, gain_changes=()):
+    """The offline simulation of the nodes' default scenario (config defaults)."""
+    return simulate_sampled(
+        SampledScenario(
+            nominal=phase_model(QuanserParams()),
+            reference=PAPER_REFERENCE,
+            gains=Gains(5.0, 0.01, TS),
+            duration=duration,
+            true_params=QuanserParams(),
+            uncertainty=0.4,
+            disturbance=Disturbance(2.0, 1 / (2 * math.pi)),
+            command=Command("step", 1.0),
+            delay_steps=delay_steps,
+            gain_changes=gain_changes,
+        ),
+        record=True,
+    )
+
+
+class Collector:
+    def __init__(self, node, topic, msg_type=Float64MultiArray):
+        self.msgs = []
+        node.create_subscription(msg_type, topic, self.msgs.append, BIG_QUEUE)
+
+
+def _lockstep_nodes(ctx, ex, duration):
+    plant = PlantNode(
+        context=ctx,
+        parameter_overrides=[Parameter("lockstep", value=True), Parameter("duration", value=duration)],
+    )
+    ctrl = ControllerNode(context=ctx, parameter_overrides=[Parameter("lockstep", value=True)])
+    probe = plant.__class__.__mro__[1]("probe", context=ctx)  # a plain rclpy Node
+    states = Collector(probe, "plant/state")
+    for n in (plant, ctrl, probe):
+        ex.add_node(n)
+    return plant, ctrl, probe, states
+
+
+def _tip(states, n):
+    data = np.array([m.data for m in states.msgs[:n]])
+    # layout t,theta,alpha,theta_dot,alpha_dot,voltage
+    np.testing.assert_allclose(data[:, 0], np.arange(n) * TS, atol=1e-12)
+    return data[:, 1] + data[:, 2]
+
+
+def test_lockstep_run_equals_the_offline_simulation_to_1e_9():
+    duration = 2.0
+    with ros_context() as (ctx, ex):
+        plant, ctrl, _, states = _lockstep_nodes(ctx, ex, duration)
+        n = int(duration / TS)
+        assert spin_until(ex, lambda: plant.done and len(states.msgs) >= n, 60.0), plant.diagnostics()
+    ref = offline(duration)
+    np.testing.assert_allclose(_tip(states, n), ref.trajectories["y"], rtol=0, atol=1e-9)
+    assert plant.commands == n and ctrl.steps == n
+
+
+def test_gain_change_through_the_parameter_service_takes_effect_as_the_core_predicts():
+    duration = 2.0
+    with ros_context() as (ctx, ex):
+        plant, ctrl, probe, states = _lockstep_nodes(ctx, ex, duration)
+        assert spin_until(ex, lambda: plant.sim.t >= 0.5, 60.0)
+        client = AsyncParameterClient(probe, "controller")
+        assert client.wait_for_services(5.0)
+        fut = client.set_parameters([Parameter("k", value=1.0)])
+        assert spin_until(ex, fut.done, 10.0)
+        assert fut.result().results[0].successful
+        changed = ctrl.gain_changes[-1]
+        n = int(duration / TS)
+        assert spin_until(ex, lambda: plant.done and len(states.msgs) >= n, 60.0)
+    step, k, tau = changed
+    assert (k, tau) == (1.0, 0.01)
+    assert 500 <= step < n
+    ref = offline(duration, gain_changes=((step * TS, Gains(1.0, 0.01, TS)),))
+    y = _tip(states, n)
+    np.testing.assert_allclose(y, ref.trajectories["y"], rtol=0, atol=1e-9)
+    # And the change mattered: without it the tip angle would differ.
+    unchanged = offline(duration).trajectories["y"]
+    assert np.max(np.abs(unchanged[step + 200 :] - y[step + 200 :])) > 1e-4
+
+
+def test_free_running_loop_tracks_within_the_offline_bound():
+    duration = 3.0
+    with ros_context() as (ctx, ex):
+        plant = PlantNode(context=ctx, parameter_overrides=[Parameter("duration", value=duration)])
+        ctrl = ControllerNode(context=ctx)
+        probe = plant.__class__.__mro__[1]("probe", context=ctx)
+        internals = Collector(probe, "controller/internals")
+        for n in (plant, ctrl, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: plant.done, 30.0)
+        spin_until(ex, lambda: False, 0.2)  # drain what is in flight
+    e = np.array([m.data[7] for m in internals.msgs])  # tracking_error = measured y - y_m
+    assert e.size > 0.9 * duration / TS
+    rms = float(np.sqrt(np.mean(e**2)))
+    # Free-running, a command reaches the plant one sample later: the offline
+    # loop with that delay, plus the encoder's half count, bounds the error.
+    bound = float(offline(duration, delay_steps=1).rms_tracking_error)
+    assert rms <= 1.25 * bound + math.pi / 4096, (rms, bound)
+    assert rms > 0.2 * bound  # the loop is doing the work, not a trivially zero error
+
+
+def _controller_alone(ctx, ex):
+    ctrl = ControllerNode(context=ctx)
+    probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
+    ex.add_node(ctrl)
+    ex.add_node(probe)
+    client = AsyncParameterClient(probe, "controller")
+    assert client.wait_for_services(5.0)
+    return ctrl, client
+
+
+def _set(ex, client, **values):
+    fut = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+    assert spin_until(ex, fut.done, 10.0)
+    return fut.result().results[0]
+
+
+@pytest.mark.parametrize(
+    ("values", "reason"),
+    [
+        ({"k": -1.0}, r"k out of range"),
+        ({"k": 2000.0}, r"k out of range.*Max: 1000"),
+        ({"tau": 0.0005}, r"tau out of range.*Min: 0\.001"),
+        ({"tau": float("nan")}, r"tau out of range"),
+        ({"k": "5"}, r"Wrong parameter type, expected 'Type.DOUBLE' got 'Type.STRING'"),
+        ({"rate_hz": 500.0}, r"read-only parameter: rate_hz"),
+        ({"command_shape": "ramp"}, r"command_shape='ramp' is not one of \['step', 'square', 'sine'\]"),
+    ],
+)
+def test_invalid_controller_parameters_are_refused_with_their_reasons(values, reason):
+    import re
+
+    with ros_context() as (ctx, ex):
+        ctrl, client = _controller_alone(ctx, ex)
+        res = _set(ex, client, **values)
+        assert not res.successful
+        assert re.search(reason, res.reason), res.reason
+        assert (ctrl.cfg.k, ctrl.cfg.tau) == (5.0, 0.01)
+        assert ctrl.ctrl.gains == Gains(5.0, 0.01, TS)
+
+
+def test_described_ranges_of_k_and_tau_follow_the_sample_time():
+    with ros_context() as (ctx, ex):
+        ctrl, client = _controller_alone(ctx, ex)
+        fut = client.describe_parameters(["k", "tau"])
+        assert spin_until(ex, fut.done, 10.0)
+        k, tau = fut.result().descriptors
+        assert k.floating_point_range[0].to_value == pytest.approx(1000.0)
+        assert tau.floating_point_range[0].from_value == pytest.approx(TS)
+        assert "Ts" in tau.additional_constraints
+        assert not k.read_only and not tau.read_only
+
+
+def test_valid_gains_are_applied_to_the_running_controller():
+    with ros_context() as (ctx, ex):
+        ctrl, client = _controller_alone(ctx, ex)
+        assert _set(ex, client, k=2.0, tau=0.002).successful
+        assert ctrl.ctrl.gains == Gains(2.0, 0.002, TS)
+
+
+def _plant_alone(ctx, ex, **overrides):
+    plant = PlantNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+    probe = plant.__class__.__mro__[1]("probe", context=ctx)
+    pub = probe.create_publisher(Float64, "motor_voltage", 50)
+    states = Collector(probe, "plant/state")
+    ex.add_node(plant)
+    ex.add_node(probe)
+    assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 5.0)
+    return plant, pub, states
+
+
+def test_plant_watchdog_sets_zero_volts_after_the_command_timeout(capsys):
+    with ros_context() as (ctx, ex):
+        plant, pub, states = _plant_alone(ctx, ex, command_timeout=0.05)
+        last = 0.0
+        for _ in range(100):  # 3 V for about 0.1 s
+            pub.publish(Float64(data=3.0))
+            last = time.monotonic()
+            spin_until(ex, lambda: False, 0.001)
+        assert spin_until(ex, lambda: plant.watchdog_trips == 1, 2.0)
+        tripped = time.monotonic()
+        n_at_trip = len(states.msgs)
+        spin_until(ex, lambda: len(states.msgs) > n_at_trip + 20, 2.0)
+    volts = np.array([m.data[5] for m in states.msgs])
+    assert np.any(volts == 3.0)
+    assert np.all(volts[n_at_trip + 1 :] == 0.0)
+    assert tripped - last >= 0.05
+    print(f"watchdog: 0 V {1e3 * (tripped - last):.1f} ms after the last command (timeout 50 ms)")
+
+
+def test_nonfinite_commands_are_refused_counted_and_give_zero_volts():
+    with ros_context() as (ctx, ex):
+        plant, pub, states = _plant_alone(ctx, ex)
+        for v in (2.0, float("nan"), float("inf"), -float("inf"), 25.0):
+            pub.publish(Float64(data=v))
+            n = plant.commands
+            assert spin_until(ex, lambda n=n: plant.commands > n, 2.0)
+            seen = len(states.msgs)
+            assert spin_until(ex, lambda seen=seen: len(states.msgs) > seen + 1, 2.0)
+            applied = states.msgs[-1].data[5]
+            assert applied == {2.0: 2.0, 25.0: 10.0}.get(v, 0.0), (v, applied)
+        assert plant.refused_nonfinite == 3
+        assert plant.saturated_commands == 1
+
+
+def test_diagnostics_report_the_counts_as_json():
+    with ros_context() as (ctx, ex):
+        plant, pub, _ = _plant_alone(ctx, ex)
+        listener = plant.__class__.__mro__[1]("listener", context=ctx)
+        diag = Collector(listener, "plant/diagnostics", String)
+        ex.add_node(listener)
+        pub.publish(Float64(data=float("nan")))
+        assert spin_until(ex, lambda: any(json.loads(m.data)["refused_nonfinite"] == 1 for m in diag.msgs), 5.0)
+
+
+def test_yaml_file_loads_into_both_nodes(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text(
+        "plant:\n  ros__parameters:\n    rate_hz: 500.0\n    uncertainty: 0.2\n    counts_per_rev: 8192\n"
+        "controller:\n  ros__parameters:\n    rate_hz: 500.0\n    k: 2.5\n    tau: 0.004\n"
+        "    filter_cutoffs_hz: [80.0, 40.0]\n"
+    )
+    with ros_context(args=["--ros-args", "--params-file", str(path)]) as (ctx, ex):
+        plant = PlantNode(context=ctx)
+        ctrl = ControllerNode(context=ctx)
+        assert (plant.cfg.rate_hz, plant.cfg.uncertainty, plant.cfg.counts_per_rev) == (500.0, 0.2, 8192)
+        assert ctrl.ctrl.gains == Gains(2.5, 0.004, 0.002)
+        assert ctrl.cfg.filter_cutoffs_hz == [80.0, 40.0]
+        for n in (plant, ctrl):
+            n.destroy_node()
+
+
+@pytest.mark.parametrize(
+    ("body", "match"),
+    [
+        ("    kk: 1.0\n", r"controller: unknown parameter\(s\) \['kk'\]"),
+        ("    k: 5\n", r"controller: k must be a double, got 5 \(write 5.0"),
+        ("    tau: 0.0001\n", r"controller: tau=0.0001 s is below the sample time"),
+    ],
+)
+def test_bad_yaml_parameters_are_reported_by_name(tmp_path, body, match):
+    path = tmp_path / "bad.yaml"
+    path.write_text("controller:\n  ros__parameters:\n" + body)
+    with (
+        ros_context(args=["--ros-args", "--params-file", str(path)]) as (ctx, _),
+        pytest.raises(ConfigError, match=match),
+    ):
+        ControllerNode(context=ctx)
