@@ -358,7 +358,7 @@ def simulate_sampled(
     at_limit = np.zeros(shape)
     rec: dict[str, list[FloatArray]] = {k: [] for k in ("t", "y", "y_m", "u", "sigma", "e_hat", "z", "z_m")}
     steps = sc.steps
-    changes = {int(math.ceil(t / Ts - 1e-9)): g for t, g in sc.gain_changes}
+    changes = {math.ceil(t / Ts - 1e-9): g for t, g in sc.gain_changes}
     for i in range(steps):
         if i in changes:
             ctrl.set_gains(changes[i])

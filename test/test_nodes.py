@@ -169,7 +169,7 @@ def test_invalid_controller_parameters_are_refused_with_their_reasons(values, re
 
 def test_described_ranges_of_k_and_tau_follow_the_sample_time():
     with ros_context() as (ctx, ex):
-        ctrl, client = _controller_alone(ctx, ex)
+        _ctrl, client = _controller_alone(ctx, ex)
         fut = client.describe_parameters(["k", "tau"])
         assert spin_until(ex, fut.done, 10.0)
         k, tau = fut.result().descriptors
@@ -248,7 +248,7 @@ def test_yaml_file_loads_into_both_nodes(tmp_path):
         "controller:\n  ros__parameters:\n    rate_hz: 500.0\n    k: 2.5\n    tau: 0.004\n"
         "    filter_cutoffs_hz: [80.0, 40.0]\n"
     )
-    with ros_context(args=["--ros-args", "--params-file", str(path)]) as (ctx, ex):
+    with ros_context(args=["--ros-args", "--params-file", str(path)]) as (ctx, _ex):
         plant = PlantNode(context=ctx)
         ctrl = ControllerNode(context=ctx)
         assert (plant.cfg.rate_hz, plant.cfg.uncertainty, plant.cfg.counts_per_rev) == (500.0, 0.2, 8192)

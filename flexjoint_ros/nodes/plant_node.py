@@ -73,7 +73,7 @@ class PlantNode(Node):
             counts_per_rev=cfg.counts_per_rev,
             x0=cfg.initial_state,
         )
-        self.max_steps = int(round(cfg.duration * cfg.rate_hz)) if cfg.duration > 0 else None
+        self.max_steps = round(cfg.duration * cfg.rate_hz) if cfg.duration > 0 else None
         # Counters reported on plant/diagnostics and at shutdown.
         self.commands = 0
         self.refused_nonfinite = 0
@@ -181,7 +181,7 @@ class PlantNode(Node):
         self._publish_sample()
 
     def _stamp(self) -> Time:
-        ns = int(round(self.sim.t * 1e9)) if self.cfg.lockstep else self.get_clock().now().nanoseconds
+        ns = round(self.sim.t * 1e9) if self.cfg.lockstep else self.get_clock().now().nanoseconds
         return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
     def _publish_sample(self) -> None:
