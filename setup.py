@@ -49,6 +49,9 @@ setup(
     entry_points={
         "console_scripts": [
             "flexjoint = flexjoint_ros.cli:main",
+            "plant = flexjoint_ros.nodes.plant_node:main",
+            "controller = flexjoint_ros.nodes.controller_node:main",
+            "recorder = flexjoint_ros.nodes.recorder_node:main",
         ],
     },
 )

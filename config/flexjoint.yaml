@@ -66,7 +66,9 @@ recorder:
     output: ""
     # topics to record
     topics: ["joint_states", "motor_voltage", "controller/internals", "reference", "plant/state", "plant/diagnostics", "/clock", "/parameter_events"]
-    # MCAP chunk size, bytes: a chunk is written (and survives a kill) once full
+    # MCAP chunk size, bytes (at most 1 MiB, rosbags' own): a chunk is flushed to disk, and survives a kill, once full or flush_period old
     chunk_size: 1048576
-    # MCAP chunk compression: 'none', 'lz4' or 'zstd'
+    # close and flush the open chunk at least this often, s
+    flush_period: 1.0
+    # MCAP chunk compression: 'none' or 'zstd'
     compression: "none"

@@ -66,6 +66,27 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from flexjoint_ros.report import format_summary, load_run, plot_run, summarize
+
+    run = load_run(args.bag)
+    out = args.out if args.out is not None else args.bag.parent / (args.bag.name + "_figures")
+    paths = plot_run(run, out)
+    print(format_summary(summarize(run)))
+    print("figures: " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from flexjoint_ros.bag import recover
+
+    out, counts = recover(args.bag, args.out)
+    print(f"recovered {sum(counts.values())} messages into {out}:")
+    for topic, n in sorted(counts.items()):
+        print(f"  {topic:<38} {n:>8}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from flexjoint_ros.sweep import DEFAULT_K, DEFAULT_TAU, DEFAULT_UNCERTAINTY
 
@@ -103,6 +124,16 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--counts-per-rev", type=int, default=4096, help="encoder resolution; 0 turns quantisation off")
     ss.add_argument("--quiet", action="store_true", help="no progress bar")
     ss.set_defaults(func=_cmd_sweep)
+
+    sl = sub.add_parser("plot", help="figures and a summary from a recorded bag")
+    sl.add_argument("bag", type=Path, help="the bag directory (with metadata.yaml)")
+    sl.add_argument("--out", type=Path, default=None, help="figure folder (default: BAG_figures beside the bag)")
+    sl.set_defaults(func=_cmd_plot)
+
+    sr = sub.add_parser("recover", help="rebuild a complete bag from one whose recorder was killed")
+    sr.add_argument("bag", type=Path, help="the killed recording's bag directory (or its .mcap file)")
+    sr.add_argument("--out", type=Path, default=None, help="new bag directory (default: BAG_recovered)")
+    sr.set_defaults(func=_cmd_recover)
     return p
 
 

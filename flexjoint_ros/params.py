@@ -190,10 +190,12 @@ RECORDER_PARAMS: tuple[ParamSpec, ...] = (
     _p(
         "chunk_size",
         1 << 20,
-        "MCAP chunk size, bytes: a chunk is written (and survives a kill) once full",
-        range=(1024, 1 << 30),
+        "MCAP chunk size, bytes (at most 1 MiB, rosbags' own): a chunk is flushed to disk, and survives a kill, "
+        "once full or flush_period old",
+        range=(1024, 1 << 20),
     ),
-    _p("compression", "none", "MCAP chunk compression: 'none', 'lz4' or 'zstd'"),
+    _p("flush_period", 1.0, "close and flush the open chunk at least this often, s", range=(0.01, 3600.0)),
+    _p("compression", "none", "MCAP chunk compression: 'none' or 'zstd'"),
 )
 
 NODE_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
@@ -340,11 +342,12 @@ class RecorderConfig:
     output: str
     topics: list[str]
     chunk_size: int
+    flush_period: float
     compression: str
 
     def __post_init__(self) -> None:
-        if self.compression not in ("none", "lz4", "zstd"):
-            msg = f"compression={self.compression!r} is not one of ['none', 'lz4', 'zstd']"
+        if self.compression not in ("none", "zstd"):
+            msg = f"compression={self.compression!r} is not one of ['none', 'zstd']"
             raise ParameterError(msg)
         if not self.topics:
             msg = "topics must name at least one topic"

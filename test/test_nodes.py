@@ -66,9 +66,9 @@ def _lockstep_nodes(ctx, ex, duration):
 
 def _tip(states, n):
     data = np.array([m.data for m in states.msgs[:n]])
-    # layout t,theta,alpha,theta_dot,alpha_dot,voltage
-    np.testing.assert_allclose(data[:, 0], np.arange(n) * TS, atol=1e-12)
-    return data[:, 1] + data[:, 2]
+    # layout stamp,t,theta,alpha,theta_dot,alpha_dot,voltage
+    np.testing.assert_allclose(data[:, 1], np.arange(n) * TS, atol=1e-12)
+    return data[:, 2] + data[:, 3]
 
 
 def test_lockstep_run_equals_the_offline_simulation_to_1e_9():
@@ -209,7 +209,7 @@ def test_plant_watchdog_sets_zero_volts_after_the_command_timeout(capsys):
         tripped = time.monotonic()
         n_at_trip = len(states.msgs)
         spin_until(ex, lambda: len(states.msgs) > n_at_trip + 20, 2.0)
-    volts = np.array([m.data[5] for m in states.msgs])
+    volts = np.array([m.data[6] for m in states.msgs])
     assert np.any(volts == 3.0)
     assert np.all(volts[n_at_trip + 1 :] == 0.0)
     assert tripped - last >= 0.05
@@ -225,7 +225,7 @@ def test_nonfinite_commands_are_refused_counted_and_give_zero_volts():
             assert spin_until(ex, lambda n=n: plant.commands > n, 2.0)
             seen = len(states.msgs)
             assert spin_until(ex, lambda seen=seen: len(states.msgs) > seen + 1, 2.0)
-            applied = states.msgs[-1].data[5]
+            applied = states.msgs[-1].data[6]
             assert applied == {2.0: 2.0, 25.0: 10.0}.get(v, 0.0), (v, applied)
         assert plant.refused_nonfinite == 3
         assert plant.saturated_commands == 1

@@ -8,6 +8,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -17,7 +18,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
 from flexjoint_ros.params import ParamSpec, load_params_file
 
-__all__ = ["CONTROL_QOS", "ParameterBinding", "run_node"]
+__all__ = ["CONTROL_QOS", "ParameterBinding", "final_log", "run_node"]
+
+
+def final_log(node: Node, text: str) -> None:
+    """Log at shutdown: to the console only once the context is gone (no rosout)."""
+    if node.context.ok():
+        node.get_logger().info(text)
+    else:
+        print(f"[INFO] [{node.get_name()}]: {text}", file=sys.stderr, flush=True)
 
 #: Sensor, command and internals topics: reliable (lockstep needs every message,
 #: and a reliable recorder can then record all), keep-last so that a slow
@@ -150,6 +159,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # A signal can shut the context down while a callback is publishing;
+        # that is the shutdown we asked for, not a failure.
+        if rclpy.ok():
+            raise
     except FlexjointError as exc:
         print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
         rc = 2

@@ -38,7 +38,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from flexjoint_ros.controller import UdeSmc
 from flexjoint_ros.filters import PhaseEstimator
 from flexjoint_ros.model import QuanserParams, phase_model, reference_preset
-from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, run_node
+from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, final_log, run_node
 from flexjoint_ros.params import CONTROLLER_PARAMS, ControllerConfig
 
 JOINT_NAMES = ("servo", "arm")
@@ -240,7 +240,7 @@ class ControllerNode(Node):
         return {"steps": self.steps, "rejected": dict(self.rejected), "timeouts": self.timeouts}
 
     def close(self) -> None:
-        self.get_logger().info("controller stopped: " + json.dumps(self.diagnostics()))
+        final_log(self, "controller stopped: " + json.dumps(self.diagnostics()))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -5,10 +5,12 @@ Publishes ``joint_states`` (sensor_msgs/JointState: ``servo`` = theta, ``arm``
 state, for evaluation) and ``plant/diagnostics`` (JSON counters, 1 Hz);
 takes ``motor_voltage`` (std_msgs/Float64, volts).
 
-Free-running, a timer at ``rate_hz`` applies the latest command over the next
-sample (a command arriving mid-sample waits for the next tick, one sample of
-transport delay). With ``lockstep`` the plant publishes ``/clock`` and advances
-one sample per command received, so a run is deterministic.
+Free-running, a timer at ``rate_hz`` advances the joint one sample per tick,
+in ``SUBSTEPS`` exact sub-steps, each holding the latest command that had
+arrived by its start, as a DAC updates when a command arrives: a command that
+comes 0.6 ms into a 1 ms sample acts from 0.6 ms on, to 0.1 ms. With
+``lockstep`` the plant publishes ``/clock`` and advances one whole sample per
+command received, so a run is deterministic and equals the offline simulation.
 
 Safety, like the Quanser HIL watchdog: no command for ``command_timeout`` ->
 0 V and one warning; a NaN or infinite command -> refused, counted, 0 V; beyond
@@ -29,13 +31,14 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 
-from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, run_node
+from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, final_log, run_node
 from flexjoint_ros.params import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.plant import PlantSimulator
 from flexjoint_ros.simulation import physical_matrices
 
 JOINT_NAMES = ["servo", "arm"]
-STATE_LABELS = "t,theta,alpha,theta_dot,alpha_dot,voltage"
+SUBSTEPS = 10
+STATE_LABELS = "stamp,t,theta,alpha,theta_dot,alpha_dot,voltage"
 
 
 class LatencyLog:
@@ -64,10 +67,11 @@ class PlantNode(Node):
         cfg: PlantConfig = self.binding.config
         self.cfg = cfg
         A, B = physical_matrices(cfg.true_params, cfg.uncertainty)
+        self.substeps = 1 if cfg.lockstep else SUBSTEPS
         self.sim = PlantSimulator(
             A,
             B,
-            sample_time=cfg.sample_time,
+            sample_time=cfg.sample_time / self.substeps,
             voltage_limit=cfg.voltage_limit,
             disturbance=cfg.disturbance,
             counts_per_rev=cfg.counts_per_rev,
@@ -80,12 +84,13 @@ class PlantNode(Node):
         self.saturated_commands = 0
         self.watchdog_trips = 0
         self.latency = LatencyLog()
-        self._command = 0.0
+        self._arrivals: list[tuple[float, float]] = []  # (wall time, volts) since the last tick
         self._last_command_wall: float | None = None
         self._last_publish_wall: float | None = None
         self._watchdog_active = False
         self._tick_walls: deque[float] = deque(maxlen=100_000)
         self._applied = 0.0
+        self._held = 0.0  # the voltage in effect at the start of the next sample
         self.done = False
 
         self.pub_joint = self.create_publisher(JointState, "joint_states", CONTROL_QOS)
@@ -96,7 +101,7 @@ class PlantNode(Node):
         self._joint = JointState()
         self._joint.name = list(JOINT_NAMES)
         self._state_msg = Float64MultiArray()
-        self._state_msg.layout.dim = [MultiArrayDimension(label=STATE_LABELS, size=6, stride=6)]
+        self._state_msg.layout.dim = [MultiArrayDimension(label=STATE_LABELS, size=7, stride=7)]
         if cfg.lockstep:
             self.pub_clock = self.create_publisher(Clock, "/clock", CONTROL_QOS)
             self._waiting = False
@@ -135,7 +140,7 @@ class PlantNode(Node):
             v = 0.0
         elif abs(v) > self.cfg.voltage_limit:
             self.saturated_commands += 1
-        self._command = v
+        self._arrivals.append((now, v))
         self._last_command_wall = now
         if self._watchdog_active:
             self._watchdog_active = False
@@ -145,21 +150,20 @@ class PlantNode(Node):
             self._advance(v)
             self._publish_sample()
 
-    def _voltage_now(self) -> float:
-        """The command to hold over the next sample, after the watchdog."""
+    def _hold_zero(self) -> bool:
+        """True when 0 V must be held: no command yet, or the watchdog has tripped."""
         if self._last_command_wall is None:
-            return 0.0  # armed by the first command
-        now = time.monotonic()
-        last = self._last_command_wall
-        if now - last > self.cfg.command_timeout:
+            return True  # the watchdog is armed by the first command
+        silent = time.monotonic() - self._last_command_wall
+        if silent > self.cfg.command_timeout:
             if not self._watchdog_active:
                 self._watchdog_active = True
                 self.watchdog_trips += 1
                 self.get_logger().warn(
-                    f"no command for {now - last:.3f} s (timeout {self.cfg.command_timeout:g} s): holding 0 V"
+                    f"no command for {silent:.3f} s (timeout {self.cfg.command_timeout:g} s): holding 0 V"
                 )
-            return 0.0
-        return self._command
+            return True
+        return False
 
     # ------------------------------------------------------------------ stepping
 
@@ -170,7 +174,23 @@ class PlantNode(Node):
         if self.done:
             return
         self._tick_walls.append(time.monotonic())
-        self._advance(self._voltage_now())
+        held = self._held
+        arrivals, self._arrivals = self._arrivals, []
+        if self._hold_zero():
+            arrivals, held = [], 0.0
+        start = self._last_publish_wall if self._last_publish_wall is not None else 0.0
+        dt = self.cfg.sample_time / self.substeps
+        j = 0
+        for i in range(self.substeps):
+            # the latest command that had arrived by the start of this sub-step
+            while j < len(arrivals) and arrivals[j][0] <= start + i * dt:
+                held = arrivals[j][1]
+                j += 1
+            self._advance(held)
+        # commands that arrived after the last sub-step began act from the next sample
+        for _, v in arrivals[j:]:
+            held = v
+        self._held = held
         self._publish_sample()
 
     def _lockstep_start(self) -> None:
@@ -185,10 +205,12 @@ class PlantNode(Node):
         return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
     def _publish_sample(self) -> None:
-        if self.max_steps is not None and self.sim.steps >= self.max_steps:
+        if self.max_steps is not None and self.sim.steps >= self.max_steps * self.substeps:
             if not self.done:
                 self.done = True
-                self.get_logger().info(f"duration reached: {self.sim.steps} samples, t = {self.sim.t:.3f} s")
+                self.get_logger().info(
+                    f"duration reached: {self.sim.steps // self.substeps} samples, t = {self.sim.t:.3f} s"
+                )
                 self._publish_diagnostics()
             return
         stamp = self._stamp()
@@ -200,7 +222,7 @@ class PlantNode(Node):
         j.position = [float(pos[0]), float(pos[1])]
         if self.cfg.publish_velocities:
             j.velocity = [float(self.sim.x[2]), float(self.sim.x[3])]
-        self._state_msg.data = [self.sim.t, *map(float, self.sim.x), self._applied]
+        self._state_msg.data = [stamp.sec + stamp.nanosec * 1e-9, self.sim.t, *map(float, self.sim.x), self._applied]
         if self.cfg.lockstep:
             self._waiting = True
         self._last_publish_wall = time.monotonic()
@@ -214,7 +236,7 @@ class PlantNode(Node):
         p50, p99 = self.latency.percentiles(50, 99)
         return {
             "t": self.sim.t,
-            "steps": self.sim.steps,
+            "steps": self.sim.steps // self.substeps,
             "commands": self.commands,
             "refused_nonfinite": self.refused_nonfinite,
             "saturated_commands": self.saturated_commands,
@@ -224,6 +246,8 @@ class PlantNode(Node):
             "latency_p99_s": p99,
             "achieved_rate_hz": float(1.0 / np.mean(walls)) if walls.size else None,
             "done": self.done,
+            "voltage_limit": self.cfg.voltage_limit,
+            "sample_time": self.cfg.sample_time,
         }
 
     def _publish_diagnostics(self) -> None:
@@ -237,7 +261,7 @@ class PlantNode(Node):
 
     def close(self) -> None:
         d = self.diagnostics()
-        self.get_logger().info("plant stopped: " + json.dumps(d))
+        final_log(self, "plant stopped: " + json.dumps(d))
 
 
 def main(args: list[str] | None = None) -> int:

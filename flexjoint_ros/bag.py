@@ -1,0 +1,237 @@
+"""rosbag2 bags with MCAP storage, written and read through ``rosbags``.
+
+* :class:`BagWriter` writes serialized (CDR) messages as they arrive: a
+  rosbag2 directory with ``metadata.yaml`` and ``<name>.mcap``. Chunks close when
+  they reach ``chunk_size`` bytes or ``flush_period`` seconds, and each closed
+  chunk is flushed to the file, so after a SIGKILL all closed chunks survive.
+* :func:`read_bag` reads a bag into numpy arrays per topic for plotting.
+* :func:`recover` rebuilds a complete bag from the intact chunks of one whose
+  writer was killed (no summary, no ``metadata.yaml``).
+
+Nothing here imports ROS.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rosbags.interfaces import Qos
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.typesys import Stores, get_typestore
+
+from flexjoint_ros.errors import BagError
+
+__all__ = ["BagWriter", "TopicData", "read_bag", "recover"]
+
+MAX_CHUNK = 1 << 20  # rosbags closes a chunk at 1 MiB itself
+
+
+def typestore():
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+class _FlushingMcapWriter(McapWriter):
+    """rosbags' MCAP storage, with a configurable chunk size and a flush per chunk."""
+
+    chunk_size = MAX_CHUNK
+    flush_period = 1.0
+
+    def __init__(self, path: Path, compression: CompressionMode) -> None:
+        super().__init__(path, compression)
+        self._last_close = time.monotonic()
+
+    def close_chunk(self) -> None:
+        super().close_chunk()
+        self.bio.flush()  # a closed chunk is on disk even if the process is killed
+        self._last_close = time.monotonic()
+
+    def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
+        super().write(connection, timestamp, data)
+        size = self.chunk.bio.tell()
+        if size and (size >= self.chunk_size or time.monotonic() - self._last_close >= self.flush_period):
+            self.close_chunk()
+
+
+class _Writer(Writer):
+    STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _FlushingMcapWriter}  # noqa: RUF012
+
+
+class BagWriter:
+    """A rosbag2/MCAP bag being written; use as a context manager.
+
+    ``compression`` is ``none`` or ``zstd`` (MCAP chunk compression); rosbags
+    writes no other. ``chunk_size`` is in bytes, at most 1 MiB.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        chunk_size: int = MAX_CHUNK,
+        compression: str = "none",
+        flush_period: float = 1.0,
+    ) -> None:
+        self.path = Path(path)
+        if self.path.exists():
+            msg = f"{self.path} exists already; a bag is never overwritten (choose another output)"
+            raise BagError(msg)
+        if not 1024 <= chunk_size <= MAX_CHUNK:
+            msg = f"chunk_size={chunk_size} must be between 1024 and {MAX_CHUNK} bytes (rosbags' own limit)"
+            raise BagError(msg)
+        if compression not in ("none", "zstd"):
+            msg = f"compression={compression!r} is not one of ['none', 'zstd'] (rosbags writes MCAP with zstd only)"
+            raise BagError(msg)
+        if not self.path.parent.is_dir():
+            msg = f"cannot create {self.path}: {self.path.parent} is not a directory"
+            raise BagError(msg)
+        self._writer = _Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compression == "zstd":
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._chunk_size = chunk_size
+        self._flush_period = flush_period
+        self._store = typestore()
+        self._connections: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self._open = False
+
+    def open(self) -> BagWriter:
+        self._writer.open()
+        storage = self._writer.storage
+        assert isinstance(storage, _FlushingMcapWriter)
+        storage.chunk_size = self._chunk_size
+        storage.flush_period = self._flush_period
+        self._open = True
+        return self
+
+    def __enter__(self) -> BagWriter:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def add_topic(self, topic: str, msgtype: str, *, offered_qos: Sequence[Qos] = ()) -> None:
+        if msgtype not in self._store.fielddefs:
+            msg = f"cannot record {topic}: message type {msgtype} is not in the ROS 2 Jazzy type store"
+            raise BagError(msg)
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=self._store, offered_qos_profiles=list(offered_qos)
+        )
+        self.counts[topic] = 0
+
+    def has_topic(self, topic: str) -> bool:
+        return topic in self._connections
+
+    def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
+        self._writer.write(self._connections[topic], timestamp_ns, data)
+        self.counts[topic] += 1
+
+    def close(self) -> None:
+        """Write the MCAP summary and ``metadata.yaml``; idempotent."""
+        if self._open:
+            self._open = False
+            self._writer.close()
+
+
+@dataclass
+class TopicData:
+    """One topic's messages: receive times (s) and decoded messages."""
+
+    msgtype: str
+    t: list[float] = field(default_factory=list)
+    msgs: list[Any] = field(default_factory=list)
+
+
+def read_bag(path: str | Path, *, topics: Sequence[str] | None = None) -> dict[str, TopicData]:
+    """Decode a bag's messages (all topics, or ``topics``) with rosbags' Reader."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.errors import ReaderError
+
+    path = Path(path)
+    if not path.exists():
+        msg = f"{path}: no such bag"
+        raise BagError(msg)
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        msg = (
+            f"{path}: no metadata.yaml: the recorder did not close the bag (killed?); "
+            f"rebuild it with: flexjoint recover {path}"
+        )
+        raise BagError(msg)
+    store = typestore()
+    out: dict[str, TopicData] = {}
+    try:
+        with Reader(path) as reader:
+            conns = [c for c in reader.connections if topics is None or c.topic in topics]
+            for c in conns:
+                out.setdefault(c.topic, TopicData(c.msgtype))
+            for conn, ts, raw in reader.messages(connections=conns):
+                td = out[conn.topic]
+                td.t.append(ts * 1e-9)
+                td.msgs.append(store.deserialize_cdr(raw, conn.msgtype))
+    except (ReaderError, OSError, ValueError, KeyError) as exc:
+        msg = f"{path}: cannot read the bag: {exc}"
+        raise BagError(msg) from None
+    return out
+
+
+def _intact_records(mcap_path: Path) -> Iterator[Any]:
+    """The records of an MCAP file from its start up to the first damage."""
+    import struct
+
+    from mcap.exceptions import McapError
+    from mcap.stream_reader import StreamReader
+
+    with mcap_path.open("rb") as f:
+        try:
+            yield from StreamReader(f, skip_magic=False, emit_chunks=False).records
+        except (McapError, struct.error, EOFError):
+            return  # a killed writer leaves a truncated tail: stop there
+
+
+def recover(path: str | Path, out: str | Path | None = None) -> tuple[Path, dict[str, int]]:
+    """Rebuild a complete bag from a killed recording's intact chunks.
+
+    Reads ``<path>/*.mcap`` with the ``mcap`` library's stream reader, which
+    needs no summary, and writes a new bag at ``out`` (default ``<path>_recovered``)
+    with rosbags. Returns the new path and the message count per topic.
+    """
+    from mcap.records import Channel, Message, Schema
+    from rosbags.rosbag2 import Writer as PlainWriter
+
+    path = Path(path)
+    files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    if not files or not files[0].exists():
+        msg = f"{path}: no .mcap file to recover"
+        raise BagError(msg)
+    out = Path(out) if out is not None else path.with_name(path.name + "_recovered")
+    if out.exists():
+        msg = f"{out} exists already; a bag is never overwritten"
+        raise BagError(msg)
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    store = typestore()
+    counts: dict[str, int] = {}
+    writer = PlainWriter(out, version=9, storage_plugin=StoragePlugin.MCAP)
+    conns: dict[int, Any] = {}
+    with writer:
+        for rec in _intact_records(files[0]):
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is None:
+                    continue
+                if rec.channel_id not in conns:
+                    msgtype = schemas[ch.schema_id].name
+                    conns[rec.channel_id] = writer.add_connection(ch.topic, msgtype, typestore=store)
+                    counts[ch.topic] = 0
+                writer.write(conns[rec.channel_id], rec.log_time, rec.data)
+                counts[ch.topic] += 1
+    return out, counts

@@ -1,0 +1,133 @@
+"""``recorder``: records the run's topics to a rosbag2 bag with MCAP storage.
+
+Subscribes raw (the CDR bytes as published, nothing re-serialised) to every
+topic in ``topics`` as soon as discovery shows it, reliable where every
+publisher offers reliable (so nothing that was sent is dropped) and best effort
+otherwise, and writes each message stamped with its receive time. SIGINT and
+SIGTERM close the bag (summary and metadata.yaml); after SIGKILL the closed
+chunks remain readable and ``flexjoint recover BAG`` rebuilds the rest.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from datetime import datetime
+from pathlib import Path
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from std_msgs.msg import String
+
+from flexjoint_ros.bag import BagWriter
+from flexjoint_ros.errors import BagError, ConfigError
+from flexjoint_ros.nodes.common import ParameterBinding, final_log, run_node
+from flexjoint_ros.params import RECORDER_PARAMS, RecorderConfig
+
+DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
+
+
+def _msg_class(msgtype: str):
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def _qos_time(d) -> QosTime:
+    ns = d.nanoseconds
+    return QosTime(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def to_bag_qos(p: QoSProfile) -> Qos:
+    """An offered rclpy QoS profile as rosbags records it in metadata.yaml."""
+    return Qos(
+        history=QosHistory(int(p.history)),
+        depth=p.depth,
+        reliability=QosReliability(int(p.reliability)),
+        durability=QosDurability(int(p.durability)),
+        deadline=_qos_time(p.deadline),
+        lifespan=_qos_time(p.lifespan),
+        liveliness=QosLiveliness(int(p.liveliness)),
+        liveliness_lease_duration=_qos_time(p.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=p.avoid_ros_namespace_conventions,
+    )
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("recorder", **kwargs)
+        self.binding = ParameterBinding(self, RECORDER_PARAMS, RecorderConfig)
+        cfg: RecorderConfig = self.binding.config
+        out = cfg.output or datetime.now().strftime("flexjoint_%Y%m%d_%H%M%S")
+        try:
+            self.bag = BagWriter(
+                out, chunk_size=cfg.chunk_size, compression=cfg.compression, flush_period=cfg.flush_period
+            ).open()
+        except BagError as exc:
+            raise ConfigError(f"recorder: {exc}") from None
+        self.path = Path(out)
+        self.received: dict[str, int] = {}
+        self._wanted = [self.resolve_topic_name(t) for t in cfg.topics]
+        self._subs: dict[str, object] = {}
+        self.pub_status = self.create_publisher(String, "recorder/status", 10)
+        self.create_timer(0.2, self._discover)
+        self.create_timer(1.0, self._publish_status)
+        self._discover()
+        self.get_logger().info(f"recording {len(self._wanted)} topics to {self.path}")
+
+    def _discover(self) -> None:
+        types = dict(self.get_topic_names_and_types())
+        for topic in self._wanted:
+            if topic in self._subs or topic not in types:
+                continue
+            msgtype = types[topic][0]
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            offered = [i.qos_profile for i in infos]
+            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=DEPTH,
+                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.VOLATILE,
+            )
+            try:
+                self.bag.add_topic(topic, msgtype, offered_qos=[to_bag_qos(q) for q in offered])
+                cls = _msg_class(msgtype)
+            except (BagError, ImportError, AttributeError, ValueError) as exc:
+                self.get_logger().warn(f"not recording {topic}: {exc}")
+                self._subs[topic] = None
+                continue
+            self.received[topic] = 0
+            self._subs[topic] = self.create_subscription(
+                cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True
+            )
+            self.get_logger().info(f"recording {topic} [{msgtype}] ({'reliable' if reliable else 'best effort'})")
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        self.received[topic] += 1
+        self.bag.write(topic, self.get_clock().now().nanoseconds, data)
+
+    def status(self) -> dict[str, object]:
+        return {
+            "bag": str(self.path),
+            "received": dict(self.received),
+            "written": dict(self.bag.counts),
+            "missing_topics": [t for t in self._wanted if t not in self._subs],
+        }
+
+    def _publish_status(self) -> None:
+        self.pub_status.publish(String(data=json.dumps(self.status())))
+
+    def close(self) -> None:
+        self.bag.close()
+        final_log(self, "bag closed: " + json.dumps(self.status()))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
