@@ -53,7 +53,7 @@ controller:
     # 'filter': filtered derivative of the encoder positions; 'message': the velocities in joint_states (plant with publish_velocities)
     velocity_source: "filter"
     # [servo, arm] cut-offs of the filtered derivative, Hz (Quanser's own 50/25 make this loop limit-cycle)
-    filter_cutoffs_hz: [100.0, 50.0]
+    filter_cutoffs_hz: [100.0, 100.0]
     # damping ratio of the filtered derivative
     filter_damping: 0.9
     # no good joint_states for this long -> 0 V and a warning, s (live)

@@ -25,10 +25,11 @@ __all__ = ["DEFAULT_CUTOFFS_HZ", "QUANSER_CUTOFFS_HZ", "FilteredDerivative", "Ph
 #: Quanser's cut-offs (servo, arm), Hz.
 QUANSER_CUTOFFS_HZ = (50.0, 25.0)
 #: This package's default, (servo, arm) Hz. With Quanser's 50/25 Hz the filter's
-#: group delay (2 zeta / wc, 11 ms on the arm) makes the UDE loop on the
-#: derived plant limit-cycle into the +/-10 V limit at 1 kHz; from about
-#: 100/50 Hz it tracks (see the README, "Velocity filter").
-DEFAULT_CUTOFFS_HZ = (100.0, 50.0)
+#: group delay (2 zeta / wc: 11 ms on the arm) makes the UDE loop on the derived
+#: plant limit-cycle into the +/-10 V limit at 1 kHz; 100/50 Hz tracks but
+#: rings into the limit once a command is two samples late (a loaded machine);
+#: 100/100 Hz tracks with up to three samples of delay (README, "Velocity filter").
+DEFAULT_CUTOFFS_HZ = (100.0, 100.0)
 
 
 class FilteredDerivative:

@@ -93,6 +93,11 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p("lockstep", False, "drive simulated time: publish /clock, advance one sample per command"),
     _p("publish_velocities", False, "also publish encoder-free true velocities (the real encoders give none)"),
     _p(
+        "publish_true_state",
+        False,
+        "publish the true state on plant/state every sample (ground truth for evaluation; costs CPU at 1 kHz)",
+    ),
+    _p(
         "voltage_limit",
         10.0,
         "amplifier limit, V (commands beyond it are saturated and counted)",
@@ -236,6 +241,7 @@ class PlantConfig:
     rate_hz: float
     lockstep: bool
     publish_velocities: bool
+    publish_true_state: bool
     voltage_limit: float
     counts_per_rev: int
     command_timeout: float

@@ -82,6 +82,7 @@ class PlantSimulator:
         counts_per_rev: int | None = 4096,
         encoder_states: tuple[int, ...] = (0, 1),
         x0: ArrayLike | None = None,
+        substeps: int = 1,
     ) -> None:
         A = np.asarray(A, dtype=np.float64)
         B = np.asarray(B, dtype=np.float64)
@@ -119,6 +120,19 @@ class PlantSimulator:
         self._PhiT = np.ascontiguousarray(np.swapaxes(E[..., :n, :n], -1, -2))
         self._Gamma = E[..., :n, n].copy()
         self._GammaW = E[..., :n, n + 1 :].copy()
+        if int(substeps) != substeps or substeps < 1:
+            msg = f"substeps must be an integer >= 1, got {substeps!r}"
+            raise ParameterError(msg)
+        self.substeps = int(substeps)
+        if self.substeps > 1:
+            # Voltage piecewise constant over M equal parts of the sample:
+            # x' = Phi x + sum_i Phi_s^(M-1-i) Gamma_s v_i + (disturbance), exactly.
+            Es = expm(G[..., : n + 1, : n + 1] * (self.Ts / self.substeps))
+            Phi_s, Gamma_s = Es[..., :n, :n], Es[..., :n, n]
+            cols = [Gamma_s]
+            for _ in range(self.substeps - 1):
+                cols.append(np.einsum("...ij,...j->...i", Phi_s, cols[-1]))
+            self._GsT = np.ascontiguousarray(np.stack(cols[::-1], axis=-2))  # (..., M, n)
         self._per_plant = len(lead) > 0
         if self._per_plant and (batch is None or lead != (batch,)):
             msg = f"per-plant A/B of leading shape {lead} need batch={lead[0]}, got batch={batch}"
@@ -140,12 +154,26 @@ class PlantSimulator:
         return np.clip(v, -self.voltage_limit, self.voltage_limit)
 
     def step(self, v: ArrayLike) -> FloatArray:
-        """Hold voltage ``v`` for one sample; return the voltage actually applied."""
+        """Hold voltage ``v`` for one sample; return the voltage actually applied.
+
+        With ``substeps=M``, ``v`` may instead have a last axis of length M: the
+        voltages over M equal parts of the sample (a command arriving mid-sample).
+        """
         v_raw = np.asarray(v, dtype=np.float64)
         v_app = self.saturate(v_raw)
-        self.saturated = self.saturated + (v_app != v_raw)
         wt = self.disturbance.omega * self.t
         sc = np.array([math.sin(wt), math.cos(wt)])
+        if self.substeps > 1 and v_app.shape[-1:] == (self.substeps,) and v_app.ndim == (self.batch is not None) + 1:
+            self.saturated = self.saturated + np.any(v_app != v_raw, axis=-1)
+            if self._per_plant:
+                x = np.einsum("...j,...jk->...k", self.x, self._PhiT) + np.einsum("...m,...mk->...k", v_app, self._GsT)
+            else:
+                x = self.x @ self._PhiT + v_app @ self._GsT
+            self.x = x + self._GammaW @ sc
+            self.steps += 1
+            self.t = self._t0 + self.steps * self.Ts
+            return v_app
+        self.saturated = self.saturated + (v_app != v_raw)
         if self._per_plant:
             x = np.einsum("...j,...jk->...k", self.x, self._PhiT)
             x += self._Gamma * v_app[..., None] + self._GammaW @ sc

@@ -143,16 +143,21 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     def mark(ax):
         for s, n, v in events:
             ax.axvline(s, color="r", lw=0.8, ls=":")
-            ax.annotate(f"{n}={v:g}", (s, 1.0), xycoords=("data", "axes fraction"), fontsize=7, color="r",
-                        va="top", rotation=90)
+            ax.annotate(
+                f"{n}={v:g}", (s, 1.0), xycoords=("data", "axes fraction"), fontsize=7, color="r", va="top", rotation=90
+            )
 
     paths = []
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     ax = axes[0]
     ax.plot(t, it[:, I_Z][:, 0], label="tip angle y (encoders)")
     if run.state is not None:
-        ax.plot(run.state[:, S_STAMP] - t0, run.state[:, S_THETA] + run.state[:, S_ALPHA], lw=0.8,
-                label="tip angle y (true)")
+        ax.plot(
+            run.state[:, S_STAMP] - t0,
+            run.state[:, S_THETA] + run.state[:, S_ALPHA],
+            lw=0.8,
+            label="tip angle y (true)",
+        )
     ax.plot(t, it[:, I_ZM][:, 0], "--", label="reference model $y_m$")
     ax.set_ylabel("rad")
     ax.legend(loc="best", fontsize=8)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import itertools
 import os
 import time
@@ -26,6 +27,10 @@ def ros_context(args: list[str] | None = None) -> Iterator[tuple[Context, Single
     ctx = Context()
     rclpy.init(context=ctx, domain_id=next_domain_id(), args=args)
     ex = SingleThreadedExecutor(context=ctx)
+    # As the nodes' entry point does: a full collection over the whole test
+    # session's heap would stall the in-process 1 kHz loop.
+    gc.collect()
+    gc.freeze()
     try:
         yield ctx, ex
     finally:

@@ -54,7 +54,11 @@ class Collector:
 def _lockstep_nodes(ctx, ex, duration):
     plant = PlantNode(
         context=ctx,
-        parameter_overrides=[Parameter("lockstep", value=True), Parameter("duration", value=duration)],
+        parameter_overrides=[
+            Parameter("lockstep", value=True),
+            Parameter("duration", value=duration),
+            Parameter("publish_true_state", value=True),
+        ],
     )
     ctrl = ControllerNode(context=ctx, parameter_overrides=[Parameter("lockstep", value=True)])
     probe = plant.__class__.__mro__[1]("probe", context=ctx)  # a plain rclpy Node
@@ -123,7 +127,7 @@ def test_free_running_loop_tracks_within_the_offline_bound():
     # Free-running, a command reaches the plant one sample later: the offline
     # loop with that delay, plus the encoder's half count, bounds the error.
     bound = float(offline(duration, delay_steps=1).rms_tracking_error)
-    assert rms <= 1.25 * bound + math.pi / 4096, (rms, bound)
+    assert rms <= 1.25 * bound + math.pi / 4096, (rms, bound, plant.diagnostics(), ctrl.diagnostics())
     assert rms > 0.2 * bound  # the loop is doing the work, not a trivially zero error
 
 
@@ -187,6 +191,7 @@ def test_valid_gains_are_applied_to_the_running_controller():
 
 
 def _plant_alone(ctx, ex, **overrides):
+    overrides.setdefault("publish_true_state", True)
     plant = PlantNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
     probe = plant.__class__.__mro__[1]("probe", context=ctx)
     pub = probe.create_publisher(Float64, "motor_voltage", 50)

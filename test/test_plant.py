@@ -89,3 +89,25 @@ def test_bad_plant_settings_are_refused(kwargs, match):
 def test_negative_disturbance_frequency_is_refused():
     with pytest.raises(ParameterError, match="disturbance frequency_hz must be finite and >= 0"):
         Disturbance(1.0, -2.0)
+
+
+def test_piecewise_voltage_over_substeps_equals_stepping_at_the_finer_rate():
+    d = Disturbance(2.0, 3.0)
+    fine = PlantSimulator(A, B, sample_time=TS / 10, disturbance=d, counts_per_rev=None, voltage_limit=10.0)
+    coarse = PlantSimulator(A, B, sample_time=TS, disturbance=d, counts_per_rev=None, voltage_limit=10.0, substeps=10)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        v = rng.normal(size=10) * 6
+        for vi in v:
+            fine.step(vi)
+        coarse.step(v)
+        np.testing.assert_allclose(coarse.x, fine.x, rtol=1e-9, atol=1e-12)
+    assert coarse.t == pytest.approx(fine.t)
+
+
+def test_a_held_voltage_with_substeps_equals_one_whole_step():
+    a = PlantSimulator(A, B, sample_time=TS, counts_per_rev=None, substeps=4)
+    b = PlantSimulator(A, B, sample_time=TS, counts_per_rev=None)
+    a.step([1.5] * 4)
+    b.step(1.5)
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-12, atol=1e-15)

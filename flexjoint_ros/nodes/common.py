@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -9,6 +10,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -18,7 +20,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
 from flexjoint_ros.params import ParamSpec, load_params_file
 
-__all__ = ["CONTROL_QOS", "ParameterBinding", "final_log", "run_node"]
+__all__ = ["CONTROL_QOS", "ParameterBinding", "control_publisher", "final_log", "run_node"]
 
 
 def final_log(node: Node, text: str) -> None:
@@ -27,6 +29,7 @@ def final_log(node: Node, text: str) -> None:
         node.get_logger().info(text)
     else:
         print(f"[INFO] [{node.get_name()}]: {text}", file=sys.stderr, flush=True)
+
 
 #: Sensor, command and internals topics: reliable (lockstep needs every message,
 #: and a reliable recorder can then record all), keep-last so that a slow
@@ -37,6 +40,17 @@ CONTROL_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+
+def control_publisher(node: Node, msg_type: Any, topic: str) -> Any:
+    """A publisher on a 1 kHz topic, without rclpy's default event handlers.
+
+    Every handler is a waitable that the executor adds to its wait set on every
+    spin; the subscriber side still warns about incompatible QoS.
+    """
+    return node.create_publisher(
+        msg_type, topic, CONTROL_QOS, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)
+    )
 
 
 class ParameterBinding:
@@ -156,6 +170,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
             load_params_file(path)  # a clear message before rclpy's own parser
         rclpy.init(args=args)
         node = factory()
+        # Everything built so far lives for the whole run: keep it out of the
+        # garbage collector's way, so that a full collection cannot stall a
+        # 1 kHz loop for tens of milliseconds.
+        gc.collect()
+        gc.freeze()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

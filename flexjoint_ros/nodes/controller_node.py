@@ -38,7 +38,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from flexjoint_ros.controller import UdeSmc
 from flexjoint_ros.filters import PhaseEstimator
 from flexjoint_ros.model import QuanserParams, phase_model, reference_preset
-from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, final_log, run_node
+from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, control_publisher, final_log, run_node
 from flexjoint_ros.params import CONTROLLER_PARAMS, ControllerConfig
 
 JOINT_NAMES = ("servo", "arm")
@@ -85,8 +85,8 @@ class ControllerNode(Node):
         self._latest: tuple[np.ndarray, np.ndarray | None, int] | None = None
         self._override: float | None = None
 
-        self.pub_u = self.create_publisher(Float64, "motor_voltage", CONTROL_QOS)
-        self.pub_int = self.create_publisher(Float64MultiArray, "controller/internals", CONTROL_QOS)
+        self.pub_u = control_publisher(self, Float64, "motor_voltage")
+        self.pub_int = control_publisher(self, Float64MultiArray, "controller/internals")
         self.create_subscription(JointState, "joint_states", self._on_joint_states, CONTROL_QOS)
         self.create_subscription(Float64, "reference", self._on_reference, CONTROL_QOS)
         self._u_msg = Float64()

@@ -31,7 +31,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 
-from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, final_log, run_node
+from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, control_publisher, final_log, run_node
 from flexjoint_ros.params import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.plant import PlantSimulator
 from flexjoint_ros.simulation import physical_matrices
@@ -71,7 +71,8 @@ class PlantNode(Node):
         self.sim = PlantSimulator(
             A,
             B,
-            sample_time=cfg.sample_time / self.substeps,
+            sample_time=cfg.sample_time,
+            substeps=self.substeps,
             voltage_limit=cfg.voltage_limit,
             disturbance=cfg.disturbance,
             counts_per_rev=cfg.counts_per_rev,
@@ -93,8 +94,8 @@ class PlantNode(Node):
         self._held = 0.0  # the voltage in effect at the start of the next sample
         self.done = False
 
-        self.pub_joint = self.create_publisher(JointState, "joint_states", CONTROL_QOS)
-        self.pub_state = self.create_publisher(Float64MultiArray, "plant/state", CONTROL_QOS)
+        self.pub_joint = control_publisher(self, JointState, "joint_states")
+        self.pub_state = control_publisher(self, Float64MultiArray, "plant/state")
         self.pub_diag = self.create_publisher(String, "plant/diagnostics", 10)
         self.create_subscription(Float64, "motor_voltage", self._on_command, CONTROL_QOS)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -103,7 +104,7 @@ class PlantNode(Node):
         self._state_msg = Float64MultiArray()
         self._state_msg.layout.dim = [MultiArrayDimension(label=STATE_LABELS, size=7, stride=7)]
         if cfg.lockstep:
-            self.pub_clock = self.create_publisher(Clock, "/clock", CONTROL_QOS)
+            self.pub_clock = control_publisher(self, Clock, "/clock")
             self._waiting = False
             self._start_timer = self.create_timer(0.05, self._lockstep_start)
         else:
@@ -180,13 +181,15 @@ class PlantNode(Node):
             arrivals, held = [], 0.0
         start = self._last_publish_wall if self._last_publish_wall is not None else 0.0
         dt = self.cfg.sample_time / self.substeps
+        volts = np.empty(self.substeps)
         j = 0
         for i in range(self.substeps):
             # the latest command that had arrived by the start of this sub-step
             while j < len(arrivals) and arrivals[j][0] <= start + i * dt:
                 held = arrivals[j][1]
                 j += 1
-            self._advance(held)
+            volts[i] = held
+        self._applied = float(self.sim.step(volts)[-1])
         # commands that arrived after the last sub-step began act from the next sample
         for _, v in arrivals[j:]:
             held = v
@@ -205,12 +208,10 @@ class PlantNode(Node):
         return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
     def _publish_sample(self) -> None:
-        if self.max_steps is not None and self.sim.steps >= self.max_steps * self.substeps:
+        if self.max_steps is not None and self.sim.steps >= self.max_steps:
             if not self.done:
                 self.done = True
-                self.get_logger().info(
-                    f"duration reached: {self.sim.steps // self.substeps} samples, t = {self.sim.t:.3f} s"
-                )
+                self.get_logger().info(f"duration reached: {self.sim.steps} samples, t = {self.sim.t:.3f} s")
                 self._publish_diagnostics()
             return
         stamp = self._stamp()
@@ -222,12 +223,18 @@ class PlantNode(Node):
         j.position = [float(pos[0]), float(pos[1])]
         if self.cfg.publish_velocities:
             j.velocity = [float(self.sim.x[2]), float(self.sim.x[3])]
-        self._state_msg.data = [stamp.sec + stamp.nanosec * 1e-9, self.sim.t, *map(float, self.sim.x), self._applied]
         if self.cfg.lockstep:
             self._waiting = True
         self._last_publish_wall = time.monotonic()
         self.pub_joint.publish(j)
-        self.pub_state.publish(self._state_msg)
+        if self.cfg.publish_true_state:
+            self._state_msg.data = [
+                stamp.sec + stamp.nanosec * 1e-9,
+                self.sim.t,
+                *map(float, self.sim.x),
+                self._applied,
+            ]
+            self.pub_state.publish(self._state_msg)
 
     # ------------------------------------------------------------------ reporting
 
@@ -236,7 +243,7 @@ class PlantNode(Node):
         p50, p99 = self.latency.percentiles(50, 99)
         return {
             "t": self.sim.t,
-            "steps": self.sim.steps // self.substeps,
+            "steps": self.sim.steps,
             "commands": self.commands,
             "refused_nonfinite": self.refused_nonfinite,
             "saturated_commands": self.saturated_commands,

@@ -55,6 +55,9 @@ def to_bag_qos(p: QoSProfile) -> Qos:
 
 class RecorderNode(Node):
     def __init__(self, **kwargs) -> None:
+        # No parameter services: the recorder takes its parameters at start only,
+        # and six fewer services make each spin of its executor cheaper.
+        kwargs.setdefault("start_parameter_services", False)
         super().__init__("recorder", **kwargs)
         self.binding = ParameterBinding(self, RECORDER_PARAMS, RecorderConfig)
         cfg: RecorderConfig = self.binding.config
