@@ -125,6 +125,10 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--quiet", action="store_true", help="no progress bar")
     ss.set_defaults(func=_cmd_sweep)
 
+    from flexjoint_ros.run import add_run_parser
+
+    add_run_parser(sub)
+
     sl = sub.add_parser("plot", help="figures and a summary from a recorded bag")
     sl.add_argument("bag", type=Path, help="the bag directory (with metadata.yaml)")
     sl.add_argument("--out", type=Path, default=None, help="figure folder (default: BAG_figures beside the bag)")

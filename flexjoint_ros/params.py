@@ -93,6 +93,11 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p("lockstep", False, "drive simulated time: publish /clock, advance one sample per command"),
     _p("publish_velocities", False, "also publish encoder-free true velocities (the real encoders give none)"),
     _p(
+        "wait_for_controller",
+        True,
+        "free-running: start stepping once a controller publishes motor_voltage (lockstep always waits)",
+    ),
+    _p(
         "publish_true_state",
         False,
         "publish the true state on plant/state every sample (ground truth for evaluation; costs CPU at 1 kHz)",
@@ -241,6 +246,7 @@ class PlantConfig:
     rate_hz: float
     lockstep: bool
     publish_velocities: bool
+    wait_for_controller: bool
     publish_true_state: bool
     voltage_limit: float
     counts_per_rev: int

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import gc
+import signal
 import sys
+import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -12,10 +15,11 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
 from flexjoint_ros.params import ParamSpec, load_params_file
@@ -36,7 +40,7 @@ def final_log(node: Node, text: str) -> None:
 #: subscriber never blocks the loop.
 CONTROL_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=50,
+    depth=1000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
@@ -156,26 +160,53 @@ def params_files(argv: list[str]) -> list[str]:
     return out
 
 
-def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def _drain(executor: SingleThreadedExecutor, node: Node, *, quiet_s: float = 0.5, limit_s: float = 60.0) -> None:
+    """Spin until no callback has run for ``quiet_s`` (at most ``limit_s``)."""
+    deadline = time.monotonic() + limit_s
+    last = time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - last < quiet_s:
+        before = getattr(node, "activity", 0)
+        executor.spin_once(timeout_sec=0.05)
+        if getattr(node, "activity", 0) != before:
+            last = time.monotonic()
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drain: bool = False) -> int:
     """The entry point of each node (ros2/examples talker.py, Jazzy).
 
     A configuration error is printed as one line naming the file or parameter
-    and the rule, and the process exits 2 without a traceback.
+    and the rule, and the process exits 2 without a traceback. With ``drain``
+    (the recorder) SIGINT and SIGTERM do not shut ROS down at once: the node
+    first takes what its subscriptions have queued, until nothing has come
+    for 0.5 s, then closes.
     """
     node = None
     rc = 0
     argv = sys.argv if args is None else args
+    stop = threading.Event()
     try:
         for path in params_files(argv):
             load_params_file(path)  # a clear message before rclpy's own parser
-        rclpy.init(args=args)
+        if drain:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: stop.set())
+        else:
+            rclpy.init(args=args)
         node = factory()
         # Everything built so far lives for the whole run: keep it out of the
         # garbage collector's way, so that a full collection cannot stall a
         # 1 kHz loop for tens of milliseconds.
         gc.collect()
         gc.freeze()
-        rclpy.spin(node)
+        if drain:
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop.is_set():
+                executor.spin_once(timeout_sec=0.1)
+            _drain(executor, node)
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:

@@ -103,13 +103,13 @@ class PlantNode(Node):
         self._joint.name = list(JOINT_NAMES)
         self._state_msg = Float64MultiArray()
         self._state_msg.layout.dim = [MultiArrayDimension(label=STATE_LABELS, size=7, stride=7)]
+        self._waiting = False
         if cfg.lockstep:
             self.pub_clock = control_publisher(self, Clock, "/clock")
-            self._waiting = False
-            self._start_timer = self.create_timer(0.05, self._lockstep_start)
+        if cfg.lockstep or cfg.wait_for_controller:
+            self._start_timer = self.create_timer(0.05, self._start_when_controller)
         else:
-            self.create_timer(cfg.sample_time, self._tick)
-            self._publish_sample()
+            self._start()
         self.get_logger().info(
             "holding 0 V until the first command on motor_voltage; "
             f"plant ready: {cfg.rate_hz:g} Hz, {'lockstep' if cfg.lockstep else 'free-running'}, "
@@ -196,11 +196,18 @@ class PlantNode(Node):
         self._held = held
         self._publish_sample()
 
-    def _lockstep_start(self) -> None:
-        if self.pub_joint.get_subscription_count() == 0 or self.count_publishers("motor_voltage") == 0:
+    def _start_when_controller(self) -> None:
+        if self.count_publishers("motor_voltage") == 0 or (
+            self.cfg.lockstep and self.pub_joint.get_subscription_count() == 0
+        ):
             return
         self._start_timer.cancel()
-        self.get_logger().info("lockstep: controller found, starting")
+        self.get_logger().info("controller found: starting")
+        self._start()
+
+    def _start(self) -> None:
+        if not self.cfg.lockstep:
+            self.create_timer(self.cfg.sample_time, self._tick)
         self._publish_sample()
 
     def _stamp(self) -> Time:

@@ -27,6 +27,18 @@ from flexjoint_ros.params import RECORDER_PARAMS, RecorderConfig
 
 DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
 
+#: This package's own topics, all published reliable: subscribed at start,
+#: before their publishers exist, so that a run is recorded from its first sample.
+KNOWN_TYPES = {
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/motor_voltage": "std_msgs/msg/Float64",
+    "/controller/internals": "std_msgs/msg/Float64MultiArray",
+    "/plant/state": "std_msgs/msg/Float64MultiArray",
+    "/plant/diagnostics": "std_msgs/msg/String",
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
+}
+
 
 def _msg_class(msgtype: str):
     pkg, kind, name = msgtype.split("/")
@@ -72,6 +84,8 @@ class RecorderNode(Node):
         self.received: dict[str, int] = {}
         self._wanted = [self.resolve_topic_name(t) for t in cfg.topics]
         self._subs: dict[str, object] = {}
+        self._types: dict[str, str] = {}
+        self.activity = 0  # messages taken: the drain at shutdown watches it
         self.pub_status = self.create_publisher(String, "recorder/status", 10)
         self.create_timer(0.2, self._discover)
         self.create_timer(1.0, self._publish_status)
@@ -81,36 +95,50 @@ class RecorderNode(Node):
     def _discover(self) -> None:
         types = dict(self.get_topic_names_and_types())
         for topic in self._wanted:
-            if topic in self._subs or topic not in types:
+            if topic in self._subs:
                 continue
-            msgtype = types[topic][0]
-            infos = self.get_publishers_info_by_topic(topic)
-            if not infos:
+            if topic in KNOWN_TYPES:
+                self._subscribe(topic, KNOWN_TYPES[topic], reliable=True)
                 continue
-            offered = [i.qos_profile for i in infos]
-            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST,
-                depth=DEPTH,
-                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                durability=DurabilityPolicy.VOLATILE,
-            )
-            try:
-                self.bag.add_topic(topic, msgtype, offered_qos=[to_bag_qos(q) for q in offered])
-                cls = _msg_class(msgtype)
-            except (BagError, ImportError, AttributeError, ValueError) as exc:
-                self.get_logger().warn(f"not recording {topic}: {exc}")
-                self._subs[topic] = None
-                continue
-            self.received[topic] = 0
-            self._subs[topic] = self.create_subscription(
-                cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True
-            )
-            self.get_logger().info(f"recording {topic} [{msgtype}] ({'reliable' if reliable else 'best effort'})")
+            infos = self.get_publishers_info_by_topic(topic) if topic in types else []
+            if infos:
+                reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+                self._subscribe(topic, types[topic][0], reliable=reliable)
+
+    def _subscribe(self, topic: str, msgtype: str, *, reliable: bool) -> None:
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+        try:
+            cls = _msg_class(msgtype)
+        except (ImportError, AttributeError, ValueError) as exc:
+            self.get_logger().warn(f"not recording {topic}: cannot load {msgtype}: {exc}")
+            self._subs[topic] = None
+            return
+        self._types[topic] = msgtype
+        self.received[topic] = 0
+        self._subs[topic] = self.create_subscription(
+            cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True
+        )
+        self.get_logger().info(f"recording {topic} [{msgtype}] ({'reliable' if reliable else 'best effort'})")
 
     def _on_message(self, topic: str, data: bytes) -> None:
+        now = self.get_clock().now().nanoseconds
+        if not self.bag.has_topic(topic):
+            # The connection goes into the bag with its first message, when the
+            # publishers' offered QoS can be read from the graph.
+            offered = [to_bag_qos(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
+            try:
+                self.bag.add_topic(topic, self._types[topic], offered_qos=offered)
+            except BagError as exc:
+                self.get_logger().warn(f"not recording {topic}: {exc}", throttle_duration_sec=5.0)
+                return
         self.received[topic] += 1
-        self.bag.write(topic, self.get_clock().now().nanoseconds, data)
+        self.activity += 1
+        self.bag.write(topic, now, data)
 
     def status(self) -> dict[str, object]:
         return {
@@ -129,7 +157,7 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(RecorderNode, args)
+    return run_node(RecorderNode, args, drain=True)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,351 @@
+"""``flexjoint run``: plant, controller and recorder as three processes, end to end.
+
+The run directory holds ``params.yaml`` (what the nodes were started with),
+``logs/<node>.log``, the bag ``bag/``, the figures ``figures/`` and
+``summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
+from flexjoint_ros.params import CONFIGS, load_params_file
+
+__all__ = ["RunError", "add_run_parser", "default_params_file", "run"]
+
+NODES = ("recorder", "plant", "controller")
+GRACE_S = 5.0
+
+
+class RunError(FlexjointError):
+    """A run that could not start or did not finish; the message names the node."""
+
+
+def default_params_file() -> Path:
+    """The package's ``config/flexjoint.yaml``: installed share/ first, else the source tree."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        p = Path(get_package_share_directory("flexjoint_ros")) / "config" / "flexjoint.yaml"
+        if p.exists():
+            return p
+    except Exception:
+        pass
+    for base in (Path(sys.prefix) / "share" / "flexjoint_ros", Path(__file__).resolve().parent.parent):
+        p = base / "config" / "flexjoint.yaml"
+        if p.exists():
+            return p
+    msg = "cannot find the package's config/flexjoint.yaml; pass --params-file"
+    raise ConfigError(msg)
+
+
+def _isolated_env() -> tuple[dict[str, str], list[str]]:
+    """The environment for the nodes: localhost discovery and a domain of the run's own,
+    unless the user's environment chose them."""
+    env = dict(os.environ)
+    notes = []
+    if "ROS_AUTOMATIC_DISCOVERY_RANGE" not in env and "ROS_LOCALHOST_ONLY" not in env:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        notes.append("discovery on this host only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)")
+    if "ROS_DOMAIN_ID" not in env:
+        env["ROS_DOMAIN_ID"] = str(100 + os.getpid() % 100)
+        notes.append(f"domain {env['ROS_DOMAIN_ID']} of this run's own (ROS_DOMAIN_ID)")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env, notes
+
+
+def _write_params(path: Path, params: dict[str, dict[str, Any]]) -> None:
+    import yaml
+
+    doc = {node: {"ros__parameters": values} for node, values in params.items()}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
+def _tail(path: Path, n: int = 15) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return "(no log)"
+    return "\n".join("    " + line for line in lines[-n:]) or "    (empty log)"
+
+
+class _Procs:
+    def __init__(self, logs: Path, env: dict[str, str], params: Path) -> None:
+        self.logs, self.env, self.params = logs, env, params
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._files: list[Any] = []
+
+    def start(self, node: str) -> None:
+        log = (self.logs / f"{node}.log").open("w")
+        self._files.append(log)
+        cmd = [
+            sys.executable,
+            "-m",
+            f"flexjoint_ros.nodes.{node}_node",
+            "--ros-args",
+            "--params-file",
+            str(self.params),
+        ]
+        self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env)
+
+    def dead(self) -> str | None:
+        for node, p in self.procs.items():
+            if p.poll() is not None:
+                return node
+        return None
+
+    def failure(self, node: str, what: str) -> RunError:
+        rc = self.procs[node].poll()
+        status = f" (exit code {rc})" if rc is not None else ""
+        return RunError(
+            f"{node} {what}{status}; its last log lines ({self.logs / (node + '.log')}):\n"
+            + _tail(self.logs / f"{node}.log")
+        )
+
+    def stop(self, nodes: tuple[str, ...], *, grace: float = GRACE_S) -> None:
+        """SIGINT, then SIGTERM after a grace period, then SIGKILL."""
+        live = [self.procs[n] for n in nodes if n in self.procs and self.procs[n].poll() is None]
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, GRACE_S), (signal.SIGKILL, 2.0)):
+            for p in live:
+                if p.poll() is None:
+                    p.send_signal(sig)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(p.poll() is None for p in live):
+                time.sleep(0.05)
+            live = [p for p in live if p.poll() is None]
+            if not live:
+                break
+
+    def close(self) -> None:
+        self.stop(tuple(self.procs))
+        for f in self._files:
+            f.close()
+
+
+class _Monitor:
+    """A small rclpy node of the orchestrator's: discovery, progress, status."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import String
+
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node("flexjoint_run", context=self.ctx, start_parameter_services=False)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.diag: dict[str, Any] = {}
+        self.recorder: dict[str, Any] = {}
+        self.node.create_subscription(String, "plant/diagnostics", lambda m: self._set("diag", m.data), 10)
+        self.node.create_subscription(String, "recorder/status", lambda m: self._set("recorder", m.data), 10)
+
+    def _set(self, attr: str, data: str) -> None:
+        with contextlib.suppress(ValueError):
+            setattr(self, attr, json.loads(data))
+
+    def spin_until(self, cond: Callable[[], bool], timeout: float, check: Callable[[], None]) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if cond():
+                return True
+            check()
+            self.ex.spin_once(timeout_sec=0.05)
+        return cond()
+
+    def publishers(self, topic: str) -> int:
+        return self.node.count_publishers(topic)
+
+    def subscribers(self, topic: str) -> int:
+        return self.node.count_subscribers(topic)
+
+    def close(self) -> None:
+        import rclpy
+
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def run(args: argparse.Namespace) -> int:
+    params_file = args.params_file or default_params_file()
+    params = {n: {} for n in NODES}
+    params.update(load_params_file(params_file))  # ConfigError names the file, node and key
+    out: Path = args.out or Path("out") / datetime.now().strftime("run_%Y%m%d_%H%M%S")
+    if out.exists() and any(out.iterdir()):
+        msg = f"{out} exists and is not empty; a run never overwrites one (choose another --out)"
+        raise RunError(msg)
+    # Command-line options over the file, checked by the same validators as the nodes.
+    ctrl, plant, rec = params["controller"], params["plant"], params["recorder"]
+    for key in ("k", "tau"):
+        if getattr(args, key) is not None:
+            ctrl[key] = float(getattr(args, key))
+    if args.lockstep:
+        plant["lockstep"] = ctrl["lockstep"] = True
+    if args.true_state:
+        plant["publish_true_state"] = True
+    plant["duration"] = float(args.duration)
+    if ("rate_hz" in plant or "rate_hz" in ctrl) and plant.get("rate_hz", 1000.0) != ctrl.get("rate_hz", 1000.0):
+        msg = f"{params_file}: plant rate_hz and controller rate_hz differ; the loop needs one rate"
+        raise ConfigError(msg)
+    if plant.get("lockstep", False) != ctrl.get("lockstep", False):
+        msg = f"{params_file}: lockstep must be the same for the plant and the controller"
+        raise ConfigError(msg)
+    out.mkdir(parents=True, exist_ok=True)
+    bag = out / "bag"
+    rec["output"] = str(bag.resolve())
+    for node, values in params.items():
+        try:
+            CONFIGS[node].from_params(values)
+        except ParameterError as exc:
+            msg = f"{node}: {exc}"
+            raise ConfigError(msg) from None
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    run_params = out / "params.yaml"
+    _write_params(run_params, params)
+    env, notes = _isolated_env()
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
+    lockstep = bool(plant.get("lockstep", False))
+    say(
+        f"flexjoint run: {args.duration:g} s, {'lockstep' if lockstep else 'free-running'}, "
+        f"k={ctrl.get('k', 5.0):g}, tau={ctrl.get('tau', 0.01):g} s; " + "; ".join(notes)
+    )
+    say(f"  parameters: {params_file} -> {run_params}")
+
+    procs = _Procs(logs, env, run_params)
+    monitor = _Monitor(env)
+    failure: RunError | None = None
+    started = time.monotonic()
+
+    def check() -> None:
+        node = procs.dead()
+        if node is not None:
+            raise procs.failure(node, "exited during start-up" if not running else "died during the run")
+
+    running = False
+    try:
+        procs.start("recorder")
+        if not monitor.spin_until(lambda: monitor.subscribers("joint_states") >= 1, args.startup_timeout, check):
+            raise procs.failure("recorder", f"was not discovered within {args.startup_timeout:g} s")
+        # Both at once (each takes a second or two to import); the plant waits
+        # for the controller before it steps.
+        procs.start("plant")
+        procs.start("controller")
+        for node, topic in (("plant", "joint_states"), ("controller", "motor_voltage")):
+            if not monitor.spin_until(lambda t=topic: monitor.publishers(t) >= 1, args.startup_timeout, check):
+                raise procs.failure(node, f"was not discovered within {args.startup_timeout:g} s")
+        say(f"  nodes up after {time.monotonic() - started:.1f} s; running")
+        running = True
+        bar = None
+        if not args.quiet:
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=args.duration,
+                unit="s",
+                mininterval=0.5,
+                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s simulated [{elapsed}]",
+            )
+        # Free-running, simulated time keeps pace with the wall clock; lockstep
+        # may be slower: allow it 20x real time before calling it stuck.
+        budget = args.duration * (20.0 if lockstep else 2.0) + 10.0
+
+        def progress() -> None:
+            check()
+            if bar is not None and monitor.diag:
+                t = min(float(monitor.diag.get("t", 0.0)), args.duration)
+                if t > bar.n:
+                    bar.update(t - bar.n)
+
+        done = monitor.spin_until(lambda: bool(monitor.diag.get("done")), budget, progress)
+        if bar is not None:
+            bar.update(max(0.0, min(float(monitor.diag.get("t", 0.0)), args.duration) - bar.n))
+            bar.close()
+        if not done:
+            raise RunError(
+                f"the plant did not reach {args.duration:g} s of simulated time within {budget:g} s "
+                f"(at {monitor.diag.get('t', 0.0):.2f} s); see {logs}"
+            )
+        running = False
+    except RunError as exc:
+        failure = exc
+    except KeyboardInterrupt:
+        failure = RunError("interrupted; the bag recorded so far is kept")
+    finally:
+        procs.stop(("controller", "plant"))
+        # The recorder takes what is queued for it before it closes the bag.
+        procs.stop(("recorder",), grace=60.0)
+        procs.close()
+        monitor.close()
+    if failure is not None:
+        if bag.exists():
+            failure = RunError(f"{failure}\n  the bag recorded so far is closed and kept: {bag}")
+        raise failure
+    return _report(out, bag, args, say, lockstep)
+
+
+def _report(out: Path, bag: Path, args: argparse.Namespace, say: Callable[..., None], lockstep: bool) -> int:
+    from flexjoint_ros.report import format_summary, load_run, plot_run, summarize
+
+    data = load_run(bag)
+    summary = summarize(data)
+    plant = summary.get("plant") or {}
+    summary["achieved_control_rate_hz"] = plant.get("achieved_rate_hz")
+    summary["latency_p50_s"] = plant.get("latency_p50_s")
+    summary["latency_p99_s"] = plant.get("latency_p99_s")
+    summary["mode"] = "lockstep" if lockstep else "free-running"
+    figures = [] if args.no_plots else plot_run(data, out / "figures")
+    summary["figures"] = [str(p) for p in figures]
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    say(format_summary(summary))
+    rate = summary["achieved_control_rate_hz"]
+    p50, p99 = summary["latency_p50_s"], summary["latency_p99_s"]
+    if rate is not None:
+        say(f"  control rate       {rate:.1f} Hz (plant ticks)")
+    if p50 is not None and p99 is not None:
+        say(f"  latency            p50 {p50 * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms (joint_states sent -> command back)")
+    say(f"  bag: {bag}\n  summary: {out / 'summary.json'}" + (f"\n  figures: {out / 'figures'}" if figures else ""))
+    return 0
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return str(x)
+
+
+def add_run_parser(sub: Any) -> None:
+    sp = sub.add_parser("run", help="plant, controller and recorder as processes: a recorded closed-loop run")
+    sp.add_argument("--out", type=Path, default=None, help="run directory (default: out/run_YYYYmmdd_HHMMSS)")
+    sp.add_argument("--duration", type=float, default=10.0, help="simulated seconds to run (default 10)")
+    sp.add_argument("--k", type=float, default=None, help="sliding-surface pole, 1/s (overrides the file)")
+    sp.add_argument("--tau", type=float, default=None, help="UDE time constant, s (overrides the file)")
+    sp.add_argument("--lockstep", action="store_true", help="deterministic: the plant drives simulated time")
+    sp.add_argument("--params-file", type=Path, default=None, help="parameters (default: the package's flexjoint.yaml)")
+    sp.add_argument("--true-state", action="store_true", help="also record the plant's true state (plant/state)")
+    sp.add_argument("--startup-timeout", type=float, default=20.0, help="seconds to wait for each node (default 20)")
+    sp.add_argument("--no-plots", action="store_true", help="no figures")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar or summary on stdout")
+    sp.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    if not math.isfinite(args.duration) or args.duration <= 0:
+        msg = f"--duration must be a positive number of seconds, got {args.duration}"
+        raise ParameterError(msg)
+    return run(args)
