@@ -8,6 +8,14 @@ plant:
     rate_hz: 1000.0
     # drive simulated time: publish /clock, advance one sample per command
     lockstep: false
+    # free-running: start stepping once a controller publishes motor_voltage (lockstep always waits)
+    wait_for_controller: true
+    # start once joint_states and motor_voltage each have this many subscribers (2 with a recorder)
+    wait_for_subscribers: 1
+    # also hold until a message on plant/start (std_msgs/Empty); flexjoint run sends it
+    wait_for_start: false
+    # publish the true state on plant/state every sample (ground truth for evaluation; costs CPU at 1 kHz)
+    publish_true_state: false
     # also publish encoder-free true velocities (the real encoders give none)
     publish_velocities: false
     # amplifier limit, V (commands beyond it are saturated and counted) (live)

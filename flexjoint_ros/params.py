@@ -98,6 +98,18 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
         "free-running: start stepping once a controller publishes motor_voltage (lockstep always waits)",
     ),
     _p(
+        "wait_for_subscribers",
+        1,
+        "start once joint_states and motor_voltage each have this many subscribers (2 with a recorder)",
+        range=(0, 100),
+    ),
+    _p(
+        "wait_for_start",
+        False,
+        "also hold until a message on plant/start (std_msgs/Empty): flexjoint run sends it once the recorder "
+        "has matched every topic, so that a bag starts with the first sample",
+    ),
+    _p(
         "publish_true_state",
         False,
         "publish the true state on plant/state every sample (ground truth for evaluation; costs CPU at 1 kHz)",
@@ -247,6 +259,8 @@ class PlantConfig:
     lockstep: bool
     publish_velocities: bool
     wait_for_controller: bool
+    wait_for_subscribers: int
+    wait_for_start: bool
     publish_true_state: bool
     voltage_limit: float
     counts_per_rev: int

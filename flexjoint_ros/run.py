@@ -28,6 +28,7 @@ __all__ = ["RunError", "add_run_parser", "default_params_file", "run"]
 
 NODES = ("recorder", "plant", "controller")
 GRACE_S = 5.0
+RECORDER_NICE = 5
 
 
 class RunError(FlexjointError):
@@ -99,7 +100,17 @@ class _Procs:
             "--params-file",
             str(self.params),
         ]
-        self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env)
+        # The recorder yields the CPU to the control loop (its deep queues absorb
+        # the wait); on a 2-core machine a recorder at equal priority delays
+        # commands enough to make the loop ring.
+        nice = (lambda: os.nice(RECORDER_NICE)) if node == "recorder" else None
+        self.procs[node] = subprocess.Popen(
+            cmd,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=self.env,
+            preexec_fn=nice,
+        )
 
     def dead(self) -> str | None:
         for node, p in self.procs.items():
@@ -154,6 +165,16 @@ class _Monitor:
         self.node.create_subscription(String, "plant/diagnostics", lambda m: self._set("diag", m.data), 10)
         self.node.create_subscription(String, "recorder/status", lambda m: self._set("recorder", m.data), 10)
 
+    def start_plant(self) -> None:
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Empty
+
+        latched = QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
+        self._start_pub = self.node.create_publisher(Empty, "plant/start", latched)
+        self._start_pub.publish(Empty())
+
     def _set(self, attr: str, data: str) -> None:
         with contextlib.suppress(ValueError):
             setattr(self, attr, json.loads(data))
@@ -199,6 +220,9 @@ def run(args: argparse.Namespace) -> int:
     if args.true_state:
         plant["publish_true_state"] = True
     plant["duration"] = float(args.duration)
+    plant["wait_for_controller"] = True
+    plant["wait_for_subscribers"] = 2  # the controller and the recorder: a bag from the first sample
+    plant["wait_for_start"] = True  # sent once the recorder has matched every topic
     if ("rate_hz" in plant or "rate_hz" in ctrl) and plant.get("rate_hz", 1000.0) != ctrl.get("rate_hz", 1000.0):
         msg = f"{params_file}: plant rate_hz and controller rate_hz differ; the loop needs one rate"
         raise ConfigError(msg)
@@ -249,6 +273,15 @@ def run(args: argparse.Namespace) -> int:
         for node, topic in (("plant", "joint_states"), ("controller", "motor_voltage")):
             if not monitor.spin_until(lambda t=topic: monitor.publishers(t) >= 1, args.startup_timeout, check):
                 raise procs.failure(node, f"was not discovered within {args.startup_timeout:g} s")
+        needed = ["/joint_states", "/motor_voltage", "/controller/internals"] + (["/clock"] if lockstep else [])
+
+        def matched() -> bool:
+            m = monitor.recorder.get("matched_publishers") or {}
+            return all(m.get(t, 0) >= 1 for t in needed if t in m) and all(t in m for t in needed)
+
+        if not monitor.spin_until(matched, args.startup_timeout, check):
+            raise procs.failure("recorder", f"did not match {needed} within {args.startup_timeout:g} s")
+        monitor.start_plant()
         say(f"  nodes up after {time.monotonic() - started:.1f} s; running")
         running = True
         bar = None

@@ -22,10 +22,12 @@ def next_domain_id() -> int:
 
 
 @contextmanager
-def ros_context(args: list[str] | None = None) -> Iterator[tuple[Context, SingleThreadedExecutor]]:
+def ros_context(
+    args: list[str] | None = None, *, domain_id: int | None = None
+) -> Iterator[tuple[Context, SingleThreadedExecutor]]:
     assert os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=next_domain_id(), args=args)
+    rclpy.init(context=ctx, domain_id=next_domain_id() if domain_id is None else domain_id, args=args)
     ex = SingleThreadedExecutor(context=ctx)
     # As the nodes' entry point does: a full collection over the whole test
     # session's heap would stall the in-process 1 kHz loop.

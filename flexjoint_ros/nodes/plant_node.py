@@ -27,9 +27,10 @@ from collections import deque
 import numpy as np
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Empty, Float64, Float64MultiArray, MultiArrayDimension, String
 
 from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, control_publisher, final_log, run_node
 from flexjoint_ros.params import PLANT_PARAMS, PlantConfig
@@ -104,6 +105,12 @@ class PlantNode(Node):
         self._state_msg = Float64MultiArray()
         self._state_msg.layout.dim = [MultiArrayDimension(label=STATE_LABELS, size=7, stride=7)]
         self._waiting = False
+        self._start_requested = False
+        if cfg.wait_for_start:
+            latched = QoSProfile(
+                depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+            )
+            self.create_subscription(Empty, "plant/start", self._on_start, latched)
         if cfg.lockstep:
             self.pub_clock = control_publisher(self, Clock, "/clock")
         if cfg.lockstep or cfg.wait_for_controller:
@@ -197,13 +204,21 @@ class PlantNode(Node):
         self._publish_sample()
 
     def _start_when_controller(self) -> None:
-        if self.count_publishers("motor_voltage") == 0 or (
-            self.cfg.lockstep and self.pub_joint.get_subscription_count() == 0
+        n = self.cfg.wait_for_subscribers
+        if (
+            self.count_publishers("motor_voltage") == 0
+            or self.pub_joint.get_subscription_count() < max(n, 1 if self.cfg.lockstep else 0)
+            or self.count_subscribers("motor_voltage") < n
         ):
+            return
+        if self.cfg.wait_for_start and not self._start_requested:
             return
         self._start_timer.cancel()
         self.get_logger().info("controller found: starting")
         self._start()
+
+    def _on_start(self, _msg: Empty) -> None:
+        self._start_requested = True
 
     def _start(self) -> None:
         if not self.cfg.lockstep:

@@ -82,13 +82,17 @@ class RecorderNode(Node):
             raise ConfigError(f"recorder: {exc}") from None
         self.path = Path(out)
         self.received: dict[str, int] = {}
-        self._wanted = [self.resolve_topic_name(t) for t in cfg.topics]
+        try:
+            self._wanted = [self.resolve_topic_name(t) for t in cfg.topics]
+        except Exception as exc:
+            self.bag.close()
+            raise ConfigError(f"recorder: invalid topic in topics: {exc}") from None
         self._subs: dict[str, object] = {}
         self._types: dict[str, str] = {}
         self.activity = 0  # messages taken: the drain at shutdown watches it
         self.pub_status = self.create_publisher(String, "recorder/status", 10)
         self.create_timer(0.2, self._discover)
-        self.create_timer(1.0, self._publish_status)
+        self.create_timer(0.25, self._publish_status)
         self._discover()
         self.get_logger().info(f"recording {len(self._wanted)} topics to {self.path}")
 
@@ -146,6 +150,7 @@ class RecorderNode(Node):
             "received": dict(self.received),
             "written": dict(self.bag.counts),
             "missing_topics": [t for t in self._wanted if t not in self._subs],
+            "matched_publishers": {t: s.get_publisher_count() for t, s in self._subs.items() if s is not None},
         }
 
     def _publish_status(self) -> None:

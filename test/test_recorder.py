@@ -1,0 +1,184 @@
+"""The recorder as a process: bags read back by two independent readers."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosutil import next_domain_id, ros_context, spin_until
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from flexjoint_ros.bag import read_bag, recover
+from flexjoint_ros.cli import main as cli
+from flexjoint_ros.errors import BagError
+
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _start_recorder(bag: Path, domain: int, *extra: str) -> subprocess.Popen:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    cmd = [
+        sys.executable,
+        "-m",
+        "flexjoint_ros.nodes.recorder_node",
+        "--ros-args",
+        "-p",
+        f"output:={bag}",
+        "-p",
+        'topics:=["joint_states", "motor_voltage"]',
+        *extra,
+    ]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _publish(domain: int, n: int, *, pause_every: int = 0):
+    """Publish n JointState and n Float64 messages once the recorder listens; return them."""
+    sent_js, sent_u = [], []
+    with ros_context(domain_id=domain) as (ctx, ex):
+        import rclpy
+
+        node = rclpy.create_node("source", context=ctx)
+        ex.add_node(node)
+        pj = node.create_publisher(JointState, "joint_states", RELIABLE)
+        pu = node.create_publisher(Float64, "motor_voltage", RELIABLE)
+        assert spin_until(ex, lambda: pj.get_subscription_count() > 0 and pu.get_subscription_count() > 0, 30.0)
+        for i in range(n):
+            js = JointState()
+            js.header.stamp.sec, js.header.stamp.nanosec = 100 + i // 1000, (i % 1000) * 1_000_000
+            js.header.frame_id = f"f{i}"
+            js.name = ["servo", "arm"]
+            js.position = [i * 1e-3, -i * 2e-3]
+            pj.publish(js)
+            pu.publish(Float64(data=0.5 * i))
+            sent_js.append(js)
+            sent_u.append(0.5 * i)
+            if pause_every and i % pause_every == 0:
+                spin_until(ex, lambda: False, 0.01)
+        # Wait until the recorder has acknowledged everything.
+        assert pj.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        assert pu.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+    return sent_js, sent_u
+
+
+def _stop(proc: subprocess.Popen, sig: int) -> str:
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=60)
+    return out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_recorded_bag_reads_identically_with_mcap_and_rosbags(tmp_path, sig):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    bag = tmp_path / "bag"
+    domain = next_domain_id()
+    proc = _start_recorder(bag, domain)
+    sent_js, sent_u = _publish(domain, 500)
+    out = _stop(proc, sig)
+    assert proc.returncode == 0, out
+    assert "bag closed" in out
+
+    # 1) the mcap library with its ROS 2 decoder, independent of rosbags
+    got: dict[str, list] = {"/joint_states": [], "/motor_voltage": []}
+    with (bag / "bag.mcap").open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == 1000
+        for _schema, channel, _message, decoded in reader.iter_decoded_messages():
+            got[channel.topic].append(decoded)
+    assert [m.data for m in got["/motor_voltage"]] == sent_u
+    for a, b in zip(got["/joint_states"], sent_js, strict=True):
+        assert (a.header.stamp.sec, a.header.stamp.nanosec, a.header.frame_id) == (
+            b.header.stamp.sec,
+            b.header.stamp.nanosec,
+            b.header.frame_id,
+        )
+        assert list(a.name) == b.name and list(a.position) == list(b.position)
+
+    # 2) rosbags' own reader
+    data = read_bag(bag)
+    assert [m.data for m in data["/motor_voltage"].msgs] == sent_u
+    assert [list(m.position) for m in data["/joint_states"].msgs] == [list(m.position) for m in sent_js]
+
+    # 3) what ros2 bag info / play read from metadata.yaml
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["storage_identifier"] == "mcap"
+    assert meta["message_count"] == 1000
+    assert meta["duration"]["nanoseconds"] > 0
+    topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    assert topics["/joint_states"]["message_count"] == 500
+    assert topics["/joint_states"]["topic_metadata"]["type"] == "sensor_msgs/msg/JointState"
+    assert topics["/motor_voltage"]["topic_metadata"]["serialization_format"] == "cdr"
+    qos = topics["/motor_voltage"]["topic_metadata"]["offered_qos_profiles"]
+    assert qos and qos[0]["reliability"] == "reliable"  # as offered
+
+
+def test_after_sigkill_the_flushed_chunks_are_readable_and_recover_rebuilds_the_bag(tmp_path, capsys):
+    bag = tmp_path / "bag"
+    domain = next_domain_id()
+    proc = _start_recorder(bag, domain, "-p", "chunk_size:=4096", "-p", "flush_period:=0.05")
+    sent_js, sent_u = _publish(domain, 2000, pause_every=50)
+    time.sleep(0.5)  # past flush_period, so that a later message would close the chunk
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    assert not (bag / "metadata.yaml").exists()
+    with pytest.raises(BagError, match="flexjoint recover"):
+        read_bag(bag)
+    assert cli(["plot", str(bag)]) == 2
+    assert "flexjoint recover" in capsys.readouterr().err
+
+    fixed, counts = recover(bag)
+    data = read_bag(fixed)
+    n = counts["/motor_voltage"]
+    assert n >= 1500, counts  # all but the last unflushed chunk
+    assert [m.data for m in data["/motor_voltage"].msgs] == sent_u[:n]
+    assert [list(m.position) for m in data["/joint_states"].msgs] == [
+        list(m.position) for m in sent_js[: counts["/joint_states"]]
+    ]
+
+
+def test_the_recorder_refuses_to_overwrite_a_bag(tmp_path):
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    proc = _start_recorder(bag, next_domain_id())
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    assert f"{bag} exists already; a bag is never overwritten" in out
+    assert "Traceback" not in out
+
+
+def test_plot_of_a_missing_bag_says_so(tmp_path, capsys):
+    assert cli(["plot", str(tmp_path / "nothing")]) == 2
+    assert "no such bag" in capsys.readouterr().err
+
+
+def test_plot_of_a_bag_without_the_controller_topic_names_it(tmp_path, capsys):
+    bag = tmp_path / "bag"
+    domain = next_domain_id()
+    proc = _start_recorder(bag, domain)
+    _publish(domain, 10)
+    _stop(proc, signal.SIGINT)
+    assert cli(["plot", str(bag)]) == 2
+    err = capsys.readouterr().err
+    assert "no /controller/internals messages" in err and "Traceback" not in err
+
+
+def test_plot_of_an_empty_bag_says_it_is_empty(tmp_path, capsys):
+    bag = tmp_path / "bag"
+    proc = _start_recorder(bag, next_domain_id())
+    time.sleep(0)  # nothing is published
+    deadline = time.monotonic() + 30
+    while not (bag / "bag.mcap").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    _stop(proc, signal.SIGINT)
+    assert cli(["plot", str(bag)]) == 2
+    assert "the bag has no messages" in capsys.readouterr().err

@@ -1,0 +1,119 @@
+"""``flexjoint run`` end to end: three processes, a bag, a summary."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+from rosutil import next_domain_id
+
+from flexjoint_ros.bag import read_bag
+from flexjoint_ros.command import Command
+from flexjoint_ros.controller import Gains
+from flexjoint_ros.model import PAPER_REFERENCE, QuanserParams, phase_model
+from flexjoint_ros.plant import Disturbance
+from flexjoint_ros.simulation import SampledScenario, simulate_sampled
+
+FIELDS = {
+    "rms_tracking_error",
+    "max_abs_voltage",
+    "achieved_control_rate_hz",
+    "latency_p50_s",
+    "latency_p99_s",
+    "topics",
+    "bag",
+    "figures",
+    "time_at_voltage_limit_s",
+    "mode",
+}
+
+
+def _run(tmp_path, *args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    return subprocess.run(
+        [sys.executable, "-m", "flexjoint_ros.cli", "run", "--out", str(tmp_path / "run"), *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def _offline(duration: float, delay_steps: int) -> float:
+    res = simulate_sampled(
+        SampledScenario(
+            nominal=phase_model(QuanserParams()),
+            reference=PAPER_REFERENCE,
+            gains=Gains(5.0, 0.01, 1e-3),
+            duration=duration,
+            true_params=QuanserParams(),
+            uncertainty=0.4,
+            disturbance=Disturbance(2.0, 1 / (2 * math.pi)),
+            command=Command(),
+            delay_steps=delay_steps,
+        )
+    )
+    return float(res.rms_tracking_error)
+
+
+def _check(tmp_path, proc, duration):
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = tmp_path / "run"
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) >= FIELDS
+    assert summary["control_steps"] >= 0.95 * duration / 1e-3
+    assert summary["topics"]["/joint_states"]["messages"] >= 0.95 * duration / 1e-3
+    assert 0 < summary["max_abs_voltage"] < 10.0
+    assert len(summary["figures"]) == 3 and all(os.path.getsize(p) > 1000 for p in summary["figures"])
+    data = read_bag(out / "bag")
+    assert len(data["/motor_voltage"].msgs) == summary["topics"]["/motor_voltage"]["messages"]
+    assert "RMS tracking error" in proc.stdout
+    return summary
+
+
+def test_free_running_run_tracks_and_leaves_a_bag_and_figures(tmp_path):
+    proc = _run(tmp_path, "--duration", "3")
+    summary = _check(tmp_path, proc, 3.0)
+    assert summary["mode"] == "free-running"
+    assert summary["achieved_control_rate_hz"] > 500
+    # The offline loop with one sample of transport delay, plus a margin for a
+    # scheduler's hiccups on a loaded 2-core machine and the encoder's half count.
+    assert summary["rms_tracking_error"] <= 1.5 * _offline(3.0, 1) + math.pi / 4096
+
+
+def test_lockstep_run_matches_the_offline_simulation(tmp_path):
+    proc = _run(tmp_path, "--duration", "2", "--lockstep")
+    summary = _check(tmp_path, proc, 2.0)
+    assert summary["mode"] == "lockstep"
+    assert summary["topics"]["/clock"]["messages"] == 2000
+    # Measured (encoder) tip angle against the offline true one: within the encoder's resolution.
+    assert summary["rms_tracking_error"] == pytest.approx(_offline(2.0, 0), abs=2 * math.pi / 4096)
+
+
+def test_a_node_that_cannot_start_fails_the_run_with_its_name_and_log(tmp_path):
+    params = tmp_path / "p.yaml"
+    params.write_text('recorder:\n  ros__parameters:\n    topics: ["bad topic name!"]\n')
+    proc = _run(tmp_path, "--duration", "1", "--params-file", str(params))
+    assert proc.returncode != 0
+    assert "recorder exited during start-up" in proc.stderr
+    assert "invalid topic" in proc.stderr
+
+
+def test_a_bad_params_file_stops_the_run_before_anything_starts(tmp_path):
+    params = tmp_path / "p.yaml"
+    params.write_text("controller:\n  ros__parameters:\n    tau: 0.0001\n")
+    proc = _run(tmp_path, "--params-file", str(params))
+    assert proc.returncode == 2
+    assert f"{params}: controller: tau=0.0001 s is below the sample time Ts=0.001 s" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "run" / "logs").exists()
+
+
+def test_a_missing_params_file_is_named(tmp_path):
+    proc = _run(tmp_path, "--params-file", str(tmp_path / "nope.yaml"))
+    assert proc.returncode == 2
+    assert "nope.yaml: no such parameters file" in proc.stderr
