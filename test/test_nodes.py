@@ -192,6 +192,7 @@ def test_valid_gains_are_applied_to_the_running_controller():
 
 def _plant_alone(ctx, ex, **overrides):
     overrides.setdefault("publish_true_state", True)
+    overrides.setdefault("wait_for_subscribers", 0)  # no controller here: the probe publishes
     plant = PlantNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
     probe = plant.__class__.__mro__[1]("probe", context=ctx)
     pub = probe.create_publisher(Float64, "motor_voltage", 50)

@@ -68,6 +68,14 @@ def _publish(domain: int, n: int, *, pause_every: int = 0):
     return sent_js, sent_u
 
 
+def _count_on_disk(path: Path) -> int:
+    from mcap.records import Message
+
+    from flexjoint_ros.bag import _intact_records
+
+    return sum(isinstance(r, Message) for r in _intact_records(path)) if path.exists() else 0
+
+
 def _stop(proc: subprocess.Popen, sig: int) -> str:
     proc.send_signal(sig)
     out, _ = proc.communicate(timeout=60)
@@ -127,7 +135,12 @@ def test_after_sigkill_the_flushed_chunks_are_readable_and_recover_rebuilds_the_
     domain = next_domain_id()
     proc = _start_recorder(bag, domain, "-p", "chunk_size:=4096", "-p", "flush_period:=0.05")
     sent_js, sent_u = _publish(domain, 2000, pause_every=50)
-    time.sleep(0.5)  # past flush_period, so that a later message would close the chunk
+    # The recorder flushes what it has taken within flush_period: wait (with a
+    # deadline) until every message is on disk, then kill it.
+    mcap_file = bag / "bag.mcap"
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and _count_on_disk(mcap_file) < 4000:
+        time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=30)
     assert not (bag / "metadata.yaml").exists()
@@ -139,7 +152,7 @@ def test_after_sigkill_the_flushed_chunks_are_readable_and_recover_rebuilds_the_
     fixed, counts = recover(bag)
     data = read_bag(fixed)
     n = counts["/motor_voltage"]
-    assert n >= 1500, counts  # all but the last unflushed chunk
+    assert n == 2000 and counts["/joint_states"] == 2000, counts
     assert [m.data for m in data["/motor_voltage"].msgs] == sent_u[:n]
     assert [list(m.position) for m in data["/joint_states"].msgs] == [
         list(m.position) for m in sent_js[: counts["/joint_states"]]

@@ -93,6 +93,8 @@ class RecorderNode(Node):
         self.pub_status = self.create_publisher(String, "recorder/status", 10)
         self.create_timer(0.2, self._discover)
         self.create_timer(0.25, self._publish_status)
+        # A quiet topic still reaches the disk: close the open chunk once it is old.
+        self.create_timer(cfg.flush_period, self.bag.flush)
         self._discover()
         self.get_logger().info(f"recording {len(self._wanted)} topics to {self.path}")
 
