@@ -104,9 +104,12 @@ def discretize_zoh(A: ArrayLike, B: ArrayLike, Ts: float) -> tuple[FloatArray, F
     return E[..., :n, :n], E[..., :n, n]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ControlStep:
-    """What one step computed; arrays have the controller's batch shape."""
+    """What one step computed; arrays have the controller's batch shape.
+
+    Not frozen: a frozen dataclass costs about 1.5 us more per step to build.
+    """
 
     u: FloatArray | float
     sigma: FloatArray | float

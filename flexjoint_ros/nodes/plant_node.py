@@ -274,6 +274,8 @@ class PlantNode(Node):
             "latency_p50_s": p50,
             "latency_p99_s": p99,
             "achieved_rate_hz": float(1.0 / np.mean(walls)) if walls.size else None,
+            "period_p50_s": float(np.percentile(walls, 50)) if walls.size else None,
+            "period_p99_s": float(np.percentile(walls, 99)) if walls.size else None,
             "done": self.done,
             "voltage_limit": self.cfg.voltage_limit,
             "sample_time": self.cfg.sample_time,
