@@ -42,7 +42,13 @@ def main() -> None:
     print(f"controller step: {c_us:.2f} us median (target <= 10 us)")
     print(f"plant step:      {p_us:.2f} us median")
 
-    common = {"nominal": phase_model(p), "reference": PAPER_REFERENCE, "duration": 10.0, "true_params": p, "uncertainty": 0.4}
+    common = {
+        "nominal": phase_model(p),
+        "reference": PAPER_REFERENCE,
+        "duration": 10.0,
+        "true_params": p,
+        "uncertainty": 0.4,
+    }
     t0 = time.perf_counter()
     simulate_sampled(SampledScenario(gains=Gains(5.0, 0.01, TS), **common))
     one = time.perf_counter() - t0

@@ -84,8 +84,9 @@ def trial(rate: int, seconds: float, domain: int) -> tuple[int, int, float]:
 def main() -> None:
     for i, rate in enumerate((1000, 3000, 5000, 8000, 12000)):
         sent, got, cpu = trial(rate, 4.0, 70 + i)
+        lost = "all" if got == sent else f"LOST {sent - got}"
         print(
-            f"{rate:>6} msg/s offered: sent {sent}, in the bag {got} ({'all' if got == sent else 'LOST ' + str(sent - got)}), "
+            f"{rate:>6} msg/s offered: sent {sent}, in the bag {got} ({lost}), "
             f"recorder CPU {cpu * 100:.0f} % of one core"
         )
 

@@ -134,9 +134,13 @@ class BagWriter:
     def flush(self) -> None:
         """Close the open chunk, if it is older than ``flush_period``, and flush it to disk."""
         storage = self._writer.storage
-        if self._open and isinstance(storage, _FlushingMcapWriter) and storage.chunk.bio.tell():
-            if time.monotonic() - storage._last_close >= storage.flush_period:
-                storage.close_chunk()
+        if (
+            self._open
+            and isinstance(storage, _FlushingMcapWriter)
+            and storage.chunk.bio.tell()
+            and time.monotonic() - storage._last_close >= storage.flush_period
+        ):
+            storage.close_chunk()
 
     def close(self) -> None:
         """Write the MCAP summary and ``metadata.yaml``; idempotent."""

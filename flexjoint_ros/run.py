@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import math
 import os
@@ -162,8 +163,8 @@ class _Monitor:
         self.ex.add_node(self.node)
         self.diag: dict[str, Any] = {}
         self.recorder: dict[str, Any] = {}
-        self.node.create_subscription(String, "plant/diagnostics", lambda m: self._set("diag", m.data), 10)
-        self.node.create_subscription(String, "recorder/status", lambda m: self._set("recorder", m.data), 10)
+        self.node.create_subscription(String, "plant/diagnostics", lambda m: self._set("diag", m.data), 10)  # type: ignore[attr-defined]
+        self.node.create_subscription(String, "recorder/status", lambda m: self._set("recorder", m.data), 10)  # type: ignore[attr-defined]
 
     def start_plant(self) -> None:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -202,9 +203,13 @@ class _Monitor:
         rclpy.try_shutdown(context=self.ctx)
 
 
+def _has_publisher(monitor: _Monitor, topic: str) -> bool:
+    return monitor.publishers(topic) >= 1
+
+
 def run(args: argparse.Namespace) -> int:
     params_file = args.params_file or default_params_file()
-    params = {n: {} for n in NODES}
+    params: dict[str, dict[str, Any]] = {n: {} for n in NODES}
     params.update(load_params_file(params_file))  # ConfigError names the file, node and key
     out: Path = args.out or Path("out") / datetime.now().strftime("run_%Y%m%d_%H%M%S")
     if out.exists() and any(out.iterdir()):
@@ -243,7 +248,11 @@ def run(args: argparse.Namespace) -> int:
     run_params = out / "params.yaml"
     _write_params(run_params, params)
     env, notes = _isolated_env()
-    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
+
+    def say(*a: object) -> None:
+        if not args.quiet:
+            print(*a, flush=True)
+
     lockstep = bool(plant.get("lockstep", False))
     say(
         f"flexjoint run: {args.duration:g} s, {'lockstep' if lockstep else 'free-running'}, "
@@ -271,7 +280,7 @@ def run(args: argparse.Namespace) -> int:
         procs.start("plant")
         procs.start("controller")
         for node, topic in (("plant", "joint_states"), ("controller", "motor_voltage")):
-            if not monitor.spin_until(lambda t=topic: monitor.publishers(t) >= 1, args.startup_timeout, check):
+            if not monitor.spin_until(functools.partial(_has_publisher, monitor, topic), args.startup_timeout, check):
                 raise procs.failure(node, f"was not discovered within {args.startup_timeout:g} s")
         needed = ["/joint_states", "/motor_voltage", "/controller/internals"] + (["/clock"] if lockstep else [])
 
