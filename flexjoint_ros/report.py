@@ -168,7 +168,7 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     mark(axes[1])
     for a in axes:
         a.grid(True, alpha=0.3)
-    fig.suptitle(f"Tracking: {run.path.name}")
+    fig.suptitle(f"Tracking: {run.path.parent.name if run.path.name == 'bag' else run.path.name}")
     fig.tight_layout()
     paths.append(out / "tracking.png")
     fig.savefig(paths[-1], dpi=90)

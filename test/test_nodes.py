@@ -280,3 +280,44 @@ def test_bad_yaml_parameters_are_reported_by_name(tmp_path, body, match):
         pytest.raises(ConfigError, match=match),
     ):
         ControllerNode(context=ctx)
+
+
+def test_bad_measurements_are_ignored_counted_and_silence_gives_zero_volts():
+    from sensor_msgs.msg import JointState
+
+    with ros_context() as (ctx, ex):
+        ctrl = ControllerNode(context=ctx, parameter_overrides=[Parameter("measurement_timeout", value=0.05)])
+        probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
+        pub = probe.create_publisher(JointState, "joint_states", 50)
+        volts = Collector(probe, "motor_voltage", Float64)
+        for n in (ctrl, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 5.0)
+
+        def send(names, pos, sec, nsec=0):
+            m = JointState()
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
+            m.name, m.position = names, pos
+            pub.publish(m)
+
+        spin_until(ex, lambda: False, 0.1)
+        assert volts.msgs == []  # nothing is commanded before the first good measurement
+        send(["servo", "arm"], [0.0, 0.0], 10)
+        assert spin_until(ex, lambda: ctrl.steps == 1, 5.0)
+        send(["shoulder", "arm"], [0.0, 0.0], 11)  # wrong names
+        send(["servo", "arm"], [0.0], 12)  # wrong length
+        send(["servo", "arm"], [float("nan"), 0.0], 13)  # NaN
+        send(["servo", "arm"], [0.0, 0.0], 9)  # stamp going backwards
+        assert spin_until(ex, lambda: sum(ctrl.rejected.values()) == 4, 5.0), ctrl.rejected
+        assert ctrl.steps == 1  # the last good state is kept; nothing stepped on bad data
+        # Silence: within the timeout the controller commands 0 V and counts a timeout.
+        assert spin_until(ex, lambda: ctrl.timeouts == 1 and volts.msgs and volts.msgs[-1].data == 0.0, 2.0)
+        # Good data again: it re-initialises and steps.
+        send(["arm", "servo"], [0.0, 0.0], 20)  # names in another order are fine
+        assert spin_until(ex, lambda: ctrl.steps == 2, 5.0)
+    assert set(ctrl.rejected) == {
+        "joint names ['shoulder', 'arm'], expected ['servo', 'arm']",
+        "1 positions for 2 joints",
+        "non-finite position",
+        "stamp 9.000000 s does not advance past 10.000000 s",
+    }
