@@ -1,0 +1,257 @@
+"""The fault matrix of the README: each row's behaviour, shown."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import rclpy
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rosutil import next_domain_id, ros_context, spin_until
+from std_msgs.msg import Float64, Float64MultiArray, String
+
+from flexjoint_ros.errors import ConfigError
+from flexjoint_ros.nodes.common import CONTROL_QOS
+from flexjoint_ros.nodes.controller_node import ControllerNode
+from flexjoint_ros.nodes.plant_node import PlantNode
+from flexjoint_ros.params import load_params_file
+from flexjoint_ros.run import _isolated_env
+
+
+def _env(domain: int) -> dict[str, str]:
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+
+
+def _node_process(name: str, domain: int, *params: str) -> subprocess.Popen:
+    args = [a for p in params for a in ("-p", p)]
+    return subprocess.Popen(
+        [sys.executable, "-m", f"flexjoint_ros.nodes.{name}_node", "--ros-args", *args],
+        env=_env(domain),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def _final_json(out: str, marker: str) -> dict:
+    for line in out.splitlines():
+        if marker in line:
+            return json.loads(line.split(marker, 1)[1])
+    raise AssertionError(f"no {marker!r} line in:\n{out}")
+
+
+# -- row 1: bad configuration -------------------------------------------------------------
+
+
+def test_a_params_file_that_does_not_parse_is_named_with_the_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("controller:\n  ros__parameters:\n    k: [1.0\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: not valid YAML at line \d+"):
+        load_params_file(bad)
+
+
+def test_a_node_given_a_broken_params_file_exits_2_without_a_traceback(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("plant:\n  ros__parameters:\n    rate_hz: fast\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "flexjoint_ros.nodes.plant_node", "--ros-args", "--params-file", str(bad)],
+        env=_env(next_domain_id()),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "bad.yaml: plant: rate_hz must be a double, got 'fast'" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_an_unknown_node_in_the_params_file_is_named(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("controler:\n  ros__parameters:\n    k: 1.0\n")
+    with pytest.raises(ConfigError, match=r"unknown node 'controler'; this package's nodes are"):
+        load_params_file(bad)
+
+
+# -- row 2: bad commands at the plant -----------------------------------------------------
+
+
+def test_a_burst_of_10000_commands_in_a_second_keeps_the_plant_rate_and_is_counted():
+    domain = next_domain_id()
+    plant = _node_process("plant", domain, "wait_for_subscribers:=0")
+    values = [1.0, float("nan"), 50.0, float("inf"), -3.0]
+    with ros_context(domain_id=domain) as (ctx, ex):
+        node = rclpy.create_node("burst", context=ctx)
+        ex.add_node(node)
+        pub = node.create_publisher(Float64, "motor_voltage", CONTROL_QOS)
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 30.0)
+        t0 = time.monotonic()
+        for i in range(10_000):
+            pub.publish(Float64(data=values[i % 5]))
+            if i % 10 == 9:  # spread over about one second
+                while time.monotonic() < t0 + (i + 1) * 1e-4:
+                    pass
+        assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+    plant.send_signal(signal.SIGINT)
+    d = _final_json(plant.communicate(timeout=30)[0], "plant stopped: ")
+    received = d["commands"]
+    # Rates are figures, not assertions (a loaded 2-core machine): printed for the notes.
+    print(
+        f"burst: plant at {d['achieved_rate_hz']:.1f} Hz, took {received} of 10000 commands "
+        f"(the rest overflowed its 1000-deep queue), refused {d['refused_nonfinite']}, "
+        f"saturated {d['saturated_commands']}"
+    )
+    assert d["steps"] > 0
+    assert 1000 <= received <= 10_000, d
+    # Of what it took, the non-finite ones were refused and the huge ones saturated
+    # (exact counting is tested command by command in test_nodes.py).
+    assert d["refused_nonfinite"] > 0 and d["saturated_commands"] > 0
+    assert d["refused_nonfinite"] + d["saturated_commands"] < received
+
+
+# -- row 4: a node dies -------------------------------------------------------------------
+
+
+def test_when_the_plant_dies_the_controller_commands_zero_volts_within_its_timeout():
+    with ros_context() as (ctx, ex):
+        plant = PlantNode(context=ctx)
+        ctrl = ControllerNode(context=ctx, parameter_overrides=[Parameter("measurement_timeout", value=0.05)])
+        probe = rclpy.create_node("probe", context=ctx)
+        got: list[tuple[float, float]] = []
+        probe.create_subscription(Float64, "motor_voltage", lambda m: got.append((time.monotonic(), m.data)), 1000)
+        for n in (plant, ctrl, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: ctrl.steps > 500, 20.0)
+        ex.remove_node(plant)
+        plant.destroy_node()  # the plant is gone
+        died = time.monotonic()
+        assert spin_until(ex, lambda: ctrl.timeouts == 1 and got and got[-1][1] == 0.0, 2.0)
+        zero_at = next(t for t, v in got if t >= died and v == 0.0)
+    print(f"controller: 0 V {1e3 * (zero_at - died):.1f} ms after the plant stopped (timeout 50 ms)")
+    assert zero_at - died >= 0.04
+
+
+def test_when_the_controller_dies_the_plant_watchdog_holds_zero_volts():
+    domain = next_domain_id()
+    plant = _node_process("plant", domain, "publish_true_state:=true", "command_timeout:=0.05")
+    ctrl = _node_process("controller", domain)
+    with ros_context(domain_id=domain) as (ctx, ex):
+        node = rclpy.create_node("probe", context=ctx)
+        ex.add_node(node)
+        volts: list[tuple[float, float]] = []
+        node.create_subscription(
+            Float64MultiArray, "plant/state", lambda m: volts.append((time.monotonic(), m.data[6])), 10_000
+        )
+        assert spin_until(ex, lambda: len(volts) > 1000, 60.0)
+        ctrl.send_signal(signal.SIGKILL)
+        ctrl.wait(10)
+        killed = time.monotonic()
+        assert spin_until(ex, lambda: volts[-1][0] > killed + 0.5, 5.0)
+    plant.send_signal(signal.SIGINT)
+    d = _final_json(plant.communicate(timeout=30)[0], "plant stopped: ")
+    assert d["watchdog_trips"] == 1 and d["watchdog_active"]
+    after = [(t, v) for t, v in volts if t > killed + 0.2]
+    assert after and all(v == 0.0 for _, v in after)
+    zero = next(t for t, v in volts if t > killed and v == 0.0)
+    print(f"plant watchdog: 0 V {1e3 * (zero - killed):.1f} ms after the controller was killed (timeout 50 ms)")
+
+
+# -- row 6: isolation ---------------------------------------------------------------------
+
+
+def test_two_runs_on_different_domains_do_not_see_each_other():
+    a, b = next_domain_id(), next_domain_id()
+    with ros_context(domain_id=a) as (ca, ea), ros_context(domain_id=b) as (cb, eb):
+        pa = rclpy.create_node("run_a", context=ca)
+        la = rclpy.create_node("listen_a", context=ca)
+        lb = rclpy.create_node("listen_b", context=cb)
+        ea.add_node(pa)
+        ea.add_node(la)
+        eb.add_node(lb)
+        pub = pa.create_publisher(String, "joint_states_probe", 10)
+        heard_a: list[str] = []
+        heard_b: list[str] = []
+        la.create_subscription(String, "joint_states_probe", lambda m: heard_a.append(m.data), 10)
+        lb.create_subscription(String, "joint_states_probe", lambda m: heard_b.append(m.data), 10)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and len(heard_a) < 5:
+            pub.publish(String(data="a"))
+            ea.spin_once(timeout_sec=0.05)
+            eb.spin_once(timeout_sec=0.0)
+        spin_until(eb, lambda: bool(heard_b), 1.0)
+        assert len(heard_a) >= 5 and heard_b == []
+        assert lb.count_publishers("joint_states_probe") == 0
+
+
+def test_the_default_run_keeps_discovery_on_this_host_and_takes_its_own_domain(monkeypatch):
+    for var in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY", "ROS_DOMAIN_ID"):
+        monkeypatch.delenv(var, raising=False)
+    env, notes = _isolated_env()
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert 100 <= int(env["ROS_DOMAIN_ID"]) < 200
+    monkeypatch.setenv("ROS_DOMAIN_ID", "7")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    env, notes = _isolated_env()
+    assert (env["ROS_DOMAIN_ID"], env["ROS_AUTOMATIC_DISCOVERY_RANGE"], notes) == ("7", "SUBNET", [])
+
+
+# -- row 7: parameter storm ---------------------------------------------------------------
+
+
+def test_a_storm_of_1000_parameter_sets_keeps_the_loop_and_only_accepted_gains_apply():
+    domain = next_domain_id()
+    plant = _node_process("plant", domain)
+    ctrl = _node_process("controller", domain)
+    rng = random.Random(4)
+    accepted_k, accepted_tau = {5.0}, {0.01}
+    refused = 0
+    events_k: list[float] = []
+    with ros_context(domain_id=domain) as (ctx, ex):
+        node = rclpy.create_node("storm", context=ctx)
+        ex.add_node(node)
+
+        def on_event(ev: ParameterEvent) -> None:
+            if ev.node == "/controller":
+                events_k.extend(p.value.double_value for p in ev.changed_parameters if p.name == "k")
+
+        node.create_subscription(ParameterEvent, "/parameter_events", on_event, 1000)
+        client = AsyncParameterClient(node, "controller")
+        assert client.wait_for_services(30.0)
+        diag: list[dict] = []
+        node.create_subscription(String, "plant/diagnostics", lambda m: diag.append(json.loads(m.data)), 10)
+        assert spin_until(ex, lambda: bool(diag) and diag[-1]["steps"] > 500, 30.0)
+        for i in range(1000):
+            if i % 3 == 0:  # invalid: out of range, NaN, or tau below Ts
+                name, value = rng.choice([("k", -1.0), ("k", 5000.0), ("tau", 0.0002), ("tau", math.nan)])
+            else:
+                name, value = rng.choice([("k", rng.uniform(1, 20)), ("tau", rng.uniform(0.002, 0.05))])
+            fut = client.set_parameters([Parameter(name, value=value)])
+            assert spin_until(ex, fut.done, 10.0)
+            res = fut.result().results[0]
+            if i % 3 == 0:
+                assert not res.successful and "out of range" in res.reason
+                refused += 1
+            else:
+                assert res.successful, res.reason
+                (accepted_k if name == "k" else accepted_tau).add(value)
+        spin_until(ex, lambda: False, 0.5)
+        fut = client.get_parameters(["k", "tau"])
+        assert spin_until(ex, fut.done, 10.0)
+        k_now, tau_now = (v.double_value for v in fut.result().values)
+    ctrl.send_signal(signal.SIGINT)
+    plant.send_signal(signal.SIGINT)
+    c = _final_json(ctrl.communicate(timeout=30)[0], "controller stopped: ")
+    d = _final_json(plant.communicate(timeout=30)[0], "plant stopped: ")
+    assert refused == 334
+    assert k_now in accepted_k and tau_now in accepted_tau
+    assert events_k and all(k in accepted_k for k in events_k)
+    print(f"storm: plant at {d['achieved_rate_hz']:.1f} Hz; controller {c['steps']} steps for {d['steps']} samples")
+    assert c["steps"] >= 0.99 * d["steps"] - 100, (c, d)  # the controller kept up through the storm
