@@ -32,6 +32,21 @@ QUANSER_CUTOFFS_HZ = (50.0, 25.0)
 DEFAULT_CUTOFFS_HZ = (100.0, 100.0)
 
 
+def check_filter(cutoffs_hz: Sequence[float], *, sample_time: float, damping: float) -> None:
+    """The filter's rules, checked without building it (cheap enough for a parameter callback)."""
+    cut = list(cutoffs_hz)
+    if not cut or not all(isinstance(c, (int, float)) and math.isfinite(c) and c > 0 for c in cut):
+        msg = f"cut-off frequencies must be finite and > 0 Hz, got {cut}"
+        raise ParameterError(msg)
+    nyquist = 0.5 / sample_time
+    if any(c >= nyquist for c in cut):
+        msg = f"cut-offs {cut} Hz must be below the Nyquist frequency {nyquist:g} Hz"
+        raise ParameterError(msg)
+    if not math.isfinite(damping) or damping <= 0:
+        msg = f"filter damping must be finite and > 0, got {damping!r}"
+        raise ParameterError(msg)
+
+
 class FilteredDerivative:
     """One second-order filtered differentiator per channel.
 
@@ -46,17 +61,8 @@ class FilteredDerivative:
         sample_time: float,
         damping: float = 0.9,
     ) -> None:
+        check_filter(cutoffs_hz, sample_time=sample_time, damping=damping)
         wc = np.asarray(cutoffs_hz, dtype=np.float64) * 2.0 * math.pi
-        if wc.ndim != 1 or not np.all(np.isfinite(wc)) or np.any(wc <= 0):
-            msg = f"cut-off frequencies must be finite and > 0 Hz, got {list(cutoffs_hz)}"
-            raise ParameterError(msg)
-        nyquist = 0.5 / sample_time
-        if np.any(np.asarray(cutoffs_hz) >= nyquist):
-            msg = f"cut-offs {list(cutoffs_hz)} Hz must be below the Nyquist frequency {nyquist:g} Hz"
-            raise ParameterError(msg)
-        if not math.isfinite(damping) or damping <= 0:
-            msg = f"filter damping must be finite and > 0, got {damping!r}"
-            raise ParameterError(msg)
         # Tustin (bilinear) discretisation, one biquad per channel. Reading a
         # ZOH-discretised filter at the samples is biased low once wc*Ts is not
         # small (the response to each encoder step has decayed by the next sample);

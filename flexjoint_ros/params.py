@@ -19,7 +19,7 @@ from typing import Any
 from flexjoint_ros.command import COMMAND_SHAPES, Command
 from flexjoint_ros.controller import Gains
 from flexjoint_ros.errors import ConfigError, ParameterError
-from flexjoint_ros.filters import DEFAULT_CUTOFFS_HZ, FilteredDerivative
+from flexjoint_ros.filters import DEFAULT_CUTOFFS_HZ, check_filter
 from flexjoint_ros.model import QuanserParams, reference_preset
 from flexjoint_ros.plant import Disturbance
 
@@ -335,7 +335,7 @@ class ControllerConfig:
         if len(self.filter_cutoffs_hz) != 2:
             msg = f"filter_cutoffs_hz must be [servo, arm], got {self.filter_cutoffs_hz}"
             raise ParameterError(msg)
-        FilteredDerivative(self.filter_cutoffs_hz, sample_time=self.sample_time, damping=self.filter_damping)
+        check_filter(self.filter_cutoffs_hz, sample_time=self.sample_time, damping=self.filter_damping)
         if self.measurement_timeout < 1.0 / self.rate_hz:
             msg = (
                 f"measurement_timeout={self.measurement_timeout:g} s is shorter than one sample "

@@ -31,15 +31,41 @@ def _env(domain: int) -> dict[str, str]:
     return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
 
 
-def _node_process(name: str, domain: int, *params: str) -> subprocess.Popen:
-    args = [a for p in params for a in ("-p", p)]
-    return subprocess.Popen(
-        [sys.executable, "-m", f"flexjoint_ros.nodes.{name}_node", "--ros-args", *args],
-        env=_env(domain),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
+class _NodeProcess:
+    """A node in a process of its own, its output in a log file (a pipe could fill and block it)."""
+
+    def __init__(self, name: str, domain: int, log_dir, *params: str) -> None:
+        args = [a for p in params for a in ("-p", p)]
+        self.log = log_dir / f"{name}.log"
+        self._f = self.log.open("w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", f"flexjoint_ros.nodes.{name}_node", "--ros-args", *args],
+            env=_env(domain),
+            stdout=self._f,
+            stderr=subprocess.STDOUT,
+        )
+
+    def send_signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def wait(self, timeout: float) -> None:
+        self.proc.wait(timeout)
+
+    def communicate(self, timeout: float) -> tuple[str, None]:
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(10)
+            tail = self.log.read_text()[-3000:]
+            raise AssertionError(f"{self.log.name} did not stop on SIGINT:\n{tail}") from None
+        finally:
+            self._f.close()
+        return self.log.read_text(), None
+
+
+def _node_process(name: str, domain: int, *params: str, log_dir) -> _NodeProcess:
+    return _NodeProcess(name, domain, log_dir, *params)
 
 
 def _final_json(out: str, marker: str) -> dict:
@@ -84,9 +110,9 @@ def test_an_unknown_node_in_the_params_file_is_named(tmp_path):
 # -- row 2: bad commands at the plant -----------------------------------------------------
 
 
-def test_a_burst_of_10000_commands_in_a_second_keeps_the_plant_rate_and_is_counted():
+def test_a_burst_of_10000_commands_in_a_second_keeps_the_plant_rate_and_is_counted(tmp_path):
     domain = next_domain_id()
-    plant = _node_process("plant", domain, "wait_for_subscribers:=0")
+    plant = _node_process("plant", domain, "wait_for_subscribers:=0", log_dir=tmp_path)
     values = [1.0, float("nan"), 50.0, float("inf"), -3.0]
     with ros_context(domain_id=domain) as (ctx, ex):
         node = rclpy.create_node("burst", context=ctx)
@@ -139,10 +165,10 @@ def test_when_the_plant_dies_the_controller_commands_zero_volts_within_its_timeo
     assert zero_at - died >= 0.04
 
 
-def test_when_the_controller_dies_the_plant_watchdog_holds_zero_volts():
+def test_when_the_controller_dies_the_plant_watchdog_holds_zero_volts(tmp_path):
     domain = next_domain_id()
-    plant = _node_process("plant", domain, "publish_true_state:=true", "command_timeout:=0.05")
-    ctrl = _node_process("controller", domain)
+    plant = _node_process("plant", domain, "publish_true_state:=true", "command_timeout:=0.05", log_dir=tmp_path)
+    ctrl = _node_process("controller", domain, log_dir=tmp_path)
     with ros_context(domain_id=domain) as (ctx, ex):
         node = rclpy.create_node("probe", context=ctx)
         ex.add_node(node)
@@ -206,10 +232,10 @@ def test_the_default_run_keeps_discovery_on_this_host_and_takes_its_own_domain(m
 # -- row 7: parameter storm ---------------------------------------------------------------
 
 
-def test_a_storm_of_1000_parameter_sets_keeps_the_loop_and_only_accepted_gains_apply():
+def test_a_storm_of_1000_parameter_sets_keeps_the_loop_and_only_accepted_gains_apply(tmp_path):
     domain = next_domain_id()
-    plant = _node_process("plant", domain)
-    ctrl = _node_process("controller", domain)
+    plant = _node_process("plant", domain, log_dir=tmp_path)
+    ctrl = _node_process("controller", domain, log_dir=tmp_path)
     rng = random.Random(4)
     accepted_k, accepted_tau = {5.0}, {0.01}
     refused = 0
