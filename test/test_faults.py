@@ -31,6 +31,19 @@ def _env(domain: int) -> dict[str, str]:
     return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
 
 
+_LIVE: list[_NodeProcess] = []
+
+
+@pytest.fixture(autouse=True)
+def _no_process_outlives_its_test():
+    yield
+    while _LIVE:
+        p = _LIVE.pop()
+        if p.proc.poll() is None:
+            p.proc.kill()
+            p.proc.wait(10)
+
+
 class _NodeProcess:
     """A node in a process of its own, its output in a log file (a pipe could fill and block it)."""
 
@@ -44,6 +57,7 @@ class _NodeProcess:
             stdout=self._f,
             stderr=subprocess.STDOUT,
         )
+        _LIVE.append(self)
 
     def send_signal(self, sig: int) -> None:
         self.proc.send_signal(sig)
@@ -55,6 +69,8 @@ class _NodeProcess:
         try:
             self.proc.wait(timeout)
         except subprocess.TimeoutExpired:
+            self.proc.send_signal(signal.SIGUSR1)  # faulthandler: the stacks go to the log
+            time.sleep(0.5)
             self.proc.kill()
             self.proc.wait(10)
             tail = self.log.read_text()[-3000:]

@@ -67,7 +67,7 @@ def _check(tmp_path, proc, duration):
     assert set(summary) >= FIELDS
     assert summary["control_steps"] >= 0.95 * duration / 1e-3
     assert summary["topics"]["/joint_states"]["messages"] >= 0.95 * duration / 1e-3
-    assert 0 < summary["max_abs_voltage"] < 10.0
+    assert summary["max_abs_voltage"] > 0
     assert len(summary["figures"]) == 3 and all(os.path.getsize(p) > 1000 for p in summary["figures"])
     data = read_bag(out / "bag")
     assert len(data["/motor_voltage"].msgs) == summary["topics"]["/motor_voltage"]["messages"]
@@ -89,6 +89,7 @@ def test_lockstep_run_matches_the_offline_simulation(tmp_path):
     proc = _run(tmp_path, "--duration", "2", "--lockstep")
     summary = _check(tmp_path, proc, 2.0)
     assert summary["mode"] == "lockstep"
+    assert summary["max_abs_voltage"] < 10.0  # deterministic: never at the limit
     assert summary["topics"]["/clock"]["messages"] == 2000
     # Measured (encoder) tip angle against the offline true one: within the encoder's resolution.
     assert summary["rms_tracking_error"] == pytest.approx(_offline(2.0, 0), abs=2 * math.pi / 4096)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import faulthandler
 import gc
+import os
 import signal
 import sys
 import threading
@@ -199,6 +201,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drai
         # 1 kHz loop for tens of milliseconds.
         gc.collect()
         gc.freeze()
+        faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
         if drain:
             executor = SingleThreadedExecutor()
             executor.add_node(node)
@@ -222,6 +225,26 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drai
             close = getattr(node, "close", None)
             if close is not None:
                 close()
+        _teardown(node, rc)
+    return rc
+
+
+def _teardown(node: Node | None, rc: int, *, limit_s: float = 5.0) -> None:
+    """Destroy the node and shut ROS down, but never hang the process on it.
+
+    Rarely, rclpy's teardown blocks inside the DDS layer after a run with many
+    service calls; everything of ours is closed by then, so the process exits.
+    """
+
+    def work() -> None:
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return rc
+
+    t = threading.Thread(target=work, daemon=True)
+    t.start()
+    t.join(limit_s)
+    if t.is_alive():
+        print(f"[WARN] ROS teardown did not finish within {limit_s:g} s; exiting", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(rc)
