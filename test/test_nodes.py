@@ -224,7 +224,8 @@ def test_plant_watchdog_sets_zero_volts_after_the_command_timeout(capsys):
 
 def test_nonfinite_commands_are_refused_counted_and_give_zero_volts():
     with ros_context() as (ctx, ex):
-        plant, pub, states = _plant_alone(ctx, ex)
+        # A long watchdog timeout: on a loaded machine the checks below can take longer than 50 ms.
+        plant, pub, states = _plant_alone(ctx, ex, command_timeout=5.0)
         for v in (2.0, float("nan"), float("inf"), -float("inf"), 25.0):
             pub.publish(Float64(data=v))
             n = plant.commands
