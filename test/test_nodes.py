@@ -231,7 +231,9 @@ def test_nonfinite_commands_are_refused_counted_and_give_zero_volts():
             n = plant.commands
             assert spin_until(ex, lambda n=n: plant.commands > n, 2.0)
             seen = len(states.msgs)
-            assert spin_until(ex, lambda seen=seen: len(states.msgs) > seen + 1, 2.0)
+            # one state may be in flight from before the command, and one sample may
+            # start before it arrived: the third state after it carries it
+            assert spin_until(ex, lambda seen=seen: len(states.msgs) > seen + 3, 2.0)
             applied = states.msgs[-1].data[6]
             assert applied == {2.0: 2.0, 25.0: 10.0}.get(v, 0.0), (v, applied)
         assert plant.refused_nonfinite == 3
