@@ -1,0 +1,193 @@
+"""Fault row 5: plant and controller on two hosts joined by a lossy link.
+
+Two network namespaces of this test's own, joined by a veth pair that alone
+gets addresses (a /30, no default route: nothing leaves the namespaces). DDS is
+forced onto UDP (shared memory would bypass the link), and packets are dropped
+at random on both ends of the link only: with netem where the kernel has it,
+else with iptables' ``statistic`` match. Never on the machine's own interfaces.
+Skips with the reason where the machine does not allow it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexjoint_ros.bag import read_bag
+
+DURATION = 5.0
+
+
+def _sh(*cmd: str) -> subprocess.CompletedProcess:
+    return subprocess.run(list(cmd), capture_output=True, text=True, timeout=30)
+
+
+class Link:
+    """Namespaces ``a`` and ``b`` joined by veth, with a loss applier."""
+
+    def __init__(self, tag: str) -> None:
+        self.ns = (f"fj{tag}a", f"fj{tag}b")
+        self.dev = (f"fj{tag}va", f"fj{tag}vb")
+        octet = 1 + int(tag) % 250
+        self.ip = (f"10.254.{octet}.1", f"10.254.{octet}.2")
+        self.method = ""
+
+    def up(self) -> None:
+        a, b = self.ns
+        va, vb = self.dev
+        steps = [
+            ("ip", "netns", "add", a),
+            ("ip", "netns", "add", b),
+            ("ip", "link", "add", va, "type", "veth", "peer", "name", vb),
+            ("ip", "link", "set", va, "netns", a),
+            ("ip", "link", "set", vb, "netns", b),
+        ]
+        for ns, dev, ip in ((a, va, self.ip[0]), (b, vb, self.ip[1])):
+            steps += [
+                ("ip", "-n", ns, "addr", "add", f"{ip}/30", "dev", dev),
+                ("ip", "-n", ns, "link", "set", dev, "up"),
+                ("ip", "-n", ns, "link", "set", "lo", "up"),
+                # DDS discovery multicast, onto the veth only
+                ("ip", "-n", ns, "route", "add", "224.0.0.0/4", "dev", dev),
+            ]
+        for cmd in steps:
+            r = _sh(*cmd)
+            if r.returncode != 0:
+                self.down()
+                pytest.skip(f"cannot build the test network ({' '.join(cmd)}): {r.stderr.strip()}")
+
+    def set_loss(self, percent: float) -> None:
+        for ns, dev in zip(self.ns, self.dev):
+            _sh("ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev", dev, "root")
+            _sh("ip", "netns", "exec", ns, "iptables", "-F", "INPUT")
+            if percent <= 0:
+                continue
+            r = _sh("ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root", "netem", "loss", f"{percent}%")
+            if r.returncode == 0:
+                self.method = "netem"
+                continue
+            r2 = _sh("ip", "netns", "exec", ns, "iptables", "-A", "INPUT", "-i", dev, "-m", "statistic",
+                     "--mode", "random", "--probability", f"{percent / 100:.4f}", "-j", "DROP")
+            if r2.returncode != 0:
+                pytest.skip(f"no way to drop packets here: netem: {r.stderr.strip()}; iptables: "
+                            f"{(r2.stderr or 'not installed').strip()}")
+            self.method = "iptables statistic"
+
+    def down(self) -> None:
+        for ns in self.ns:
+            _sh("ip", "netns", "del", ns)  # takes its end of the veth with it
+
+
+@pytest.fixture
+def link():
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root")
+    if shutil.which("ip") is None:
+        pytest.skip("iproute2 (ip) is not installed")
+    if shutil.which("tc") is None and shutil.which("iptables") is None:
+        pytest.skip("neither tc (netem) nor iptables is installed to drop packets")
+    link = Link(str(os.getpid() % 10000))
+    link.up()
+    try:
+        yield link
+    finally:
+        link.down()
+
+
+def _start(ns: str, node: str, log: Path, domain: int, *params: str) -> tuple[subprocess.Popen, object]:
+    env = dict(
+        os.environ,
+        ROS_DOMAIN_ID=str(domain),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
+        FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
+        PYTHONUNBUFFERED="1",
+    )
+    args = [a for p in params for a in ("-p", p)]
+    f = log.open("w")
+    proc = subprocess.Popen(
+        ["ip", "netns", "exec", ns, sys.executable, "-m", f"flexjoint_ros.nodes.{node}_node", "--ros-args", *args],
+        env=env, stdout=f, stderr=subprocess.STDOUT,
+    )
+    return proc, f
+
+
+def _one_run(link: Link, tmp: Path, percent: float, domain: int) -> dict:
+    link.set_loss(percent)
+    tmp.mkdir()
+    a, b = link.ns
+    procs = [
+        _start(a, "recorder", tmp / "recorder.log", domain, f"output:={tmp / 'bag'}",
+               'topics:=["joint_states", "motor_voltage", "controller/internals"]'),
+        _start(a, "plant", tmp / "plant.log", domain, f"duration:={DURATION}", "wait_for_subscribers:=2",
+               "command_timeout:=0.2"),
+        _start(b, "controller", tmp / "controller.log", domain),
+    ]
+    plant = procs[1][0]
+    try:
+        deadline = 90.0
+        # The plant starts once the controller is discovered, runs DURATION, then idles.
+        import time
+
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < deadline and "duration reached" not in (tmp / "plant.log").read_text():
+            assert plant.poll() is None, (tmp / "plant.log").read_text()
+            time.sleep(0.2)
+        assert "duration reached" in (tmp / "plant.log").read_text(), "the loop got stuck"
+    finally:
+        for order in ((2, 1), (0,)):
+            for i in order:
+                procs[i][0].send_signal(signal.SIGINT)
+            for i in order:
+                try:
+                    procs[i][0].wait(60)
+                except subprocess.TimeoutExpired:
+                    procs[i][0].kill()
+                procs[i][1].close()
+    codes = [p.returncode for p, _ in procs]
+    assert codes == [0, 0, 0], (codes, [(tmp / f"{n}.log").read_text()[-2000:] for n in ("recorder", "plant", "controller")])
+    plant_log = (tmp / "plant.log").read_text()
+    diag = json.loads(plant_log.split("plant stopped: ", 1)[1].splitlines()[0])
+    ctrl = json.loads((tmp / "controller.log").read_text().split("controller stopped: ", 1)[1].splitlines()[0])
+    internals = read_bag(tmp / "bag")["/controller/internals"].msgs
+    e = np.array([m.data[7] for m in internals])
+    return {
+        "loss": percent,
+        "rms": float(np.sqrt(np.mean(e**2))),
+        "steps": diag["steps"],
+        "commands": diag["commands"],
+        "controller_steps": ctrl["steps"],
+        "watchdog_trips": diag["watchdog_trips"],
+        "latency_p99_ms": 1e3 * diag["latency_p99_s"],
+    }
+
+
+def test_tracking_through_a_lossy_link_degrades_boundedly_and_nothing_hangs(link, tmp_path):
+    base = 150 + os.getpid() % 50
+    results = [_one_run(link, tmp_path / f"loss{int(p)}", p, base + i) for i, p in enumerate((0.0, 5.0, 20.0))]
+    for r in results:
+        print(f"loss {r['loss']:g} % ({link.method or 'none'}): RMS {r['rms']:.4f} rad, commands "
+              f"{r['commands']}/{r['steps']}, controller steps {r['controller_steps']}, "
+              f"watchdog trips {r['watchdog_trips']}, latency p99 {r['latency_p99_ms']:.2f} ms")
+    clean, five, twenty = results
+    for r in results:
+        assert r["steps"] == int(DURATION * 1000)  # no stuck loop: the plant ran its whole duration
+        assert r["controller_steps"] > 0.5 * r["steps"]  # the controller kept working
+        assert np.isfinite(r["rms"])
+    assert clean["watchdog_trips"] == 0 and clean["rms"] < 0.2
+    # The loss is real: commands go missing or late (reliable QoS retransmits, so
+    # the count is not monotone in the loss rate).
+    assert five["commands"] < clean["commands"] and twenty["commands"] < clean["commands"]
+    # Degradation, measured (printed above) and bounded: within the range a
+    # free-running joint reaches in 5 s of this command (a 1.4 rad/s ramp at most).
+    # This is a weak bound on purpose: with reliable control topics a lost packet
+    # stalls until retransmission, the plant's watchdog cuts to 0 V, and the
+    # controller's integrators run on; see the README for the figures.
+    assert five["rms"] < 7.0 and twenty["rms"] < 7.0
