@@ -8,6 +8,9 @@ plant:
     rate_hz: 1000.0
     # drive simulated time: publish /clock, advance one sample per command
     lockstep: false
+    # joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message)
+    # or 'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)
+    qos_reliability: "reliable"
     # free-running: start stepping once a controller publishes motor_voltage (lockstep always waits)
     wait_for_controller: true
     # start once joint_states and motor_voltage each have this many subscribers (2 with a recorder)
@@ -66,6 +69,8 @@ controller:
     filter_damping: 0.9
     # no good joint_states for this long -> 0 V and a warning, s (live)
     measurement_timeout: 0.05
+    # joint_states and motor_voltage QoS: 'reliable' or 'best_effort' (the plant's setting, for lossy networks)
+    qos_reliability: "reliable"
     # run on the plant's simulated time, one step per measurement
     lockstep: false
 recorder:

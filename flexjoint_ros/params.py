@@ -93,6 +93,12 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p("lockstep", False, "drive simulated time: publish /clock, advance one sample per command"),
     _p("publish_velocities", False, "also publish encoder-free true velocities (the real encoders give none)"),
     _p(
+        "qos_reliability",
+        "reliable",
+        "joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message) or "
+        "'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)",
+    ),
+    _p(
         "wait_for_controller",
         True,
         "free-running: start stepping once a controller publishes motor_voltage (lockstep always waits)",
@@ -190,6 +196,12 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         live=True,
         range=(0.001, 10.0),
     ),
+    _p(
+        "qos_reliability",
+        "reliable",
+        "joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message) or "
+        "'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)",
+    ),
     _p("lockstep", False, "run on the plant's simulated time, one step per measurement"),
 )
 
@@ -258,6 +270,7 @@ class PlantConfig:
     rate_hz: float
     lockstep: bool
     publish_velocities: bool
+    qos_reliability: str
     wait_for_controller: bool
     wait_for_subscribers: int
     wait_for_start: bool
@@ -282,6 +295,12 @@ class PlantConfig:
             raise ParameterError(msg)
         if self.command_timeout < 1.0 / self.rate_hz:
             msg = f"command_timeout={self.command_timeout:g} s is shorter than one sample ({1 / self.rate_hz:g} s)"
+            raise ParameterError(msg)
+        if self.qos_reliability not in ("reliable", "best_effort"):
+            msg = f"qos_reliability={self.qos_reliability!r} is not one of ['reliable', 'best_effort']"
+            raise ParameterError(msg)
+        if self.lockstep and self.qos_reliability != "reliable":
+            msg = "lockstep needs qos_reliability 'reliable': a lost command would stop simulated time"
             raise ParameterError(msg)
         self.true_params  # noqa: B018 - validates the scaled parameters
         self.disturbance  # noqa: B018
@@ -319,9 +338,16 @@ class ControllerConfig:
     filter_cutoffs_hz: list[float]
     filter_damping: float
     measurement_timeout: float
+    qos_reliability: str
     lockstep: bool
 
     def __post_init__(self) -> None:
+        if self.qos_reliability not in ("reliable", "best_effort"):
+            msg = f"qos_reliability={self.qos_reliability!r} is not one of ['reliable', 'best_effort']"
+            raise ParameterError(msg)
+        if self.lockstep and self.qos_reliability != "reliable":
+            msg = "lockstep needs qos_reliability 'reliable': a lost command would stop simulated time"
+            raise ParameterError(msg)
         self.gains  # noqa: B018 - the core's own validator for k and tau
         self.command  # noqa: B018
         reference_preset(self.reference_model)

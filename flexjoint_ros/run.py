@@ -273,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
     running = False
     try:
         procs.start("recorder")
-        if not monitor.spin_until(lambda: monitor.subscribers("joint_states") >= 1, args.startup_timeout, check):
+        if not monitor.spin_until(lambda: monitor.publishers("recorder/status") >= 1, args.startup_timeout, check):
             raise procs.failure("recorder", f"was not discovered within {args.startup_timeout:g} s")
         # Both at once (each takes a second or two to import); the plant waits
         # for the controller before it steps.

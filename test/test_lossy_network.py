@@ -24,6 +24,7 @@ import pytest
 from flexjoint_ros.bag import read_bag
 
 DURATION = 5.0
+QOS = os.environ.get("FLEXJOINT_TEST_QOS", "best_effort")  # the setting for a lossy network
 
 
 def _sh(*cmd: str) -> subprocess.CompletedProcess:
@@ -74,11 +75,30 @@ class Link:
             if r.returncode == 0:
                 self.method = "netem"
                 continue
-            r2 = _sh("ip", "netns", "exec", ns, "iptables", "-A", "INPUT", "-i", dev, "-m", "statistic",
-                     "--mode", "random", "--probability", f"{percent / 100:.4f}", "-j", "DROP")
+            r2 = _sh(
+                "ip",
+                "netns",
+                "exec",
+                ns,
+                "iptables",
+                "-A",
+                "INPUT",
+                "-i",
+                dev,
+                "-m",
+                "statistic",
+                "--mode",
+                "random",
+                "--probability",
+                f"{percent / 100:.4f}",
+                "-j",
+                "DROP",
+            )
             if r2.returncode != 0:
-                pytest.skip(f"no way to drop packets here: netem: {r.stderr.strip()}; iptables: "
-                            f"{(r2.stderr or 'not installed').strip()}")
+                pytest.skip(
+                    f"no way to drop packets here: netem: {r.stderr.strip()}; iptables: "
+                    f"{(r2.stderr or 'not installed').strip()}"
+                )
             self.method = "iptables statistic"
 
     def down(self) -> None:
@@ -114,7 +134,9 @@ def _start(ns: str, node: str, log: Path, domain: int, *params: str) -> tuple[su
     f = log.open("w")
     proc = subprocess.Popen(
         ["ip", "netns", "exec", ns, sys.executable, "-m", f"flexjoint_ros.nodes.{node}_node", "--ros-args", *args],
-        env=env, stdout=f, stderr=subprocess.STDOUT,
+        env=env,
+        stdout=f,
+        stderr=subprocess.STDOUT,
     )
     return proc, f
 
@@ -124,11 +146,25 @@ def _one_run(link: Link, tmp: Path, percent: float, domain: int) -> dict:
     tmp.mkdir()
     a, b = link.ns
     procs = [
-        _start(a, "recorder", tmp / "recorder.log", domain, f"output:={tmp / 'bag'}",
-               'topics:=["joint_states", "motor_voltage", "controller/internals"]'),
-        _start(a, "plant", tmp / "plant.log", domain, f"duration:={DURATION}", "wait_for_subscribers:=2",
-               "command_timeout:=0.2"),
-        _start(b, "controller", tmp / "controller.log", domain),
+        _start(
+            a,
+            "recorder",
+            tmp / "recorder.log",
+            domain,
+            f"output:={tmp / 'bag'}",
+            'topics:=["joint_states", "motor_voltage", "controller/internals"]',
+        ),
+        _start(
+            a,
+            "plant",
+            tmp / "plant.log",
+            domain,
+            f"duration:={DURATION}",
+            "wait_for_subscribers:=2",
+            "command_timeout:=0.2",
+            f"qos_reliability:={QOS}",
+        ),
+        _start(b, "controller", tmp / "controller.log", domain, f"qos_reliability:={QOS}"),
     ]
     plant = procs[1][0]
     try:
@@ -152,7 +188,10 @@ def _one_run(link: Link, tmp: Path, percent: float, domain: int) -> dict:
                     procs[i][0].kill()
                 procs[i][1].close()
     codes = [p.returncode for p, _ in procs]
-    assert codes == [0, 0, 0], (codes, [(tmp / f"{n}.log").read_text()[-2000:] for n in ("recorder", "plant", "controller")])
+    assert codes == [0, 0, 0], (
+        codes,
+        [(tmp / f"{n}.log").read_text()[-2000:] for n in ("recorder", "plant", "controller")],
+    )
     plant_log = (tmp / "plant.log").read_text()
     diag = json.loads(plant_log.split("plant stopped: ", 1)[1].splitlines()[0])
     ctrl = json.loads((tmp / "controller.log").read_text().split("controller stopped: ", 1)[1].splitlines()[0])
@@ -173,21 +212,25 @@ def test_tracking_through_a_lossy_link_degrades_boundedly_and_nothing_hangs(link
     base = 150 + os.getpid() % 50
     results = [_one_run(link, tmp_path / f"loss{int(p)}", p, base + i) for i, p in enumerate((0.0, 5.0, 20.0))]
     for r in results:
-        print(f"loss {r['loss']:g} % ({link.method or 'none'}): RMS {r['rms']:.4f} rad, commands "
-              f"{r['commands']}/{r['steps']}, controller steps {r['controller_steps']}, "
-              f"watchdog trips {r['watchdog_trips']}, latency p99 {r['latency_p99_ms']:.2f} ms")
+        print(
+            f"loss {r['loss']:g} % ({link.method or 'none'}): RMS {r['rms']:.4f} rad, commands "
+            f"{r['commands']}/{r['steps']}, controller steps {r['controller_steps']}, "
+            f"watchdog trips {r['watchdog_trips']}, latency p99 {r['latency_p99_ms']:.2f} ms"
+        )
     clean, five, twenty = results
     for r in results:
         assert r["steps"] == int(DURATION * 1000)  # no stuck loop: the plant ran its whole duration
         assert r["controller_steps"] > 0.5 * r["steps"]  # the controller kept working
         assert np.isfinite(r["rms"])
     assert clean["watchdog_trips"] == 0 and clean["rms"] < 0.2
-    # The loss is real: commands go missing or late (reliable QoS retransmits, so
-    # the count is not monotone in the loss rate).
-    assert five["commands"] < clean["commands"] and twenty["commands"] < clean["commands"]
-    # Degradation, measured (printed above) and bounded: within the range a
-    # free-running joint reaches in 5 s of this command (a 1.4 rad/s ramp at most).
-    # This is a weak bound on purpose: with reliable control topics a lost packet
-    # stalls until retransmission, the plant's watchdog cuts to 0 V, and the
-    # controller's integrators run on; see the README for the figures.
-    assert five["rms"] < 7.0 and twenty["rms"] < 7.0
+    # The loss is real: commands go missing.
+    assert twenty["commands"] < five["commands"] < clean["commands"]
+    # Degradation, measured (printed above) and bounded: with best-effort control
+    # topics a lost sample is dropped, not delivered late; the plant holds the
+    # last command and the controller catches up over the samples it missed.
+    assert five["rms"] <= 1.5 * clean["rms"] + 0.02
+    assert five["watchdog_trips"] == 0
+    # At 20 % (a third of the samples lost both ways) the loop is at its edge:
+    # measured 0.26-1.39 rad here, run to run. Bounded means it does not run
+    # away: below 2 rad, where y_m itself only travels 1.4 rad in these 5 s.
+    assert twenty["rms"] < 2.0

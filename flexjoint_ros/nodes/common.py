@@ -26,7 +26,7 @@ from rclpy.signals import SignalHandlerOptions
 from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
 from flexjoint_ros.params import ParamSpec, load_params_file
 
-__all__ = ["CONTROL_QOS", "ParameterBinding", "control_publisher", "final_log", "run_node"]
+__all__ = ["CONTROL_QOS", "ParameterBinding", "control_publisher", "control_qos", "final_log", "run_node"]
 
 
 def final_log(node: Node, text: str) -> None:
@@ -48,14 +48,26 @@ CONTROL_QOS = QoSProfile(
 )
 
 
-def control_publisher(node: Node, msg_type: Any, topic: str) -> Any:
+def control_qos(reliability: str = "reliable") -> QoSProfile:
+    """CONTROL_QOS, or its best-effort twin for a lossy network."""
+    if reliability == "reliable":
+        return CONTROL_QOS
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=CONTROL_QOS.depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def control_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile = CONTROL_QOS) -> Any:
     """A publisher on a 1 kHz topic, without rclpy's default event handlers.
 
     Every handler is a waitable that the executor adds to its wait set on every
     spin; the subscriber side still warns about incompatible QoS.
     """
     return node.create_publisher(
-        msg_type, topic, CONTROL_QOS, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)
+        msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)
     )
 
 

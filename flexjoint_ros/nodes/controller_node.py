@@ -38,7 +38,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from flexjoint_ros.controller import UdeSmc
 from flexjoint_ros.filters import PhaseEstimator
 from flexjoint_ros.model import QuanserParams, phase_model, reference_preset
-from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, control_publisher, final_log, run_node
+from flexjoint_ros.nodes.common import ParameterBinding, control_publisher, control_qos, final_log, run_node
 from flexjoint_ros.params import CONTROLLER_PARAMS, ControllerConfig
 
 JOINT_NAMES = ("servo", "arm")
@@ -75,6 +75,7 @@ class ControllerNode(Node):
         self.steps = 0
         self.rejected: dict[str, int] = {}
         self.timeouts = 0
+        self.missed = 0  # samples that never arrived, caught up from the next one
         #: (step index from which they apply, k, tau) for every accepted change
         self.gain_changes: list[tuple[int, float, float]] = []
         self._started = False
@@ -85,10 +86,12 @@ class ControllerNode(Node):
         self._latest: tuple[np.ndarray, np.ndarray | None, int] | None = None
         self._override: float | None = None
 
-        self.pub_u = control_publisher(self, Float64, "motor_voltage")
+        qos = control_qos(cfg.qos_reliability)
+        self.pub_u = control_publisher(self, Float64, "motor_voltage", qos)
         self.pub_int = control_publisher(self, Float64MultiArray, "controller/internals")
-        self.create_subscription(JointState, "joint_states", self._on_joint_states, CONTROL_QOS)
-        self.create_subscription(Float64, "reference", self._on_reference, CONTROL_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_joint_states, qos)
+        # Best effort matches a publisher of either reliability (a user's script).
+        self.create_subscription(Float64, "reference", self._on_reference, control_qos("best_effort"))
         self._u_msg = Float64()
         self._int_msg = Float64MultiArray()
         self._int_msg.layout.dim = [MultiArrayDimension(label=INTERNALS_LABELS, size=16, stride=16)]
@@ -166,13 +169,33 @@ class ControllerNode(Node):
         parsed = self._parse(msg)
         if parsed is None:
             return
+        previous = self._last_stamp_ns
         self._last_stamp_ns = parsed[2]
         self._last_good_wall = time.monotonic()
+        last = self._latest
         self._latest = parsed
         if self._stale or not self._started:
             self._initialise(parsed)
+        elif previous is not None and last is not None and not self._timer_mode:
+            self._catch_up(last[0], parsed[0], previous, parsed[2])
         if not self._timer_mode:
             self._step(*parsed)
+
+    def _catch_up(self, pos0: np.ndarray, pos1: np.ndarray, stamp0: int, stamp1: int) -> None:
+        """Advance over samples that never arrived (a lossy network), so that the
+        estimator and the integrators stay in step with the plant's time: the
+        missing positions are interpolated, their commands are not sent."""
+        ts_ns = round(self.cfg.sample_time * 1e9)
+        missing = round((stamp1 - stamp0) / ts_ns) - 1
+        if missing <= 0:
+            return
+        self.missed += missing
+        for i in range(1, missing + 1):
+            f = i / (missing + 1)
+            stamp = stamp0 + i * ts_ns
+            z = self.est.step(pos0 + f * (pos1 - pos0))
+            u_m = self._override if self._override is not None else self.cfg.command((stamp - self._t0_ns) * 1e-9)
+            self.ctrl.step(z, u_m)
 
     def _initialise(self, parsed: tuple[np.ndarray, np.ndarray | None, int]) -> None:
         pos, vel, stamp = parsed
@@ -237,7 +260,7 @@ class ControllerNode(Node):
             )
 
     def diagnostics(self) -> dict[str, object]:
-        return {"steps": self.steps, "rejected": dict(self.rejected), "timeouts": self.timeouts}
+        return {"steps": self.steps, "missed": self.missed, "rejected": dict(self.rejected), "timeouts": self.timeouts}
 
     def close(self) -> None:
         final_log(self, "controller stopped: " + json.dumps(self.diagnostics()))

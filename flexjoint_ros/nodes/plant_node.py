@@ -32,7 +32,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty, Float64, Float64MultiArray, MultiArrayDimension, String
 
-from flexjoint_ros.nodes.common import CONTROL_QOS, ParameterBinding, control_publisher, final_log, run_node
+from flexjoint_ros.nodes.common import ParameterBinding, control_publisher, control_qos, final_log, run_node
 from flexjoint_ros.params import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.plant import PlantSimulator
 from flexjoint_ros.simulation import physical_matrices
@@ -95,10 +95,11 @@ class PlantNode(Node):
         self._held = 0.0  # the voltage in effect at the start of the next sample
         self.done = False
 
-        self.pub_joint = control_publisher(self, JointState, "joint_states")
+        qos = control_qos(cfg.qos_reliability)
+        self.pub_joint = control_publisher(self, JointState, "joint_states", qos)
         self.pub_state = control_publisher(self, Float64MultiArray, "plant/state")
         self.pub_diag = self.create_publisher(String, "plant/diagnostics", 10)
-        self.create_subscription(Float64, "motor_voltage", self._on_command, CONTROL_QOS)
+        self.create_subscription(Float64, "motor_voltage", self._on_command, qos)
         self.create_timer(1.0, self._publish_diagnostics)
         self._joint = JointState()
         self._joint.name = list(JOINT_NAMES)
@@ -221,12 +222,16 @@ class PlantNode(Node):
         self._start_requested = True
 
     def _start(self) -> None:
+        # Free-running, samples are stamped like a HIL board's sample clock: the
+        # start time plus k Ts, so a subscriber can tell from the stamps how
+        # many samples it missed (a late tick does not change the sample's time).
+        self._t0_ns = 0 if self.cfg.lockstep else self.get_clock().now().nanoseconds
         if not self.cfg.lockstep:
             self.create_timer(self.cfg.sample_time, self._tick)
         self._publish_sample()
 
     def _stamp(self) -> Time:
-        ns = round(self.sim.t * 1e9) if self.cfg.lockstep else self.get_clock().now().nanoseconds
+        ns = self._t0_ns + round(self.sim.t * 1e9)
         return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
     def _publish_sample(self) -> None:

@@ -27,18 +27,6 @@ from flexjoint_ros.params import RECORDER_PARAMS, RecorderConfig
 
 DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
 
-#: This package's own topics, all published reliable: subscribed at start,
-#: before their publishers exist, so that a run is recorded from its first sample.
-KNOWN_TYPES = {
-    "/joint_states": "sensor_msgs/msg/JointState",
-    "/motor_voltage": "std_msgs/msg/Float64",
-    "/controller/internals": "std_msgs/msg/Float64MultiArray",
-    "/plant/state": "std_msgs/msg/Float64MultiArray",
-    "/plant/diagnostics": "std_msgs/msg/String",
-    "/clock": "rosgraph_msgs/msg/Clock",
-    "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
-}
-
 
 def _msg_class(msgtype: str):
     pkg, kind, name = msgtype.split("/")
@@ -102,9 +90,6 @@ class RecorderNode(Node):
         types = dict(self.get_topic_names_and_types())
         for topic in self._wanted:
             if topic in self._subs:
-                continue
-            if topic in KNOWN_TYPES:
-                self._subscribe(topic, KNOWN_TYPES[topic], reliable=True)
                 continue
             infos = self.get_publishers_info_by_topic(topic) if topic in types else []
             if infos:
