@@ -234,7 +234,6 @@ def run(args: argparse.Namespace) -> int:
     if plant.get("lockstep", False) != ctrl.get("lockstep", False):
         msg = f"{params_file}: lockstep must be the same for the plant and the controller"
         raise ConfigError(msg)
-    out.mkdir(parents=True, exist_ok=True)
     bag = out / "bag"
     rec["output"] = str(bag.resolve())
     for node, values in params.items():
@@ -243,6 +242,7 @@ def run(args: argparse.Namespace) -> int:
         except ParameterError as exc:
             msg = f"{node}: {exc}"
             raise ConfigError(msg) from None
+    out.mkdir(parents=True, exist_ok=True)  # only once everything checked out
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     run_params = out / "params.yaml"

@@ -111,7 +111,7 @@ def test_a_bad_params_file_stops_the_run_before_anything_starts(tmp_path):
     assert proc.returncode == 2
     assert f"{params}: controller: tau=0.0001 s is below the sample time Ts=0.001 s" in proc.stderr
     assert "Traceback" not in proc.stderr
-    assert not (tmp_path / "run" / "logs").exists()
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_missing_params_file_is_named(tmp_path):
