@@ -228,7 +228,7 @@ def test_tracking_through_a_lossy_link_degrades_boundedly_and_nothing_hangs(link
     # Degradation, measured (printed above) and bounded. With best-effort control
     # topics a lost sample is dropped, not delivered late; the plant holds the
     # last command and the controller catches up over the samples it missed.
-    # Measured here, run to run: 5 % loss 0.075-0.62 rad, 20 % 0.26-1.86 rad (the
+    # Measured here, run to run: 5 % loss 0.075-0.62 rad, 20 % 0.074-1.86 rad (the
     # loop is near its edge when several samples in a row are lost). Bounded
     # means it never runs away and the watchdog never has to cut in at 5 %: below
     # 2.5 rad, where y_m itself travels 1.4 rad in these 5 s.
