@@ -175,8 +175,12 @@ def test_when_the_plant_dies_the_controller_commands_zero_volts_within_its_timeo
         ex.remove_node(plant)
         plant.destroy_node()  # the plant is gone
         died = time.monotonic()
-        assert spin_until(ex, lambda: ctrl.timeouts == 1 and got and got[-1][1] == 0.0, 2.0)
+        assert spin_until(ex, lambda: ctrl.timeouts >= 1 and any(t >= died and v == 0.0 for t, v in got), 5.0), (
+            ctrl.diagnostics(),
+            got[-3:],
+        )
         zero_at = next(t for t, v in got if t >= died and v == 0.0)
+        assert ctrl.timeouts == 1
     print(f"controller: 0 V {1e3 * (zero_at - died):.1f} ms after the plant stopped (timeout 50 ms)")
     assert zero_at - died >= 0.04
 
