@@ -51,11 +51,15 @@ class _FlushingMcapWriter(McapWriter):
         self.bio.flush()  # a closed chunk is on disk even if the process is killed
         self._last_close = time.monotonic()
 
-    def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
-        super().write(connection, timestamp, data)
+    def close_chunk_if_due(self) -> None:
+        """Close the open chunk once it is full or ``flush_period`` old."""
         size = self.chunk.bio.tell()
         if size and (size >= self.chunk_size or time.monotonic() - self._last_close >= self.flush_period):
             self.close_chunk()
+
+    def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
+        super().write(connection, timestamp, data)
+        self.close_chunk_if_due()
 
 
 class _Writer(Writer):
@@ -134,13 +138,8 @@ class BagWriter:
     def flush(self) -> None:
         """Close the open chunk, if it is older than ``flush_period``, and flush it to disk."""
         storage = self._writer.storage
-        if (
-            self._open
-            and isinstance(storage, _FlushingMcapWriter)
-            and storage.chunk.bio.tell()
-            and time.monotonic() - storage._last_close >= storage.flush_period
-        ):
-            storage.close_chunk()
+        if self._open and isinstance(storage, _FlushingMcapWriter):
+            storage.close_chunk_if_due()
 
     def close(self) -> None:
         """Write the MCAP summary and ``metadata.yaml``; idempotent."""

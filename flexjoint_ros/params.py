@@ -88,16 +88,19 @@ def _p(name: str, default: Value, description: str, *, live: bool = False, range
     return ParamSpec(name, default, description, read_only=not live, range=range)
 
 
+#: The same for the plant and the controller: both ends of the loop must agree.
+_QOS_SPEC = _p(
+    "qos_reliability",
+    "reliable",
+    "joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message) or "
+    "'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)",
+)
+
 PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p("rate_hz", 1000.0, "simulation and encoder sample rate, Hz", range=(1.0, 20000.0)),
     _p("lockstep", False, "drive simulated time: publish /clock, advance one sample per command"),
     _p("publish_velocities", False, "also publish encoder-free true velocities (the real encoders give none)"),
-    _p(
-        "qos_reliability",
-        "reliable",
-        "joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message) or "
-        "'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)",
-    ),
+    _QOS_SPEC,
     _p(
         "wait_for_controller",
         True,
@@ -196,12 +199,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         live=True,
         range=(0.001, 10.0),
     ),
-    _p(
-        "qos_reliability",
-        "reliable",
-        "joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message) or "
-        "'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)",
-    ),
+    _QOS_SPEC,
     _p("lockstep", False, "run on the plant's simulated time, one step per measurement"),
 )
 
@@ -263,6 +261,24 @@ def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str,
     return out
 
 
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        msg = f"{name}={value!r} is not one of {list(choices)}"
+        raise ParameterError(msg)
+
+
+def _check_loop(*, rate_hz: float, timeout_name: str, timeout: float, qos: str, lockstep: bool) -> None:
+    """The rules the plant and the controller share: a timeout of at least one
+    sample, a known QoS, and reliable topics in lockstep."""
+    if timeout < 1.0 / rate_hz:
+        msg = f"{timeout_name}={timeout:g} s is shorter than one sample ({1 / rate_hz:g} s)"
+        raise ParameterError(msg)
+    _check_choice("qos_reliability", qos, ("reliable", "best_effort"))
+    if lockstep and qos != "reliable":
+        msg = "lockstep needs qos_reliability 'reliable': a lost command would stop simulated time"
+        raise ParameterError(msg)
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     """Validated plant-node parameters."""
@@ -293,15 +309,13 @@ class PlantConfig:
                 f"initial_state must be 4 finite numbers [theta, alpha, theta_dot, alpha_dot], got {self.initial_state}"
             )
             raise ParameterError(msg)
-        if self.command_timeout < 1.0 / self.rate_hz:
-            msg = f"command_timeout={self.command_timeout:g} s is shorter than one sample ({1 / self.rate_hz:g} s)"
-            raise ParameterError(msg)
-        if self.qos_reliability not in ("reliable", "best_effort"):
-            msg = f"qos_reliability={self.qos_reliability!r} is not one of ['reliable', 'best_effort']"
-            raise ParameterError(msg)
-        if self.lockstep and self.qos_reliability != "reliable":
-            msg = "lockstep needs qos_reliability 'reliable': a lost command would stop simulated time"
-            raise ParameterError(msg)
+        _check_loop(
+            rate_hz=self.rate_hz,
+            timeout_name="command_timeout",
+            timeout=self.command_timeout,
+            qos=self.qos_reliability,
+            lockstep=self.lockstep,
+        )
         self.true_params  # noqa: B018 - validates the scaled parameters
         self.disturbance  # noqa: B018
 
@@ -342,32 +356,22 @@ class ControllerConfig:
     lockstep: bool
 
     def __post_init__(self) -> None:
-        if self.qos_reliability not in ("reliable", "best_effort"):
-            msg = f"qos_reliability={self.qos_reliability!r} is not one of ['reliable', 'best_effort']"
-            raise ParameterError(msg)
-        if self.lockstep and self.qos_reliability != "reliable":
-            msg = "lockstep needs qos_reliability 'reliable': a lost command would stop simulated time"
-            raise ParameterError(msg)
         self.gains  # noqa: B018 - the core's own validator for k and tau
         self.command  # noqa: B018
         reference_preset(self.reference_model)
-        for name, value, choices in (
-            ("trigger", self.trigger, ("measurement", "timer")),
-            ("velocity_source", self.velocity_source, ("filter", "message")),
-        ):
-            if value not in choices:
-                msg = f"{name}={value!r} is not one of {list(choices)}"
-                raise ParameterError(msg)
+        _check_choice("trigger", self.trigger, ("measurement", "timer"))
+        _check_choice("velocity_source", self.velocity_source, ("filter", "message"))
         if len(self.filter_cutoffs_hz) != 2:
             msg = f"filter_cutoffs_hz must be [servo, arm], got {self.filter_cutoffs_hz}"
             raise ParameterError(msg)
         check_filter(self.filter_cutoffs_hz, sample_time=self.sample_time, damping=self.filter_damping)
-        if self.measurement_timeout < 1.0 / self.rate_hz:
-            msg = (
-                f"measurement_timeout={self.measurement_timeout:g} s is shorter than one sample "
-                f"({1 / self.rate_hz:g} s)"
-            )
-            raise ParameterError(msg)
+        _check_loop(
+            rate_hz=self.rate_hz,
+            timeout_name="measurement_timeout",
+            timeout=self.measurement_timeout,
+            qos=self.qos_reliability,
+            lockstep=self.lockstep,
+        )
 
     @classmethod
     def from_params(cls, given: Mapping[str, Any]) -> ControllerConfig:
@@ -383,9 +387,7 @@ class ControllerConfig:
 
     @property
     def command(self) -> Command:
-        if self.command_shape not in COMMAND_SHAPES:
-            msg = f"command_shape={self.command_shape!r} is not one of {list(COMMAND_SHAPES)}"
-            raise ParameterError(msg)
+        _check_choice("command_shape", self.command_shape, COMMAND_SHAPES)
         return Command(self.command_shape, self.command_amplitude, self.command_period)
 
 
@@ -398,9 +400,7 @@ class RecorderConfig:
     compression: str
 
     def __post_init__(self) -> None:
-        if self.compression not in ("none", "zstd"):
-            msg = f"compression={self.compression!r} is not one of ['none', 'zstd']"
-            raise ParameterError(msg)
+        _check_choice("compression", self.compression, ("none", "zstd"))
         if not self.topics:
             msg = "topics must name at least one topic"
             raise ParameterError(msg)

@@ -163,23 +163,20 @@ class PlantSimulator:
         v_app = self.saturate(v_raw)
         wt = self.disturbance.omega * self.t
         sc = np.array([math.sin(wt), math.cos(wt)])
-        if self.substeps > 1 and v_app.shape[-1:] == (self.substeps,) and v_app.ndim == (self.batch is not None) + 1:
-            self.saturated = self.saturated + np.any(v_app != v_raw, axis=-1)
-            if self._per_plant:
-                x = np.einsum("...j,...jk->...k", self.x, self._PhiT) + np.einsum("...m,...mk->...k", v_app, self._GsT)
-            else:
-                x = self.x @ self._PhiT + v_app @ self._GsT
-            self.x = x + self._GammaW @ sc
-            self.steps += 1
-            self.t = self._t0 + self.steps * self.Ts
-            return v_app
-        self.saturated = self.saturated + (v_app != v_raw)
+        piecewise = (
+            self.substeps > 1 and v_app.shape[-1:] == (self.substeps,) and v_app.ndim == (self.batch is not None) + 1
+        )
         if self._per_plant:
             x = np.einsum("...j,...jk->...k", self.x, self._PhiT)
-            x += self._Gamma * v_app[..., None] + self._GammaW @ sc
         else:
-            x = self.x @ self._PhiT + np.multiply.outer(v_app, self._Gamma) + self._GammaW @ sc
-        self.x = x
+            x = self.x @ self._PhiT
+        if piecewise:
+            self.saturated = self.saturated + np.any(v_app != v_raw, axis=-1)
+            x += np.einsum("...m,...mk->...k", v_app, self._GsT) if self._per_plant else v_app @ self._GsT
+        else:
+            self.saturated = self.saturated + (v_app != v_raw)
+            x += v_app[..., None] * self._Gamma
+        self.x = x + self._GammaW @ sc
         self.steps += 1
         self.t = self._t0 + self.steps * self.Ts  # no drift from summing Ts
         return v_app

@@ -194,8 +194,7 @@ class ControllerNode(Node):
             f = i / (missing + 1)
             stamp = stamp0 + i * ts_ns
             z = self.est.step(pos0 + f * (pos1 - pos0))
-            u_m = self._override if self._override is not None else self.cfg.command((stamp - self._t0_ns) * 1e-9)
-            self.ctrl.step(z, u_m)
+            self.ctrl.step(z, self._command_at(stamp))
 
     def _initialise(self, parsed: tuple[np.ndarray, np.ndarray | None, int]) -> None:
         pos, vel, stamp = parsed
@@ -213,10 +212,15 @@ class ControllerNode(Node):
         if self._latest is not None and not self._stale:
             self._step(*self._latest)
 
+    def _command_at(self, stamp: int) -> float:
+        """u_m for the sample stamped ``stamp`` (ns): the reference topic, else the parameters."""
+        if self._override is not None:
+            return self._override
+        return self.cfg.command((stamp - self._t0_ns) * 1e-9)
+
     def _step(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> None:
         z = self.est.step(pos, vel)
-        t = (stamp - self._t0_ns) * 1e-9
-        u_m = self._override if self._override is not None else self.cfg.command(t)
+        u_m = self._command_at(stamp)
         out = self.ctrl.step(z, u_m)
         u = float(out.u)
         self._u_msg.data = u
