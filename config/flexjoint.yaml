@@ -43,6 +43,10 @@ plant:
     initial_state: [0.0, 0.0, 0.0, 0.0]
     # stop stepping after this much simulated time, s (0: run until stopped)
     duration: 0.0
+    # rclpy executor: 'events' (EventsExecutor, about a third of the CPU per message) or 'single_threaded'
+    executor: "events"
+    # SCHED_FIFO priority of the loop thread, 1-99 (0: normal scheduling; needs CAP_SYS_NICE or an rtprio limit)
+    realtime_priority: 0
 controller:
   ros__parameters:
     # control rate, Hz; the sample time Ts = 1/rate_hz
@@ -73,6 +77,16 @@ controller:
     qos_reliability: "reliable"
     # run on the plant's simulated time, one step per measurement
     lockstep: false
+    # amplifier limit, V: the command is clipped to +/- this (the plant's voltage_limit) (live)
+    voltage_limit: 10.0
+    # while clipped: 'back_calculation' (no wind-up), 'integral', 'conditional' or 'none' (see the README)
+    anti_windup: "back_calculation"
+    # control steps per controller/internals message (rows of its layout)
+    internals_batch: 10
+    # rclpy executor: 'events' or 'single_threaded'
+    executor: "events"
+    # SCHED_FIFO priority of the loop thread, 1-99 (0: normal scheduling)
+    realtime_priority: 0
 recorder:
   ros__parameters:
     # bag directory to create (empty: flexjoint_YYYYmmdd_HHMMSS in the working directory)

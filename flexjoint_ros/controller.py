@@ -13,10 +13,30 @@ with ``b = B = [0, 0, 0, b4]`` (so ``b'b = b4**2``), ``L = (a - a_m)/b4`` and
 between samples and ``zeta`` and ``integral(sigma)`` advance by forward Euler;
 the reference model advances exactly (its ZOH discretisation).
 
-Changing k or tau keeps ``zeta``, ``integral(sigma)`` and ``z_m``: none of
-them depends on the gains, so the voltage after the change is the same
-function of the same states with the new gains, and jumps only by what the new
-gains imply (``-(dk + d(1/tau)) sigma/b'b - d(k/tau) integral/b'b``).
+Actuator limit (``voltage_limit``): the command is clipped to +/- the limit,
+and the integrators are kept from winding up while it is clipped
+(``anti_windup``):
+
+* ``"back_calculation"`` (default with a limit): ``zeta`` is corrected by the
+  clipped excess, ``zeta_dot += b'b (u - sat(u))``. Then
+  ``sigma_dot = b'b (e + u_n) - k sigma`` holds whether or not the amplifier
+  saturates: sigma and its integral see the disturbance only, never the
+  missing voltage, so neither winds up, and after saturation the tracking
+  error decays with the reference model's own poles (the "conditioning"
+  of Hanus et al., 1987, applied to the surface's integrator).
+* ``"conditional"``: ``zeta`` and ``integral(sigma)`` are frozen while the
+  command is clipped (conditional integration / clamping).
+* ``"integral"``: only ``integral(sigma)`` is frozen while clipped; ``zeta``
+  goes on, so sigma keeps the deficit and the loop recovers the reference
+  trajectory after saturation, while the UDE's own integrator cannot wind up.
+* ``"none"``: clipped, integrators unchanged (the law as printed).
+
+The paper's example keeps the unlimited law (``voltage_limit=None``).
+
+A gain change (:meth:`UdeSmc.set_gains`) is bumpless: ``integral(sigma)`` is
+re-initialised so that the voltage of the next step, computed from the same
+sigma, is the one the old gains would have given; from there the new error
+dynamics (poles ``-k``, ``-1/tau``) take over. ``zeta`` and ``z_m`` are kept.
 """
 
 from __future__ import annotations
@@ -34,7 +54,9 @@ from flexjoint_ros.model import PhaseModel, ReferenceModel
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ControlStep", "Gains", "UdeSmc", "discretize_zoh"]
+__all__ = ["ANTI_WINDUP", "ControlStep", "Gains", "UdeSmc", "discretize_zoh"]
+
+ANTI_WINDUP = ("back_calculation", "conditional", "integral", "none")
 
 
 def _finite_positive(name: str, value: object, unit: str) -> float:
@@ -112,11 +134,14 @@ class ControlStep:
     """
 
     u: FloatArray | float
+    """The command, clipped to the voltage limit when there is one."""
     sigma: FloatArray | float
     e_hat: FloatArray | float
     u_eq: FloatArray | float
     u_n: FloatArray | float
     z_m: FloatArray
+    u_unclipped: FloatArray | float = 0.0
+    """u_eq + u_n before the limit."""
 
 
 class UdeSmc:
@@ -136,7 +161,19 @@ class UdeSmc:
         *,
         batch: int | None = None,
         use_ude: bool = True,
+        voltage_limit: float | None = None,
+        anti_windup: str = "back_calculation",
     ) -> None:
+        if voltage_limit is not None and (
+            isinstance(voltage_limit, bool) or not math.isfinite(voltage_limit) or voltage_limit <= 0
+        ):
+            msg = f"voltage_limit must be finite and > 0 V, got {voltage_limit!r}"
+            raise ParameterError(msg)
+        if anti_windup not in ANTI_WINDUP:
+            msg = f"anti_windup={anti_windup!r} is not one of {list(ANTI_WINDUP)}"
+            raise ParameterError(msg)
+        self.voltage_limit = voltage_limit
+        self.anti_windup = anti_windup
         self.plant = plant
         self.reference = reference
         self.use_ude = use_ude
@@ -174,12 +211,27 @@ class UdeSmc:
         assert new_ts is not None
         return seq, new_ts
 
-    def set_gains(self, gains: Gains | Sequence[Gains]) -> None:
-        """Apply new gains from the next step on; states are kept (see module doc)."""
+    def set_gains(self, gains: Gains | Sequence[Gains], *, bumpless: bool = True) -> None:
+        """Apply new gains from the next step on (see the module doc).
+
+        With ``bumpless`` the integral of sigma is re-initialised so that the
+        gain-dependent part of the voltage, ``-(k sigma + (sigma + k I)/tau)/b'b``,
+        is the same before and after the change for the last sigma.
+        """
         seq, new_ts = self._check(gains)
         if new_ts != self.Ts:
             msg = f"sample_time cannot change at run time ({self.Ts} s -> {new_ts} s)"
             raise ParameterError(msg)
+        old = (self._k, self._inv_tau) if hasattr(self, "_k") else None
+        self._set(gains, seq)
+        if bumpless and old is not None and self.use_ude:
+            k0, it0 = old
+            s = self._last_sigma
+            # k0 s + (s + k0 I0) it0 = k1 s + (s + k1 I1) it1, solved for I1
+            total = k0 * s + (s + k0 * self.integral) * it0
+            self.integral = ((total - self._k * s) / self._inv_tau - s) / self._k
+
+    def _set(self, gains: Gains | Sequence[Gains], seq: tuple[Gains, ...]) -> None:
         self._gains = gains if isinstance(gains, Gains) else seq
         if len(seq) == 1:
             self._k: FloatArray | float = seq[0].k
@@ -202,6 +254,8 @@ class UdeSmc:
         self.zeta: FloatArray | float = zeta if self.batch is not None else float(zeta)
         self.integral: FloatArray | float = np.zeros(z0.shape[:-1]) if self.batch is not None else 0.0
         self.z_m = z0.copy() if z_m0 is None else np.broadcast_to(np.asarray(z_m0, float), shape).copy()
+        # sigma at the last step (0 at the start): what a bumpless gain change holds
+        self._last_sigma: FloatArray | float = np.zeros(z0.shape[:-1]) if self.batch is not None else 0.0
 
     def step(self, z: ArrayLike, u_m: float | FloatArray) -> ControlStep:
         """One control step: the voltage for measured ``z`` and command ``u_m``."""
@@ -213,9 +267,32 @@ class UdeSmc:
             u_n = -(sigma + self._k * self.integral) * (self._inv_tau * self._inv_btb)
         else:
             u_n = 0.0 * sigma
-        out = ControlStep(u_eq + u_n, sigma, -u_n, u_eq, u_n, self.z_m)
+        u_raw = u_eq + u_n
+        lim = self.voltage_limit
+        if lim is None:
+            u = u_raw
+            zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m
+            int_dot = sigma
+        else:
+            if self.batch is None:
+                u = min(max(u_raw, -lim), lim)
+            else:
+                u = np.clip(u_raw, -lim, lim)
+            zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m
+            int_dot = sigma
+            if self.anti_windup == "back_calculation":
+                # sigma_dot then sees the disturbance, not the missing voltage
+                zeta_dot = zeta_dot + (u_raw - u) / self._inv_btb
+            elif self.anti_windup == "conditional":
+                free = u == u_raw
+                zeta_dot = zeta_dot * free
+                int_dot = int_dot * free
+            elif self.anti_windup == "integral":
+                int_dot = int_dot * (u == u_raw)
+        out = ControlStep(u, sigma, -u_n, u_eq, u_n, self.z_m, u_raw)
+        self._last_sigma = sigma
         # Advance the states to the next sample.
-        self.zeta = self.zeta + self.Ts * ((z @ self._zeta_z) + self._zeta_u * u_m)
-        self.integral = self.integral + self.Ts * sigma
+        self.zeta = self.zeta + self.Ts * zeta_dot
+        self.integral = self.integral + self.Ts * int_dot
         self.z_m = self.z_m @ self._AdmT + np.multiply.outer(u_m, self._Bdm)
         return out

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from flexjoint_ros.command import COMMAND_SHAPES, Command
-from flexjoint_ros.controller import Gains
+from flexjoint_ros.controller import ANTI_WINDUP, Gains
 from flexjoint_ros.errors import ConfigError, ParameterError
 from flexjoint_ros.filters import DEFAULT_CUTOFFS_HZ, check_filter
 from flexjoint_ros.model import QuanserParams, reference_preset
@@ -35,6 +35,8 @@ __all__ = [
 ]
 
 Value = bool | int | float | str | list
+
+EXECUTORS = ("events", "single_threaded")
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,20 @@ _QOS_SPEC = _p(
     "reliable",
     "joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message) or "
     "'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)",
+)
+
+_EXECUTOR_SPEC = _p(
+    "executor",
+    "events",
+    "rclpy executor: 'events' (rclpy.experimental.EventsExecutor, about a third of the CPU per message) or "
+    "'single_threaded' (SingleThreadedExecutor, to compare)",
+)
+_PRIORITY_SPEC = _p(
+    "realtime_priority",
+    0,
+    "SCHED_FIFO priority of the loop thread, 1-99 (0: normal scheduling); needs CAP_SYS_NICE or an rtprio limit, "
+    "else one warning and normal scheduling",
+    range=(0, 99),
 )
 
 PLANT_PARAMS: tuple[ParamSpec, ...] = (
@@ -158,6 +174,8 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p("damping_scale", 1.0, "true viscous damping Beq / nominal", range=(0.01, 100.0)),
     _p("initial_state", [0.0, 0.0, 0.0, 0.0], "[theta, alpha, theta_dot, alpha_dot] at start, rad and rad/s"),
     _p("duration", 0.0, "stop stepping after this much simulated time, s (0: run until stopped)", range=(0.0, 1e7)),
+    _EXECUTOR_SPEC,
+    _PRIORITY_SPEC,
 )
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
@@ -201,6 +219,28 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     ),
     _QOS_SPEC,
     _p("lockstep", False, "run on the plant's simulated time, one step per measurement"),
+    _p(
+        "voltage_limit",
+        10.0,
+        "amplifier limit, V: the command is clipped to +/- this (the plant's voltage_limit)",
+        live=True,
+        range=(0.1, 24.0),
+    ),
+    _p(
+        "anti_windup",
+        "back_calculation",
+        "while the command is clipped: 'back_calculation' (zeta corrected by the clipped excess: no wind-up), "
+        "'integral' (only the integral of sigma frozen), 'conditional' (zeta and the integral frozen) or 'none'",
+    ),
+    _p(
+        "internals_batch",
+        10,
+        "controller/internals carries this many control steps per message (rows of the layout): at 1 kHz, 10 "
+        "saves the controller and the recorder a message send and receive per step",
+        range=(1, 1000),
+    ),
+    _EXECUTOR_SPEC,
+    _PRIORITY_SPEC,
 )
 
 RECORDER_PARAMS: tuple[ParamSpec, ...] = (
@@ -302,8 +342,11 @@ class PlantConfig:
     damping_scale: float
     initial_state: list[float]
     duration: float
+    executor: str
+    realtime_priority: int
 
     def __post_init__(self) -> None:
+        _check_choice("executor", self.executor, EXECUTORS)
         if len(self.initial_state) != 4 or not all(math.isfinite(v) for v in self.initial_state):
             msg = (
                 f"initial_state must be 4 finite numbers [theta, alpha, theta_dot, alpha_dot], got {self.initial_state}"
@@ -354,8 +397,15 @@ class ControllerConfig:
     measurement_timeout: float
     qos_reliability: str
     lockstep: bool
+    voltage_limit: float
+    anti_windup: str
+    internals_batch: int
+    executor: str
+    realtime_priority: int
 
     def __post_init__(self) -> None:
+        _check_choice("executor", self.executor, EXECUTORS)
+        _check_choice("anti_windup", self.anti_windup, ANTI_WINDUP)
         self.gains  # noqa: B018 - the core's own validator for k and tau
         self.command  # noqa: B018
         reference_preset(self.reference_model)

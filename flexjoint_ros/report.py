@@ -16,10 +16,11 @@ __all__ = ["RunData", "load_run", "plot_run", "summarize"]
 
 INTERNALS = "/controller/internals"
 STATE = "/plant/state"
-# Column indices of the documented layouts (nodes/controller_node.py, nodes/plant_node.py).
-I_STAMP, I_U, I_SIGMA, I_EHAT, I_UEQ, I_UN, I_UM, I_ERR = range(8)
-I_Z = slice(8, 12)
-I_ZM = slice(12, 16)
+# Column indices of the documented layouts (runtime/controller.py INTERNALS_LABELS, nodes/plant_node.py).
+I_STAMP, I_U, I_URAW, I_SIGMA, I_EHAT, I_UEQ, I_UN, I_UM, I_ERR = range(9)
+I_Z = slice(9, 13)
+I_ZM = slice(13, 17)
+N_INTERNALS = 17
 S_STAMP, S_T, S_THETA, S_ALPHA, S_THETA_DOT, S_ALPHA_DOT, S_V = range(7)
 
 
@@ -27,7 +28,7 @@ S_STAMP, S_T, S_THETA, S_ALPHA, S_THETA_DOT, S_ALPHA_DOT, S_V = range(7)
 class RunData:
     path: Path
     topics: dict[str, TopicData]
-    internals: np.ndarray  # (N, 16)
+    internals: np.ndarray  # (N, N_INTERNALS)
     state: np.ndarray | None  # (M, 7)
     gain_events: list[tuple[float, str, float]]  # (stamp s, name, value)
     diagnostics: dict[str, Any] | None
@@ -44,10 +45,13 @@ def load_run(path: str | Path) -> RunData:
         have = sorted(t for t, d in topics.items() if d.msgs)
         msg = f"{path}: no {INTERNALS} messages to plot (recorded topics: {have}); record the controller's internals"
         raise BagError(msg)
-    internals = np.array([m.data for m in td.msgs], dtype=np.float64)
-    if internals.ndim != 2 or internals.shape[1] != 16:
-        msg = f"{path}: {INTERNALS} messages do not have the 16-value layout of this package"
+    # Each message holds one or more steps (rows of N_INTERNALS values).
+    flat = [np.asarray(m.data, dtype=np.float64) for m in td.msgs]
+    internals = np.concatenate(flat) if flat else np.zeros(0)
+    if any(f.size % N_INTERNALS for f in flat) or internals.size == 0:
+        msg = f"{path}: {INTERNALS} messages do not have the {N_INTERNALS}-value rows of this package"
         raise BagError(msg)
+    internals = internals.reshape(-1, N_INTERNALS)
     state = None
     if STATE in topics and topics[STATE].msgs:
         state = np.array([m.data for m in topics[STATE].msgs], dtype=np.float64)
@@ -102,6 +106,7 @@ def summarize(run: RunData) -> dict[str, Any]:
         "max_abs_tracking_error": float(np.max(np.abs(e))),
         "tracking_error_source": "true tip angle (plant/state)" if true_e is not None else "measured tip angle",
         "max_abs_voltage": float(np.max(np.abs(it[:, I_U]))),
+        "max_abs_demand": float(np.max(np.abs(it[:, I_URAW]))),
         "time_at_voltage_limit_s": float(np.count_nonzero(np.abs(applied) >= limit * (1 - 1e-9)) * ts),
         "voltage_limit": limit,
         "gain_changes": [{"stamp": s, "name": n, "value": v} for s, n, v in run.gain_events],
@@ -116,7 +121,7 @@ def format_summary(s: dict[str, Any]) -> str:
         f"  control steps      {s['control_steps']} over {s['duration_s']:.3f} s",
         f"  RMS tracking error {s['rms_tracking_error']:.4g} rad ({s['tracking_error_source']})",
         f"  max |e|            {s['max_abs_tracking_error']:.4g} rad",
-        f"  max |u|            {s['max_abs_voltage']:.4g} V",
+        f"  max |u|            {s['max_abs_voltage']:.4g} V commanded ({s['max_abs_demand']:.4g} V asked by the law)",
         f"  at the limit       {s['time_at_voltage_limit_s']:.3f} s (+/-{s['voltage_limit']:g} V)",
     ]
     for g in s["gain_changes"]:
@@ -191,14 +196,29 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=90)
     plt.close(fig)
 
+    from flexjoint_ros.model import QuanserParams, phase_model
+
+    summary = summarize(run)
+    limit = summary["voltage_limit"]
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    if np.any(it[:, I_URAW] != it[:, I_U]):
+        axes[0].plot(t, it[:, I_URAW], lw=0.6, color="0.6", label="asked by the law (before the limit)")
     axes[0].plot(t, it[:, I_U], lw=0.8, label="commanded")
     if run.state is not None:
-        axes[0].plot(run.state[:, S_STAMP] - t0, run.state[:, S_V], lw=0.8, label="applied")
+        axes[0].plot(run.state[:, S_STAMP] - t0, run.state[:, S_V], lw=0.8, label="applied (plant)")
+    for sgn in (1, -1):
+        axes[0].axhline(sgn * limit, color="r", ls=":", lw=1, label="limit" if sgn > 0 else None)
     axes[0].set_ylabel("u (V)")
-    axes[0].legend(fontsize=8)
-    axes[1].plot(t, it[:, I_SIGMA], lw=0.8)
-    axes[1].set_ylabel(r"$\sigma$")
+    axes[0].set_title(
+        f"voltage: max |u| {summary['max_abs_voltage']:.3g} V, at the +/-{limit:g} V limit "
+        f"{summary['time_at_voltage_limit_s']:.3f} s",
+        fontsize=9,
+    )
+    axes[0].legend(fontsize=8, loc="upper right")
+    # sigma = b'z + zeta carries a factor b4: sigma/b4 is in rad/s^3, a phase-variable rate
+    b4 = phase_model(QuanserParams()).b4
+    axes[1].plot(t, it[:, I_SIGMA] / b4, lw=0.8)
+    axes[1].set_ylabel(r"$\sigma / b_4$ (rad/s$^3$)")
     axes[2].plot(t, it[:, I_EHAT], lw=0.8)
     axes[2].set_ylabel(r"$\hat e$ (V)")
     axes[2].set_xlabel("t (s)")

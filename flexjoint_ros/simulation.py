@@ -222,6 +222,10 @@ class SampledScenario:
     x0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     command: Command = field(default_factory=Command)
     use_ude: bool = True
+    #: The controller knows the amplifier's ``voltage_limit`` and clips to it
+    #: (False: the unlimited law of the paper, the plant still saturates).
+    limited_controller: bool = True
+    anti_windup: str = "back_calculation"
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.duration) or self.duration < self.sample_time:
@@ -335,7 +339,15 @@ def simulate_sampled(
         encoder_states=enc,
         x0=sc.x0,
     )
-    ctrl = UdeSmc(sc.nominal, sc.reference, sc.gains, batch=N, use_ude=sc.use_ude)
+    ctrl = UdeSmc(
+        sc.nominal,
+        sc.reference,
+        sc.gains,
+        batch=N,
+        use_ude=sc.use_ude,
+        voltage_limit=sc.voltage_limit if sc.limited_controller else None,
+        anti_windup=sc.anti_windup,
+    )
     # The controller maps measurements with its *nominal* model's T.
     est = (
         PhaseEstimator(sc.nominal_params, sample_time=Ts, cutoffs_hz=sc.cutoffs_hz, damping=sc.filter_damping)

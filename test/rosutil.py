@@ -13,6 +13,8 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
+from flexjoint_ros.nodes.common import make_executor
+
 _ids = itertools.count()
 
 
@@ -28,7 +30,9 @@ def ros_context(
     assert os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
     ctx = Context()
     rclpy.init(context=ctx, domain_id=next_domain_id() if domain_id is None else domain_id, args=args)
-    ex = SingleThreadedExecutor(context=ctx)
+    # The nodes' own executor (nodes.common.make_executor): a third of the CPU
+    # per message, which three 1 kHz nodes in one test process need.
+    ex = make_executor("events", ctx)
     # As the nodes' entry point does: a full collection over the whole test
     # session's heap would stall the in-process 1 kHz loop.
     gc.collect()
@@ -44,8 +48,18 @@ def ros_context(
 
 
 def spin_until(ex: SingleThreadedExecutor, cond: Callable[[], bool], timeout: float) -> bool:
-    """Spin until ``cond()`` holds or ``timeout`` seconds pass; return ``cond()``."""
+    """Spin until ``cond()`` holds or ``timeout`` seconds pass; return ``cond()``.
+
+    As the nodes' own loop does (``nodes.common.spin_loop``): between events,
+    each node's ``poll()`` runs its deadlines (the plant's samples, the
+    controller's supervision).
+    """
     deadline = time.monotonic() + timeout
+    polled = [n for n in ex.get_nodes() if hasattr(n, "poll")]
     while not cond() and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.01)
+        wait = min([0.01, *(n.poll_timeout() for n in polled)])
+        if wait > 0:
+            ex.spin_once(timeout_sec=wait)
+        for n in polled:
+            n.poll()
     return cond()

@@ -72,22 +72,22 @@ def test_k_above_one_over_sample_time_is_refused():
         Gains(2000.0, 0.01, TS)
 
 
-def _run(c: UdeSmc, n: int, change_at: int | None = None, new: Gains | None = None):
+def _run(c: UdeSmc, n: int, change_at: int | None = None, new: Gains | None = None, *, bumpless: bool = True):
     rng = np.random.default_rng(3)
     outs = []
     for i in range(n):
         if i == change_at:
             assert new is not None
-            c.set_gains(new)
+            c.set_gains(new, bumpless=bumpless)
         z = rng.normal(size=4) * [0.1, 0.5, 2.0, 20.0]
         outs.append((z, c.zeta, c.integral, c.step(z, 1.0)))
     return outs
 
 
-def test_gain_change_moves_the_voltage_only_by_what_the_new_gains_imply():
+def test_a_plain_gain_change_moves_the_voltage_only_by_what_the_new_gains_imply():
     old, new = Gains(1.0, 0.01, TS), Gains(5.0, 0.002, TS)
     a = _run(UdeSmc(PAPER_PLANT, PAPER_REFERENCE, old), 50)
-    b = _run(UdeSmc(PAPER_PLANT, PAPER_REFERENCE, old), 50, change_at=30, new=new)
+    b = _run(UdeSmc(PAPER_PLANT, PAPER_REFERENCE, old), 50, change_at=30, new=new, bumpless=False)
     # Before the change both controllers are the same.
     for (_, _, _, oa), (_, _, _, ob) in zip(a[:30], b[:30]):
         assert oa.u == ob.u
@@ -101,6 +101,30 @@ def test_gain_change_moves_the_voltage_only_by_what_the_new_gains_imply():
     du = -(new.k - old.k) * sigma / btb - (1 / new.tau - 1 / old.tau) * sigma / btb
     du -= (new.k / new.tau - old.k / old.tau) * integral / btb
     assert out_b.u - out_a.u == pytest.approx(du, rel=1e-9, abs=1e-12)
+
+
+def _gain_terms(g: Gains, sigma: float, integral: float) -> float:
+    """The gain-dependent part of the law: -(k sigma + (sigma + k I)/tau) / b'b (brief section 1)."""
+    return -(g.k * sigma + (sigma + g.k * integral) / g.tau) / PAPER_PLANT.b4**2
+
+
+@pytest.mark.parametrize(("old", "new"), [((5.0, 0.01), (1000.0, 0.01)), ((1000.0, 0.01), (5.0, 0.01)),
+                                          ((5.0, 0.01), (5.0, 0.001)), ((1.0, 0.001), (5.0, 0.1))])
+def test_a_bumpless_gain_change_keeps_the_gain_terms_of_the_last_step(old, new):
+    g0, g1 = Gains(*old, TS), Gains(*new, TS)
+    c = UdeSmc(PAPER_PLANT, PAPER_REFERENCE, g0)
+    outs = _run(c, 30)
+    sigma = outs[-1][3].sigma
+    before = _gain_terms(g0, sigma, c.integral)
+    zeta = c.zeta
+    c.set_gains(g1)
+    assert _gain_terms(g1, sigma, c.integral) == pytest.approx(before, rel=1e-9, abs=1e-12)
+    assert c.zeta == zeta  # the surface is not touched
+    # A plain change would have stepped the voltage by the gain terms' difference.
+    c2 = UdeSmc(PAPER_PLANT, PAPER_REFERENCE, g0)
+    _run(c2, 30)
+    c2.set_gains(g1, bumpless=False)
+    assert abs(_gain_terms(g1, sigma, c2.integral) - before) > 1e-6
 
 
 def test_sample_time_cannot_change_at_run_time():

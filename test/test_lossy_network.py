@@ -195,8 +195,9 @@ def _one_run(link: Link, tmp: Path, percent: float, domain: int) -> dict:
     plant_log = (tmp / "plant.log").read_text()
     diag = json.loads(plant_log.split("plant stopped: ", 1)[1].splitlines()[0])
     ctrl = json.loads((tmp / "controller.log").read_text().split("controller stopped: ", 1)[1].splitlines()[0])
-    internals = read_bag(tmp / "bag")["/controller/internals"].msgs
-    e = np.array([m.data[7] for m in internals])
+    from flexjoint_ros.report import I_ERR, load_run
+
+    e = load_run(tmp / "bag").internals[:, I_ERR]
     return {
         "loss": percent,
         "rms": float(np.sqrt(np.mean(e**2))),

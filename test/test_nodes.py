@@ -80,25 +80,25 @@ def test_lockstep_run_equals_the_offline_simulation_to_1e_9():
     with ros_context() as (ctx, ex):
         plant, ctrl, _, states = _lockstep_nodes(ctx, ex, duration)
         n = int(duration / TS)
-        assert spin_until(ex, lambda: plant.done and len(states.msgs) >= n, 60.0), plant.diagnostics()
+        assert spin_until(ex, lambda: plant.rt.done and len(states.msgs) >= n, 60.0), plant.diagnostics()
     ref = offline(duration)
     np.testing.assert_allclose(_tip(states, n), ref.trajectories["y"], rtol=0, atol=1e-9)
-    assert plant.commands == n and ctrl.steps == n
+    assert plant.rt.counters.commands == n and ctrl.rt.steps == n
 
 
 def test_gain_change_through_the_parameter_service_takes_effect_as_the_core_predicts():
     duration = 2.0
     with ros_context() as (ctx, ex):
         plant, ctrl, probe, states = _lockstep_nodes(ctx, ex, duration)
-        assert spin_until(ex, lambda: plant.sim.t >= 0.5, 60.0)
+        assert spin_until(ex, lambda: plant.rt.sim.t >= 0.5, 60.0)
         client = AsyncParameterClient(probe, "controller")
         assert client.wait_for_services(5.0)
         fut = client.set_parameters([Parameter("k", value=1.0)])
         assert spin_until(ex, fut.done, 10.0)
         assert fut.result().results[0].successful
-        changed = ctrl.gain_changes[-1]
+        changed = ctrl.rt.gain_changes[-1]
         n = int(duration / TS)
-        assert spin_until(ex, lambda: plant.done and len(states.msgs) >= n, 60.0)
+        assert spin_until(ex, lambda: plant.rt.done and len(states.msgs) >= n, 60.0)
     step, k, tau = changed
     assert (k, tau) == (1.0, 0.01)
     assert 500 <= step < n
@@ -119,9 +119,10 @@ def test_free_running_loop_tracks_within_the_offline_bound():
         internals = Collector(probe, "controller/internals")
         for n in (plant, ctrl, probe):
             ex.add_node(n)
-        assert spin_until(ex, lambda: plant.done, 30.0)
+        assert spin_until(ex, lambda: plant.rt.done, 30.0)
         spin_until(ex, lambda: False, 0.2)  # drain what is in flight
-    e = np.array([m.data[7] for m in internals.msgs])  # tracking_error = measured y - y_m
+    rows = np.concatenate([np.reshape(m.data, (-1, 17)) for m in internals.msgs])
+    e = rows[:, 8]  # tracking_error = measured y - y_m (runtime.controller.INTERNALS_LABELS)
     assert e.size > 0.9 * duration / TS
     rms = float(np.sqrt(np.mean(e**2)))
     # Free-running, a command reaches the plant up to one sample later: the offline
@@ -169,7 +170,7 @@ def test_invalid_controller_parameters_are_refused_with_their_reasons(values, re
         assert not res.successful
         assert re.search(reason, res.reason), res.reason
         assert (ctrl.cfg.k, ctrl.cfg.tau) == (5.0, 0.01)
-        assert ctrl.ctrl.gains == Gains(5.0, 0.01, TS)
+        assert ctrl.rt.controller.gains == Gains(5.0, 0.01, TS)
 
 
 def test_described_ranges_of_k_and_tau_follow_the_sample_time():
@@ -188,7 +189,7 @@ def test_valid_gains_are_applied_to_the_running_controller():
     with ros_context() as (ctx, ex):
         ctrl, client = _controller_alone(ctx, ex)
         assert _set(ex, client, k=2.0, tau=0.002).successful
-        assert ctrl.ctrl.gains == Gains(2.0, 0.002, TS)
+        assert ctrl.rt.controller.gains == Gains(2.0, 0.002, TS)
 
 
 def _plant_alone(ctx, ex, **overrides):
@@ -204,43 +205,6 @@ def _plant_alone(ctx, ex, **overrides):
     return plant, pub, states
 
 
-def test_plant_watchdog_sets_zero_volts_after_the_command_timeout(capsys):
-    with ros_context() as (ctx, ex):
-        plant, pub, states = _plant_alone(ctx, ex, command_timeout=0.05)
-        last = 0.0
-        for _ in range(100):  # 3 V for about 0.1 s
-            pub.publish(Float64(data=3.0))
-            last = time.monotonic()
-            spin_until(ex, lambda: False, 0.001)
-        assert spin_until(ex, lambda: plant.watchdog_trips == 1, 2.0)
-        tripped = time.monotonic()
-        n_at_trip = len(states.msgs)
-        spin_until(ex, lambda: len(states.msgs) > n_at_trip + 20, 2.0)
-    volts = np.array([m.data[6] for m in states.msgs])
-    assert np.any(volts == 3.0)
-    assert np.all(volts[n_at_trip + 1 :] == 0.0)
-    assert tripped - last >= 0.05
-    print(f"watchdog: 0 V {1e3 * (tripped - last):.1f} ms after the last command (timeout 50 ms)")
-
-
-def test_nonfinite_commands_are_refused_counted_and_give_zero_volts():
-    with ros_context() as (ctx, ex):
-        # A long watchdog timeout: on a loaded machine the checks below can take longer than 50 ms.
-        plant, pub, states = _plant_alone(ctx, ex, command_timeout=5.0)
-        for v in (2.0, float("nan"), float("inf"), -float("inf"), 25.0):
-            pub.publish(Float64(data=v))
-            n = plant.commands
-            assert spin_until(ex, lambda n=n: plant.commands > n, 2.0)
-            seen = len(states.msgs)
-            # one state may be in flight from before the command, and one sample may
-            # start before it arrived: the third state after it carries it
-            assert spin_until(ex, lambda seen=seen: len(states.msgs) > seen + 3, 2.0)
-            applied = states.msgs[-1].data[6]
-            assert applied == {2.0: 2.0, 25.0: 10.0}.get(v, 0.0), (v, applied)
-        assert plant.refused_nonfinite == 3
-        assert plant.saturated_commands == 1
-
-
 def test_diagnostics_report_the_counts_as_json():
     with ros_context() as (ctx, ex):
         plant, pub, _ = _plant_alone(ctx, ex)
@@ -249,6 +213,9 @@ def test_diagnostics_report_the_counts_as_json():
         ex.add_node(listener)
         pub.publish(Float64(data=float("nan")))
         assert spin_until(ex, lambda: any(json.loads(m.data)["refused_nonfinite"] == 1 for m in diag.msgs), 5.0)
+        last = json.loads(diag.msgs[-1].data)
+    for key in ("samples_on_time", "samples_late", "samples_skipped", "on_time_fraction", "cpu_s", "latency_max_s"):
+        assert key in last, key
 
 
 def test_yaml_file_loads_into_both_nodes(tmp_path):
@@ -262,7 +229,7 @@ def test_yaml_file_loads_into_both_nodes(tmp_path):
         plant = PlantNode(context=ctx)
         ctrl = ControllerNode(context=ctx)
         assert (plant.cfg.rate_hz, plant.cfg.uncertainty, plant.cfg.counts_per_rev) == (500.0, 0.2, 8192)
-        assert ctrl.ctrl.gains == Gains(2.5, 0.004, 0.002)
+        assert ctrl.rt.controller.gains == Gains(2.5, 0.004, 0.002)
         assert ctrl.cfg.filter_cutoffs_hz == [80.0, 40.0]
         for n in (plant, ctrl):
             n.destroy_node()
@@ -284,44 +251,3 @@ def test_bad_yaml_parameters_are_reported_by_name(tmp_path, body, match):
         pytest.raises(ConfigError, match=match),
     ):
         ControllerNode(context=ctx)
-
-
-def test_bad_measurements_are_ignored_counted_and_silence_gives_zero_volts():
-    from sensor_msgs.msg import JointState
-
-    with ros_context() as (ctx, ex):
-        ctrl = ControllerNode(context=ctx, parameter_overrides=[Parameter("measurement_timeout", value=0.05)])
-        probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
-        pub = probe.create_publisher(JointState, "joint_states", 50)
-        volts = Collector(probe, "motor_voltage", Float64)
-        for n in (ctrl, probe):
-            ex.add_node(n)
-        assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 5.0)
-
-        def send(names, pos, sec, nsec=0):
-            m = JointState()
-            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
-            m.name, m.position = names, pos
-            pub.publish(m)
-
-        spin_until(ex, lambda: False, 0.1)
-        assert volts.msgs == []  # nothing is commanded before the first good measurement
-        send(["servo", "arm"], [0.0, 0.0], 10)
-        assert spin_until(ex, lambda: ctrl.steps == 1, 5.0)
-        send(["shoulder", "arm"], [0.0, 0.0], 11)  # wrong names
-        send(["servo", "arm"], [0.0], 12)  # wrong length
-        send(["servo", "arm"], [float("nan"), 0.0], 13)  # NaN
-        send(["servo", "arm"], [0.0, 0.0], 9)  # stamp going backwards
-        assert spin_until(ex, lambda: sum(ctrl.rejected.values()) == 4, 5.0), ctrl.rejected
-        assert ctrl.steps == 1  # the last good state is kept; nothing stepped on bad data
-        # Silence: within the timeout the controller commands 0 V and counts a timeout.
-        assert spin_until(ex, lambda: ctrl.timeouts == 1 and volts.msgs and volts.msgs[-1].data == 0.0, 2.0)
-        # Good data again: it re-initialises and steps.
-        send(["arm", "servo"], [0.0, 0.0], 20)  # names in another order are fine
-        assert spin_until(ex, lambda: ctrl.steps == 2, 5.0)
-    assert set(ctrl.rejected) == {
-        "joint names ['shoulder', 'arm'], expected ['servo', 'arm']",
-        "1 positions for 2 joints",
-        "non-finite position",
-        "stamp 9.000000 s does not advance past 10.000000 s",
-    }

@@ -24,9 +24,20 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
-from flexjoint_ros.params import ParamSpec, load_params_file
+from flexjoint_ros.params import EXECUTORS, ParamSpec, load_params_file
 
-__all__ = ["CONTROL_QOS", "ParameterBinding", "control_publisher", "control_qos", "final_log", "run_node"]
+__all__ = [
+    "CONTROL_QOS",
+    "EXECUTORS",
+    "ParameterBinding",
+    "control_publisher",
+    "control_qos",
+    "final_log",
+    "make_executor",
+    "run_node",
+    "set_realtime",
+    "spin_loop",
+]
 
 
 def final_log(node: Node, text: str) -> None:
@@ -174,7 +185,38 @@ def params_files(argv: list[str]) -> list[str]:
     return out
 
 
-def _drain(executor: SingleThreadedExecutor, node: Node, *, quiet_s: float = 0.5, limit_s: float = 60.0) -> None:
+def make_executor(kind: str, context: Any = None) -> Any:
+    """rclpy's EventsExecutor (a third of the CPU per message here) or SingleThreadedExecutor.
+
+    Only ``spin_once`` is used on either: in this rclpy (7.1.6) the
+    EventsExecutor's ``spin()`` busy-waits and does not return at shutdown.
+    """
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def spin_loop(executor: Any, node: Node, stop: threading.Event, *, idle_s: float = 0.1) -> None:
+    """Spin until shutdown or ``stop``; between events call the node's ``poll()``.
+
+    A node with ``poll_timeout()`` (seconds until its next deadline) and
+    ``poll()`` runs its own schedule here, instead of on rclpy timers: the
+    plant's sample deadlines and the controller's supervision.
+    """
+    timeout_of = getattr(node, "poll_timeout", None)
+    poll = getattr(node, "poll", None)
+    ctx = node.context
+    while ctx.ok() and not stop.is_set():
+        timeout = idle_s if timeout_of is None else min(idle_s, timeout_of())
+        if timeout > 0.0:
+            executor.spin_once(timeout_sec=timeout)
+        if poll is not None:
+            poll()
+
+
+def _drain(executor: Any, node: Node, *, quiet_s: float = 0.5, limit_s: float = 60.0) -> None:
     """Spin until no callback has run for ``quiet_s`` (at most ``limit_s``)."""
     deadline = time.monotonic() + limit_s
     last = time.monotonic()
@@ -183,6 +225,25 @@ def _drain(executor: SingleThreadedExecutor, node: Node, *, quiet_s: float = 0.5
         executor.spin_once(timeout_sec=0.05)
         if getattr(node, "activity", 0) != before:
             last = time.monotonic()
+
+
+def set_realtime(node: Node, priority: int) -> None:
+    """SCHED_FIFO at ``priority`` for the loop thread (0: leave the scheduler alone).
+
+    As ros2_control's controller_manager does: one warning where the process
+    may not (no CAP_SYS_NICE, no rtprio limit), and the loop goes on.
+    """
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        node.get_logger().warn(
+            f"could not set SCHED_FIFO priority {priority} ({exc}); running at normal priority "
+            "(grant CAP_SYS_NICE or an rtprio limit in /etc/security/limits.conf)"
+        )
+    else:
+        node.get_logger().info(f"loop thread at SCHED_FIFO priority {priority}")
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drain: bool = False) -> int:
@@ -214,14 +275,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drai
         gc.collect()
         gc.freeze()
         faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
+        executor = make_executor(getattr(node, "executor_kind", "events"))
+        executor.add_node(node)
+        spin_loop(executor, node, stop)
         if drain:
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
-            while not stop.is_set():
-                executor.spin_once(timeout_sec=0.1)
             _drain(executor, node)
-        else:
-            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:
@@ -236,7 +294,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drai
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
-                close()
+                rc = close() or rc
         _teardown(node, rc)
     return rc
 

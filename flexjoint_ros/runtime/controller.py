@@ -1,0 +1,329 @@
+"""The controller's loop without ROS: measurement checks, time base, catch-up, supervision.
+
+:class:`ControllerRuntime` takes measurements as plain values --
+``on_measurement(stamp_ns, names, positions, velocities, now)`` with ``now``
+the wall clock in seconds on the clock the plant stamps with -- and returns
+what to publish (:class:`ControlOutput`), or ``None``. ``tick(now)`` runs the
+timer trigger and the supervision.
+
+What it guarantees, each tested on the runtime with an injected clock:
+
+* a measurement with wrong names or lengths, a non-finite value or a stamp
+  that does not advance is ignored and counted under a fixed set of reasons
+  (:data:`REASONS`);
+* free-running, the plant's sample clock is tracked as an offset to the wall
+  clock: a stamp more than ``stamp_tolerance`` samples ahead of it is
+  rejected (``stamp_in_future``), one that far behind is *stale* -- a backlog
+  delivered after a stall, history rather than work -- and is dropped. A new
+  time base that holds for ``resync_samples`` consecutive samples (a
+  restarted plant, a clock step) is re-synchronised to; one stray message is
+  not, and nothing can lock the loop out for longer than that;
+* no good measurement for ``measurement_timeout`` -> 0 V (``tick`` returns it)
+  and, at the next good one, a re-initialisation at that (newest) state;
+* samples that never arrived (a lossy network) are caught up over, up to
+  ``measurement_timeout``; a longer gap re-initialises instead.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flexjoint_ros.command import Command
+from flexjoint_ros.controller import ControlStep, UdeSmc
+from flexjoint_ros.filters import PhaseEstimator
+
+__all__ = ["INTERNALS_LABELS", "JOINT_NAMES", "REASONS", "ControlOutput", "ControllerRuntime"]
+
+JOINT_NAMES = ("servo", "arm")
+INTERNALS_LABELS = (
+    "stamp,u,u_unclipped,sigma,e_hat,u_eq,u_n,u_m,tracking_error,z1,z2,z3,z4,zm1,zm2,zm3,zm4"
+)
+
+#: Why a measurement was ignored: the keys of ``ControllerRuntime.rejected``.
+REASONS = (
+    "joint_names",
+    "lengths",
+    "non_finite",
+    "stamp_not_advancing",
+    "stamp_in_future",
+    "stale",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """The command to publish, and the internals row (``INTERNALS_LABELS``)."""
+
+    u: float
+    internals: list[float]
+
+
+@dataclass
+class ControllerRuntime:
+    estimator: PhaseEstimator
+    controller: UdeSmc
+    command: Command
+    sample_time: float
+    measurement_timeout: float
+    velocities_from_message: bool = False
+    lockstep: bool = False
+    timer_trigger: bool = False
+    stamp_tolerance: int = 5
+    resync_samples: int = 20
+    steps: int = 0
+    missed: int = 0
+    timeouts: int = 0
+    resyncs: int = 0
+    reinitialisations: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REASONS, 0))
+    #: (step index from which they apply, k, tau) for every accepted change
+    gain_changes: list[tuple[int, float, float]] = field(default_factory=list)
+    #: the last rejection, in words, for a throttled log line
+    last_reason: str = ""
+    started: bool = False
+    stale: bool = False
+    override: float | None = None
+    _t0_ns: int = 0
+    _last_stamp: int | None = None
+    _last_good: float = 0.0
+    _offset: float | None = None
+    _latest: tuple[np.ndarray, np.ndarray | None, int] | None = None
+    _suspect: list[tuple[int, float]] = field(default_factory=list)
+    _next_timer: float | None = None
+
+    # ------------------------------------------------------------------ inputs
+
+    def set_gains_and_command(self, gains: object | None = None, command: Command | None = None) -> None:
+        """A live parameter change, applied between two steps."""
+        if gains is not None:
+            self.controller.set_gains(gains)  # type: ignore[arg-type]
+            g = self.controller.gains
+            k, tau = (g.k, g.tau) if not isinstance(g, tuple) else (g[0].k, g[0].tau)
+            self.gain_changes.append((self.steps, k, tau))
+        if command is not None:
+            self.command = command
+            self.override = None
+
+    def on_reference(self, value: float) -> bool:
+        """u_m from the reference topic; False (ignored) when not finite."""
+        if not math.isfinite(value):
+            return False
+        self.override = float(value)
+        return True
+
+    def _reject(self, key: str, text: str) -> None:
+        self.rejected[key] += 1
+        self.last_reason = text
+
+    def _parse(
+        self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float]
+    ) -> tuple[np.ndarray, np.ndarray | None] | None:
+        names = list(names)
+        if sorted(names) != sorted(JOINT_NAMES):
+            self._reject("joint_names", f"joint names {names[:4]}, expected {list(JOINT_NAMES)}")
+            return None
+        if len(positions) != len(names):
+            self._reject("lengths", f"{len(positions)} positions for {len(names)} joints")
+            return None
+        idx = [names.index(n) for n in JOINT_NAMES]
+        pos = np.array([positions[i] for i in idx], dtype=np.float64)
+        if not np.all(np.isfinite(pos)):
+            self._reject("non_finite", "non-finite position")
+            return None
+        vel = None
+        if self.velocities_from_message:
+            if len(velocities) != len(names):
+                self._reject(
+                    "lengths", f"{len(velocities)} velocities for {len(names)} joints (velocity_source: message)"
+                )
+                return None
+            vel = np.array([velocities[i] for i in idx], dtype=np.float64)
+            if not np.all(np.isfinite(vel)):
+                self._reject("non_finite", "non-finite velocity")
+                return None
+        return pos, vel
+
+    def _time_base_ok(self, stamp: int, now: float) -> bool:
+        """Free-running: is ``stamp`` where the sample clock should be at ``now``?"""
+        if self.lockstep or self._offset is None:
+            return True
+        offset = now - stamp * 1e-9
+        tol = self.stamp_tolerance * self.sample_time
+        dev = self._offset - offset  # > 0: the stamp is ahead of the sample clock
+        # Ahead: impossible on one sample clock, so a few samples. Behind: a
+        # loaded machine delays delivery by milliseconds; a sample older than
+        # measurement_timeout would have timed out anyway, so it is stale.
+        if -max(tol, self.measurement_timeout) <= dev <= tol:
+            self._suspect.clear()
+            # Track the least-delayed delivery: the offset drifts down to it.
+            if offset < self._offset:
+                self._offset = offset
+            else:
+                self._offset += 0.001 * (offset - self._offset)
+            return True
+        # Off the time base: a stray message, a backlog, or a new time base.
+        # A new time base advances and keeps one offset; a backlog's offsets shrink
+        # by a sample per message, so it never holds resync_samples in a row.
+        s = self._suspect
+        if s and (stamp <= s[-1][0] or abs(offset - s[0][1]) > tol):
+            s.clear()
+        s.append((stamp, offset))
+        if len(s) >= self.resync_samples:
+            s.clear()
+            self._offset = offset
+            self.resyncs += 1
+            self._last_stamp = None  # the new clock may be behind the old one
+            self.stale = True  # re-initialise on this sample
+            return True
+        if dev > tol:
+            self._reject("stamp_in_future", f"stamp {dev * 1e3:.1f} ms ahead of the plant's sample clock")
+        else:
+            self._reject("stale", f"stamp {-dev * 1e3:.1f} ms behind the plant's sample clock")
+        return False
+
+    def on_measurement(
+        self,
+        stamp_ns: int,
+        names: Sequence[str],
+        positions: Sequence[float],
+        velocities: Sequence[float],
+        now: float,
+    ) -> ControlOutput | None:
+        parsed = self._parse(names, positions, velocities)
+        if parsed is None:
+            return None
+        if self.started and not self.stale and now - self._last_good > self.measurement_timeout:
+            self.stale = True
+            self.timeouts += 1
+        if not self._time_base_ok(stamp_ns, now):
+            return None
+        if self._last_stamp is not None and stamp_ns <= self._last_stamp and not self.stale:
+            self._reject(
+                "stamp_not_advancing",
+                f"stamp {stamp_ns * 1e-9:.6f} s does not advance past {self._last_stamp * 1e-9:.6f} s",
+            )
+            return None
+        pos, vel = parsed
+        previous, last = self._last_stamp, self._latest
+        self._last_stamp = stamp_ns
+        self._last_good = now
+        if self._offset is None and not self.lockstep:
+            self._offset = now - stamp_ns * 1e-9
+        self._latest = (pos, vel, stamp_ns)
+        if self.stale or not self.started:
+            self._initialise(pos, vel, stamp_ns)
+        elif previous is not None and last is not None and not self.timer_trigger:
+            if not self._catch_up(last[0], pos, previous, stamp_ns):
+                self._initialise(pos, vel, stamp_ns)
+        if self.timer_trigger and not self.lockstep:
+            return None
+        return self._step(pos, vel, stamp_ns)
+
+    def _catch_up(self, pos0: np.ndarray, pos1: np.ndarray, stamp0: int, stamp1: int) -> bool:
+        """Advance over samples that never arrived, so that the estimator and the
+        integrators stay in step with the plant's time: the missing positions are
+        interpolated, their commands are not sent. False: the gap is too long."""
+        ts_ns = round(self.sample_time * 1e9)
+        missing = round((stamp1 - stamp0) / ts_ns) - 1
+        if missing <= 0:
+            return True
+        if missing * self.sample_time > self.measurement_timeout:
+            return False
+        self.missed += missing
+        for i in range(1, missing + 1):
+            f = i / (missing + 1)
+            z = self.estimator.step(pos0 + f * (pos1 - pos0))
+            self.controller.step(z, self._u_m(stamp0 + i * ts_ns))
+        return True
+
+    def _initialise(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> None:
+        self.estimator.reset(pos)
+        self.controller.reset(self.estimator.step(pos, np.zeros(2) if vel is None else vel))
+        if self.started:
+            self.reinitialisations += 1
+        else:
+            self._t0_ns = stamp
+        self.started, self.stale = True, False
+
+    # ------------------------------------------------------------------ control
+
+    def _u_m(self, stamp: int) -> float:
+        """u_m for the sample stamped ``stamp`` (ns): the reference topic, else the command."""
+        if self.override is not None:
+            return self.override
+        return self.command((stamp - self._t0_ns) * 1e-9)
+
+    def _step(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> ControlOutput:
+        z = self.estimator.step(pos, vel)
+        u_m = self._u_m(stamp)
+        out: ControlStep = self.controller.step(z, u_m)
+        self.steps += 1
+        zm = out.z_m
+        u = float(out.u)
+        return ControlOutput(
+            u,
+            [
+                stamp * 1e-9,
+                u,
+                float(out.u_unclipped),
+                float(out.sigma),
+                float(out.e_hat),
+                float(out.u_eq),
+                float(out.u_n),
+                float(u_m),
+                float(z[0] - zm[0]),
+                float(z[0]),
+                float(z[1]),
+                float(z[2]),
+                float(z[3]),
+                float(zm[0]),
+                float(zm[1]),
+                float(zm[2]),
+                float(zm[3]),
+            ],
+        )
+
+    def next_wakeup(self, now: float) -> float:
+        """When :meth:`tick` next has work: the timer trigger, else supervision."""
+        sup = now + min(self.measurement_timeout / 2, 0.01)
+        if self.timer_trigger and not self.lockstep and self._next_timer is not None:
+            return min(self._next_timer, sup)
+        return sup
+
+    def tick(self, now: float) -> ControlOutput | None:
+        """Timer trigger and supervision. Returns a step (timer) or a 0 V command
+        (timeout, free-running; lockstep only counts: a 0 V would be taken as the
+        command for the held sample)."""
+        if not self.started:
+            return None
+        if now - self._last_good > self.measurement_timeout:
+            if not self.stale:
+                self.stale = True
+                self.timeouts += 1
+            self._next_timer = None
+            if self.lockstep:
+                return None
+            return ControlOutput(0.0, [])
+        if self.timer_trigger and not self.lockstep and self._latest is not None:
+            if self._next_timer is None:
+                self._next_timer = now
+            if now >= self._next_timer:
+                # absolute deadlines: a late wake-up does not shift later steps
+                while self._next_timer <= now:
+                    self._next_timer += self.sample_time
+                return self._step(*self._latest)
+        return None
+
+    def diagnostics(self) -> dict[str, object]:
+        return {
+            "steps": self.steps,
+            "missed": self.missed,
+            "rejected": {k: v for k, v in self.rejected.items() if v},
+            "timeouts": self.timeouts,
+            "resyncs": self.resyncs,
+            "reinitialisations": self.reinitialisations,
+        }
