@@ -51,9 +51,9 @@ controller:
   ros__parameters:
     # control rate, Hz; the sample time Ts = 1/rate_hz
     rate_hz: 1000.0
-    # sliding-surface pole, 1/s (> 0, <= 1/Ts) (live)
+    # sliding-surface pole, 1/s (> 0; safe: <= 0.1/Ts, 100 at 1 kHz) (live)
     k: 5.0
-    # UDE filter time constant, s (>= Ts: the discrete UDE diverges from Ts/2) (live)
+    # UDE filter time constant, s (safe: >= 5 Ts, 5 ms at 1 kHz; the discrete UDE diverges from Ts/2) (live)
     tau: 0.01
     # 'measurement': one control step per new joint_states (lowest latency); 'timer': a timer at rate_hz on the latest joint_states
     trigger: "measurement"

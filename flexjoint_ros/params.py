@@ -180,11 +180,11 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     _p("rate_hz", 1000.0, "control rate, Hz; the sample time Ts = 1/rate_hz", range=(1.0, 20000.0)),
-    _p("k", 5.0, "sliding-surface pole, 1/s (> 0, <= 1/Ts)", live=True, range=(1e-6, 20000.0)),
+    _p("k", 5.0, "sliding-surface pole, 1/s (> 0; safe: <= 0.1/Ts, 100 at 1 kHz)", live=True, range=(1e-6, 20000.0)),
     _p(
         "tau",
         0.01,
-        "UDE filter time constant, s (>= Ts: the discrete UDE diverges from Ts/2)",
+        "UDE filter time constant, s (safe: >= 5 Ts, 5 ms at 1 kHz; the discrete UDE diverges from Ts/2)",
         live=True,
         range=(5e-5, 100.0),
     ),
@@ -379,6 +379,36 @@ class PlantConfig:
         return Disturbance(self.disturbance_amplitude, self.disturbance_frequency_hz)
 
 
+#: The gains the physical loop (encoders, velocity filter, +/-10 V limit, 40 %
+#: uncertainty) tolerates, as multiples of the sample time, from the k x tau map
+#: of `benchmarks/bench_gains.py` at Ts = 1 ms: every gain inside tracks with no
+#: time at the limit; outside, (k, tau) = (50, 3 ms), (200, 5 ms), (500, 10 ms)
+#: and every tau <= 2 ms ring into the limit from encoder quantisation.
+SAFE_K_TS = 0.1  # k <= 0.1 / Ts
+SAFE_TAU_TS = 5.0  # tau >= 5 Ts
+
+
+def safe_gain_ranges(sample_time: float) -> dict[str, tuple[float, float]]:
+    """The documented live ranges of k (1/s) and tau (s) at ``sample_time``."""
+    return {"k": (1e-6, SAFE_K_TS / sample_time), "tau": (SAFE_TAU_TS * sample_time, 100.0)}
+
+
+def _check_safe_gains(k: float, tau: float, sample_time: float) -> None:
+    (_, k_max), (tau_min, _) = safe_gain_ranges(sample_time).values()
+    if k > k_max * (1 + 1e-12):
+        msg = (
+            f"k={k:g} 1/s is above the safe {k_max:g} 1/s (0.1/Ts): stable in theory, but with the encoders' "
+            "quantisation and the velocity filter the loop rings into the voltage limit (README: gains)"
+        )
+        raise ParameterError(msg)
+    if tau < tau_min * (1 - 1e-12):
+        msg = (
+            f"tau={tau:g} s is below the safe {tau_min:g} s (5 Ts): with the encoders' quantisation the UDE "
+            "drives the voltage into its limit (README: gains)"
+        )
+        raise ParameterError(msg)
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Validated controller-node parameters (``gains`` carries k, tau and Ts)."""
@@ -406,7 +436,8 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         _check_choice("executor", self.executor, EXECUTORS)
         _check_choice("anti_windup", self.anti_windup, ANTI_WINDUP)
-        self.gains  # noqa: B018 - the core's own validator for k and tau
+        self.gains  # noqa: B018 - the core's own validator for k and tau (stability)
+        _check_safe_gains(self.k, self.tau, self.sample_time)
         self.command  # noqa: B018
         reference_preset(self.reference_model)
         _check_choice("trigger", self.trigger, ("measurement", "timer"))

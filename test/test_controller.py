@@ -108,8 +108,15 @@ def _gain_terms(g: Gains, sigma: float, integral: float) -> float:
     return -(g.k * sigma + (sigma + g.k * integral) / g.tau) / PAPER_PLANT.b4**2
 
 
-@pytest.mark.parametrize(("old", "new"), [((5.0, 0.01), (1000.0, 0.01)), ((1000.0, 0.01), (5.0, 0.01)),
-                                          ((5.0, 0.01), (5.0, 0.001)), ((1.0, 0.001), (5.0, 0.1))])
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ((5.0, 0.01), (1000.0, 0.01)),
+        ((1000.0, 0.01), (5.0, 0.01)),
+        ((5.0, 0.01), (5.0, 0.001)),
+        ((1.0, 0.001), (5.0, 0.1)),
+    ],
+)
 def test_a_bumpless_gain_change_keeps_the_gain_terms_of_the_last_step(old, new):
     g0, g1 = Gains(*old, TS), Gains(*new, TS)
     c = UdeSmc(PAPER_PLANT, PAPER_REFERENCE, g0)

@@ -21,8 +21,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexjoint_ros.bag import read_bag
-
 DURATION = 5.0
 QOS = os.environ.get("FLEXJOINT_TEST_QOS", "best_effort")  # the setting for a lossy network
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -153,8 +152,10 @@ def _set(ex, client, **values):
     ("values", "reason"),
     [
         ({"k": -1.0}, r"k out of range"),
-        ({"k": 2000.0}, r"k out of range.*Max: 1000"),
-        ({"tau": 0.0005}, r"tau out of range.*Min: 0\.001"),
+        ({"k": 2000.0}, r"k out of range.*Max: 100"),
+        ({"k": 150.0}, r"k out of range.*Max: 100"),
+        ({"tau": 0.0005}, r"tau out of range.*Min: 0\.005"),
+        ({"tau": 0.002}, r"tau out of range.*Min: 0\.005"),
         ({"tau": float("nan")}, r"tau out of range"),
         ({"k": "5"}, r"Wrong parameter type, expected 'Type.DOUBLE' got 'Type.STRING'"),
         ({"rate_hz": 500.0}, r"read-only parameter: rate_hz"),
@@ -179,8 +180,8 @@ def test_described_ranges_of_k_and_tau_follow_the_sample_time():
         fut = client.describe_parameters(["k", "tau"])
         assert spin_until(ex, fut.done, 10.0)
         k, tau = fut.result().descriptors
-        assert k.floating_point_range[0].to_value == pytest.approx(1000.0)
-        assert tau.floating_point_range[0].from_value == pytest.approx(TS)
+        assert k.floating_point_range[0].to_value == pytest.approx(100.0)
+        assert tau.floating_point_range[0].from_value == pytest.approx(5 * TS)
         assert "Ts" in tau.additional_constraints
         assert not k.read_only and not tau.read_only
 
@@ -188,8 +189,8 @@ def test_described_ranges_of_k_and_tau_follow_the_sample_time():
 def test_valid_gains_are_applied_to_the_running_controller():
     with ros_context() as (ctx, ex):
         ctrl, client = _controller_alone(ctx, ex)
-        assert _set(ex, client, k=2.0, tau=0.002).successful
-        assert ctrl.rt.controller.gains == Gains(2.0, 0.002, TS)
+        assert _set(ex, client, k=2.0, tau=0.005).successful
+        assert ctrl.rt.controller.gains == Gains(2.0, 0.005, TS)
 
 
 def _plant_alone(ctx, ex, **overrides):
@@ -222,14 +223,14 @@ def test_yaml_file_loads_into_both_nodes(tmp_path):
     path = tmp_path / "p.yaml"
     path.write_text(
         "plant:\n  ros__parameters:\n    rate_hz: 500.0\n    uncertainty: 0.2\n    counts_per_rev: 8192\n"
-        "controller:\n  ros__parameters:\n    rate_hz: 500.0\n    k: 2.5\n    tau: 0.004\n"
+        "controller:\n  ros__parameters:\n    rate_hz: 500.0\n    k: 2.5\n    tau: 0.012\n"
         "    filter_cutoffs_hz: [80.0, 40.0]\n"
     )
     with ros_context(args=["--ros-args", "--params-file", str(path)]) as (ctx, _ex):
         plant = PlantNode(context=ctx)
         ctrl = ControllerNode(context=ctx)
         assert (plant.cfg.rate_hz, plant.cfg.uncertainty, plant.cfg.counts_per_rev) == (500.0, 0.2, 8192)
-        assert ctrl.rt.controller.gains == Gains(2.5, 0.004, 0.002)
+        assert ctrl.rt.controller.gains == Gains(2.5, 0.012, 0.002)
         assert ctrl.cfg.filter_cutoffs_hz == [80.0, 40.0]
         for n in (plant, ctrl):
             n.destroy_node()

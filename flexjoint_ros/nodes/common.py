@@ -32,12 +32,20 @@ __all__ = [
     "ParameterBinding",
     "control_publisher",
     "control_qos",
+    "cpu_usage",
     "final_log",
     "make_executor",
     "run_node",
     "set_realtime",
     "spin_loop",
 ]
+
+
+def cpu_usage(start: tuple[float, float] | None) -> dict[str, float | None]:
+    """CPU seconds of this process since ``start`` = (process_time, monotonic), and the wall time."""
+    if start is None:
+        return {"cpu_s": None, "wall_s": None}
+    return {"cpu_s": time.process_time() - start[0], "wall_s": time.monotonic() - start[1]}
 
 
 def final_log(node: Node, text: str) -> None:
@@ -194,7 +202,13 @@ def make_executor(kind: str, context: Any = None) -> Any:
     if kind == "events":
         from rclpy.experimental import EventsExecutor
 
-        return EventsExecutor(context=context)
+        # Its constructor calls faulthandler.enable() on sys.stderr, which has no
+        # file descriptor under a test runner's capture: give it the real one.
+        stderr, sys.stderr = sys.stderr, sys.__stderr__
+        try:
+            return EventsExecutor(context=context)
+        finally:
+            sys.stderr = stderr
     return SingleThreadedExecutor(context=context)
 
 

@@ -15,18 +15,26 @@ from __future__ import annotations
 import json
 import time
 
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
-from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from flexjoint_ros.controller import UdeSmc
 from flexjoint_ros.filters import PhaseEstimator
 from flexjoint_ros.model import QuanserParams, phase_model, reference_preset
-from flexjoint_ros.nodes.common import ParameterBinding, control_publisher, control_qos, final_log, run_node, set_realtime
-from flexjoint_ros.params import CONTROLLER_PARAMS, ControllerConfig
+from flexjoint_ros.nodes.common import (
+    ParameterBinding,
+    control_publisher,
+    control_qos,
+    cpu_usage,
+    final_log,
+    run_node,
+    set_realtime,
+)
+from flexjoint_ros.params import CONTROLLER_PARAMS, ControllerConfig, safe_gain_ranges
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime, ControlOutput
 
 __all__ = ["INTERNALS_LABELS", "ControllerNode", "main"]
@@ -39,10 +47,10 @@ class ControllerNode(Node):
         override = getattr(self, "_parameter_overrides", {}).get("rate_hz")
         ts = 1.0 / (float(override.value) if override is not None and isinstance(override.value, float) else 1000.0)
         self.binding = ParameterBinding(
-            self, CONTROLLER_PARAMS, ControllerConfig, ranges={"k": (1e-6, 1.0 / ts), "tau": (ts, 100.0)},
+            self, CONTROLLER_PARAMS, ControllerConfig, ranges=safe_gain_ranges(ts),
             constraints={
-                "k": f"k <= 1/Ts = {1 / ts:g} 1/s: the discrete sliding pole 1 - k Ts must stay >= 0",
-                "tau": f"tau >= Ts = {ts:g} s: the discrete UDE pole 1 - Ts/tau must stay >= 0",
+                "k": f"k <= 0.1/Ts = {0.1 / ts:g} 1/s: beyond it encoder quantisation rings the loop into the limit",
+                "tau": f"tau >= 5 Ts = {5 * ts:g} s: below it encoder quantisation drives the UDE into the limit",
             },
         )  # fmt: skip
         self.binding.on_change = self._on_params
@@ -54,7 +62,9 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._refuse_sim_time)
         nominal = QuanserParams()
         self.rt = ControllerRuntime(
-            PhaseEstimator(nominal, sample_time=cfg.sample_time, cutoffs_hz=cfg.filter_cutoffs_hz, damping=cfg.filter_damping),
+            PhaseEstimator(
+                nominal, sample_time=cfg.sample_time, cutoffs_hz=cfg.filter_cutoffs_hz, damping=cfg.filter_damping
+            ),
             UdeSmc(phase_model(nominal), reference_preset(cfg.reference_model), cfg.gains,
                    voltage_limit=cfg.voltage_limit, anti_windup=cfg.anti_windup),
             cfg.command, cfg.sample_time, cfg.measurement_timeout,
@@ -79,7 +89,7 @@ class ControllerNode(Node):
             MultiArrayDimension(label=INTERNALS_LABELS, size=17, stride=17),
         ]
         self._rejected = 0
-        self._cpu0 = time.process_time()
+        self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first measurement
         set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(
             f"controller ready: k={cfg.k:g} 1/s, tau={cfg.tau:g} s, Ts={cfg.sample_time:g} s, "
@@ -109,7 +119,11 @@ class ControllerNode(Node):
 
     def _on_joint_states(self, msg: JointState) -> None:
         st = msg.header.stamp
-        out = self.rt.on_measurement(st.sec * 1_000_000_000 + st.nanosec, msg.name, msg.position, msg.velocity, time.time())
+        if self._cpu0 is None:
+            self._cpu0 = (time.process_time(), time.monotonic())
+        out = self.rt.on_measurement(
+            st.sec * 1_000_000_000 + st.nanosec, msg.name, msg.position, msg.velocity, time.time()
+        )
         if out is not None:
             self._publish(out)
         elif sum(self.rt.rejected.values()) != self._rejected:
@@ -144,7 +158,7 @@ class ControllerNode(Node):
             )
 
     def diagnostics(self) -> dict[str, object]:
-        return {**self.rt.diagnostics(), "cpu_s": time.process_time() - self._cpu0, "executor": self.cfg.executor}
+        return {**self.rt.diagnostics(), **cpu_usage(self._cpu0), "executor": self.cfg.executor}
 
     def close(self) -> None:
         if self._rows and self.context.ok():  # the last, partial batch

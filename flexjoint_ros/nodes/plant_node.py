@@ -19,7 +19,15 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty, Float64, Float64MultiArray, MultiArrayDimension, String
 
-from flexjoint_ros.nodes.common import ParameterBinding, control_publisher, control_qos, final_log, run_node, set_realtime
+from flexjoint_ros.nodes.common import (
+    ParameterBinding,
+    control_publisher,
+    control_qos,
+    cpu_usage,
+    final_log,
+    run_node,
+    set_realtime,
+)
 from flexjoint_ros.params import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.plant import PlantSimulator
 from flexjoint_ros.runtime.plant import PlantRuntime, PlantSample
@@ -54,19 +62,22 @@ class PlantNode(Node):
         self.create_subscription(Float64, "motor_voltage", self._on_command, qos)
         self._start_requested = not cfg.wait_for_start
         if cfg.wait_for_start:
-            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            latched = QoSProfile(
+                depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+            )
             self.create_subscription(Empty, "plant/start", self._on_start, latched)
         self._joint = JointState(name=["servo", "arm"])
         self._state_msg = Float64MultiArray()
         self._state_msg.layout.dim = [MultiArrayDimension(label=STATE_LABELS, size=7, stride=7)]
         self._next_check = self._next_diag = time.monotonic()
         self._warned_watchdog = self._done_logged = False
-        self._cpu0 = time.process_time()
+        self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started
         set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(
             f"plant ready: {cfg.rate_hz:g} Hz, {'lockstep' if cfg.lockstep else 'free-running'}, "
             f"limit +/-{cfg.voltage_limit:g} V, {cfg.counts_per_rev} counts/rev, disturbance "
-            f"{cfg.disturbance_amplitude:g} V at {cfg.disturbance_frequency_hz:.4g} Hz, uncertainty {cfg.uncertainty:+.0%}, "
+            f"{cfg.disturbance_amplitude:g} V at {cfg.disturbance_frequency_hz:.4g} Hz, "
+            f"uncertainty {cfg.uncertainty:+.0%}, "
             f"executor {cfg.executor}; holding 0 V until the first command on motor_voltage"
         )
 
@@ -111,6 +122,7 @@ class PlantNode(Node):
             self._next_check = now + 0.02
             if self._ready():
                 self.get_logger().info("controller found: starting")
+                self._cpu0 = (time.process_time(), now)
                 self._publish(self.rt.start(now, 0 if self.cfg.lockstep else time.time_ns()))
         if self.rt.started:
             self._publish(self.rt.tick(now))
@@ -147,7 +159,7 @@ class PlantNode(Node):
             self.pub_state.publish(self._state_msg)
 
     def diagnostics(self) -> dict[str, object]:
-        return {**self.rt.diagnostics(), "cpu_s": time.process_time() - self._cpu0, "executor": self.cfg.executor}
+        return {**self.rt.diagnostics(), **cpu_usage(self._cpu0), "executor": self.cfg.executor}
 
     def _publish_diagnostics(self) -> None:
         self.pub_diag.publish(String(data=json.dumps(self.diagnostics())))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import time
 from datetime import datetime
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from std_msgs.msg import String
 
 from flexjoint_ros.bag import BagWriter
 from flexjoint_ros.errors import BagError, ConfigError
-from flexjoint_ros.nodes.common import ParameterBinding, final_log, run_node
+from flexjoint_ros.nodes.common import ParameterBinding, cpu_usage, final_log, run_node
 from flexjoint_ros.params import RECORDER_PARAMS, RecorderConfig
 
 DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
@@ -78,6 +79,7 @@ class RecorderNode(Node):
         self._subs: dict[str, object] = {}
         self._types: dict[str, str] = {}
         self.activity = 0  # messages taken: the drain at shutdown watches it
+        self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first message
         self.pub_status = self.create_publisher(String, "recorder/status", 10)
         self.create_timer(0.2, self._discover)
         self.create_timer(0.25, self._publish_status)
@@ -118,6 +120,8 @@ class RecorderNode(Node):
 
     def _on_message(self, topic: str, data: bytes) -> None:
         now = self.get_clock().now().nanoseconds
+        if self._cpu0 is None:
+            self._cpu0 = (time.process_time(), time.monotonic())
         if not self.bag.has_topic(topic):
             # The connection goes into the bag with its first message, when the
             # publishers' offered QoS can be read from the graph.
@@ -138,6 +142,7 @@ class RecorderNode(Node):
             "written": dict(self.bag.counts),
             "missing_topics": [t for t in self._wanted if t not in self._subs],
             "matched_publishers": {t: s.get_publisher_count() for t, s in self._subs.items() if s is not None},
+            **cpu_usage(self._cpu0),
         }
 
     def _publish_status(self) -> None:

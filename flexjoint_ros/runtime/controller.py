@@ -39,9 +39,7 @@ from flexjoint_ros.filters import PhaseEstimator
 __all__ = ["INTERNALS_LABELS", "JOINT_NAMES", "REASONS", "ControlOutput", "ControllerRuntime"]
 
 JOINT_NAMES = ("servo", "arm")
-INTERNALS_LABELS = (
-    "stamp,u,u_unclipped,sigma,e_hat,u_eq,u_n,u_m,tracking_error,z1,z2,z3,z4,zm1,zm2,zm3,zm4"
-)
+INTERNALS_LABELS = "stamp,u,u_unclipped,sigma,e_hat,u_eq,u_n,u_m,tracking_error,z1,z2,z3,z4,zm1,zm2,zm3,zm4"
 
 #: Why a measurement was ignored: the keys of ``ControllerRuntime.rejected``.
 REASONS = (
@@ -216,9 +214,13 @@ class ControllerRuntime:
         self._latest = (pos, vel, stamp_ns)
         if self.stale or not self.started:
             self._initialise(pos, vel, stamp_ns)
-        elif previous is not None and last is not None and not self.timer_trigger:
-            if not self._catch_up(last[0], pos, previous, stamp_ns):
-                self._initialise(pos, vel, stamp_ns)
+        elif (
+            previous is not None
+            and last is not None
+            and not self.timer_trigger
+            and not self._catch_up(last[0], pos, previous, stamp_ns)
+        ):
+            self._initialise(pos, vel, stamp_ns)
         if self.timer_trigger and not self.lockstep:
             return None
         return self._step(pos, vel, stamp_ns)

@@ -1,0 +1,315 @@
+"""The loop runtimes with an injected clock: deterministic, no DDS, no sleeps.
+
+Each fault-matrix behaviour of the plant and the controller loops is shown
+here on :mod:`flexjoint_ros.runtime`; the DDS tests keep only what needs DDS.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flexjoint_ros.command import Command
+from flexjoint_ros.controller import Gains, UdeSmc
+from flexjoint_ros.filters import PhaseEstimator
+from flexjoint_ros.model import QuanserParams, phase_model, reference_preset
+from flexjoint_ros.plant import Disturbance, PlantSimulator
+from flexjoint_ros.runtime import ControllerRuntime, PlantRuntime
+from flexjoint_ros.simulation import SampledScenario, physical_matrices, simulate_sampled
+
+TS = 1e-3
+NOMINAL = QuanserParams()
+NAMES = ("servo", "arm")
+T0 = 1000.0  # wall clock of the tests, s (the plant stamps on the same clock)
+
+
+def make_plant(*, lockstep: bool = False, substeps: int = 10, timeout: float = 0.05, max_steps=None) -> PlantRuntime:
+    A, B = physical_matrices(NOMINAL, 0.4)
+    sim = PlantSimulator(
+        A, B, sample_time=TS, substeps=1 if lockstep else substeps, voltage_limit=10.0,
+        disturbance=Disturbance(2.0, 1 / (2 * math.pi)), counts_per_rev=4096,
+    )  # fmt: skip
+    return PlantRuntime(sim, TS, 10.0, timeout, lockstep=lockstep, max_steps=max_steps)
+
+
+def make_controller(
+    *, k: float = 5.0, tau: float = 0.01, reference: str = "paper", lockstep: bool = False, timer: bool = False,
+    command: Command | None = None, limit: float | None = 10.0, anti_windup: str = "back_calculation",
+) -> ControllerRuntime:  # fmt: skip
+    est = PhaseEstimator(NOMINAL, sample_time=TS)
+    ctrl = UdeSmc(
+        phase_model(NOMINAL), reference_preset(reference), Gains(k, tau, TS), voltage_limit=limit,
+        anti_windup=anti_windup,
+    )  # fmt: skip
+    return ControllerRuntime(
+        est, ctrl, command or Command("step", 1.0), TS, 0.05, lockstep=lockstep, timer_trigger=timer
+    )
+
+
+def ns(t: float) -> int:
+    return round(t * 1e9)
+
+
+# --------------------------------------------------------------------------- plant
+
+
+def test_the_plant_publishes_on_absolute_deadlines_and_counts_late_and_skipped_samples():
+    p = make_plant()
+    first = p.start(T0, ns(T0))
+    assert first is not None and first.index == 0 and first.stamp_ns == ns(T0)
+    assert p.tick(T0 + 0.0009) is None  # before the first deadline: nothing
+    on_time = p.tick(T0 + 0.0011)  # 0.1 ms after it: on time
+    assert on_time is not None and on_time.index == 1
+    late = p.tick(T0 + 0.0027)  # 0.7 ms after deadline 2: late, not skipped
+    assert late is not None and late.index == 2
+    jump = p.tick(T0 + 0.0071)  # deadlines 3..7 passed: 3..6 skipped, 7 published on time
+    assert jump is not None and jump.index == 7 and jump.stamp_ns == ns(T0) + 7_000_000
+    c = p.counters
+    assert (c.on_time, c.late, c.skipped, c.longest_skip) == (2, 1, 4, 4)
+    d = p.diagnostics()
+    assert d["on_time_fraction"] == pytest.approx(2 / 7)
+    assert d["longest_skip_s"] == pytest.approx(0.004)
+    # Simulated time never falls behind the wall clock by more than a sample.
+    assert jump.t == pytest.approx(0.007)
+
+
+def test_a_skipped_sample_still_moves_the_joint_under_the_held_voltage():
+    """The physics does not wait for a late tick: 3 samples skipped == 3 samples stepped."""
+    a, b = make_plant(), make_plant()
+    for p in (a, b):
+        p.start(T0, ns(T0))
+        p.on_command(5.0, T0 + 0.0002)
+    for i in range(1, 5):
+        a.tick(T0 + i * TS + 1e-5)
+    b.tick(T0 + 4 * TS + 1e-5)
+    np.testing.assert_allclose(a.sim.x, b.sim.x, rtol=0, atol=1e-15)
+    assert b.counters.skipped == 3
+
+
+def test_a_command_acts_from_the_sub_step_it_arrived_in():
+    A, B = physical_matrices(NOMINAL, 0.4)
+    p = make_plant()
+    p.start(T0, ns(T0))
+    p.on_command(4.0, T0 + 0.00061)  # 0.61 ms into sample 0: sub-steps 7, 8, 9 of 10
+    p.tick(T0 + TS + 1e-6)
+    ref = PlantSimulator(
+        A, B, sample_time=TS, substeps=10, voltage_limit=10.0, disturbance=Disturbance(2.0, 1 / (2 * math.pi)),
+    )  # fmt: skip
+    ref.step(np.array([0.0] * 7 + [4.0] * 3))
+    np.testing.assert_allclose(p.sim.x, ref.x, rtol=0, atol=1e-15)
+
+
+def test_the_plant_watchdog_holds_zero_volts_after_the_command_timeout_and_releases_on_the_next_command():
+    p = make_plant(timeout=0.05)
+    p.start(T0, ns(T0))
+    assert p.hold_zero(T0)  # nothing commanded yet: 0 V
+    p.on_command(3.0, T0 + 0.0001)
+    t = T0
+    for i in range(1, 60):  # one command at 0.1 ms, then silence
+        t = T0 + i * TS + 1e-5
+        s = p.tick(t)
+        assert s is not None
+        if i <= 50:
+            assert s.applied == 3.0, i
+    assert p.watchdog_active and p.counters.watchdog_trips == 1
+    assert s.applied == 0.0
+    p.on_command(2.0, t + 1e-4)
+    assert not p.watchdog_active
+    assert p.tick(t + TS).applied == 2.0  # type: ignore[union-attr]
+    assert p.counters.watchdog_trips == 1
+
+
+def test_non_finite_commands_are_refused_counted_and_give_zero_volts_and_big_ones_saturate():
+    p = make_plant(lockstep=True)
+    p.start(0.0, 0)
+    applied = []
+    for v in (2.0, float("nan"), float("inf"), -float("inf"), 25.0, -30.0):
+        s = p.on_command(v, 0.0)
+        assert s is not None
+        applied.append(s.applied)
+    assert applied == [2.0, 0.0, 0.0, 0.0, 10.0, -10.0]
+    assert p.counters.refused_nonfinite == 3 and p.counters.saturated_commands == 2
+
+
+def test_latency_is_measured_from_the_sample_to_the_first_command_after_it():
+    p = make_plant()
+    p.start(T0, ns(T0))
+    p.on_command(1.0, T0 + 0.0003)
+    p.on_command(1.0, T0 + 0.0005)  # a second command for the same sample is not a new latency
+    p.tick(T0 + TS)
+    p.on_command(1.0, T0 + TS + 0.0004)
+    (pmax,) = p.latency.percentiles(100)
+    assert len(p.latency) == 2
+    assert pmax == pytest.approx(0.0004)
+
+
+def test_lockstep_advances_one_sample_per_command_and_ends_at_max_steps():
+    p = make_plant(lockstep=True, max_steps=3)
+    assert p.start(0.0, 0).index == 0  # type: ignore[union-attr]
+    assert p.tick(10.0) is None  # lockstep has no deadlines
+    assert p.on_command(1.0, 0.0).index == 1  # type: ignore[union-attr]
+    assert p.on_command(1.0, 0.0).index == 2  # type: ignore[union-attr]
+    assert p.on_command(1.0, 0.0) is None and p.done
+    assert p.sim.steps == 3
+
+
+# --------------------------------------------------------------------------- controller
+
+
+def feed(c: ControllerRuntime, stamp_s: float, now: float, pos=(0.0, 0.0), names=NAMES):
+    return c.on_measurement(ns(stamp_s), names, list(pos), [], now)
+
+
+def test_bad_measurements_are_ignored_under_fixed_reasons_and_the_last_good_state_is_kept():
+    c = make_controller()
+    assert feed(c, T0, T0) is not None
+    assert feed(c, T0 + 0.001, T0 + 0.001, names=("shoulder", "arm")) is None
+    assert c.on_measurement(ns(T0 + 0.002), NAMES, [0.0], [], T0 + 0.002) is None
+    assert feed(c, T0 + 0.003, T0 + 0.003, pos=(math.nan, 0.0)) is None
+    assert feed(c, T0 - 0.001, T0 + 0.004) is None  # going backwards
+    assert feed(c, T0, T0 + 0.004) is None  # not advancing
+    assert c.steps == 1
+    assert {k: v for k, v in c.rejected.items() if v} == {
+        "joint_names": 1, "lengths": 1, "non_finite": 1, "stamp_not_advancing": 2,
+    }  # fmt: skip
+    # A thousand distinct bad stamps still make one key each reason: bounded, never one per message.
+    for i in range(1000):
+        feed(c, T0 + 100 + i, T0 + 0.005)
+    assert set(c.rejected) == {
+        "joint_names", "lengths", "non_finite", "stamp_not_advancing", "stamp_in_future", "stale",
+    }  # fmt: skip
+
+
+def test_silence_gives_zero_volts_once_and_the_next_good_measurement_reinitialises():
+    c = make_controller()
+    for i in range(10):
+        assert feed(c, T0 + i * TS, T0 + i * TS + 2e-4) is not None
+    assert c.tick(T0 + 0.030) is None  # within the timeout: nothing
+    out = c.tick(T0 + 0.0601)
+    assert out is not None and out.u == 0.0 and c.timeouts == 1
+    assert c.tick(T0 + 0.07).u == 0.0 and c.timeouts == 1  # type: ignore[union-attr]
+    back = feed(c, T0 + 0.2, T0 + 0.2002, pos=(0.3, 0.01))
+    assert back is not None and c.reinitialisations == 1 and not c.stale
+    # Re-initialised at the new state: the model starts there (zero tracking error), sigma at 0.
+    assert back.internals[8] == pytest.approx(0.0, abs=1e-6)
+    assert back.internals[3] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_stamp_ten_seconds_ahead_or_behind_is_rejected_and_does_not_lock_the_loop_out():
+    c = make_controller()
+    for i in range(20):
+        feed(c, T0 + i * TS, T0 + i * TS + 3e-4)
+    steps = c.steps
+    assert feed(c, T0 + 10.0, T0 + 0.0203) is None  # ten seconds in the future
+    assert feed(c, T0 - 10.0, T0 + 0.0204) is None  # ten seconds in the past
+    assert c.rejected["stamp_in_future"] == 1 and c.rejected["stale"] == 1
+    # The next good sample steps at once: no lock-out at all.
+    assert feed(c, T0 + 0.020, T0 + 0.0205) is not None
+    assert c.steps == steps + 1 and c.reinitialisations == 0
+
+
+def test_a_sustained_new_time_base_is_resynchronised_to_within_resync_samples():
+    c = make_controller()
+    for i in range(20):
+        feed(c, T0 + i * TS, T0 + i * TS + 3e-4)
+    # The plant restarts with a sample clock 3.4 s behind the wall clock.
+    base = T0 - 3.4
+    outs = [feed(c, base + i * TS, T0 + 0.021 + i * TS) for i in range(40)]
+    first = next(i for i, o in enumerate(outs) if o is not None)
+    assert first == c.resync_samples - 1
+    assert c.resyncs == 1 and c.reinitialisations == 1
+    assert all(o is not None for o in outs[first:])
+    # Locked out for resync_samples samples: far below measurement_timeout (50 ms).
+    assert first * TS < c.measurement_timeout
+
+
+def test_after_a_stall_the_backlog_is_dropped_and_the_loop_resumes_on_the_newest_sample():
+    c = make_controller()
+    for i in range(100):
+        feed(c, T0 + i * TS, T0 + i * TS + 3e-4)
+    # The controller is stopped 0.2 s; on resume the queued samples arrive at once.
+    resume = T0 + 0.300
+    outs = [feed(c, T0 + i * TS, resume + (i - 100) * 1e-6) for i in range(100, 300)]
+    stepped = [i for i, o in zip(range(100, 300), outs) if o is not None]
+    # Only samples within measurement_timeout of the sample clock are work.
+    assert stepped and min(stepped) >= 300 - 50 - c.stamp_tolerance
+    assert c.rejected["stale"] >= 150 - c.stamp_tolerance
+    assert c.reinitialisations == 1  # on the first fresh sample, at its state
+    assert c.resyncs == 0  # a backlog is not a new time base
+
+
+def test_the_controller_never_commands_beyond_its_limit():
+    c = make_controller(k=1000.0, tau=TS)
+    rng = np.random.default_rng(1)
+    us = []
+    for i in range(500):
+        o = feed(c, T0 + i * TS, T0 + i * TS + 3e-4, pos=tuple(rng.normal(scale=0.3, size=2)))
+        assert o is not None
+        us.append(o.u)
+        assert abs(o.internals[1]) <= 10.0
+    assert max(map(abs, us)) == 10.0  # the law asked for more, and got the limit
+
+
+def test_the_timer_trigger_steps_on_absolute_deadlines_from_the_latest_measurement():
+    c = make_controller(timer=True)
+    assert feed(c, T0, T0) is None  # measurements only update the latest
+    assert c.tick(T0 + 1e-4).internals[0] == pytest.approx(T0)  # type: ignore[union-attr]
+    assert c.tick(T0 + 5e-4) is None  # next deadline at +1.1e-3
+    feed(c, T0 + TS, T0 + TS + 2e-4)
+    out = c.tick(T0 + 1.15e-3)
+    assert out is not None and out.internals[0] == pytest.approx(T0 + TS)
+    assert c.steps == 2
+    assert c.tick(T0 + 3.5e-3) is not None  # late: one step, then back on the grid
+    assert c.tick(T0 + 3.6e-3) is None
+    assert c.steps == 3
+
+
+# --------------------------------------------------------------------------- the two together
+
+
+def closed_loop(c: ControllerRuntime, p: PlantRuntime, steps: int, *, events=()):
+    """Lockstep plant and controller runtimes wired directly; ``events``: (step, callable)."""
+    s = p.start(0.0, 0)
+    rows = []
+    todo = dict(events)
+    for i in range(steps):
+        if i in todo:
+            todo[i](c, p)
+        assert s is not None
+        out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], i * TS)
+        assert out is not None
+        rows.append(out.internals)
+        s = p.on_command(out.u, i * TS)
+    return np.array(rows)
+
+
+def test_runtimes_in_lockstep_equal_the_offline_limited_simulation_to_1e_12():
+    c, p = make_controller(), make_plant(lockstep=True)
+    rows = closed_loop(c, p, 2000)
+    ref = simulate_sampled(
+        SampledScenario(
+            nominal=phase_model(NOMINAL), reference=reference_preset("paper"), gains=Gains(5.0, 0.01, TS),
+            duration=2.0, true_params=NOMINAL, uncertainty=0.4, disturbance=Disturbance(2.0, 1 / (2 * math.pi)),
+        ),
+        record=True,
+    )  # fmt: skip
+    np.testing.assert_allclose(rows[:, 1], ref.trajectories["u"], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("first", "second"),
+    [((100.0, 0.01), (5.0, 0.01)), ((5.0, 0.005), (5.0, 0.01)), ((100.0, 0.005), (5.0, 0.01))],
+    ids=["k 5-100-5", "tau 0.01-0.005-0.01", "both to the safe edge and back"],
+)
+def test_gain_changes_to_the_extremes_and_back_stay_within_the_limit_and_recover(first, second):
+    def to(g):
+        return lambda c, p: c.set_gains_and_command(Gains(*g, TS))
+
+    c, p = make_controller(), make_plant(lockstep=True)
+    rows = closed_loop(c, p, 4000, events=[(1000, to(first)), (2000, to(second))])
+    steady = np.max(np.abs(rows[500:1000, 8]))
+    assert np.max(np.abs(rows[:, 1])) <= 10.0
+    # Back within twice the steady tracking error 0.5 s after putting the gains back.
+    assert np.max(np.abs(rows[2500:4000, 8])) <= 2 * steady + math.pi / 4096, (steady, np.max(np.abs(rows[2500:, 8])))
