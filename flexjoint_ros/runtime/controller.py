@@ -212,13 +212,15 @@ class ControllerRuntime:
         if self._offset is None and not self.lockstep:
             self._offset = now - stamp_ns * 1e-9
         self._latest = (pos, vel, stamp_ns)
-        if self.stale or not self.started:
-            self._initialise(pos, vel, stamp_ns)
-        elif (
-            previous is not None
-            and last is not None
-            and not self.timer_trigger
-            and not self._catch_up(last[0], pos, previous, stamp_ns)
+        if (
+            self.stale
+            or not self.started
+            or (
+                previous is not None
+                and last is not None
+                and not self.timer_trigger
+                and not self._catch_up(last[0], pos, previous, stamp_ns)
+            )
         ):
             self._initialise(pos, vel, stamp_ns)
         if self.timer_trigger and not self.lockstep:
