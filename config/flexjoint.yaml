@@ -17,8 +17,10 @@ plant:
     wait_for_subscribers: 1
     # also hold until a message on plant/start (std_msgs/Empty); flexjoint run sends it
     wait_for_start: false
-    # publish the true state on plant/state every sample (ground truth for evaluation; costs CPU at 1 kHz)
-    publish_true_state: false
+    # publish the true state and the applied voltage on plant/state (ground truth), state_batch samples per message
+    publish_true_state: true
+    # samples per plant/state message (rows of its layout)
+    state_batch: 10
     # also publish encoder-free true velocities (the real encoders give none)
     publish_velocities: false
     # amplifier limit, V (commands beyond it are saturated and counted) (live)
@@ -91,8 +93,9 @@ recorder:
   ros__parameters:
     # bag directory to create (empty: flexjoint_YYYYmmdd_HHMMSS in the working directory)
     output: ""
-    # topics to record
-    topics: ["joint_states", "motor_voltage", "controller/internals", "reference", "plant/state", "plant/diagnostics", "/clock", "/parameter_events"]
+    # topics to record: the batched controller/internals and plant/state hold every sample of the loop;
+    # add "joint_states" and "motor_voltage" for the raw 1 kHz streams (each costs about a tenth of a core)
+    topics: ["controller/internals", "plant/state", "plant/diagnostics", "reference", "/parameter_events"]
     # MCAP chunk size, bytes (at most 1 MiB, rosbags' own): a chunk is flushed to disk, and survives a kill, once full or flush_period old
     chunk_size: 1048576
     # close and flush the open chunk at least this often, s

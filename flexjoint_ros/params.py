@@ -136,8 +136,16 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     ),
     _p(
         "publish_true_state",
-        False,
-        "publish the true state on plant/state every sample (ground truth for evaluation; costs CPU at 1 kHz)",
+        True,
+        "publish the true state and the applied voltage on plant/state (ground truth for evaluation), "
+        "state_batch samples per message",
+    ),
+    _p(
+        "state_batch",
+        10,
+        "plant/state carries this many samples per message (rows of its layout): at 1 kHz, 10 saves the plant and "
+        "a recorder a message send and receive per sample",
+        range=(1, 1000),
     ),
     _p(
         "voltage_limit",
@@ -248,16 +256,15 @@ RECORDER_PARAMS: tuple[ParamSpec, ...] = (
     _p(
         "topics",
         [
-            "joint_states",
-            "motor_voltage",
             "controller/internals",
-            "reference",
             "plant/state",
             "plant/diagnostics",
-            "/clock",
+            "reference",
             "/parameter_events",
         ],
-        "topics to record",
+        "topics to record; the batched controller/internals and plant/state hold every sample of the loop. Add "
+        "joint_states and motor_voltage for the raw 1 kHz streams (each costs the recorder about a tenth of a core "
+        "and its publisher a second reader)",
     ),
     _p(
         "chunk_size",
@@ -331,6 +338,7 @@ class PlantConfig:
     wait_for_subscribers: int
     wait_for_start: bool
     publish_true_state: bool
+    state_batch: int
     voltage_limit: float
     counts_per_rev: int
     command_timeout: float

@@ -54,9 +54,9 @@ def load_run(path: str | Path) -> RunData:
     internals = internals.reshape(-1, N_INTERNALS)
     state = None
     if STATE in topics and topics[STATE].msgs:
-        state = np.array([m.data for m in topics[STATE].msgs], dtype=np.float64)
-        if state.shape[1] != 7:
-            state = None
+        # one or more samples (rows of 7 values) per message
+        flat = [np.asarray(m.data, dtype=np.float64) for m in topics[STATE].msgs]
+        state = np.concatenate(flat).reshape(-1, 7) if not any(f.size % 7 for f in flat) else None
     events: list[tuple[float, str, float]] = []
     for ev in topics.get("/parameter_events", TopicData("")).msgs:
         if ev.node.rstrip("/").endswith("controller"):

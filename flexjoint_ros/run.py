@@ -23,13 +23,17 @@ from pathlib import Path
 from typing import Any
 
 from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
-from flexjoint_ros.params import CONFIGS, load_params_file
+from flexjoint_ros.params import CONFIGS, RECORDER_PARAMS, load_params_file
 
 __all__ = ["RunError", "add_run_parser", "default_params_file", "run"]
 
 NODES = ("recorder", "plant", "controller")
+RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "topics")
 GRACE_S = 5.0
-RECORDER_NICE = 5
+#: Below this fraction of samples on time a run says that real time was not held.
+ON_TIME_REQUIRED = 0.99
+#: The final line each node logs, with its counters as JSON.
+FINAL_MARKERS = {"plant": "plant stopped: ", "controller": "controller stopped: ", "recorder": "bag closed: "}
 
 
 class RunError(FlexjointError):
@@ -101,17 +105,9 @@ class _Procs:
             "--params-file",
             str(self.params),
         ]
-        # The recorder yields the CPU to the control loop (its deep queues absorb
-        # the wait); on a 2-core machine a recorder at equal priority delays
-        # commands enough to make the loop ring.
-        nice = (lambda: os.nice(RECORDER_NICE)) if node == "recorder" else None
-        self.procs[node] = subprocess.Popen(
-            cmd,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env=self.env,
-            preexec_fn=nice,
-        )
+        # No nice and no process group tricks: the loop must keep time however its
+        # processes are started (separate terminals, a service manager, a launch file).
+        self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env)
 
     def dead(self) -> str | None:
         for node, p in self.procs.items():
@@ -222,11 +218,13 @@ def run(args: argparse.Namespace) -> int:
             ctrl[key] = float(getattr(args, key))
     if args.lockstep:
         plant["lockstep"] = ctrl["lockstep"] = True
-    if args.true_state:
-        plant["publish_true_state"] = True
+    loop_topics = ["joint_states", "motor_voltage"] + (["/clock"] if args.lockstep or plant.get("lockstep") else [])
+    if args.record_loop:
+        rec["topics"] = list(rec.get("topics", RECORDER_DEFAULT_TOPICS)) + loop_topics
     plant["duration"] = float(args.duration)
     plant["wait_for_controller"] = True
-    plant["wait_for_subscribers"] = 2  # the controller and the recorder: a bag from the first sample
+    # the controller, and the recorder where it records the 1 kHz topics: a bag from the first sample
+    plant["wait_for_subscribers"] = 2 if args.record_loop else 1
     plant["wait_for_start"] = True  # sent once the recorder has matched every topic
     if ("rate_hz" in plant or "rate_hz" in ctrl) and plant.get("rate_hz", 1000.0) != ctrl.get("rate_hz", 1000.0):
         msg = f"{params_file}: plant rate_hz and controller rate_hz differ; the loop needs one rate"
@@ -282,7 +280,9 @@ def run(args: argparse.Namespace) -> int:
         for node, topic in (("plant", "joint_states"), ("controller", "motor_voltage")):
             if not monitor.spin_until(functools.partial(_has_publisher, monitor, topic), args.startup_timeout, check):
                 raise procs.failure(node, f"was not discovered within {args.startup_timeout:g} s")
-        needed = ["/joint_states", "/motor_voltage", "/controller/internals"] + (["/clock"] if lockstep else [])
+        needed = ["/plant/state", "/controller/internals"]
+        if args.record_loop:
+            needed += ["/" + t.lstrip("/") for t in loop_topics]
 
         def matched() -> bool:
             m = monitor.recorder.get("matched_publishers") or {}
@@ -292,6 +292,7 @@ def run(args: argparse.Namespace) -> int:
             raise procs.failure("recorder", f"did not match {needed} within {args.startup_timeout:g} s")
         monitor.start_plant()
         say(f"  nodes up after {time.monotonic() - started:.1f} s; running")
+        monitor_cpu0 = _own_cpu()
         running = True
         bar = None
         if not args.quiet:
@@ -324,6 +325,7 @@ def run(args: argparse.Namespace) -> int:
                 f"(at {monitor.diag.get('t', 0.0):.2f} s); see {logs}"
             )
         running = False
+        monitor_cpu = _own_cpu() - monitor_cpu0
     except RunError as exc:
         failure = exc
     except KeyboardInterrupt:
@@ -338,10 +340,67 @@ def run(args: argparse.Namespace) -> int:
         if bag.exists():
             failure = RunError(f"{failure}\n  the bag recorded so far is closed and kept: {bag}")
         raise failure
-    return _report(out, bag, args, say, lockstep)
+    return _report(out, bag, args, say, lockstep, logs, monitor_cpu)
 
 
-def _report(out: Path, bag: Path, args: argparse.Namespace, say: Callable[..., None], lockstep: bool) -> int:
+def _own_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def final_counters(logs: Path) -> dict[str, dict[str, Any]]:
+    """Each node's last counters, from the JSON of its final log line."""
+    out: dict[str, dict[str, Any]] = {}
+    for node, marker in FINAL_MARKERS.items():
+        try:
+            lines = (logs / f"{node}.log").read_text(errors="replace").splitlines()
+        except OSError:
+            continue
+        for line in reversed(lines):
+            if marker in line:
+                with contextlib.suppress(ValueError):
+                    out[node] = json.loads(line.split(marker, 1)[1])
+                break
+    return out
+
+
+def real_time_report(plant: dict[str, Any], samples: int) -> tuple[dict[str, Any], str | None]:
+    """The on-time accounting of a run and, when real time was not held, the warning line."""
+    rt = {
+        k: plant.get(k)
+        for k in (
+            "samples_on_time",
+            "samples_late",
+            "samples_skipped",
+            "on_time_fraction",
+            "longest_skip_s",
+            "lateness_p99_s",
+            "lateness_max_s",
+        )
+    }
+    frac = rt["on_time_fraction"]
+    rt["held"] = frac is None or frac >= ON_TIME_REQUIRED
+    if rt["held"]:
+        return rt, None
+    return rt, (
+        f"WARNING: real time not held: {100 * frac:.1f} % of {samples} samples on time "
+        f"(required {100 * ON_TIME_REQUIRED:g} %; {rt['samples_late']} late by more than Ts/2, "
+        f"{rt['samples_skipped']} skipped, longest gap {1e3 * (rt['longest_skip_s'] or 0):.0f} ms); "
+        "results are not representative"
+    )
+
+
+def _report(
+    out: Path,
+    bag: Path,
+    args: argparse.Namespace,
+    say: Callable[..., None],
+    lockstep: bool,
+    logs: Path,
+    monitor_cpu: float,
+) -> int:
     from flexjoint_ros.report import format_summary, load_run, plot_run, summarize
 
     data = load_run(bag)
@@ -350,7 +409,32 @@ def _report(out: Path, bag: Path, args: argparse.Namespace, say: Callable[..., N
     summary["achieved_control_rate_hz"] = plant.get("achieved_rate_hz")
     summary["latency_p50_s"] = plant.get("latency_p50_s")
     summary["latency_p99_s"] = plant.get("latency_p99_s")
+    summary["latency_max_s"] = plant.get("latency_max_s")
     summary["mode"] = "lockstep" if lockstep else "free-running"
+    nodes = final_counters(logs)
+    if "plant" in nodes:  # the final counters are the complete ones (the last diagnostics may be older)
+        summary["plant"] = plant = nodes["plant"]
+        for key in ("achieved_rate_hz", "latency_p50_s", "latency_p99_s", "latency_max_s"):
+            summary[key.replace("achieved_rate_hz", "achieved_control_rate_hz")] = plant.get(key)
+    steps = int(plant.get("steps") or 0)
+    cpu: dict[str, Any] = {}
+    for node in ("plant", "controller", "recorder"):
+        c = nodes.get(node, {})
+        if c.get("cpu_s") is not None:
+            cpu[node] = {
+                "cpu_s": c["cpu_s"],
+                "wall_s": c["wall_s"],
+                "cores": c["cpu_s"] / c["wall_s"] if c["wall_s"] else None,
+                "us_per_sample": 1e6 * c["cpu_s"] / steps if steps else None,
+            }
+    cpu["run_monitor"] = {"cpu_s": monitor_cpu, "us_per_sample": 1e6 * monitor_cpu / steps if steps else None}
+    cpu["total_cores"] = sum(v["cores"] or 0.0 for k, v in cpu.items() if k != "run_monitor") + (
+        monitor_cpu / cpu["plant"]["wall_s"] if "plant" in cpu and cpu["plant"]["wall_s"] else 0.0
+    )
+    summary["cpu"] = cpu
+    summary["controller"] = nodes.get("controller")
+    rt, warning = real_time_report(plant, steps) if not lockstep else ({"held": True, "mode": "lockstep"}, None)
+    summary["real_time"] = rt
     figures = [] if args.no_plots else plot_run(data, out / "figures")
     summary["figures"] = [str(p) for p in figures]
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
@@ -361,7 +445,25 @@ def _report(out: Path, bag: Path, args: argparse.Namespace, say: Callable[..., N
         say(f"  control rate       {rate:.1f} Hz (plant ticks)")
     if p50 is not None and p99 is not None:
         say(f"  latency            p50 {p50 * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms (joint_states sent -> command back)")
+    if not lockstep and rt.get("on_time_fraction") is not None:
+        say(
+            f"  real time          {100 * rt['on_time_fraction']:.2f} % of samples on time "
+            f"({rt['samples_late']} late, {rt['samples_skipped']} skipped, longest gap "
+            f"{1e3 * (rt['longest_skip_s'] or 0):.0f} ms)"
+        )
+    if "plant" in cpu and "controller" in cpu:
+        say(
+            "  CPU                "
+            + ", ".join(
+                f"{n} {cpu[n]['us_per_sample']:.0f} us/sample" for n in ("plant", "controller", "recorder") if n in cpu
+            )
+            + f", run monitor {cpu['run_monitor']['us_per_sample']:.0f}; all {cpu['total_cores']:.2f} cores"
+        )
     say(f"  bag: {bag}\n  summary: {out / 'summary.json'}" + (f"\n  figures: {out / 'figures'}" if figures else ""))
+    if warning is not None:
+        print(warning, file=sys.stderr, flush=True)
+        if args.strict:
+            return 3
     return 0
 
 
@@ -379,9 +481,18 @@ def add_run_parser(sub: Any) -> None:
     sp.add_argument("--tau", type=float, default=None, help="UDE time constant, s (overrides the file)")
     sp.add_argument("--lockstep", action="store_true", help="deterministic: the plant drives simulated time")
     sp.add_argument("--params-file", type=Path, default=None, help="parameters (default: the package's flexjoint.yaml)")
-    sp.add_argument("--true-state", action="store_true", help="also record the plant's true state (plant/state)")
+    sp.add_argument(
+        "--record-loop",
+        action="store_true",
+        help="also record the raw 1 kHz joint_states and motor_voltage (and /clock in lockstep); costs CPU",
+    )
     sp.add_argument("--startup-timeout", type=float, default=20.0, help="seconds to wait for each node (default 20)")
     sp.add_argument("--no-plots", action="store_true", help="no figures")
+    sp.add_argument(
+        "--strict",
+        action="store_true",
+        help=f"exit 3 when fewer than {100 * ON_TIME_REQUIRED:g} %% of the samples were on time (real time not held)",
+    )
     sp.add_argument("--quiet", action="store_true", help="no progress bar or summary on stdout")
     sp.set_defaults(func=_cmd_run)
 

@@ -187,7 +187,7 @@ def test_when_the_plant_dies_the_controller_commands_zero_volts_within_its_timeo
 
 def test_when_the_controller_dies_the_plant_watchdog_holds_zero_volts(tmp_path):
     domain = next_domain_id()
-    plant = _node_process("plant", domain, "publish_true_state:=true", "command_timeout:=0.05", log_dir=tmp_path)
+    plant = _node_process("plant", domain, "state_batch:=1", "command_timeout:=0.05", log_dir=tmp_path)
     ctrl = _node_process("controller", domain, log_dir=tmp_path)
     with ros_context(domain_id=domain) as (ctx, ex):
         node = rclpy.create_node("probe", context=ctx)

@@ -57,6 +57,7 @@ def _lockstep_nodes(ctx, ex, duration):
             Parameter("lockstep", value=True),
             Parameter("duration", value=duration),
             Parameter("publish_true_state", value=True),
+            Parameter("state_batch", value=1),
         ],
     )
     ctrl = ControllerNode(context=ctx, parameter_overrides=[Parameter("lockstep", value=True)])
@@ -195,6 +196,7 @@ def test_valid_gains_are_applied_to_the_running_controller():
 
 def _plant_alone(ctx, ex, **overrides):
     overrides.setdefault("publish_true_state", True)
+    overrides.setdefault("state_batch", 1)
     overrides.setdefault("wait_for_subscribers", 0)  # no controller here: the probe publishes
     plant = PlantNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
     probe = plant.__class__.__mro__[1]("probe", context=ctx)

@@ -34,8 +34,9 @@ from flexjoint_ros.nodes.common import (
     run_node,
     set_realtime,
 )
+from flexjoint_ros.nodes.wire import JointStateCodec, encode_float64
 from flexjoint_ros.params import CONTROLLER_PARAMS, ControllerConfig, safe_gain_ranges
-from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime, ControlOutput
+from flexjoint_ros.runtime.controller import INTERNALS_LABELS, JOINT_NAMES, ControllerRuntime, ControlOutput
 
 __all__ = ["INTERNALS_LABELS", "ControllerNode", "main"]
 
@@ -77,10 +78,10 @@ class ControllerNode(Node):
         # Depth 1: after a stall the reader holds only the newest sample, so the
         # controller never works through a backlog of history.
         newest = QoSProfile(depth=1, reliability=qos.reliability, durability=qos.durability)
-        self.create_subscription(JointState, "joint_states", self._on_joint_states, newest)
+        self.create_subscription(JointState, "joint_states", self._on_joint_states, newest, raw=True)
+        self._codec = JointStateCodec(JOINT_NAMES)
         # Best effort matches a publisher of either reliability (a user's script).
         self.create_subscription(Float64, "reference", self._on_reference, control_qos("best_effort"))
-        self._u_msg = Float64()
         self._int_msg = Float64MultiArray()
         self._rows: list[float] = []
         n = self._batch = cfg.internals_batch
@@ -117,13 +118,12 @@ class ControllerNode(Node):
         if not self.rt.on_reference(msg.data):
             self.get_logger().warn(f"ignored a non-finite reference ({msg.data})", throttle_duration_sec=1.0)
 
-    def _on_joint_states(self, msg: JointState) -> None:
-        st = msg.header.stamp
+    def _on_joint_states(self, data: bytes) -> None:
         if self._cpu0 is None:
             self._cpu0 = (time.process_time(), time.monotonic())
-        out = self.rt.on_measurement(
-            st.sec * 1_000_000_000 + st.nanosec, msg.name, msg.position, msg.velocity, time.time()
-        )
+        # Read from the serialized bytes: the plant's shape directly, any other through rclpy (nodes/wire.py).
+        stamp, names, positions, velocities = self._codec.decode(data)
+        out = self.rt.on_measurement(stamp, names, positions, velocities, time.time())
         if out is not None:
             self._publish(out)
         elif sum(self.rt.rejected.values()) != self._rejected:
@@ -134,8 +134,7 @@ class ControllerNode(Node):
             )
 
     def _publish(self, out: ControlOutput) -> None:
-        self._u_msg.data = out.u
-        self.pub_u.publish(self._u_msg)
+        self.pub_u.publish(encode_float64(out.u))
         if out.internals:
             self._rows += out.internals
             if len(self._rows) >= 17 * self._batch:

@@ -28,8 +28,10 @@ from flexjoint_ros.nodes.common import (
     run_node,
     set_realtime,
 )
+from flexjoint_ros.nodes.wire import JointStateCodec, decode_float64
 from flexjoint_ros.params import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.plant import PlantSimulator
+from flexjoint_ros.runtime.controller import JOINT_NAMES
 from flexjoint_ros.runtime.plant import PlantRuntime, PlantSample
 from flexjoint_ros.simulation import physical_matrices
 
@@ -59,16 +61,22 @@ class PlantNode(Node):
         self.pub_state = control_publisher(self, Float64MultiArray, "plant/state")
         self.pub_diag = self.create_publisher(String, "plant/diagnostics", 10)
         self.pub_clock = control_publisher(self, Clock, "/clock") if cfg.lockstep else None
-        self.create_subscription(Float64, "motor_voltage", self._on_command, qos)
+        self.create_subscription(Float64, "motor_voltage", self._on_command, qos, raw=True)
         self._start_requested = not cfg.wait_for_start
         if cfg.wait_for_start:
             latched = QoSProfile(
                 depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
             )
             self.create_subscription(Empty, "plant/start", self._on_start, latched)
-        self._joint = JointState(name=["servo", "arm"])
+        self._joint = JointState(name=list(JOINT_NAMES))
+        self._codec = JointStateCodec(JOINT_NAMES)
         self._state_msg = Float64MultiArray()
-        self._state_msg.layout.dim = [MultiArrayDimension(label=STATE_LABELS, size=7, stride=7)]
+        self._rows: list[float] = []
+        n = self._batch = cfg.state_batch
+        self._state_msg.layout.dim = [
+            MultiArrayDimension(label="sample", size=n, stride=7 * n),
+            MultiArrayDimension(label=STATE_LABELS, size=7, stride=7),
+        ]
         self._next_check = self._next_diag = time.monotonic()
         self._warned_watchdog = self._done_logged = False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started
@@ -89,12 +97,13 @@ class PlantNode(Node):
     def _on_start(self, _msg: Empty) -> None:
         self._start_requested = True
 
-    def _on_command(self, msg: Float64) -> None:
+    def _on_command(self, data: bytes) -> None:
         refused = self.rt.counters.refused_nonfinite
-        sample = self.rt.on_command(msg.data, time.monotonic())
+        volts = decode_float64(data)
+        sample = self.rt.on_command(volts, time.monotonic())
         if self.rt.counters.refused_nonfinite != refused:
             self.get_logger().warn(
-                f"refused a non-finite command ({msg.data}); applying 0 V "
+                f"refused a non-finite command ({volts}); applying 0 V "
                 f"({self.rt.counters.refused_nonfinite} refused so far)", throttle_duration_sec=1.0,
             )  # fmt: skip
         if self.cfg.lockstep:
@@ -148,15 +157,18 @@ class PlantNode(Node):
             clock = Clock()
             clock.clock.sec, clock.clock.nanosec = sec, nsec
             self.pub_clock.publish(clock)
-        j = self._joint
-        j.header.stamp.sec, j.header.stamp.nanosec = sec, nsec
-        j.position = list(s.positions)
         if self.cfg.publish_velocities:
-            j.velocity = [s.state[2], s.state[3]]
-        self.pub_joint.publish(j)
+            j = self._joint
+            j.header.stamp.sec, j.header.stamp.nanosec = sec, nsec
+            j.position, j.velocity = list(s.positions), [s.state[2], s.state[3]]
+            self.pub_joint.publish(j)
+        else:  # serialized from a template: half the cost of a publish (nodes/wire.py)
+            self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions))
         if self.cfg.publish_true_state:
-            self._state_msg.data = [s.stamp_ns * 1e-9, s.t, *s.state, s.applied]
-            self.pub_state.publish(self._state_msg)
+            self._rows += (s.stamp_ns * 1e-9, s.t, *s.state, s.applied)
+            if len(self._rows) >= 7 * self._batch:
+                self._state_msg.data, self._rows = self._rows, []
+                self.pub_state.publish(self._state_msg)
 
     def diagnostics(self) -> dict[str, object]:
         return {**self.rt.diagnostics(), **cpu_usage(self._cpu0), "executor": self.cfg.executor}
@@ -165,6 +177,11 @@ class PlantNode(Node):
         self.pub_diag.publish(String(data=json.dumps(self.diagnostics())))
 
     def close(self) -> None:
+        if self._rows and self.context.ok():  # the last, partial batch
+            n = len(self._rows) // 7
+            self._state_msg.layout.dim[0].size, self._state_msg.layout.dim[0].stride = n, 7 * n
+            self._state_msg.data = self._rows
+            self.pub_state.publish(self._state_msg)
         final_log(self, "plant stopped: " + json.dumps(self.diagnostics()))
 
 
