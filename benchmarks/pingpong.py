@@ -1,38 +1,89 @@
-"""The bare rclpy floor: JointState out at 1 kHz, Float64 back from an echo process.
+"""The bare rclpy floor: JointState out at 1 kHz on absolute deadlines, Float64 back.
 
-python benchmarks/pingpong.py echo      # in one process
-python benchmarks/pingpong.py ping 10   # in another: prints JSON with RTT percentiles
+    python benchmarks/pingpong.py echo EXECUTOR            # one process
+    python benchmarks/pingpong.py ping EXECUTOR SECONDS    # another: prints JSON
+
+The same QoS, the same spin loop (``nodes.common.spin_loop``) and the same
+executors as the nodes, with nothing else: what any 1 kHz rclpy loop costs
+here. Also ``python benchmarks/pingpong.py sleep SECONDS``: a plain Python
+loop sleeping to the same deadlines, no ROS, for the machine's own wake-up
+floor.
 """
 
 from __future__ import annotations
 
 import json
+import signal
 import sys
+import threading
 import time
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
 
-from flexjoint_ros.nodes.common import CONTROL_QOS, control_publisher
+TS = 1e-3
 
 
-def echo() -> None:
+def _lateness_report(late: list[float]) -> dict[str, float]:
+    a = np.array(late)
+    return {
+        "deadlines": int(a.size),
+        "on_time_fraction": float(np.mean(a <= TS / 2)),
+        "lateness_p99_s": float(np.percentile(a, 99)),
+    }
+
+
+def sleep_loop(seconds: float) -> None:
+    t0 = time.monotonic() + 0.01
+    late = []
+    for k in range(int(seconds / TS)):
+        deadline = t0 + k * TS
+        wait = deadline - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        late.append(time.monotonic() - deadline)
+    print(json.dumps(_lateness_report(late)))
+
+
+def echo(kind: str) -> None:
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexjoint_ros.nodes.common import CONTROL_QOS, control_publisher, make_executor, spin_loop
+
     rclpy.init()
     node = rclpy.create_node("pingpong_echo")
     pub = control_publisher(node, Float64, "pp_back")
-    node.create_subscription(JointState, "pp_out", lambda m: pub.publish(Float64(data=m.position[0])), CONTROL_QOS)
+    n = [0]
+    cpu0: list[float] = []
+
+    def reply(m: JointState) -> None:
+        if not cpu0:
+            cpu0.append(time.process_time())
+        n[0] += 1
+        pub.publish(Float64(data=m.position[0]))
+
+    node.create_subscription(JointState, "pp_out", reply, CONTROL_QOS)
+    ex = make_executor(kind)
+    ex.add_node(node)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        spin_loop(ex, node, stop)
+    except KeyboardInterrupt:
         pass
-    finally:
-        rclpy.try_shutdown()
+    cpu = time.process_time() - cpu0[0] if cpu0 else 0.0
+    print(json.dumps({"replies": n[0], "cpu_us_per_cycle": 1e6 * cpu / max(n[0], 1)}), flush=True)
+    rclpy.try_shutdown()
 
 
-def ping(duration: float) -> None:
+def ping(kind: str, duration: float) -> None:
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexjoint_ros.nodes.common import CONTROL_QOS, control_publisher, make_executor
+
     rclpy.init()
     node = rclpy.create_node("pingpong_ping")
     pub = control_publisher(node, JointState, "pp_out")
@@ -41,31 +92,45 @@ def ping(duration: float) -> None:
     node.create_subscription(
         Float64, "pp_back", lambda m: rtt.append(time.monotonic() - sent.pop(m.data, np.nan)), CONTROL_QOS
     )
+    ex = make_executor(kind)
+    ex.add_node(node)
     while node.count_subscribers("pp_out") == 0 or node.count_publishers("pp_back") == 0:
-        rclpy.spin_once(node, timeout_sec=0.05)
-    time.sleep(0.5)
+        ex.spin_once(timeout_sec=0.05)
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
     msg = JointState()
     msg.name = ["servo", "arm"]
-    count = [0]
-
-    def tick() -> None:
-        count[0] += 1
-        msg.position = [float(count[0]), 0.0]
-        sent[float(count[0])] = time.monotonic()
-        pub.publish(msg)
-
-    node.create_timer(1e-3, tick)
-    end = time.monotonic() + duration
+    late: list[float] = []
+    k = 0
+    n = int(duration / TS)
+    cpu0 = time.process_time()
+    t0 = time.monotonic()
+    while k < n:
+        now = time.monotonic()
+        deadline = t0 + k * TS
+        if now >= deadline:
+            late.append(now - deadline)
+            k += 1
+            msg.position = [float(k), 0.0]
+            sent[float(k)] = now
+            pub.publish(msg)
+        else:
+            ex.spin_once(timeout_sec=deadline - now)
+    end = time.monotonic() + 0.2
     while time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.01)
+        ex.spin_once(timeout_sec=0.05)
+    cpu = time.process_time() - cpu0
     r = np.array([x for x in rtt if np.isfinite(x)])
     print(
         json.dumps(
             {
-                "sent": count[0],
+                "sent": k,
                 "replies": int(r.size),
                 "rtt_p50_s": float(np.percentile(r, 50)),
                 "rtt_p99_s": float(np.percentile(r, 99)),
+                "cpu_us_per_cycle": 1e6 * cpu / k,
+                **_lateness_report(late),
             }
         )
     )
@@ -73,7 +138,10 @@ def ping(duration: float) -> None:
 
 
 if __name__ == "__main__":
-    if sys.argv[1] == "echo":
-        echo()
+    what = sys.argv[1]
+    if what == "sleep":
+        sleep_loop(float(sys.argv[2]))
+    elif what == "echo":
+        echo(sys.argv[2])
     else:
-        ping(float(sys.argv[2]) if len(sys.argv) > 2 else 10.0)
+        ping(sys.argv[2], float(sys.argv[3]))

@@ -29,6 +29,8 @@ FIELDS = {
     "figures",
     "time_at_voltage_limit_s",
     "mode",
+    "real_time",
+    "cpu",
 }
 
 
@@ -65,12 +67,16 @@ def _check(tmp_path, proc, duration):
     out = tmp_path / "run"
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) >= FIELDS
-    assert summary["control_steps"] >= 0.95 * duration / 1e-3
-    assert summary["topics"]["/joint_states"]["messages"] >= 0.95 * duration / 1e-3
+    # Every step the controller made and every sample the plant published is in the
+    # bag (the batched topics, read back by an independent reader), and together
+    # with the samples it caught up over, the controller accounted for every sample.
+    ctrl, plant = summary["controller"], summary["plant"]
+    assert summary["control_steps"] == ctrl["steps"]
+    assert ctrl["steps"] + ctrl["missed"] >= 0.95 * duration / 1e-3, ctrl
+    state = read_bag(out / "bag")["/plant/state"].msgs
+    assert sum(len(m.data) // 7 for m in state) == plant["samples_published"]
     assert summary["max_abs_voltage"] > 0
     assert len(summary["figures"]) == 3 and all(os.path.getsize(p) > 1000 for p in summary["figures"])
-    data = read_bag(out / "bag")
-    assert len(data["/motor_voltage"].msgs) == summary["topics"]["/motor_voltage"]["messages"]
     assert "RMS tracking error" in proc.stdout
     return summary
 
@@ -86,11 +92,13 @@ def test_free_running_run_tracks_and_leaves_a_bag_and_figures(tmp_path):
 
 
 def test_lockstep_run_matches_the_offline_simulation(tmp_path):
-    proc = _run(tmp_path, "--duration", "2", "--lockstep")
+    proc = _run(tmp_path, "--duration", "2", "--lockstep", "--record-loop")
     summary = _check(tmp_path, proc, 2.0)
     assert summary["mode"] == "lockstep"
     assert summary["max_abs_voltage"] < 10.0  # deterministic: never at the limit
     assert summary["topics"]["/clock"]["messages"] == 2000
+    data = read_bag(tmp_path / "run" / "bag")
+    assert len(data["/motor_voltage"].msgs) == len(data["/joint_states"].msgs) == 2000
     # Measured (encoder) tip angle against the offline true one: within the encoder's resolution.
     assert summary["rms_tracking_error"] == pytest.approx(_offline(2.0, 0), abs=2 * math.pi / 4096)
 
@@ -118,3 +126,46 @@ def test_a_missing_params_file_is_named(tmp_path):
     proc = _run(tmp_path, "--params-file", str(tmp_path / "nope.yaml"))
     assert proc.returncode == 2
     assert "nope.yaml: no such parameters file" in proc.stderr
+
+
+def test_a_stalled_plant_is_reported_as_real_time_not_held_and_strict_fails_the_run(tmp_path):
+    """SIGSTOP the plant for 0.3 s mid-run: its skipped samples are counted, the run
+    prints the warning, and --strict turns it into exit code 3."""
+    import signal
+    import time
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "flexjoint_ros.cli", "run", "--out", str(out), "--duration", "4", "--strict"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "logs" / "plant.log"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (log.exists() and "controller found: starting" in log.read_text()):
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)  # polling a file another process writes: no ROS event to wait on
+    params = str(out / "params.yaml")
+    pid = next(
+        int(d)
+        for d in os.listdir("/proc")
+        if d.isdigit() and b"plant_node" in _cmdline(d) and params.encode() in _cmdline(d)
+    )
+    time.sleep(1.0)  # let the loop run a while first
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(0.3)
+    os.kill(pid, signal.SIGCONT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 3, stdout + stderr
+    assert "WARNING: real time not held" in stderr and "results are not representative" in stderr
+    rt = json.loads((out / "summary.json").read_text())["real_time"]
+    assert not rt["held"]
+    assert rt["samples_skipped"] >= 250, rt  # 0.3 s at 1 kHz, caught up in one step
+    assert rt["longest_skip_s"] >= 0.25, rt
+    assert "real time" in stdout
+
+
+def _cmdline(pid: str) -> bytes:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read()
+    except OSError:
+        return b""

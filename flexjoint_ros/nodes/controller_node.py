@@ -151,6 +151,7 @@ class ControllerNode(Node):
         if out is not None:
             self._publish(out)
         if self.rt.timeouts != timeouts:
+            self._flush_internals()  # the plant stopped (or stalled): no step waits in a batch
             self.get_logger().warn(
                 f"no good measurement for {self.cfg.measurement_timeout:g} s: "
                 + ("holding (lockstep)" if self.cfg.lockstep else "commanding 0 V")
@@ -159,12 +160,21 @@ class ControllerNode(Node):
     def diagnostics(self) -> dict[str, object]:
         return {**self.rt.diagnostics(), **cpu_usage(self._cpu0), "executor": self.cfg.executor}
 
+    def _flush_internals(self) -> None:
+        """Publish a partial batch (its row count in the layout)."""
+        if not self._rows or not self.context.ok():
+            return
+        n = len(self._rows) // 17
+        msg = Float64MultiArray(data=self._rows)
+        msg.layout.dim = [
+            MultiArrayDimension(label="step", size=n, stride=n * 17),
+            MultiArrayDimension(label=INTERNALS_LABELS, size=17, stride=17),
+        ]
+        self._rows = []
+        self.pub_int.publish(msg)
+
     def close(self) -> None:
-        if self._rows and self.context.ok():  # the last, partial batch
-            n = len(self._rows) // 17
-            self._int_msg.layout.dim[0].size, self._int_msg.layout.dim[0].stride = n, n * 17
-            self._int_msg.data = self._rows
-            self.pub_int.publish(self._int_msg)
+        self._flush_internals()
         final_log(self, "controller stopped: " + json.dumps(self.diagnostics()))
 
 

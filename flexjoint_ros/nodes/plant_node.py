@@ -149,6 +149,7 @@ class PlantNode(Node):
         if s is None:
             if self.rt.done and not self._done_logged:
                 self._done_logged = True
+                self._flush_state()
                 self.get_logger().info(f"duration reached: {self.rt.sim.steps} samples, t = {self.rt.sim.t:.3f} s")
                 self._publish_diagnostics()
             return
@@ -176,12 +177,21 @@ class PlantNode(Node):
     def _publish_diagnostics(self) -> None:
         self.pub_diag.publish(String(data=json.dumps(self.diagnostics())))
 
+    def _flush_state(self) -> None:
+        """Publish a partial batch of plant/state (its row count in the layout)."""
+        if not self._rows or not self.context.ok():
+            return
+        n = len(self._rows) // 7
+        msg = Float64MultiArray(data=self._rows)
+        msg.layout.dim = [
+            MultiArrayDimension(label="sample", size=n, stride=7 * n),
+            MultiArrayDimension(label=STATE_LABELS, size=7, stride=7),
+        ]
+        self._rows = []
+        self.pub_state.publish(msg)
+
     def close(self) -> None:
-        if self._rows and self.context.ok():  # the last, partial batch
-            n = len(self._rows) // 7
-            self._state_msg.layout.dim[0].size, self._state_msg.layout.dim[0].stride = n, 7 * n
-            self._state_msg.data = self._rows
-            self.pub_state.publish(self._state_msg)
+        self._flush_state()
         final_log(self, "plant stopped: " + json.dumps(self.diagnostics()))
 
 

@@ -231,6 +231,7 @@ class PlantRuntime:
             "saturated_commands": c.saturated_commands,
             "watchdog_trips": c.watchdog_trips,
             "watchdog_active": self.watchdog_active,
+            "samples_published": c.published,
             "samples_on_time": c.on_time,
             "samples_late": c.late,
             "samples_skipped": c.skipped,
