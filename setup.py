@@ -48,7 +48,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "flexjoint = flexjoint_ros.cli:main",
+            "flexjoint = flexjoint_ros.app.cli:main",
             "plant = flexjoint_ros.nodes.plant_node:main",
             "controller = flexjoint_ros.nodes.controller_node:main",
             "recorder = flexjoint_ros.nodes.recorder_node:main",

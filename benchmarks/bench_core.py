@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 
-from flexjoint_ros.controller import Gains, UdeSmc
-from flexjoint_ros.model import PAPER_REFERENCE, QuanserParams, phase_model, physical_state_space
-from flexjoint_ros.plant import Disturbance, PlantSimulator
-from flexjoint_ros.simulation import SampledScenario, simulate_sampled
+from flexjoint_ros.core.controller import Gains, UdeSlidingModeController
+from flexjoint_ros.core.model import PAPER_REFERENCE, QuanserParams, phase_model, physical_state_space
+from flexjoint_ros.core.plant import Disturbance, PlantSimulator
+from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 
 TS = 1e-3
 
@@ -33,7 +33,7 @@ def per_call(fn, n=20000) -> float:
 
 def main() -> None:
     p = QuanserParams()
-    ctrl = UdeSmc(phase_model(p), PAPER_REFERENCE, Gains(5.0, 0.01, TS))
+    ctrl = UdeSlidingModeController(phase_model(p), PAPER_REFERENCE, Gains(5.0, 0.01, TS))
     z = np.array([0.1, 0.2, -3.0, 40.0])
     A, B = physical_state_space(p)
     plant = PlantSimulator(A, B, sample_time=TS, disturbance=Disturbance())

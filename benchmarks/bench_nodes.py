@@ -82,7 +82,16 @@ def flexjoint_run(seconds: float, tmp: Path, name: str, *, changes: dict | None 
         params.write_text(yaml.safe_dump(doc))
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
     try:
-        cmd = [sys.executable, "-m", "flexjoint_ros.cli", "run", "--duration", str(seconds), "--quiet", "--no-plots"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "flexjoint_ros.app.cli",
+            "run",
+            "--duration",
+            str(seconds),
+            "--quiet",
+            "--no-plots",
+        ]
         proc = subprocess.run(
             [*cmd, "--out", str(tmp / name), "--params-file", str(params), *extra],
             capture_output=True,
@@ -120,7 +129,8 @@ def report(label: str, s: dict[str, Any], floor_p99: float) -> None:
         for n in ("plant", "controller", "recorder")
         if n in cpu
     )
-    print(f"  CPU {per}, run monitor {cpu['run_monitor']['us_per_sample']:.0f} us/sample; all {cpu['total_cores']:.2f} cores")
+    monitor = cpu["run_monitor"]["us_per_sample"]
+    print(f"  CPU {per}, run monitor {monitor:.0f} us/sample; all {cpu['total_cores']:.2f} cores")
     print(
         f"  RMS e {s['rms_tracking_error']:.4f} rad, max |u| {s['max_abs_voltage']:.2f} V, "
         f"at the limit {s['time_at_voltage_limit_s']:.3f} s"
@@ -151,7 +161,8 @@ def main() -> None:
         ev = floors["events"]
         ratio = ev["cpu_us_per_cycle"] + ev["echo_cpu_us_per_cycle"]
         st = floors["single_threaded"]
-        print(f"  events / single_threaded CPU per cycle: {ratio / (st['cpu_us_per_cycle'] + st['echo_cpu_us_per_cycle']):.2f}")
+        ratio /= st["cpu_us_per_cycle"] + st["echo_cpu_us_per_cycle"]
+        print(f"  events / single_threaded CPU per cycle: {ratio:.2f}")
         floor_p99 = ev["rtt_p99_s"]
         report(f"flexjoint run, shipped config, {a.seconds:g} s", flexjoint_run(a.seconds, tmp, "shipped"), floor_p99)
         report(

@@ -21,7 +21,7 @@ import rclpy
 from rclpy.duration import Duration
 from sensor_msgs.msg import JointState
 
-from flexjoint_ros.bag import read_bag
+from flexjoint_ros.io.bag import read_bag
 from flexjoint_ros.nodes.common import CONTROL_QOS
 
 TICK = os.sysconf("SC_CLK_TCK")

@@ -12,6 +12,7 @@ floor.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import sys
@@ -68,10 +69,8 @@ def echo(kind: str) -> None:
     ex.add_node(node)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
+    with contextlib.suppress(KeyboardInterrupt):
         spin_loop(ex, node, stop)
-    except KeyboardInterrupt:
-        pass
     cpu = time.process_time() - cpu0[0] if cpu0 else 0.0
     print(json.dumps({"replies": n[0], "cpu_us_per_cycle": 1e6 * cpu / max(n[0], 1)}), flush=True)
     rclpy.try_shutdown()

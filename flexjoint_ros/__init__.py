@@ -1,7 +1,30 @@
-"""UDE sliding-mode control of the Quanser rotary flexible joint, for ROS 2.
+"""UDE sliding-mode control of the Quanser rotary flexible joint, for ROS 2 Jazzy.
 
-The numeric core (``model``, ``controller``, ``plant``, ``filters``,
-``simulation``) imports nothing from ROS; the nodes live in ``flexjoint_ros.nodes``.
+The map -- each folder, what it does, what it may import (test_architecture.py
+checks it):
+
+``core/``        the maths, numpy/scipy only: the Quanser model and its phase
+                 variables (``model``), the UDE sliding-mode law with its
+                 voltage limit and anti-wind-up (``controller``), the exact plant
+                 step (``plant``), the velocity filter (``filters``), the command
+                 u_m(t) (``command``), the paper's continuous-time loop
+                 (``continuous``) and the sampled loop of the nodes (``sampled``).
+                 Imports nothing of ROS or matplotlib.
+``parameters/``  the nodes' ROS parameters declared once (``schema``), one
+                 validator per node (``configs``), the YAML file (``files``).
+                 Imports the core.
+``runtime/``     the plant's and the controller's loops with time and messages
+                 as plain values: deadlines, watchdog, time base, catch-up,
+                 accounting. Imports the core; never rclpy.
+``io/``          bags: rosbag2 with MCAP storage through rosbags, recovery.
+``nodes/``       the rclpy shells (``plant_node``, ``controller_node``,
+                 ``recorder_node``): parameters, publishers, subscriptions, the
+                 executor, calls into their runtime. Import the layers above.
+``app/``         the ``flexjoint`` command line: ``run`` (the three nodes as
+                 processes), ``paper``, ``sweep``, reports and figures. Imports
+                 core, parameters and io; starts the nodes, never imports them.
+
+``errors.py`` holds every exception the package raises.
 """
 
 from __future__ import annotations

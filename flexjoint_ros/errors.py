@@ -26,3 +26,15 @@ class ConfigError(FlexjointError):
 
 class BagError(FlexjointError):
     """A bag that cannot be written or read as asked."""
+
+
+class SimulationError(FlexjointError):
+    """A simulation that could not be completed (an integrator that failed)."""
+
+
+class MessageError(FlexjointError):
+    """A message layout that this package cannot build or read."""
+
+
+class RunError(FlexjointError):
+    """A run that could not start or did not finish; the message names the node."""

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import json
 
-from flexjoint_ros.cli import main
+from flexjoint_ros.app.cli import main
 
 
 def test_sweep_writes_json_and_heatmap_for_a_small_grid(tmp_path, capsys):

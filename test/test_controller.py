@@ -5,17 +5,17 @@ import math
 import numpy as np
 import pytest
 
-from flexjoint_ros.controller import Gains, UdeSmc
+from flexjoint_ros.core.continuous import ContinuousLoop, closed_loop_dynamics
+from flexjoint_ros.core.controller import Gains, UdeSlidingModeController
+from flexjoint_ros.core.model import PAPER_PLANT, PAPER_REFERENCE
+from flexjoint_ros.core.plant import Disturbance
 from flexjoint_ros.errors import ParameterError, StabilityError
-from flexjoint_ros.model import PAPER_PLANT, PAPER_REFERENCE
-from flexjoint_ros.plant import Disturbance
-from flexjoint_ros.simulation import ContinuousLoop, closed_loop_dynamics
 
 TS = 1e-3
 
 
 def test_sigma_starts_at_zero_from_any_initial_state():
-    c = UdeSmc(PAPER_PLANT, PAPER_REFERENCE, Gains(5, 0.01, TS))
+    c = UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, Gains(5, 0.01, TS))
     z0 = np.array([0.3, -1.0, 2.0, 40.0])
     c.reset(z0)
     assert c.step(z0, 1.0).sigma == pytest.approx(0.0, abs=1e-9)
@@ -72,7 +72,14 @@ def test_k_above_one_over_sample_time_is_refused():
         Gains(2000.0, 0.01, TS)
 
 
-def _run(c: UdeSmc, n: int, change_at: int | None = None, new: Gains | None = None, *, bumpless: bool = True):
+def _run(
+    c: UdeSlidingModeController,
+    n: int,
+    change_at: int | None = None,
+    new: Gains | None = None,
+    *,
+    bumpless: bool = True,
+):
     rng = np.random.default_rng(3)
     outs = []
     for i in range(n):
@@ -86,8 +93,8 @@ def _run(c: UdeSmc, n: int, change_at: int | None = None, new: Gains | None = No
 
 def test_a_plain_gain_change_moves_the_voltage_only_by_what_the_new_gains_imply():
     old, new = Gains(1.0, 0.01, TS), Gains(5.0, 0.002, TS)
-    a = _run(UdeSmc(PAPER_PLANT, PAPER_REFERENCE, old), 50)
-    b = _run(UdeSmc(PAPER_PLANT, PAPER_REFERENCE, old), 50, change_at=30, new=new, bumpless=False)
+    a = _run(UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, old), 50)
+    b = _run(UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, old), 50, change_at=30, new=new, bumpless=False)
     # Before the change both controllers are the same.
     for (_, _, _, oa), (_, _, _, ob) in zip(a[:30], b[:30]):
         assert oa.u == ob.u
@@ -119,7 +126,7 @@ def _gain_terms(g: Gains, sigma: float, integral: float) -> float:
 )
 def test_a_bumpless_gain_change_keeps_the_gain_terms_of_the_last_step(old, new):
     g0, g1 = Gains(*old, TS), Gains(*new, TS)
-    c = UdeSmc(PAPER_PLANT, PAPER_REFERENCE, g0)
+    c = UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, g0)
     outs = _run(c, 30)
     sigma = outs[-1][3].sigma
     before = _gain_terms(g0, sigma, c.integral)
@@ -128,27 +135,27 @@ def test_a_bumpless_gain_change_keeps_the_gain_terms_of_the_last_step(old, new):
     assert _gain_terms(g1, sigma, c.integral) == pytest.approx(before, rel=1e-9, abs=1e-12)
     assert c.zeta == zeta  # the surface is not touched
     # A plain change would have stepped the voltage by the gain terms' difference.
-    c2 = UdeSmc(PAPER_PLANT, PAPER_REFERENCE, g0)
+    c2 = UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, g0)
     _run(c2, 30)
     c2.set_gains(g1, bumpless=False)
     assert abs(_gain_terms(g1, sigma, c2.integral) - before) > 1e-6
 
 
 def test_sample_time_cannot_change_at_run_time():
-    c = UdeSmc(PAPER_PLANT, PAPER_REFERENCE, Gains(1.0, 0.01, TS))
+    c = UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, Gains(1.0, 0.01, TS))
     with pytest.raises(ParameterError, match="sample_time cannot change at run time"):
         c.set_gains(Gains(1.0, 0.01, 2 * TS))
 
 
 def test_continuous_gains_cannot_drive_a_discrete_controller():
     with pytest.raises(ParameterError, match="same sample_time"):
-        UdeSmc(PAPER_PLANT, PAPER_REFERENCE, Gains(1.0, 0.01))
+        UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, Gains(1.0, 0.01))
 
 
 def test_batch_controller_equals_single_controllers():
     gains = [Gains(1.0, 0.01, TS), Gains(5.0, 0.001, TS), Gains(2.0, 0.004, TS)]
-    batch = UdeSmc(PAPER_PLANT, PAPER_REFERENCE, gains, batch=3)
-    singles = [UdeSmc(PAPER_PLANT, PAPER_REFERENCE, g) for g in gains]
+    batch = UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, gains, batch=3)
+    singles = [UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, g) for g in gains]
     rng = np.random.default_rng(0)
     for _ in range(20):
         Z = rng.normal(size=(3, 4))

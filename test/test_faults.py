@@ -19,12 +19,14 @@ from rclpy.parameter_client import AsyncParameterClient
 from rosutil import next_domain_id, ros_context, spin_until
 from std_msgs.msg import Float64, Float64MultiArray, String
 
+from flexjoint_ros.app.run import _isolated_env
 from flexjoint_ros.errors import ConfigError
 from flexjoint_ros.nodes.common import CONTROL_QOS
 from flexjoint_ros.nodes.controller_node import ControllerNode
 from flexjoint_ros.nodes.plant_node import PlantNode
-from flexjoint_ros.params import load_params_file
-from flexjoint_ros.run import _isolated_env
+from flexjoint_ros.parameters import load_params_file
+
+pytestmark = pytest.mark.ros
 
 
 def _env(domain: int) -> dict[str, str]:

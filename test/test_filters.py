@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from flexjoint_ros.core.filters import FilteredDerivative
 from flexjoint_ros.errors import ParameterError
-from flexjoint_ros.filters import FilteredDerivative
 
 TS = 1e-3
 

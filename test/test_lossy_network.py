@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = [pytest.mark.ros, pytest.mark.root, pytest.mark.slow]
+
 DURATION = 5.0
 QOS = os.environ.get("FLEXJOINT_TEST_QOS", "best_effort")  # the setting for a lossy network
 
@@ -193,7 +195,7 @@ def _one_run(link: Link, tmp: Path, percent: float, domain: int) -> dict:
     plant_log = (tmp / "plant.log").read_text()
     diag = json.loads(plant_log.split("plant stopped: ", 1)[1].splitlines()[0])
     ctrl = json.loads((tmp / "controller.log").read_text().split("controller stopped: ", 1)[1].splitlines()[0])
-    from flexjoint_ros.report import I_ERR, load_run
+    from flexjoint_ros.app.report import I_ERR, load_run
 
     e = load_run(tmp / "bag").internals[:, I_ERR]
     return {

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from flexjoint_ros.errors import ParameterError
-from flexjoint_ros.model import (
+from flexjoint_ros.core.model import (
     PAPER_PLANT,
     PAPER_REFERENCE,
     UNIT_DC_REFERENCE,
@@ -17,6 +16,7 @@ from flexjoint_ros.model import (
     reference_preset,
     to_phase,
 )
+from flexjoint_ros.errors import ParameterError
 
 PAPER_A_ROW = np.array([0.0, -10007.0, -837.0, -28.0])
 

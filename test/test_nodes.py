@@ -12,14 +12,16 @@ from rclpy.parameter_client import AsyncParameterClient
 from rosutil import ros_context, spin_until
 from std_msgs.msg import Float64, Float64MultiArray, String
 
-from flexjoint_ros.command import Command
-from flexjoint_ros.controller import Gains
+from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.controller import Gains
+from flexjoint_ros.core.model import PAPER_REFERENCE, QuanserParams, phase_model
+from flexjoint_ros.core.plant import Disturbance
+from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 from flexjoint_ros.errors import ConfigError
-from flexjoint_ros.model import PAPER_REFERENCE, QuanserParams, phase_model
 from flexjoint_ros.nodes.controller_node import ControllerNode
 from flexjoint_ros.nodes.plant_node import PlantNode
-from flexjoint_ros.plant import Disturbance
-from flexjoint_ros.simulation import SampledScenario, simulate_sampled
+
+pytestmark = pytest.mark.ros
 
 TS = 1e-3
 BIG_QUEUE = 100_000

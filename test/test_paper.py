@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from flexjoint_ros.paper import run_paper
+from flexjoint_ros.app.paper import run_paper
+
+pytestmark = pytest.mark.slow
 
 A_NOM_ROW = np.array([0.0, -10007.0, -837.0, -28.0])
 B4 = 10007.0

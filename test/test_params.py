@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from flexjoint_ros.errors import ParameterError
-from flexjoint_ros.params import NODE_PARAMS, ControllerConfig, PlantConfig, load_params_file
+from flexjoint_ros.parameters import NODE_PARAMS, ControllerConfig, PlantConfig, load_params_file
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
 

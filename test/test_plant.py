@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from flexjoint_ros.core.model import QuanserParams, physical_state_space
+from flexjoint_ros.core.plant import Disturbance, PlantSimulator, quantize
 from flexjoint_ros.errors import ParameterError
-from flexjoint_ros.model import QuanserParams, physical_state_space
-from flexjoint_ros.plant import Disturbance, PlantSimulator, quantize
 
 TS = 1e-3
 A, B = physical_state_space(QuanserParams())

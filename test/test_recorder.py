@@ -16,9 +16,11 @@ from rosutil import next_domain_id, ros_context, spin_until
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from flexjoint_ros.bag import read_bag, recover
-from flexjoint_ros.cli import main as cli
+from flexjoint_ros.app.cli import main as cli
 from flexjoint_ros.errors import BagError
+from flexjoint_ros.io.bag import read_bag, recover
+
+pytestmark = pytest.mark.ros
 
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -71,7 +73,7 @@ def _publish(domain: int, n: int, *, pause_every: int = 0):
 def _count_on_disk(path: Path) -> int:
     from mcap.records import Message
 
-    from flexjoint_ros.bag import _intact_records
+    from flexjoint_ros.io.bag import _intact_records
 
     return sum(isinstance(r, Message) for r in _intact_records(path)) if path.exists() else 0
 

@@ -11,12 +11,14 @@ import sys
 import pytest
 from rosutil import next_domain_id
 
-from flexjoint_ros.bag import read_bag
-from flexjoint_ros.command import Command
-from flexjoint_ros.controller import Gains
-from flexjoint_ros.model import PAPER_REFERENCE, QuanserParams, phase_model
-from flexjoint_ros.plant import Disturbance
-from flexjoint_ros.simulation import SampledScenario, simulate_sampled
+from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.controller import Gains
+from flexjoint_ros.core.model import PAPER_REFERENCE, QuanserParams, phase_model
+from flexjoint_ros.core.plant import Disturbance
+from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
+from flexjoint_ros.io.bag import read_bag
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 FIELDS = {
     "rms_tracking_error",
@@ -37,7 +39,7 @@ FIELDS = {
 def _run(tmp_path, *args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
     return subprocess.run(
-        [sys.executable, "-m", "flexjoint_ros.cli", "run", "--out", str(tmp_path / "run"), *args],
+        [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(tmp_path / "run"), *args],
         env=env,
         capture_output=True,
         text=True,
@@ -136,7 +138,7 @@ def test_a_stalled_plant_is_reported_as_real_time_not_held_and_strict_fails_the_
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "flexjoint_ros.cli", "run", "--out", str(out), "--duration", "4", "--strict"]
+    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "4", "--strict"]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = out / "logs" / "plant.log"
     deadline = time.monotonic() + 120

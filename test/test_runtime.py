@@ -11,13 +11,13 @@ import math
 import numpy as np
 import pytest
 
-from flexjoint_ros.command import Command
-from flexjoint_ros.controller import Gains, UdeSmc
-from flexjoint_ros.filters import PhaseEstimator
-from flexjoint_ros.model import QuanserParams, phase_model, reference_preset
-from flexjoint_ros.plant import Disturbance, PlantSimulator
+from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.controller import Gains, UdeSlidingModeController
+from flexjoint_ros.core.filters import PhaseEstimator
+from flexjoint_ros.core.model import QuanserParams, phase_model, physical_matrices, reference_preset
+from flexjoint_ros.core.plant import Disturbance, PlantSimulator
+from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 from flexjoint_ros.runtime import ControllerRuntime, PlantRuntime
-from flexjoint_ros.simulation import SampledScenario, physical_matrices, simulate_sampled
 
 TS = 1e-3
 NOMINAL = QuanserParams()
@@ -39,7 +39,7 @@ def make_controller(
     command: Command | None = None, limit: float | None = 10.0, anti_windup: str = "back_calculation",
 ) -> ControllerRuntime:  # fmt: skip
     est = PhaseEstimator(NOMINAL, sample_time=TS)
-    ctrl = UdeSmc(
+    ctrl = UdeSlidingModeController(
         phase_model(NOMINAL), reference_preset(reference), Gains(k, tau, TS), voltage_limit=limit,
         anti_windup=anti_windup,
     )  # fmt: skip

@@ -3,12 +3,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flexjoint_ros.command import Command
-from flexjoint_ros.controller import Gains
+from flexjoint_ros.app.paper import paper_loop
+from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.continuous import simulate_continuous
+from flexjoint_ros.core.controller import Gains
+from flexjoint_ros.core.model import PAPER_PLANT, PAPER_REFERENCE, QuanserParams, phase_model
+from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 from flexjoint_ros.errors import ParameterError
-from flexjoint_ros.model import PAPER_PLANT, PAPER_REFERENCE, QuanserParams, phase_model
-from flexjoint_ros.paper import paper_loop
-from flexjoint_ros.simulation import SampledScenario, simulate_continuous, simulate_sampled
 
 TS = 1e-3
 

@@ -9,12 +9,11 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -22,22 +21,27 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from std_msgs.msg import Empty, Float64MultiArray, MultiArrayDimension
 
 from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
-from flexjoint_ros.params import EXECUTORS, ParamSpec, load_params_file
+from flexjoint_ros.parameters import EXECUTORS, ParamSpec, load_params_file
 
 __all__ = [
     "CONTROL_QOS",
     "EXECUTORS",
+    "BatchedRows",
     "ParameterBinding",
     "control_publisher",
     "control_qos",
     "cpu_usage",
     "final_log",
+    "latched_trigger",
     "make_executor",
     "run_node",
     "set_realtime",
     "spin_loop",
+    "to_bag_qos",
 ]
 
 
@@ -90,13 +94,89 @@ def control_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile = C
     )
 
 
+class BatchedRows:
+    """A Float64MultiArray topic carrying ``batch`` rows of ``labels`` per message.
+
+    At 1 kHz, ten rows a message save a message send (and a subscriber a
+    receive) per sample; the layout's first dimension gives the rows of each
+    message, the second the column labels, so a reader reshapes it.
+    """
+
+    def __init__(self, node: Node, topic: str, row_label: str, labels: str, batch: int) -> None:
+        self.pub = control_publisher(node, Float64MultiArray, topic)
+        self.node, self.row_label, self.labels, self.batch = node, row_label, labels, batch
+        self.width = len(labels.split(","))
+        self._rows: list[float] = []
+
+    def add(self, row: Sequence[float]) -> None:
+        self._rows += row
+        if len(self._rows) >= self.width * self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        """Publish what is pending (a partial batch at the end of a run)."""
+        if not self._rows or not self.node.context.ok():
+            return
+        n = len(self._rows) // self.width
+        msg = Float64MultiArray(data=self._rows)
+        msg.layout.dim = [
+            MultiArrayDimension(label=self.row_label, size=n, stride=n * self.width),
+            MultiArrayDimension(label=self.labels, size=self.width, stride=self.width),
+        ]
+        self._rows = []
+        self.pub.publish(msg)
+
+
+def latched_trigger(node: Node, topic: str) -> threading.Event:
+    """An Event set by the first std_msgs/Empty on ``topic`` (reliable, transient local)."""
+    event = threading.Event()
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(Empty, topic, lambda _msg: event.set(), qos)
+    return event
+
+
+def _qos_time(d) -> QosTime:
+    ns = d.nanoseconds
+    return QosTime(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def to_bag_qos(p: QoSProfile) -> Qos:
+    """An offered rclpy QoS profile as rosbags records it in metadata.yaml."""
+    return Qos(
+        history=QosHistory(int(p.history)),
+        depth=p.depth,
+        reliability=QosReliability(int(p.reliability)),
+        durability=QosDurability(int(p.durability)),
+        deadline=_qos_time(p.deadline),
+        lifespan=_qos_time(p.lifespan),
+        liveliness=QosLiveliness(int(p.liveliness)),
+        liveliness_lease_duration=_qos_time(p.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=p.avoid_ros_namespace_conventions,
+    )
+
+
+def _descriptor(spec: ParamSpec, lo_hi: tuple[float, float] | None, constraint: str = "") -> ParameterDescriptor:
+    desc = ParameterDescriptor(
+        name=spec.name, description=spec.description, read_only=spec.read_only, additional_constraints=constraint
+    )
+    if lo_hi is not None and spec.type_name == "double":
+        desc.floating_point_range = [FloatingPointRange(from_value=lo_hi[0], to_value=lo_hi[1], step=0.0)]
+    elif lo_hi is not None and spec.type_name == "integer":
+        desc.integer_range = [IntegerRange(from_value=int(lo_hi[0]), to_value=int(lo_hi[1]), step=1)]
+    return desc
+
+
 class ParameterBinding:
     """Declares a node's parameters from its specs and keeps a validated config.
 
     ``config_cls.from_params`` is the one validator: it checks the start-up
     values (``ConfigError`` naming the parameter), and every later set in the
     on-set callback (refused with its reason). Accepted values are applied in
-    the post-set callback through ``on_change(old, new)``.
+    the post-set callback through ``on_change(old, new)``. ``describe(config)``
+    gives ranges and constraints that depend on read-only values (k and tau
+    on the rate): they replace the specs' own in the descriptors, so that
+    rclpy enforces them and ``ros2 param describe`` shows them. After
+    :meth:`fix_sim_time`, ``use_sim_time`` is refused with its reason.
     """
 
     def __init__(
@@ -105,18 +185,18 @@ class ParameterBinding:
         specs: tuple[ParamSpec, ...],
         config_cls: Any,
         *,
-        ranges: dict[str, tuple[float, float]] | None = None,
-        constraints: dict[str, str] | None = None,
+        describe: Callable[[Any], dict[str, tuple[tuple[float, float], str]]] | None = None,
     ) -> None:
         self.node = node
         self.specs = {s.name: s for s in specs}
         self.config_cls = config_cls
         self.on_change: Callable[[Any, Any], None] | None = None
-        ranges = ranges or {}
-        constraints = constraints or {}
+        self._sim_time_fixed = False
+        # rclpy keeps undeclared overrides only here; the params file itself is
+        # checked by name before rclpy starts (run_node), this catches `-p`.
         overrides = getattr(node, "_parameter_overrides", {})
         unknown = sorted(
-            n for n in overrides if n not in self.specs and n not in ("use_sim_time",) and not n.startswith("qos_")
+            n for n in overrides if n not in self.specs and n != "use_sim_time" and not n.startswith("qos_overrides.")
         )
         if unknown:
             msg = f"{node.get_name()}: unknown parameter(s) {unknown}; known: {sorted(self.specs)}"
@@ -128,19 +208,8 @@ class ParameterBinding:
         except ParameterError as exc:
             raise ConfigError(f"{node.get_name()}: {exc}") from None
         for spec in specs:
-            desc = ParameterDescriptor(
-                name=spec.name,
-                description=spec.description,
-                read_only=spec.read_only,
-                additional_constraints=constraints.get(spec.name, ""),
-            )
-            lo_hi = ranges.get(spec.name, spec.range)
-            if lo_hi is not None and spec.type_name == "double":
-                desc.floating_point_range = [FloatingPointRange(from_value=lo_hi[0], to_value=lo_hi[1], step=0.0)]
-            elif lo_hi is not None and spec.type_name == "integer":
-                desc.integer_range = [IntegerRange(from_value=int(lo_hi[0]), to_value=int(lo_hi[1]), step=1)]
             try:
-                node.declare_parameter(spec.name, spec.default, desc)
+                node.declare_parameter(spec.name, spec.default, _descriptor(spec, spec.range))
             except (InvalidParameterTypeException, ParameterException) as exc:
                 msg = f"{node.get_name()}: parameter {spec.name}: {exc}"
                 raise ConfigError(msg) from None
@@ -148,8 +217,16 @@ class ParameterBinding:
             self.config = config_cls.from_params(self.values())
         except ParameterError as exc:
             raise ConfigError(f"{node.get_name()}: {exc}") from None
+        for name, (lo_hi, constraint) in (describe(self.config) if describe else {}).items():
+            desc = _descriptor(self.specs[name], lo_hi, constraint)
+            desc.type = node.get_parameter(name).type_.value  # set_descriptor, unlike declare, wants it given
+            node.set_descriptor(name, desc)
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._apply)
+
+    def fix_sim_time(self) -> None:
+        """From now on refuse use_sim_time: flipping it would stop the loop's clock."""
+        self._sim_time_fixed = True
 
     def values(self, changed: list[Parameter] | None = None) -> dict[str, Any]:
         vals = {n: self.node.get_parameter(n).value for n in self.specs}
@@ -159,6 +236,11 @@ class ParameterBinding:
         return vals
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        if self._sim_time_fixed and any(p.name == "use_sim_time" for p in params):
+            return SetParametersResult(
+                successful=False,
+                reason="use_sim_time is fixed at start (lockstep sets it); restart the node to change it",
+            )
         if not any(p.name in self.specs for p in params):
             return SetParametersResult(successful=True)
         try:
@@ -296,11 +378,12 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drai
             _drain(executor, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
-        # A signal can shut the context down while a callback is publishing;
-        # that is the shutdown we asked for, not a failure.
+    except RuntimeError as exc:
+        # rclpy's RCLError (a RuntimeError): a signal can shut the context down
+        # while a callback publishes; that is the shutdown we asked for.
         if rclpy.ok():
             raise
+        print(f"[INFO] shut down during a callback ({exc})", file=sys.stderr, flush=True)
     except FlexjointError as exc:
         print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
         rc = 2

@@ -10,21 +10,24 @@ chunks remain readable and ``flexjoint recover BAG`` rebuilds the rest.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import time
 from datetime import datetime
 from pathlib import Path
 
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rclpy.subscription import Subscription
+from rclpy.validate_topic_name import validate_topic_name
 from std_msgs.msg import String
 
-from flexjoint_ros.bag import BagWriter
 from flexjoint_ros.errors import BagError, ConfigError
-from flexjoint_ros.nodes.common import ParameterBinding, cpu_usage, final_log, run_node
-from flexjoint_ros.params import RECORDER_PARAMS, RecorderConfig
+from flexjoint_ros.io.bag import BagWriter
+from flexjoint_ros.nodes.common import ParameterBinding, cpu_usage, final_log, run_node, to_bag_qos
+from flexjoint_ros.parameters import RECORDER_PARAMS, RecorderConfig
 
 DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
 
@@ -32,26 +35,6 @@ DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
 def _msg_class(msgtype: str):
     pkg, kind, name = msgtype.split("/")
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
-
-
-def _qos_time(d) -> QosTime:
-    ns = d.nanoseconds
-    return QosTime(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
-
-
-def to_bag_qos(p: QoSProfile) -> Qos:
-    """An offered rclpy QoS profile as rosbags records it in metadata.yaml."""
-    return Qos(
-        history=QosHistory(int(p.history)),
-        depth=p.depth,
-        reliability=QosReliability(int(p.reliability)),
-        durability=QosDurability(int(p.durability)),
-        deadline=_qos_time(p.deadline),
-        lifespan=_qos_time(p.lifespan),
-        liveliness=QosLiveliness(int(p.liveliness)),
-        liveliness_lease_duration=_qos_time(p.liveliness_lease_duration),
-        avoid_ros_namespace_conventions=p.avoid_ros_namespace_conventions,
-    )
 
 
 class RecorderNode(Node):
@@ -72,11 +55,13 @@ class RecorderNode(Node):
         self.path = Path(out)
         self.received: dict[str, int] = {}
         try:
+            for t in cfg.topics:
+                validate_topic_name(t)
             self._wanted = [self.resolve_topic_name(t) for t in cfg.topics]
-        except Exception as exc:
+        except InvalidTopicNameException as exc:
             self.bag.close()
             raise ConfigError(f"recorder: invalid topic in topics: {exc}") from None
-        self._subs: dict[str, object] = {}
+        self._subs: dict[str, Subscription | None] = {}
         self._types: dict[str, str] = {}
         self.activity = 0  # messages taken: the drain at shutdown watches it
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first message
@@ -114,7 +99,7 @@ class RecorderNode(Node):
         self._types[topic] = msgtype
         self.received[topic] = 0
         self._subs[topic] = self.create_subscription(
-            cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True
+            cls, topic, functools.partial(self._on_message, topic), qos, raw=True
         )
         self.get_logger().info(f"recording {topic} [{msgtype}] ({'reliable' if reliable else 'best effort'})")
 

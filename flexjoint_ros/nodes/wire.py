@@ -25,6 +25,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from flexjoint_ros.errors import MessageError
+
 __all__ = ["JointStateCodec", "decode_float64", "encode_float64"]
 
 _F64 = struct.Struct("<d")
@@ -86,7 +88,7 @@ class JointStateCodec:
             or (check.header.stamp.sec, check.header.stamp.nanosec) != (1, 123)
         ):
             msg = "the JointState template does not deserialize to itself"
-            raise RuntimeError(msg)
+            raise MessageError(msg)
 
     def encode(self, stamp_ns: int, positions: Sequence[float]) -> bytes:
         sec, nsec = divmod(stamp_ns, 1_000_000_000)

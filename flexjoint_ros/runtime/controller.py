@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexjoint_ros.command import Command
-from flexjoint_ros.controller import ControlStep, UdeSmc
-from flexjoint_ros.filters import PhaseEstimator
+from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.controller import ControlStep, UdeSlidingModeController
+from flexjoint_ros.core.filters import PhaseEstimator
 
 __all__ = ["INTERNALS_LABELS", "JOINT_NAMES", "REASONS", "ControlOutput", "ControllerRuntime"]
 
@@ -63,7 +63,7 @@ class ControlOutput:
 @dataclass
 class ControllerRuntime:
     estimator: PhaseEstimator
-    controller: UdeSmc
+    controller: UdeSlidingModeController
     command: Command
     sample_time: float
     measurement_timeout: float

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexjoint_ros.plant import PlantSimulator
+from flexjoint_ros.core.plant import PlantSimulator
 from flexjoint_ros.runtime.stats import Percentiles
 
 __all__ = ["PlantRuntime", "PlantSample"]

@@ -33,7 +33,7 @@ and the integrators are kept from winding up while it is clipped
 
 The paper's example keeps the unlimited law (``voltage_limit=None``).
 
-A gain change (:meth:`UdeSmc.set_gains`) is bumpless: ``integral(sigma)`` is
+A gain change (:meth:`UdeSlidingModeController.set_gains`) is bumpless: ``integral(sigma)`` is
 re-initialised so that the voltage of the next step, computed from the same
 sigma, is the one the old gains would have given; from there the new error
 dynamics (poles ``-k``, ``-1/tau``) take over. ``zeta`` and ``z_m`` are kept.
@@ -49,12 +49,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
+from flexjoint_ros.core.model import PhaseModel, ReferenceModel
 from flexjoint_ros.errors import ParameterError, StabilityError
-from flexjoint_ros.model import PhaseModel, ReferenceModel
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ANTI_WINDUP", "ControlStep", "Gains", "UdeSmc", "discretize_zoh"]
+__all__ = ["ANTI_WINDUP", "ControlStep", "Gains", "UdeSlidingModeController", "discretize_zoh"]
 
 ANTI_WINDUP = ("back_calculation", "conditional", "integral", "none")
 
@@ -144,7 +144,7 @@ class ControlStep:
     """u_eq + u_n before the limit."""
 
 
-class UdeSmc:
+class UdeSlidingModeController:
     """The discrete UDE sliding-mode controller, for one loop or a batch.
 
     ``gains`` is one :class:`Gains` (one loop, or the same gains for every loop
@@ -186,6 +186,9 @@ class UdeSmc:
         self._zeta_z = -plant.b4 * np.asarray(reference.am)
         self._zeta_u = -plant.b4 * reference.bm4
         self.Ts: float = self._check(gains)[1]
+        self.zeta: FloatArray | float = 0.0
+        self.integral: FloatArray | float = 0.0
+        self._last_sigma: FloatArray | float = 0.0
         self.set_gains(gains)
         self._Adm, self._Bdm = discretize_zoh(reference.A, reference.B, self.Ts)
         self._AdmT = np.ascontiguousarray(self._Adm.T)
@@ -251,11 +254,11 @@ class UdeSmc:
         if z0.shape != shape:
             z0 = np.broadcast_to(z0, shape).copy()
         zeta = -self._b4 * z0[..., 3]
-        self.zeta: FloatArray | float = zeta if self.batch is not None else float(zeta)
-        self.integral: FloatArray | float = np.zeros(z0.shape[:-1]) if self.batch is not None else 0.0
+        self.zeta = zeta if self.batch is not None else float(zeta)
+        self.integral = np.zeros(z0.shape[:-1]) if self.batch is not None else 0.0
         self.z_m = z0.copy() if z_m0 is None else np.broadcast_to(np.asarray(z_m0, float), shape).copy()
         # sigma at the last step (0 at the start): what a bumpless gain change holds
-        self._last_sigma: FloatArray | float = np.zeros(z0.shape[:-1]) if self.batch is not None else 0.0
+        self._last_sigma = np.zeros(z0.shape[:-1]) if self.batch is not None else 0.0
 
     def step(self, z: ArrayLike, u_m: float | FloatArray) -> ControlStep:
         """One control step: the voltage for measured ``z`` and command ``u_m``."""

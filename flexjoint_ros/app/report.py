@@ -1,4 +1,4 @@
-"""``flexjoint plot BAG``: figures and a summary from a recorded run."""
+"""A recorded run read back: its internals and true state as arrays, and the summary metrics."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from flexjoint_ros.bag import TopicData, read_bag
 from flexjoint_ros.errors import BagError
+from flexjoint_ros.io.bag import TopicData, read_bag
 
-__all__ = ["RunData", "load_run", "plot_run", "summarize"]
+__all__ = ["RunData", "format_summary", "load_run", "summarize"]
 
 INTERNALS = "/controller/internals"
 STATE = "/plant/state"
@@ -131,103 +131,3 @@ def format_summary(s: dict[str, Any]) -> str:
         rate = f"{c['rate_hz']:.1f}" if c["rate_hz"] is not None else "-"
         lines.append(f"  {t:<38} {c['messages']:>8}  {rate:>11}")
     return "\n".join(lines)
-
-
-def plot_run(run: RunData, out: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out.mkdir(parents=True, exist_ok=True)
-    it = run.internals
-    t0 = it[0, I_STAMP]
-    t = it[:, I_STAMP] - t0
-    events = [(s - t0, n, v) for s, n, v in run.gain_events]
-
-    def mark(ax):
-        for s, n, v in events:
-            ax.axvline(s, color="r", lw=0.8, ls=":")
-            ax.annotate(
-                f"{n}={v:g}", (s, 1.0), xycoords=("data", "axes fraction"), fontsize=7, color="r", va="top", rotation=90
-            )
-
-    paths = []
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    ax = axes[0]
-    ax.plot(t, it[:, I_Z][:, 0], label="tip angle y (encoders)")
-    if run.state is not None:
-        ax.plot(
-            run.state[:, S_STAMP] - t0,
-            run.state[:, S_THETA] + run.state[:, S_ALPHA],
-            lw=0.8,
-            label="tip angle y (true)",
-        )
-    ax.plot(t, it[:, I_ZM][:, 0], "--", label="reference model $y_m$")
-    ax.set_ylabel("rad")
-    ax.legend(loc="best", fontsize=8)
-    mark(ax)
-    axes[1].plot(t, it[:, I_ERR], lw=0.8)
-    axes[1].set_ylabel("$y - y_m$ (rad)")
-    axes[1].set_xlabel("t (s)")
-    mark(axes[1])
-    for a in axes:
-        a.grid(True, alpha=0.3)
-    fig.suptitle(f"Tracking: {run.path.parent.name if run.path.name == 'bag' else run.path.name}")
-    fig.tight_layout()
-    paths.append(out / "tracking.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
-
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
-    labels = ["$z_1 = y$ (rad)", "$z_2$ (rad/s)", "$z_3$ (rad/s$^2$)", "$z_4$ (rad/s$^3$)"]
-    for i, ax in enumerate(axes.flat):
-        ax.plot(t, it[:, I_Z][:, i], lw=0.8, label="plant (estimated)")
-        ax.plot(t, it[:, I_ZM][:, i], "--", label="model")
-        ax.set_ylabel(labels[i])
-        ax.grid(True, alpha=0.3)
-        mark(ax)
-    axes[0, 0].legend(fontsize=8)
-    for ax in axes[1]:
-        ax.set_xlabel("t (s)")
-    fig.suptitle("Phase-variable states")
-    fig.tight_layout()
-    paths.append(out / "states.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
-
-    from flexjoint_ros.model import QuanserParams, phase_model
-
-    summary = summarize(run)
-    limit = summary["voltage_limit"]
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
-    if np.any(it[:, I_URAW] != it[:, I_U]):
-        axes[0].plot(t, it[:, I_URAW], lw=0.6, color="0.6", label="asked by the law (before the limit)")
-    axes[0].plot(t, it[:, I_U], lw=0.8, label="commanded")
-    if run.state is not None:
-        axes[0].plot(run.state[:, S_STAMP] - t0, run.state[:, S_V], lw=0.8, label="applied (plant)")
-    for sgn in (1, -1):
-        axes[0].axhline(sgn * limit, color="r", ls=":", lw=1, label="limit" if sgn > 0 else None)
-    axes[0].set_ylabel("u (V)")
-    axes[0].set_title(
-        f"voltage: max |u| {summary['max_abs_voltage']:.3g} V, at the +/-{limit:g} V limit "
-        f"{summary['time_at_voltage_limit_s']:.3f} s",
-        fontsize=9,
-    )
-    axes[0].legend(fontsize=8, loc="upper right")
-    # sigma = b'z + zeta carries a factor b4: sigma/b4 is in rad/s^3, a phase-variable rate
-    b4 = phase_model(QuanserParams()).b4
-    axes[1].plot(t, it[:, I_SIGMA] / b4, lw=0.8)
-    axes[1].set_ylabel(r"$\sigma / b_4$ (rad/s$^3$)")
-    axes[2].plot(t, it[:, I_EHAT], lw=0.8)
-    axes[2].set_ylabel(r"$\hat e$ (V)")
-    axes[2].set_xlabel("t (s)")
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-        mark(ax)
-    fig.suptitle("Control voltage, sliding variable and UDE estimate")
-    fig.tight_layout()
-    paths.append(out / "control.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
-    return paths

@@ -25,7 +25,7 @@ def _floats(text: str) -> list[float]:
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
-    from flexjoint_ros.paper import format_table, run_paper
+    from flexjoint_ros.app.paper import format_table, run_paper
 
     report = run_paper(args.out, plots=not args.no_plots)
     print("Shendge & Suryawanshi (WCECS 2011), Section V: unit-step u_m, 10 s, 40 % uncertainty, d = 2 sin t")
@@ -35,7 +35,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from flexjoint_ros.sweep import run_sweep
+    from flexjoint_ros.app.sweep import run_sweep
 
     report = run_sweep(
         args.out,
@@ -67,7 +67,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from flexjoint_ros.report import format_summary, load_run, plot_run, summarize
+    from flexjoint_ros.app.figures import plot_run
+    from flexjoint_ros.app.report import format_summary, load_run, summarize
 
     run = load_run(args.bag)
     out = args.out if args.out is not None else args.bag.parent / (args.bag.name + "_figures")
@@ -78,7 +79,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_recover(args: argparse.Namespace) -> int:
-    from flexjoint_ros.bag import recover
+    from flexjoint_ros.io.bag import recover
 
     out, counts = recover(args.bag, args.out)
     print(f"recovered {sum(counts.values())} messages into {out}:")
@@ -88,7 +89,7 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from flexjoint_ros.sweep import DEFAULT_K, DEFAULT_TAU, DEFAULT_UNCERTAINTY
+    from flexjoint_ros.app.sweep import DEFAULT_K, DEFAULT_TAU, DEFAULT_UNCERTAINTY
 
     p = argparse.ArgumentParser(
         prog="flexjoint",
@@ -125,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--quiet", action="store_true", help="no progress bar")
     ss.set_defaults(func=_cmd_sweep)
 
-    from flexjoint_ros.run import add_run_parser
+    from flexjoint_ros.app.run import add_run_parser
 
     add_run_parser(sub)
 

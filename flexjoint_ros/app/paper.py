@@ -7,10 +7,10 @@ import math
 from pathlib import Path
 from typing import Any
 
-from flexjoint_ros.command import Command
-from flexjoint_ros.model import PAPER_PLANT, PAPER_REFERENCE
-from flexjoint_ros.plant import Disturbance
-from flexjoint_ros.simulation import ContinuousLoop, ContinuousResult, simulate_continuous
+from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.continuous import ContinuousLoop, ContinuousResult, simulate_continuous
+from flexjoint_ros.core.model import PAPER_PLANT, PAPER_REFERENCE
+from flexjoint_ros.core.plant import Disturbance
 
 __all__ = ["ASSUMPTIONS", "CASES", "paper_loop", "run_paper"]
 

@@ -1,12 +1,8 @@
-"""Closed-loop simulations: continuous time (the paper) and sampled (the nodes).
+"""The sampled closed loop the ROS nodes run, offline, for one scenario or a batch of N.
 
-* :func:`simulate_continuous` integrates the paper's continuous-time loop
-  (plant, reference model, zeta, integral of sigma) with an adaptive
-  high-order Runge-Kutta method, for Sections V-VI of the paper.
-* :func:`simulate_sampled` runs the loop the ROS nodes run, for one scenario
-  or a batch of N: the plant advanced exactly per sample (:mod:`.plant`), the
-  encoders quantised, velocities from the filtered derivative (physical plant),
-  the discrete controller (:mod:`.controller`) at the same sample time.
+The plant advanced exactly per sample (:mod:`.plant`), the encoders quantised,
+velocities from the filtered derivative (physical plant), the discrete
+controller (:mod:`.controller`) with its voltage limit at the same sample time.
 """
 
 from __future__ import annotations
@@ -17,171 +13,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.integrate import solve_ivp
 
-from flexjoint_ros.command import Command
-from flexjoint_ros.controller import Gains, UdeSmc
+from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.controller import Gains, UdeSlidingModeController
+from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ, PhaseEstimator
+from flexjoint_ros.core.model import PhaseModel, QuanserParams, ReferenceModel, physical_matrices
+from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.errors import ParameterError
-from flexjoint_ros.filters import DEFAULT_CUTOFFS_HZ, PhaseEstimator
-from flexjoint_ros.model import (
-    PhaseModel,
-    QuanserParams,
-    ReferenceModel,
-    phase_model,
-    phase_transform,
-)
-from flexjoint_ros.plant import Disturbance, PlantSimulator
 
 FloatArray = NDArray[np.float64]
 
-__all__ = [
-    "ContinuousLoop",
-    "ContinuousResult",
-    "SampledResult",
-    "SampledScenario",
-    "closed_loop_dynamics",
-    "simulate_continuous",
-    "simulate_sampled",
-]
-
-
-# --------------------------------------------------------------------------- continuous
-
-
-@dataclass(frozen=True)
-class ContinuousLoop:
-    """Parameters of the continuous closed loop; ``x = [z(4), z_m(4), zeta, integral]``.
-
-    The disturbance enters the input channel through the *nominal* input
-    vector, ``b d(t)`` (Assumption 1: ``d = B v``), as the brief's reference
-    figures take it; through the perturbed ``b`` the error grows by ``1 + uncertainty``.
-    """
-
-    plant: PhaseModel  # the true plant
-    nominal: PhaseModel  # the controller's model
-    reference: ReferenceModel
-    k: float
-    tau: float
-    disturbance: Disturbance
-    use_ude: bool = True
-    voltage_limit: float | None = None
-
-    def __post_init__(self) -> None:
-        b4 = self.nominal.b4
-        L = (np.asarray(self.nominal.a) - np.asarray(self.reference.am)) / b4
-        # sigma = s_x . x ; u = K_x . x + K_m u_m (before saturation)
-        s_x = np.zeros(10)
-        s_x[3], s_x[8] = b4, 1.0
-        ude = 1.0 if self.use_ude else 0.0
-        K_x = -np.concatenate([L, np.zeros(6)]) - (self.k / b4**2) * s_x
-        K_x = K_x - ude / (self.tau * b4**2) * (s_x + self.k * np.eye(10)[9])
-        F = np.zeros((10, 10))  # everything but the voltage
-        F[:4, :4] = self.plant.A
-        F[4:8, 4:8] = self.reference.A
-        F[8, :4] = -b4 * np.asarray(self.reference.am)
-        F[9] = s_x
-        G_m = np.zeros(10)  # u_m
-        G_m[4:8] = self.reference.B
-        G_m[8] = -b4 * self.reference.bm4
-        G_v = np.zeros(10)
-        G_v[:4] = self.plant.B
-        G_d = np.zeros(10)
-        G_d[:4] = self.nominal.B
-        for name, val in (
-            ("s_x", s_x),
-            ("K_x", K_x),
-            ("K_m", self.reference.bm4 / b4),
-            ("F", F),
-            ("G_m", G_m),
-            ("G_v", G_v),
-            ("G_d", G_d),
-            ("u_n_x", -ude / (self.tau * b4**2) * (s_x + self.k * np.eye(10)[9])),
-        ):
-            object.__setattr__(self, "_" + name, val)
-
-    def voltage(self, x: FloatArray, u_m: float | FloatArray) -> FloatArray:
-        """The applied voltage (saturated if a limit is set); ``x`` is (10,) or (T, 10)."""
-        u = x @ self._K_x + self._K_m * np.asarray(u_m)  # type: ignore[attr-defined]
-        if self.voltage_limit is not None:
-            u = np.clip(u, -self.voltage_limit, self.voltage_limit)
-        return u
-
-    def sigma(self, x: FloatArray) -> FloatArray:
-        return x @ self._s_x  # type: ignore[attr-defined]
-
-    def u_n(self, x: FloatArray) -> FloatArray:
-        return x @ self._u_n_x  # type: ignore[attr-defined]
-
-
-def closed_loop_dynamics(t: float, x: FloatArray, u: float, params: ContinuousLoop) -> FloatArray:
-    """``x_dot`` of the continuous loop for command ``u = u_m``."""
-    p = params
-    return (
-        p._F @ x  # type: ignore[attr-defined]
-        + p._G_m * u  # type: ignore[attr-defined]
-        + p._G_v * float(p.voltage(x, u))  # type: ignore[attr-defined]
-        + p._G_d * float(p.disturbance(t))  # type: ignore[attr-defined]
-    )
-
-
-@dataclass(frozen=True)
-class ContinuousResult:
-    t: FloatArray
-    z: FloatArray  # (T, 4)
-    z_m: FloatArray  # (T, 4)
-    u: FloatArray
-    sigma: FloatArray
-    e_hat: FloatArray
-
-    @property
-    def tracking_error(self) -> FloatArray:
-        return self.z[:, 0] - self.z_m[:, 0]
-
-    def metrics(self) -> dict[str, float]:
-        e = self.tracking_error
-        return {
-            "rms_tracking_error": float(np.sqrt(np.mean(e**2))),
-            "max_abs_tracking_error": float(np.max(np.abs(e))),
-            "max_abs_sigma": float(np.max(np.abs(self.sigma))),
-            "max_abs_voltage": float(np.max(np.abs(self.u))),
-        }
-
-
-def simulate_continuous(
-    loop: ContinuousLoop,
-    *,
-    duration: float,
-    dt_out: float = 1e-3,
-    command: Callable[[float], float] | None = None,
-    rtol: float = 1e-10,
-    atol: float = 1e-12,
-) -> ContinuousResult:
-    """Integrate the loop from ``z = z_m = 0`` (the paper's initial state).
-
-    ``command`` is ``u_m(t)``, a unit step by default.
-    """
-    if command is None:
-        command = Command()
-    n_out = round(duration / dt_out) + 1
-    t_eval = np.arange(n_out) * dt_out
-    x0 = np.zeros(10)
-    x0[8] = -loop.nominal.b4 * x0[3]  # zeta(0) = -b'z(0): sigma(0) = 0
-    # A step command jumps at t = 0 only, so the right-hand side is smooth on (0, T].
-    sol = solve_ivp(
-        lambda t, x: closed_loop_dynamics(t, x, command(t), loop),
-        (0.0, t_eval[-1]),
-        x0,
-        method="DOP853",
-        t_eval=t_eval,
-        rtol=rtol,
-        atol=atol,
-    )
-    if not sol.success:
-        msg = f"integration failed: {sol.message}"
-        raise RuntimeError(msg)
-    X = sol.y.T
-    u_m = np.array([command(t) for t in sol.t])
-    return ContinuousResult(sol.t, X[:, :4], X[:, 4:8], loop.voltage(X, u_m), loop.sigma(X), -loop.u_n(X))
+__all__ = ["SampledResult", "SampledScenario", "simulate_sampled"]
 
 
 # --------------------------------------------------------------------------- sampled
@@ -255,27 +97,6 @@ class SampledScenario:
         return sizes.pop() if sizes else None
 
 
-def physical_matrices(params: QuanserParams, uncertainty: float | FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Physical (A, B) of the Quanser plant perturbed as in the paper.
-
-    The perturbation is defined in phase variables and mapped back with ``T``:
-    ``A_s = T^-1 A_z T``, ``B_s = T^-1 B_z``. With no perturbation this equals
-    :func:`~flexjoint_ros.model.physical_state_space` exactly (eq. 31 in z).
-    """
-    T = phase_transform(params)
-    Ti = np.linalg.inv(T)
-    base = phase_model(params)
-    unc = np.atleast_1d(np.asarray(uncertainty, dtype=np.float64))
-    As, Bs = [], []
-    for d in unc:
-        pm = base.perturbed(float(d))
-        As.append(Ti @ pm.A @ T)
-        Bs.append(Ti @ pm.B)
-    if np.ndim(uncertainty) == 0:
-        return As[0], Bs[0]
-    return np.array(As), np.array(Bs)
-
-
 @dataclass
 class SampledResult:
     """Metrics per run (arrays of shape ``(N,)``, or floats for one run); with
@@ -339,7 +160,7 @@ def simulate_sampled(
         encoder_states=enc,
         x0=sc.x0,
     )
-    ctrl = UdeSmc(
+    ctrl = UdeSlidingModeController(
         sc.nominal,
         sc.reference,
         sc.gains,

@@ -15,8 +15,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.signal import cont2discrete
 
+from flexjoint_ros.core.model import QuanserParams, phase_transform
 from flexjoint_ros.errors import ParameterError
-from flexjoint_ros.model import QuanserParams, phase_transform
 
 FloatArray = NDArray[np.float64]
 

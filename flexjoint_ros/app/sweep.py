@@ -15,12 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from flexjoint_ros.command import Command
-from flexjoint_ros.controller import Gains
-from flexjoint_ros.filters import DEFAULT_CUTOFFS_HZ
-from flexjoint_ros.model import PAPER_PLANT, QuanserParams, phase_model, reference_preset
-from flexjoint_ros.plant import Disturbance
-from flexjoint_ros.simulation import SampledScenario, simulate_sampled
+from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.controller import Gains
+from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ
+from flexjoint_ros.core.model import PAPER_PLANT, QuanserParams, phase_model, reference_preset
+from flexjoint_ros.core.plant import Disturbance
+from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
+from flexjoint_ros.errors import ParameterError
 
 __all__ = ["run_sweep"]
 
@@ -55,7 +56,7 @@ def run_sweep(
         kw = {"nominal": PAPER_PLANT, "true_phase": PAPER_PLANT}
     else:
         msg = f"unknown plant {plant!r}; choose 'quanser' or 'paper'"
-        raise ValueError(msg)
+        raise ParameterError(msg)
     scenario = SampledScenario(
         reference=ref,
         gains=gains,

@@ -35,6 +35,7 @@ __all__ = [
     "from_phase",
     "phase_model",
     "phase_transform",
+    "physical_matrices",
     "physical_state_space",
     "reference_preset",
     "to_phase",
@@ -260,3 +261,24 @@ def reference_preset(name: str) -> ReferenceModel:
     except KeyError:
         msg = f"unknown reference model {name!r}; choose one of {sorted(_REFERENCES)}"
         raise ParameterError(msg) from None
+
+
+def physical_matrices(params: QuanserParams, uncertainty: float | FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Physical (A, B) of the Quanser plant perturbed as in the paper.
+
+    The perturbation is defined in phase variables and mapped back with ``T``:
+    ``A_s = T^-1 A_z T``, ``B_s = T^-1 B_z``. With no perturbation this equals
+    :func:`physical_state_space` exactly (eq. 31 in z).
+    """
+    T = phase_transform(params)
+    Ti = np.linalg.inv(T)
+    base = phase_model(params)
+    unc = np.atleast_1d(np.asarray(uncertainty, dtype=np.float64))
+    As, Bs = [], []
+    for d in unc:
+        pm = base.perturbed(float(d))
+        As.append(Ti @ pm.A @ T)
+        Bs.append(Ti @ pm.B)
+    if np.ndim(uncertainty) == 0:
+        return As[0], Bs[0]
+    return np.array(As), np.array(Bs)

@@ -22,8 +22,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
-from flexjoint_ros.params import CONFIGS, RECORDER_PARAMS, load_params_file
+from flexjoint_ros.errors import ConfigError, ParameterError, RunError
+from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, load_params_file
 
 __all__ = ["RunError", "add_run_parser", "default_params_file", "run"]
 
@@ -36,10 +36,6 @@ ON_TIME_REQUIRED = 0.99
 FINAL_MARKERS = {"plant": "plant stopped: ", "controller": "controller stopped: ", "recorder": "bag closed: "}
 
 
-class RunError(FlexjointError):
-    """A run that could not start or did not finish; the message names the node."""
-
-
 def default_params_file() -> Path:
     """The package's ``config/flexjoint.yaml``: installed share/ first, else the source tree."""
     try:
@@ -48,9 +44,9 @@ def default_params_file() -> Path:
         p = Path(get_package_share_directory("flexjoint_ros")) / "config" / "flexjoint.yaml"
         if p.exists():
             return p
-    except Exception:
-        pass
-    for base in (Path(sys.prefix) / "share" / "flexjoint_ros", Path(__file__).resolve().parent.parent):
+    except (ImportError, LookupError, OSError):  # no package, not in the index, no AMENT_PREFIX_PATH
+        pass  # no ament index here (a pip venv): the installed share/ or the source tree
+    for base in (Path(sys.prefix) / "share" / "flexjoint_ros", Path(__file__).resolve().parents[2]):
         p = base / "config" / "flexjoint.yaml"
         if p.exists():
             return p
@@ -382,7 +378,7 @@ def real_time_report(plant: dict[str, Any], samples: int) -> tuple[dict[str, Any
     }
     frac = rt["on_time_fraction"]
     rt["held"] = frac is None or frac >= ON_TIME_REQUIRED
-    if rt["held"]:
+    if frac is None or rt["held"]:
         return rt, None
     return rt, (
         f"WARNING: real time not held: {100 * frac:.1f} % of {samples} samples on time "
@@ -401,7 +397,8 @@ def _report(
     logs: Path,
     monitor_cpu: float,
 ) -> int:
-    from flexjoint_ros.report import format_summary, load_run, plot_run, summarize
+    from flexjoint_ros.app.figures import plot_run
+    from flexjoint_ros.app.report import format_summary, load_run, summarize
 
     data = load_run(bag)
     summary = summarize(data)
@@ -433,7 +430,10 @@ def _report(
     )
     summary["cpu"] = cpu
     summary["controller"] = nodes.get("controller")
-    rt, warning = real_time_report(plant, steps) if not lockstep else ({"held": True, "mode": "lockstep"}, None)
+    rt: dict[str, Any] = {"held": True, "mode": "lockstep"}
+    warning = None
+    if not lockstep:
+        rt, warning = real_time_report(plant, steps)
     summary["real_time"] = rt
     figures = [] if args.no_plots else plot_run(data, out / "figures")
     summary["figures"] = [str(p) for p in figures]
@@ -445,11 +445,12 @@ def _report(
         say(f"  control rate       {rate:.1f} Hz (plant ticks)")
     if p50 is not None and p99 is not None:
         say(f"  latency            p50 {p50 * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms (joint_states sent -> command back)")
-    if not lockstep and rt.get("on_time_fraction") is not None:
+    frac = rt.get("on_time_fraction")
+    if not lockstep and isinstance(frac, float):
         say(
-            f"  real time          {100 * rt['on_time_fraction']:.2f} % of samples on time "
+            f"  real time          {100 * frac:.2f} % of samples on time "
             f"({rt['samples_late']} late, {rt['samples_skipped']} skipped, longest gap "
-            f"{1e3 * (rt['longest_skip_s'] or 0):.0f} ms)"
+            f"{1e3 * float(rt.get('longest_skip_s') or 0.0):.0f} ms)"
         )
     if "plant" in cpu and "controller" in cpu:
         say(

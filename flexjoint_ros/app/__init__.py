@@ -1,0 +1,1 @@
+"""The application: ``flexjoint`` command line, ``run``, ``paper``, ``sweep``, reports and figures."""

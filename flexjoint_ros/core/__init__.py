@@ -1,0 +1,1 @@
+"""The numeric core: model, controller, plant, filters, command, simulations. numpy/scipy only."""

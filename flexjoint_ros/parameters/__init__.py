@@ -1,0 +1,32 @@
+"""The nodes' parameters: the schema, one validator per node, the YAML file.
+
+* :mod:`.schema` -- every parameter declared once (name, default, meaning, range);
+* :mod:`.configs` -- one frozen dataclass per node validates a set of values;
+* :mod:`.files` -- a ``ros__parameters`` YAML file read and checked.
+"""
+
+from flexjoint_ros.parameters.configs import CONFIGS, ControllerConfig, PlantConfig, RecorderConfig, safe_gain_ranges
+from flexjoint_ros.parameters.files import load_params_file
+from flexjoint_ros.parameters.schema import (
+    CONTROLLER_PARAMS,
+    EXECUTORS,
+    NODE_PARAMS,
+    PLANT_PARAMS,
+    RECORDER_PARAMS,
+    ParamSpec,
+)
+
+__all__ = [
+    "CONFIGS",
+    "CONTROLLER_PARAMS",
+    "EXECUTORS",
+    "NODE_PARAMS",
+    "PLANT_PARAMS",
+    "RECORDER_PARAMS",
+    "ControllerConfig",
+    "ParamSpec",
+    "PlantConfig",
+    "RecorderConfig",
+    "load_params_file",
+    "safe_gain_ranges",
+]

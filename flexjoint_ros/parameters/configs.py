@@ -1,0 +1,268 @@
+"""One validator per parameter set: a frozen dataclass per node.
+
+:class:`PlantConfig`, :class:`ControllerConfig` and :class:`RecorderConfig`
+check a node's values -- at start, in the node's on-set-parameters callback,
+and for a YAML file before anything starts -- and name the parameter and the
+rule they break. Nothing here imports ROS.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from flexjoint_ros.core.command import COMMAND_SHAPES, Command
+from flexjoint_ros.core.controller import ANTI_WINDUP, Gains
+from flexjoint_ros.core.filters import check_filter
+from flexjoint_ros.core.model import QuanserParams, physical_matrices, reference_preset
+from flexjoint_ros.core.plant import Disturbance, PlantSimulator
+from flexjoint_ros.errors import ParameterError
+from flexjoint_ros.parameters.schema import (
+    CONTROLLER_PARAMS,
+    EXECUTORS,
+    PLANT_PARAMS,
+    RECORDER_PARAMS,
+    ParamSpec,
+)
+
+__all__ = [
+    "CONFIGS",
+    "ControllerConfig",
+    "PlantConfig",
+    "RecorderConfig",
+    "safe_gain_ranges",
+]
+
+# Parameters rclpy itself declares on every node.
+_ROS_OWN = {"use_sim_time", "start_type_description_service"}
+
+
+def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str, Any]:
+    known = {s.name: s for s in specs}
+    unknown = sorted(set(given) - set(known) - _ROS_OWN)
+    if unknown:
+        msg = f"unknown parameter(s) {unknown}; known: {sorted(known)}"
+        raise ParameterError(msg)
+    out = {s.name: s.default for s in specs}
+    for name, value in given.items():
+        if name in _ROS_OWN:
+            continue
+        spec = known[name]
+        spec.check_type(value)
+        if spec.range is not None and isinstance(value, (int, float)):
+            lo, hi = spec.range
+            if not (lo <= value <= hi):
+                msg = f"{name}={value!r} is outside its range [{lo:g}, {hi:g}]"
+                raise ParameterError(msg)
+        out[name] = value
+    return out
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        msg = f"{name}={value!r} is not one of {list(choices)}"
+        raise ParameterError(msg)
+
+
+def _check_loop(*, rate_hz: float, timeout_name: str, timeout: float, qos: str, lockstep: bool) -> None:
+    """The rules the plant and the controller share: a timeout of at least one
+    sample, a known QoS, and reliable topics in lockstep."""
+    if timeout < 1.0 / rate_hz:
+        msg = f"{timeout_name}={timeout:g} s is shorter than one sample ({1 / rate_hz:g} s)"
+        raise ParameterError(msg)
+    _check_choice("qos_reliability", qos, ("reliable", "best_effort"))
+    if lockstep and qos != "reliable":
+        msg = "lockstep needs qos_reliability 'reliable': a lost command would stop simulated time"
+        raise ParameterError(msg)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Validated plant-node parameters."""
+
+    rate_hz: float
+    lockstep: bool
+    publish_velocities: bool
+    qos_reliability: str
+    wait_for_controller: bool
+    wait_for_subscribers: int
+    wait_for_start: bool
+    publish_true_state: bool
+    state_batch: int
+    voltage_limit: float
+    counts_per_rev: int
+    command_timeout: float
+    disturbance_amplitude: float
+    disturbance_frequency_hz: float
+    uncertainty: float
+    stiffness_scale: float
+    arm_inertia_scale: float
+    damping_scale: float
+    initial_state: list[float]
+    duration: float
+    executor: str
+    realtime_priority: int
+
+    def __post_init__(self) -> None:
+        _check_choice("executor", self.executor, EXECUTORS)
+        if len(self.initial_state) != 4 or not all(math.isfinite(v) for v in self.initial_state):
+            msg = (
+                f"initial_state must be 4 finite numbers [theta, alpha, theta_dot, alpha_dot], got {self.initial_state}"
+            )
+            raise ParameterError(msg)
+        _check_loop(
+            rate_hz=self.rate_hz,
+            timeout_name="command_timeout",
+            timeout=self.command_timeout,
+            qos=self.qos_reliability,
+            lockstep=self.lockstep,
+        )
+        self.true_params  # noqa: B018 - validates the scaled parameters
+        self.disturbance  # noqa: B018
+
+    @classmethod
+    def from_params(cls, given: Mapping[str, Any]) -> PlantConfig:
+        return cls(**_values(PLANT_PARAMS, given))
+
+    @property
+    def sample_time(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def true_params(self) -> QuanserParams:
+        return QuanserParams().scaled(Ks=self.stiffness_scale, Jarm=self.arm_inertia_scale, Beq=self.damping_scale)
+
+    @property
+    def disturbance(self) -> Disturbance:
+        return Disturbance(self.disturbance_amplitude, self.disturbance_frequency_hz)
+
+    def simulator(self, *, substeps: int = 1) -> PlantSimulator:
+        """The true plant these parameters describe, at rest at ``initial_state``."""
+        A, B = physical_matrices(self.true_params, self.uncertainty)
+        return PlantSimulator(
+            A,
+            B,
+            sample_time=self.sample_time,
+            substeps=substeps,
+            voltage_limit=self.voltage_limit,
+            disturbance=self.disturbance,
+            counts_per_rev=self.counts_per_rev,
+            x0=self.initial_state,
+        )
+
+
+#: The gains the physical loop (encoders, velocity filter, +/-10 V limit, 40 %
+#: uncertainty) tolerates, as multiples of the sample time, from the k x tau map
+#: of `benchmarks/bench_gains.py` at Ts = 1 ms: every gain inside tracks with no
+#: time at the limit; outside, (k, tau) = (50, 3 ms), (200, 5 ms), (500, 10 ms)
+#: and every tau <= 2 ms ring into the limit from encoder quantisation.
+SAFE_K_TS = 0.1  # k <= 0.1 / Ts
+SAFE_TAU_TS = 5.0  # tau >= 5 Ts
+
+
+def safe_gain_ranges(sample_time: float) -> dict[str, tuple[float, float]]:
+    """The documented live ranges of k (1/s) and tau (s) at ``sample_time``."""
+    return {"k": (1e-6, SAFE_K_TS / sample_time), "tau": (SAFE_TAU_TS * sample_time, 100.0)}
+
+
+def _check_safe_gains(k: float, tau: float, sample_time: float) -> None:
+    (_, k_max), (tau_min, _) = safe_gain_ranges(sample_time).values()
+    if k > k_max * (1 + 1e-12):
+        msg = (
+            f"k={k:g} 1/s is above the safe {k_max:g} 1/s (0.1/Ts): stable in theory, but with the encoders' "
+            "quantisation and the velocity filter the loop rings into the voltage limit (README: gains)"
+        )
+        raise ParameterError(msg)
+    if tau < tau_min * (1 - 1e-12):
+        msg = (
+            f"tau={tau:g} s is below the safe {tau_min:g} s (5 Ts): with the encoders' quantisation the UDE "
+            "drives the voltage into its limit (README: gains)"
+        )
+        raise ParameterError(msg)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Validated controller-node parameters (``gains`` carries k, tau and Ts)."""
+
+    rate_hz: float
+    k: float
+    tau: float
+    trigger: str
+    reference_model: str
+    command_shape: str
+    command_amplitude: float
+    command_period: float
+    velocity_source: str
+    filter_cutoffs_hz: list[float]
+    filter_damping: float
+    measurement_timeout: float
+    qos_reliability: str
+    lockstep: bool
+    voltage_limit: float
+    anti_windup: str
+    internals_batch: int
+    executor: str
+    realtime_priority: int
+
+    def __post_init__(self) -> None:
+        _check_choice("executor", self.executor, EXECUTORS)
+        _check_choice("anti_windup", self.anti_windup, ANTI_WINDUP)
+        self.gains  # noqa: B018 - the core's own validator for k and tau (stability)
+        _check_safe_gains(self.k, self.tau, self.sample_time)
+        self.command  # noqa: B018
+        reference_preset(self.reference_model)
+        _check_choice("trigger", self.trigger, ("measurement", "timer"))
+        _check_choice("velocity_source", self.velocity_source, ("filter", "message"))
+        if len(self.filter_cutoffs_hz) != 2:
+            msg = f"filter_cutoffs_hz must be [servo, arm], got {self.filter_cutoffs_hz}"
+            raise ParameterError(msg)
+        check_filter(self.filter_cutoffs_hz, sample_time=self.sample_time, damping=self.filter_damping)
+        _check_loop(
+            rate_hz=self.rate_hz,
+            timeout_name="measurement_timeout",
+            timeout=self.measurement_timeout,
+            qos=self.qos_reliability,
+            lockstep=self.lockstep,
+        )
+
+    @classmethod
+    def from_params(cls, given: Mapping[str, Any]) -> ControllerConfig:
+        return cls(**_values(CONTROLLER_PARAMS, given))
+
+    @property
+    def sample_time(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def gains(self) -> Gains:
+        return Gains(self.k, self.tau, self.sample_time)
+
+    @property
+    def command(self) -> Command:
+        _check_choice("command_shape", self.command_shape, COMMAND_SHAPES)
+        return Command(self.command_shape, self.command_amplitude, self.command_period)
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    output: str
+    topics: list[str]
+    chunk_size: int
+    flush_period: float
+    compression: str
+
+    def __post_init__(self) -> None:
+        _check_choice("compression", self.compression, ("none", "zstd"))
+        if not self.topics:
+            msg = "topics must name at least one topic"
+            raise ParameterError(msg)
+
+    @classmethod
+    def from_params(cls, given: Mapping[str, Any]) -> RecorderConfig:
+        return cls(**_values(RECORDER_PARAMS, given))
+
+
+CONFIGS: dict[str, Any] = {"plant": PlantConfig, "controller": ControllerConfig, "recorder": RecorderConfig}

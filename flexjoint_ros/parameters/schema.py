@@ -1,0 +1,272 @@
+"""The nodes' ROS parameters, declared once: name, default (its type), meaning, range, live or not.
+
+The nodes declare their parameters from these tuples, ``config/flexjoint.yaml``
+lists them with their defaults (a test keeps the two in step), and
+:mod:`.configs` validates values against them. Nothing here imports ROS.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ
+from flexjoint_ros.errors import ParameterError
+
+__all__ = [
+    "CONTROLLER_PARAMS",
+    "EXECUTORS",
+    "NODE_PARAMS",
+    "PLANT_PARAMS",
+    "RECORDER_PARAMS",
+    "ParamSpec",
+]
+
+Value = bool | int | float | str | list
+
+EXECUTORS = ("events", "single_threaded")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One ROS parameter: name, default (its type is the parameter's), meaning."""
+
+    name: str
+    default: Value
+    description: str
+    read_only: bool = True
+    range: tuple[float, float] | None = None
+
+    @property
+    def type_name(self) -> str:
+        d = self.default
+        if isinstance(d, bool):
+            return "bool"
+        if isinstance(d, int):
+            return "integer"
+        if isinstance(d, float):
+            return "double"
+        if isinstance(d, str):
+            return "string"
+        if d and isinstance(d[0], str):
+            return "string array"
+        return "double array"
+
+    def check_type(self, value: object) -> None:
+        """Refuse a value rclpy would refuse for this type, naming the rule."""
+        t = self.type_name
+        ok = {
+            "bool": isinstance(value, bool),
+            "integer": isinstance(value, int) and not isinstance(value, bool),
+            "double": isinstance(value, float),
+            "string": isinstance(value, str),
+            "double array": isinstance(value, list) and all(isinstance(v, float) for v in value),
+            "string array": isinstance(value, list) and all(isinstance(v, str) for v in value),
+        }[t]
+        if ok:
+            return
+        hint = ""
+        if t == "double" and isinstance(value, int) and not isinstance(value, bool):
+            hint = f" (write {value}.0: ROS 2 does not turn an integer into a double)"
+        if t == "double array" and isinstance(value, list):
+            hint = " (write every element with a decimal point, e.g. [100.0, 50.0])"
+        msg = f"{self.name} must be a {t}, got {value!r}{hint}"
+        raise ParameterError(msg)
+
+
+def _p(name: str, default: Value, description: str, *, live: bool = False, range: tuple[float, float] | None = None):
+    return ParamSpec(name, default, description, read_only=not live, range=range)
+
+
+#: The same for the plant and the controller: both ends of the loop must agree.
+_QOS_SPEC = _p(
+    "qos_reliability",
+    "reliable",
+    "joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message) or "
+    "'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)",
+)
+
+_EXECUTOR_SPEC = _p(
+    "executor",
+    "events",
+    "rclpy executor: 'events' (rclpy.experimental.EventsExecutor, about a third of the CPU per message) or "
+    "'single_threaded' (SingleThreadedExecutor, to compare)",
+)
+_PRIORITY_SPEC = _p(
+    "realtime_priority",
+    0,
+    "SCHED_FIFO priority of the loop thread, 1-99 (0: normal scheduling); needs CAP_SYS_NICE or an rtprio limit, "
+    "else one warning and normal scheduling",
+    range=(0, 99),
+)
+
+PLANT_PARAMS: tuple[ParamSpec, ...] = (
+    _p("rate_hz", 1000.0, "simulation and encoder sample rate, Hz", range=(1.0, 20000.0)),
+    _p("lockstep", False, "drive simulated time: publish /clock, advance one sample per command"),
+    _p("publish_velocities", False, "also publish encoder-free true velocities (the real encoders give none)"),
+    _QOS_SPEC,
+    _p(
+        "wait_for_controller",
+        True,
+        "free-running: start stepping once a controller publishes motor_voltage (lockstep always waits)",
+    ),
+    _p(
+        "wait_for_subscribers",
+        1,
+        "start once joint_states and motor_voltage each have this many subscribers (2 with a recorder)",
+        range=(0, 100),
+    ),
+    _p(
+        "wait_for_start",
+        False,
+        "also hold until a message on plant/start (std_msgs/Empty): flexjoint run sends it once the recorder "
+        "has matched every topic, so that a bag starts with the first sample",
+    ),
+    _p(
+        "publish_true_state",
+        True,
+        "publish the true state and the applied voltage on plant/state (ground truth for evaluation), "
+        "state_batch samples per message",
+    ),
+    _p(
+        "state_batch",
+        10,
+        "plant/state carries this many samples per message (rows of its layout): at 1 kHz, 10 saves the plant and "
+        "a recorder a message send and receive per sample",
+        range=(1, 1000),
+    ),
+    _p(
+        "voltage_limit",
+        10.0,
+        "amplifier limit, V (commands beyond it are saturated and counted)",
+        live=True,
+        range=(0.1, 24.0),
+    ),
+    _p(
+        "counts_per_rev", 4096, "encoder resolution, counts per revolution (4096, or 8192 high-res)", range=(4, 1 << 20)
+    ),
+    _p(
+        "command_timeout",
+        0.05,
+        "watchdog: no command for this long -> 0 V and one warning, s",
+        live=True,
+        range=(0.001, 10.0),
+    ),
+    _p("disturbance_amplitude", 2.0, "matched input disturbance amplitude, V (the paper: 2)", range=(0.0, 24.0)),
+    _p(
+        "disturbance_frequency_hz",
+        1.0 / (2.0 * math.pi),
+        "disturbance frequency, Hz (the paper: 1 rad/s)",
+        range=(0.0, 1000.0),
+    ),
+    _p(
+        "uncertainty",
+        0.4,
+        "true plant's phase-variable last row and b4 scaled by 1 + this (paper: 0.4)",
+        range=(-0.9, 5.0),
+    ),
+    _p("stiffness_scale", 1.0, "true joint stiffness Ks / nominal", range=(0.01, 100.0)),
+    _p("arm_inertia_scale", 1.0, "true arm inertia Jarm / nominal", range=(0.01, 100.0)),
+    _p("damping_scale", 1.0, "true viscous damping Beq / nominal", range=(0.01, 100.0)),
+    _p("initial_state", [0.0, 0.0, 0.0, 0.0], "[theta, alpha, theta_dot, alpha_dot] at start, rad and rad/s"),
+    _p("duration", 0.0, "stop stepping after this much simulated time, s (0: run until stopped)", range=(0.0, 1e7)),
+    _EXECUTOR_SPEC,
+    _PRIORITY_SPEC,
+)
+
+CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
+    _p("rate_hz", 1000.0, "control rate, Hz; the sample time Ts = 1/rate_hz", range=(1.0, 20000.0)),
+    _p("k", 5.0, "sliding-surface pole, 1/s (> 0; safe: <= 0.1/Ts, 100 at 1 kHz)", live=True, range=(1e-6, 20000.0)),
+    _p(
+        "tau",
+        0.01,
+        "UDE filter time constant, s (safe: >= 5 Ts, 5 ms at 1 kHz; the discrete UDE diverges from Ts/2)",
+        live=True,
+        range=(5e-5, 100.0),
+    ),
+    _p(
+        "trigger",
+        "measurement",
+        "'measurement': one control step per new joint_states (lowest latency); "
+        "'timer': a timer at rate_hz on the latest joint_states",
+    ),
+    _p("reference_model", "paper", "reference model preset: 'paper' (eq. 39, tip-rate command) or 'unit_dc'"),
+    _p("command_shape", "step", "u_m(t): 'step', 'square' or 'sine'", live=True),
+    _p("command_amplitude", 1.0, "u_m amplitude", live=True, range=(-100.0, 100.0)),
+    _p("command_period", 10.0, "u_m period for square and sine, s", live=True, range=(1e-3, 1e6)),
+    _p(
+        "velocity_source",
+        "filter",
+        "'filter': filtered derivative of the encoder positions; "
+        "'message': the velocities in joint_states (plant with publish_velocities)",
+    ),
+    _p(
+        "filter_cutoffs_hz",
+        list(DEFAULT_CUTOFFS_HZ),
+        "[servo, arm] cut-offs of the filtered derivative, Hz (Quanser's own 50/25 make this loop limit-cycle)",
+    ),
+    _p("filter_damping", 0.9, "damping ratio of the filtered derivative", range=(0.1, 5.0)),
+    _p(
+        "measurement_timeout",
+        0.05,
+        "no good joint_states for this long -> 0 V and a warning, s",
+        live=True,
+        range=(0.001, 10.0),
+    ),
+    _QOS_SPEC,
+    _p("lockstep", False, "run on the plant's simulated time, one step per measurement"),
+    _p(
+        "voltage_limit",
+        10.0,
+        "amplifier limit, V: the command is clipped to +/- this (the plant's voltage_limit)",
+        live=True,
+        range=(0.1, 24.0),
+    ),
+    _p(
+        "anti_windup",
+        "back_calculation",
+        "while the command is clipped: 'back_calculation' (zeta corrected by the clipped excess: no wind-up), "
+        "'integral' (only the integral of sigma frozen), 'conditional' (zeta and the integral frozen) or 'none'",
+    ),
+    _p(
+        "internals_batch",
+        10,
+        "controller/internals carries this many control steps per message (rows of the layout): at 1 kHz, 10 "
+        "saves the controller and the recorder a message send and receive per step",
+        range=(1, 1000),
+    ),
+    _EXECUTOR_SPEC,
+    _PRIORITY_SPEC,
+)
+
+RECORDER_PARAMS: tuple[ParamSpec, ...] = (
+    _p("output", "", "bag directory to create (empty: flexjoint_YYYYmmdd_HHMMSS in the working directory)"),
+    _p(
+        "topics",
+        [
+            "controller/internals",
+            "plant/state",
+            "plant/diagnostics",
+            "reference",
+            "/parameter_events",
+        ],
+        "topics to record; the batched controller/internals and plant/state hold every sample of the loop. Add "
+        "joint_states and motor_voltage for the raw 1 kHz streams (each costs the recorder about a tenth of a core "
+        "and its publisher a second reader)",
+    ),
+    _p(
+        "chunk_size",
+        1 << 20,
+        "MCAP chunk size, bytes (at most 1 MiB, rosbags' own): a chunk is flushed to disk, and survives a kill, "
+        "once full or flush_period old",
+        range=(1024, 1 << 20),
+    ),
+    _p("flush_period", 1.0, "close and flush the open chunk at least this often, s", range=(0.01, 3600.0)),
+    _p("compression", "none", "MCAP chunk compression: 'none' or 'zstd'"),
+)
+
+NODE_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
+    "plant": PLANT_PARAMS,
+    "controller": CONTROLLER_PARAMS,
+    "recorder": RECORDER_PARAMS,
+}
