@@ -80,7 +80,7 @@ def test_wrong_state_shape_is_refused():
 
 
 def test_negative_stiffness_is_refused_by_name():
-    with pytest.raises(ParameterError, match="Ks must be finite and > 0"):
+    with pytest.raises(ParameterError, match=r"Ks must be > 0, got -1.0"):
         QuanserParams(Ks=-1.0)
 
 

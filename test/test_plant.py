@@ -76,8 +76,8 @@ def test_a_batch_of_n_plants_equals_n_single_plants():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"sample_time": 0.0}, "sample_time must be finite and > 0 s"),
-        ({"sample_time": TS, "voltage_limit": -1.0}, "voltage_limit must be finite and > 0 V"),
+        ({"sample_time": 0.0}, "sample_time must be > 0 s"),
+        ({"sample_time": TS, "voltage_limit": -1.0}, "voltage_limit must be > 0 V"),
         ({"sample_time": TS, "counts_per_rev": 100.5}, "counts_per_rev must be an integer >= 4"),
     ],
 )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError
 
 __all__ = ["COMMAND_SHAPES", "Command"]
@@ -28,9 +29,7 @@ class Command:
         if not math.isfinite(self.amplitude):
             msg = f"command amplitude must be finite, got {self.amplitude!r}"
             raise ParameterError(msg)
-        if not math.isfinite(self.period) or self.period <= 0:
-            msg = f"command period must be finite and > 0 s, got {self.period!r}"
-            raise ParameterError(msg)
+        finite_positive("command period", self.period, " s")
 
     def __call__(self, t: float) -> float:
         if self.shape == "step":

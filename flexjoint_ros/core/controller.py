@@ -41,7 +41,6 @@ dynamics (poles ``-k``, ``-1/tau``) take over. ``zeta`` and ``z_m`` are kept.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -50,6 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
 from flexjoint_ros.core.model import PhaseModel, ReferenceModel
+from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError, StabilityError
 
 FloatArray = NDArray[np.float64]
@@ -57,20 +57,6 @@ FloatArray = NDArray[np.float64]
 __all__ = ["ANTI_WINDUP", "ControlStep", "Gains", "UdeSlidingModeController", "discretize_zoh"]
 
 ANTI_WINDUP = ("back_calculation", "conditional", "integral", "none")
-
-
-def _finite_positive(name: str, value: object, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        msg = f"{name} must be a number, got {value!r}"
-        raise ParameterError(msg)
-    v = float(value)
-    if not math.isfinite(v):
-        msg = f"{name} must be finite, got {v!r}"
-        raise ParameterError(msg)
-    if v <= 0.0:
-        msg = f"{name} must be > 0{unit}, got {v!r}"
-        raise ParameterError(msg)
-    return v
 
 
 @dataclass(frozen=True)
@@ -90,13 +76,13 @@ class Gains:
     sample_time: float | None = None
 
     def __post_init__(self) -> None:
-        k = _finite_positive("k", self.k, " 1/s")
-        tau = _finite_positive("tau", self.tau, " s")
+        k = finite_positive("k", self.k, " 1/s")
+        tau = finite_positive("tau", self.tau, " s")
         object.__setattr__(self, "k", k)
         object.__setattr__(self, "tau", tau)
         if self.sample_time is None:
             return
-        ts = _finite_positive("sample_time", self.sample_time, " s")
+        ts = finite_positive("sample_time", self.sample_time, " s")
         object.__setattr__(self, "sample_time", ts)
         if tau < ts * (1.0 - 1e-12):
             msg = (
@@ -164,11 +150,8 @@ class UdeSlidingModeController:
         voltage_limit: float | None = None,
         anti_windup: str = "back_calculation",
     ) -> None:
-        if voltage_limit is not None and (
-            isinstance(voltage_limit, bool) or not math.isfinite(voltage_limit) or voltage_limit <= 0
-        ):
-            msg = f"voltage_limit must be finite and > 0 V, got {voltage_limit!r}"
-            raise ParameterError(msg)
+        if voltage_limit is not None:
+            voltage_limit = finite_positive("voltage_limit", voltage_limit, " V")
         if anti_windup not in ANTI_WINDUP:
             msg = f"anti_windup={anti_windup!r} is not one of {list(ANTI_WINDUP)}"
             raise ParameterError(msg)

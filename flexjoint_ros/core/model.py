@@ -21,6 +21,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
@@ -40,15 +41,6 @@ __all__ = [
     "reference_preset",
     "to_phase",
 ]
-
-
-def _require_finite_positive(name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        msg = f"{name} must be a number, got {value!r}"
-        raise ParameterError(msg)
-    if not math.isfinite(value) or value <= 0.0:
-        msg = f"{name} must be finite and > 0, got {value!r}"
-        raise ParameterError(msg)
 
 
 @dataclass(frozen=True)
@@ -73,7 +65,7 @@ class QuanserParams:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            _require_finite_positive(f.name, getattr(self, f.name))
+            finite_positive(f.name, getattr(self, f.name))
         for name in ("eta_m", "eta_g"):
             if getattr(self, name) > 1.0:
                 msg = f"{name} is an efficiency and must be <= 1, got {getattr(self, name)!r}"
@@ -146,8 +138,38 @@ def from_phase(z: ArrayLike, p: QuanserParams) -> FloatArray:
     return _states(z, "z") @ np.linalg.inv(phase_transform(p)).T
 
 
+def _row4(owner: str, field: str, row: object) -> tuple[float, float, float, float]:
+    """A companion form's last row: four finite numbers."""
+    vals = tuple(float(v) for v in row)  # type: ignore[attr-defined]
+    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
+        msg = f"{owner}.{field} must be 4 finite numbers, got {row!r}"
+        raise ParameterError(msg)
+    return vals  # type: ignore[return-value]
+
+
+class _CompanionForm:
+    """``x_dot = A x + B u`` with A in companion form: ones above the diagonal,
+    the last row given, and B = [0, 0, 0, gain] (the plant and the reference model)."""
+
+    def _last_row(self) -> tuple[float, float, float, float]:
+        raise NotImplementedError
+
+    def _gain(self) -> float:
+        raise NotImplementedError
+
+    @property
+    def A(self) -> FloatArray:
+        A = np.eye(4, k=1)
+        A[3, :] = self._last_row()
+        return A
+
+    @property
+    def B(self) -> FloatArray:
+        return np.array([0.0, 0.0, 0.0, self._gain()])
+
+
 @dataclass(frozen=True)
-class PhaseModel:
+class PhaseModel(_CompanionForm):
     """A plant in companion form: last row ``a`` of A and input gain ``b4``."""
 
     a: tuple[float, float, float, float]
@@ -155,22 +177,16 @@ class PhaseModel:
     name: str = "custom"
 
     def __post_init__(self) -> None:
-        row = tuple(float(v) for v in self.a)
-        if len(row) != 4 or not all(math.isfinite(v) for v in row):
-            msg = f"PhaseModel.a must be 4 finite numbers, got {self.a!r}"
-            raise ParameterError(msg)
-        object.__setattr__(self, "a", row)
+        object.__setattr__(self, "a", _row4("PhaseModel", "a", self.a))
         if not math.isfinite(self.b4) or self.b4 == 0.0:
             msg = f"PhaseModel.b4 must be finite and non-zero, got {self.b4!r}"
             raise ParameterError(msg)
 
-    @property
-    def A(self) -> FloatArray:
-        return _companion(self.a)
+    def _last_row(self) -> tuple[float, float, float, float]:
+        return self.a
 
-    @property
-    def B(self) -> FloatArray:
-        return np.array([0.0, 0.0, 0.0, self.b4])
+    def _gain(self) -> float:
+        return self.b4
 
     def perturbed(self, uncertainty: float) -> PhaseModel:
         """The paper's uncertainty: last row of A and b4 scaled by ``1 + uncertainty``."""
@@ -183,12 +199,6 @@ class PhaseModel:
             s * self.b4,
             f"{self.name}{uncertainty:+.0%}",
         )
-
-
-def _companion(last_row: tuple[float, ...]) -> FloatArray:
-    A = np.eye(4, k=1)
-    A[3, :] = last_row
-    return A
 
 
 def phase_model(p: QuanserParams) -> PhaseModel:
@@ -207,7 +217,7 @@ PAPER_PLANT = PhaseModel((0.0, -10007.0, -837.0, -28.0), 10007.0, "paper")
 
 
 @dataclass(frozen=True)
-class ReferenceModel:
+class ReferenceModel(_CompanionForm):
     """``z_m_dot = A_m z_m + B_m u_m`` in companion form (last row ``am``, gain ``bm4``)."""
 
     am: tuple[float, float, float, float]
@@ -215,11 +225,7 @@ class ReferenceModel:
     name: str = "custom"
 
     def __post_init__(self) -> None:
-        row = tuple(float(v) for v in self.am)
-        if len(row) != 4 or not all(math.isfinite(v) for v in row):
-            msg = f"ReferenceModel.am must be 4 finite numbers, got {self.am!r}"
-            raise ParameterError(msg)
-        object.__setattr__(self, "am", row)
+        object.__setattr__(self, "am", _row4("ReferenceModel", "am", self.am))
         if not math.isfinite(self.bm4):
             msg = f"ReferenceModel.bm4 must be finite, got {self.bm4!r}"
             raise ParameterError(msg)
@@ -227,13 +233,11 @@ class ReferenceModel:
             msg = f"reference model {self.name!r} has an unstable pole: {np.linalg.eigvals(self.A)}"
             raise ParameterError(msg)
 
-    @property
-    def A(self) -> FloatArray:
-        return _companion(self.am)
+    def _last_row(self) -> tuple[float, float, float, float]:
+        return self.am
 
-    @property
-    def B(self) -> FloatArray:
-        return np.array([0.0, 0.0, 0.0, self.bm4])
+    def _gain(self) -> float:
+        return self.bm4
 
     @property
     def dc_gain(self) -> float:

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
+from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
@@ -90,12 +91,9 @@ class PlantSimulator:
         if A.shape[-2:] != (n, n) or B.shape[-1] != n:
             msg = f"A must be (n, n) or (N, n, n) and B (n,) or (N, n); got {A.shape}, {B.shape}"
             raise ParameterError(msg)
-        if not math.isfinite(sample_time) or sample_time <= 0:
-            msg = f"sample_time must be finite and > 0 s, got {sample_time!r}"
-            raise ParameterError(msg)
-        if voltage_limit is not None and (not math.isfinite(voltage_limit) or voltage_limit <= 0):
-            msg = f"voltage_limit must be finite and > 0 V, got {voltage_limit!r}"
-            raise ParameterError(msg)
+        sample_time = finite_positive("sample_time", sample_time, " s")
+        if voltage_limit is not None:
+            voltage_limit = finite_positive("voltage_limit", voltage_limit, " V")
         if counts_per_rev is not None and (int(counts_per_rev) != counts_per_rev or counts_per_rev < 4):
             msg = f"counts_per_rev must be an integer >= 4, got {counts_per_rev!r}"
             raise ParameterError(msg)
