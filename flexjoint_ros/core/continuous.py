@@ -44,6 +44,15 @@ class ContinuousLoop:
     disturbance: Disturbance
     use_ude: bool = True
     voltage_limit: float | None = None
+    # Derived in __post_init__: the loop's matrices (not arguments).
+    _s_x: FloatArray = field(init=False, repr=False, compare=False)
+    _K_x: FloatArray = field(init=False, repr=False, compare=False)
+    _K_m: float = field(init=False, repr=False, compare=False)
+    _F: FloatArray = field(init=False, repr=False, compare=False)
+    _G_m: FloatArray = field(init=False, repr=False, compare=False)
+    _G_v: FloatArray = field(init=False, repr=False, compare=False)
+    _G_d: FloatArray = field(init=False, repr=False, compare=False)
+    _u_n_x: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         b4 = self.nominal.b4
@@ -80,27 +89,22 @@ class ContinuousLoop:
 
     def voltage(self, x: FloatArray, u_m: float | FloatArray) -> FloatArray:
         """The applied voltage (saturated if a limit is set); ``x`` is (10,) or (T, 10)."""
-        u = x @ self._K_x + self._K_m * np.asarray(u_m)  # type: ignore[attr-defined]
+        u = x @ self._K_x + self._K_m * np.asarray(u_m)
         if self.voltage_limit is not None:
             u = np.clip(u, -self.voltage_limit, self.voltage_limit)
         return u
 
     def sigma(self, x: FloatArray) -> FloatArray:
-        return x @ self._s_x  # type: ignore[attr-defined]
+        return x @ self._s_x
 
     def u_n(self, x: FloatArray) -> FloatArray:
-        return x @ self._u_n_x  # type: ignore[attr-defined]
+        return x @ self._u_n_x
 
 
 def closed_loop_dynamics(t: float, x: FloatArray, u: float, params: ContinuousLoop) -> FloatArray:
     """``x_dot`` of the continuous loop for command ``u = u_m``."""
     p = params
-    return (
-        p._F @ x  # type: ignore[attr-defined]
-        + p._G_m * u  # type: ignore[attr-defined]
-        + p._G_v * float(p.voltage(x, u))  # type: ignore[attr-defined]
-        + p._G_d * float(p.disturbance(t))  # type: ignore[attr-defined]
-    )
+    return p._F @ x + p._G_m * u + p._G_v * float(p.voltage(x, u)) + p._G_d * float(p.disturbance(t))
 
 
 @dataclass(frozen=True)
