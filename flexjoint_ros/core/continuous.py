@@ -8,7 +8,7 @@ integral of sigma with an adaptive high-order Runge-Kutta method
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
