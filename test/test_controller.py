@@ -164,3 +164,16 @@ def test_batch_controller_equals_single_controllers():
             os_ = s.step(Z[i], 0.7)
             assert ob.u[i] == pytest.approx(os_.u, rel=1e-12, abs=1e-15)
             np.testing.assert_allclose(ob.z_m[i], os_.z_m, rtol=1e-12)
+
+
+def test_a_reset_that_keeps_the_estimate_starts_from_the_last_disturbance_estimate():
+    c = UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, Gains(5.0, 0.01, TS))
+    outs = _run(c, 40)
+    last = outs[-1][3].e_hat
+    z = np.array([0.3, 0.1, -2.0, 15.0])
+    c.reset(z, keep_estimate=True)
+    first = c.step(z, 1.0)
+    assert first.sigma == pytest.approx(0.0, abs=1e-9)
+    assert first.e_hat == pytest.approx(last, rel=1e-12)
+    c.reset(z)  # a plain reset forgets it
+    assert c.step(z, 1.0).e_hat == pytest.approx(0.0, abs=1e-12)

@@ -190,9 +190,14 @@ def test_silence_gives_zero_volts_once_and_the_next_good_measurement_reinitialis
     out = c.tick(T0 + 0.0601)
     assert out is not None and out.u == 0.0 and c.timeouts == 1
     assert c.tick(T0 + 0.07).u == 0.0 and c.timeouts == 1  # type: ignore[union-attr]
-    back = feed(c, T0 + 0.2, T0 + 0.2002, pos=(0.3, 0.01))
-    assert back is not None and c.reinitialisations == 1 and not c.stale
-    # Re-initialised at the new state: the model starts there (zero tracking error), sigma at 0.
+    # Good data again: the velocity filter warms up on it for warmup_samples (0 V) ...
+    for i in range(c.warmup_samples):
+        warm = feed(c, T0 + 0.2 + i * TS, T0 + 0.2002 + i * TS, pos=(0.3, 0.01))
+        assert warm is not None and warm.u == 0.0 and warm.internals == []
+    assert c.reinitialisations == 1 and not c.stale
+    # ... then the controller restarts at that state: the model there (zero tracking error), sigma at 0.
+    back = feed(c, T0 + 0.21, T0 + 0.2102, pos=(0.3, 0.01))
+    assert back is not None and back.internals
     assert back.internals[8] == pytest.approx(0.0, abs=1e-6)
     assert back.internals[3] == pytest.approx(0.0, abs=1e-6)
 
@@ -313,3 +318,70 @@ def test_gain_changes_to_the_extremes_and_back_stay_within_the_limit_and_recover
     assert np.max(np.abs(rows[:, 1])) <= 10.0
     # Back within twice the steady tracking error 0.5 s after putting the gains back.
     assert np.max(np.abs(rows[2500:4000, 8])) <= 2 * steady + math.pi / 4096, (steady, np.max(np.abs(rows[2500:, 8])))
+
+
+def free_running(c: ControllerRuntime, p: PlantRuntime, steps: int, *, stall=(0, 0), restart_at=None, delay=3e-4):
+    """Both runtimes on one injected wall clock, free-running: the plant ticks at its
+    deadlines, the controller answers each sample ``delay`` later, except during
+    ``stall`` = (first step, steps), when its samples queue up; on resume it gets the
+    queue at once. ``restart_at``: the plant is replaced by a new one (restarted)."""
+    p.start(T0, ns(T0))
+    queue: list = []
+    rows, t_of_row = [], []
+    first, n_stall = stall
+    for i in range(1, steps):
+        now = T0 + i * TS + 1e-5
+        if restart_at is not None and i == restart_at:
+            p = make_plant()
+            p.sim.reset([0.2, 0.0, 0.0, 0.0])
+            p.start(now - 5e-6, ns(now - 5e-6))  # its own sample clock, on the same wall clock
+            s = None
+        else:
+            s = p.tick(now)
+        if s is not None:
+            queue.append(s)
+        if first <= i < first + n_stall:
+            continue  # the controller process is stopped
+        for s in queue:  # one sample, or the whole backlog after a stall
+            out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now + delay)
+            if out is not None:
+                if out.internals:  # (a warm-up after a gap commands 0 V and has none)
+                    rows.append(out.internals)
+                    t_of_row.append(i)
+                p.on_command(out.u, now + delay)
+        queue.clear()
+        stop = c.tick(now + delay)
+        if stop is not None:
+            p.on_command(stop.u, now + delay)
+    return np.array(rows), np.array(t_of_row), p
+
+
+@pytest.mark.parametrize("stall_s", [0.2, 1.0])
+def test_a_stalled_controller_resumes_on_the_newest_sample_within_the_limit(stall_s):
+    c, p = make_controller(), make_plant()
+    n = int(stall_s / TS)
+    rows, steps, p = free_running(c, p, 2500 + n, stall=(1000, n))
+    resume = 1000 + n
+    after = rows[steps >= resume]
+    # The backlog was history: stale samples dropped, one re-initialisation on the newest.
+    assert c.rejected["stale"] > 0 and c.reinitialisations == 1
+    assert steps[steps >= resume][0] == resume
+    # The first 0.5 s after resume: within the limit, and the tracking error (measured
+    # tip angle minus the model, which restarts at the plant) within twice its steady value.
+    steady = np.max(np.abs(rows[(steps > 500) & (steps < 1000), 8]))
+    window = after[:500]
+    assert np.max(np.abs(window[:, 1])) <= 10.0
+    assert np.max(np.abs(window[:, 8])) <= 2 * steady + math.pi / 4096, (steady, np.max(np.abs(window[:, 8])))
+    assert p.counters.watchdog_trips == 1  # the plant held 0 V meanwhile
+
+
+def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up():
+    c, p = make_controller(), make_plant()
+    rows, steps, _ = free_running(c, p, 3000, stall=(1000, 500), restart_at=1200)
+    # The new plant's samples start 0.2 s later on the same wall clock, from another state.
+    assert c.reinitialisations == 1 and c.resyncs == 0
+    assert c.missed < 10  # the gap was not "caught up" over as if samples were lost
+    after = rows[steps >= 1500][:500]
+    assert np.max(np.abs(after[:, 1])) <= 10.0
+    steady = np.max(np.abs(rows[(steps > 500) & (steps < 1000), 8]))
+    assert np.max(np.abs(after[:, 8])) <= 2 * steady + math.pi / 4096

@@ -172,6 +172,7 @@ class UdeSlidingModeController:
         self.zeta: FloatArray | float = 0.0
         self.integral: FloatArray | float = 0.0
         self._last_sigma: FloatArray | float = 0.0
+        self._last_u_n: FloatArray | float = 0.0
         self.set_gains(gains)
         self._Adm, self._Bdm = discretize_zoh(reference.A, reference.B, self.Ts)
         self._AdmT = np.ascontiguousarray(self._Adm.T)
@@ -226,12 +227,15 @@ class UdeSlidingModeController:
             self._k = np.array([g.k for g in seq])
             self._inv_tau = 1.0 / np.array([g.tau for g in seq])
 
-    def reset(self, z0: ArrayLike, z_m0: ArrayLike | None = None) -> None:
+    def reset(self, z0: ArrayLike, z_m0: ArrayLike | None = None, *, keep_estimate: bool = False) -> None:
         """Start at plant state ``z0``: ``zeta = -b'z0`` (so sigma = 0), integral 0.
 
         The reference model starts at ``z_m0``, by default at ``z0`` (zero initial
-        tracking error, as in the paper where both are 0).
+        tracking error, as in the paper where both are 0). With ``keep_estimate``
+        the integral is set so that the UDE's estimate of the disturbance is the
+        last one it made, not 0: after a gap the loop resumes knowing what it knew.
         """
+        last_u_n = self._last_u_n
         z0 = np.array(z0, dtype=np.float64)
         shape = (4,) if self.batch is None else (self.batch, 4)
         if z0.shape != shape:
@@ -242,6 +246,10 @@ class UdeSlidingModeController:
         self.z_m = z0.copy() if z_m0 is None else np.broadcast_to(np.asarray(z_m0, float), shape).copy()
         # sigma at the last step (0 at the start): what a bumpless gain change holds
         self._last_sigma = np.zeros(z0.shape[:-1]) if self.batch is not None else 0.0
+        if keep_estimate and self.use_ude:
+            # u_n = -(sigma + k I) / (tau b'b) with sigma = 0
+            self.integral = -last_u_n / (self._inv_tau * self._inv_btb) / self._k
+        self._last_u_n = last_u_n if keep_estimate else 0.0 * self._last_sigma
 
     def step(self, z: ArrayLike, u_m: float | FloatArray) -> ControlStep:
         """One control step: the voltage for measured ``z`` and command ``u_m``."""
@@ -276,7 +284,7 @@ class UdeSlidingModeController:
             elif self.anti_windup == "integral":
                 int_dot = int_dot * (u == u_raw)
         out = ControlStep(u, sigma, -u_n, u_eq, u_n, self.z_m, u_raw)
-        self._last_sigma = sigma
+        self._last_sigma, self._last_u_n = sigma, u_n
         # Advance the states to the next sample.
         self.zeta = self.zeta + self.Ts * zeta_dot
         self.integral = self.integral + self.Ts * int_dot

@@ -72,6 +72,10 @@ class ControllerRuntime:
     timer_trigger: bool = False
     stamp_tolerance: int = 5
     resync_samples: int = 20
+    #: After a gap, samples the velocity filter runs alone (0 V) before the
+    #: controller is re-initialised at its estimate: a re-start at rest would
+    #: put the reference model at zero velocity under a moving joint.
+    warmup_samples: int = 10
     steps: int = 0
     missed: int = 0
     timeouts: int = 0
@@ -92,6 +96,7 @@ class ControllerRuntime:
     _latest: tuple[np.ndarray, np.ndarray | None, int] | None = None
     _suspect: list[tuple[int, float]] = field(default_factory=list)
     _next_timer: float | None = None
+    _warming: int = 0
 
     # ------------------------------------------------------------------ inputs
 
@@ -212,6 +217,8 @@ class ControllerRuntime:
         if self._offset is None and not self.lockstep:
             self._offset = now - stamp_ns * 1e-9
         self._latest = (pos, vel, stamp_ns)
+        if self._warming:
+            return self._warm_up(pos, vel)
         if (
             self.stale
             or not self.started
@@ -223,6 +230,8 @@ class ControllerRuntime:
             )
         ):
             self._initialise(pos, vel, stamp_ns)
+            if self._warming:
+                return self._warm_up(pos, vel)
         if self.timer_trigger and not self.lockstep:
             return None
         return self._step(pos, vel, stamp_ns)
@@ -245,13 +254,25 @@ class ControllerRuntime:
         return True
 
     def _initialise(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> None:
+        """At the start (the plant at rest): at once. After a gap: through a warm-up."""
         self.estimator.reset(pos)
-        self.controller.reset(self.estimator.step(pos, np.zeros(2) if vel is None else vel))
         if self.started:
             self.reinitialisations += 1
+            self._warming = self.warmup_samples if vel is None else 0
         else:
             self._t0_ns = stamp
+        if not self._warming:
+            self.controller.reset(self.estimator.step(pos, np.zeros(2) if vel is None else vel))
         self.started, self.stale = True, False
+
+    def _warm_up(self, pos: np.ndarray, vel: np.ndarray | None) -> ControlOutput:
+        z = self.estimator.step(pos, vel)
+        self._warming -= 1
+        if not self._warming:
+            # the next step starts from here: the model at the joint's state, sigma at 0,
+            # the disturbance estimate the one from before the gap
+            self.controller.reset(z, keep_estimate=True)
+        return ControlOutput(0.0, [])
 
     # ------------------------------------------------------------------ control
 
@@ -312,7 +333,7 @@ class ControllerRuntime:
             if self.lockstep:
                 return None
             return ControlOutput(0.0, [])
-        if self.timer_trigger and not self.lockstep and self._latest is not None:
+        if self.timer_trigger and not self.lockstep and self._latest is not None and not self._warming:
             if self._next_timer is None:
                 self._next_timer = now
             if now >= self._next_timer:
