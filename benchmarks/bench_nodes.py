@@ -10,8 +10,9 @@
    rate, latency p50/p99/max and the ratio of p99 to the floor's, CPU per
    process and per sample.
 3. The same with one busy process beside it (``python3 -c "while True: pass"``).
-4. ``--short`` runs that change one thing each: SingleThreadedExecutor,
-   ``trigger: timer``, SCHED_FIFO (``realtime_priority: 50``).
+4. ``--short`` runs that change one thing each: SCHED_FIFO beside the busy
+   process and alone (``realtime_priority: 50``), SingleThreadedExecutor,
+   ``trigger: timer``.
 5. Lockstep with recording: the real-time factor.
 """
 
@@ -142,6 +143,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="the shipped-configuration runs (default 60)")
     ap.add_argument("--short", type=float, default=20.0, help="the comparison runs and floors (default 20)")
     a = ap.parse_args()
+    loop = ("plant", "controller")
     with tempfile.TemporaryDirectory(prefix="bench_nodes_") as d:
         tmp = Path(d)
         sl = sleep_floor(a.short)
@@ -170,7 +172,11 @@ def main() -> None:
             flexjoint_run(a.seconds, tmp, "busy", busy=True),
             floor_p99,
         )
-        loop = {"plant": {}, "controller": {}}
+        report(
+            f"the same with SCHED_FIFO (realtime_priority: 50), one busy process, {a.short:g} s",
+            flexjoint_run(a.short, tmp, "busy_fifo", busy=True, changes={n: {"realtime_priority": 50} for n in loop}),
+            floor_p99,
+        )
         for label, changes in (
             ("executor: single_threaded", {n: {"executor": "single_threaded"} for n in loop}),
             ("controller trigger: timer", {"controller": {"trigger": "timer"}}),

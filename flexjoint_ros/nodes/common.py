@@ -14,6 +14,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -113,8 +114,13 @@ class BatchedRows:
         if len(self._rows) >= self.width * self.batch:
             self.flush()
 
-    def flush(self) -> None:
-        """Publish what is pending (a partial batch at the end of a run)."""
+    def flush(self, *, wait_s: float = 0.0) -> None:
+        """Publish what is pending (a partial batch at the end of a run); with
+        ``wait_s``, wait that long at most for every reliable reader to have it."""
+        if wait_s > 0 and self.node.context.ok():
+            self.flush()
+            self.pub.wait_for_all_acked(Duration(seconds=wait_s))
+            return
         if not self._rows or not self.node.context.ok():
             return
         n = len(self._rows) // self.width
@@ -346,10 +352,10 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drai
     """The entry point of each node (ros2/examples talker.py, Jazzy).
 
     A configuration error is printed as one line naming the file or parameter
-    and the rule, and the process exits 2 without a traceback. With ``drain``
-    (the recorder) SIGINT and SIGTERM do not shut ROS down at once: the node
-    first takes what its subscriptions have queued, until nothing has come
-    for 0.5 s, then closes.
+    and the rule, and the process exits 2 without a traceback. SIGINT and
+    SIGTERM end the loop, then the node closes (``close()``) while ROS is still
+    up; with ``drain`` (the recorder) it first takes what its subscriptions
+    have queued, until nothing has come for 0.5 s.
     """
     node = None
     rc = 0
@@ -358,12 +364,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drai
     try:
         for path in params_files(argv):
             load_params_file(path)  # a clear message before rclpy's own parser
-        if drain:
-            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: stop.set())
-        else:
-            rclpy.init(args=args)
+        # SIGINT and SIGTERM end the loop, not ROS: the node then closes with its
+        # context alive, so its last batched rows still go out and are acknowledged.
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
         node = factory()
         # Everything built so far lives for the whole run: keep it out of the
         # garbage collector's way, so that a full collection cannot stall a

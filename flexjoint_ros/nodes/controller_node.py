@@ -128,7 +128,7 @@ class ControllerNode(Node):
         return {**self.rt.diagnostics(), **common.cpu_usage(self._cpu0), "executor": self.cfg.executor}
 
     def close(self) -> None:
-        self.internals.flush()
+        self.internals.flush(wait_s=2.0)
         common.final_log(self, "controller stopped: " + json.dumps(self.diagnostics()))
 
 

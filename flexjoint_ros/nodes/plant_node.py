@@ -136,7 +136,7 @@ class PlantNode(Node):
         return {**self.rt.diagnostics(), **common.cpu_usage(self._cpu0), "executor": self.cfg.executor}
 
     def close(self) -> None:
-        self.state.flush()
+        self.state.flush(wait_s=2.0)
         common.final_log(self, "plant stopped: " + json.dumps(self.diagnostics()))
 
 
