@@ -256,3 +256,11 @@ def test_bad_yaml_parameters_are_reported_by_name(tmp_path, body, match):
         pytest.raises(ConfigError, match=match),
     ):
         ControllerNode(context=ctx)
+
+
+def test_use_sim_time_is_refused_once_running():
+    with ros_context() as (ctx, ex):
+        ctrl, client = _controller_alone(ctx, ex)
+        res = _set(ex, client, use_sim_time=True)
+        assert not res.successful and "use_sim_time is fixed at start" in res.reason
+        assert not ctrl.get_parameter("use_sim_time").value
