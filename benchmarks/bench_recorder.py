@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import rclpy
 from rclpy.duration import Duration
 from sensor_msgs.msg import JointState
 
+from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.io.bag import read_bag
 from flexjoint_ros.nodes.common import CONTROL_QOS
 
@@ -36,16 +36,7 @@ def trial(rate: int, seconds: float, domain: int) -> tuple[int, int, float]:
     bag = Path(tempfile.mkdtemp()) / "bag"
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     rec = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "flexjoint_ros.nodes.recorder_node",
-            "--ros-args",
-            "-p",
-            f"output:={bag}",
-            "-p",
-            'topics:=["joint_states"]',
-        ],
+        node_command("recorder", params=(f"output:={bag}", 'topics:=["joint_states"]')),
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

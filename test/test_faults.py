@@ -8,7 +8,6 @@ import os
 import random
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
@@ -19,6 +18,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rosutil import next_domain_id, ros_context, spin_until
 from std_msgs.msg import Float64, Float64MultiArray, String
 
+from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.app.run import _isolated_env
 from flexjoint_ros.errors import ConfigError
 from flexjoint_ros.nodes.common import CONTROL_QOS
@@ -50,11 +50,10 @@ class _NodeProcess:
     """A node in a process of its own, its output in a log file (a pipe could fill and block it)."""
 
     def __init__(self, name: str, domain: int, log_dir, *params: str) -> None:
-        args = [a for p in params for a in ("-p", p)]
         self.log = log_dir / f"{name}.log"
         self._f = self.log.open("w")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", f"flexjoint_ros.nodes.{name}_node", "--ros-args", *args],
+            node_command(name, params=params),
             env=_env(domain),
             stdout=self._f,
             stderr=subprocess.STDOUT,
@@ -107,7 +106,7 @@ def test_a_node_given_a_broken_params_file_exits_2_without_a_traceback(tmp_path)
     bad = tmp_path / "bad.yaml"
     bad.write_text("plant:\n  ros__parameters:\n    rate_hz: fast\n")
     proc = subprocess.run(
-        [sys.executable, "-m", "flexjoint_ros.nodes.plant_node", "--ros-args", "--params-file", str(bad)],
+        node_command("plant", params_file=bad),
         env=_env(next_domain_id()),
         capture_output=True,
         text=True,

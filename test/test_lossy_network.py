@@ -15,11 +15,12 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from flexjoint_ros.app.launch import node_command
 
 pytestmark = [pytest.mark.ros, pytest.mark.root, pytest.mark.slow]
 
@@ -130,10 +131,9 @@ def _start(ns: str, node: str, log: Path, domain: int, *params: str) -> tuple[su
         FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
         PYTHONUNBUFFERED="1",
     )
-    args = [a for p in params for a in ("-p", p)]
     f = log.open("w")
     proc = subprocess.Popen(
-        ["ip", "netns", "exec", ns, sys.executable, "-m", f"flexjoint_ros.nodes.{node}_node", "--ros-args", *args],
+        ["ip", "netns", "exec", ns, *node_command(node, params=params)],
         env=env,
         stdout=f,
         stderr=subprocess.STDOUT,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from flexjoint_ros.app.cli import main as cli
+from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.errors import BagError
 from flexjoint_ros.io.bag import read_bag, recover
 
@@ -27,17 +27,8 @@ RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 def _start_recorder(bag: Path, domain: int, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
-    cmd = [
-        sys.executable,
-        "-m",
-        "flexjoint_ros.nodes.recorder_node",
-        "--ros-args",
-        "-p",
-        f"output:={bag}",
-        "-p",
-        'topics:=["joint_states", "motor_voltage"]',
-        *extra,
-    ]
+    cmd = node_command("recorder", params=(f"output:={bag}", 'topics:=["joint_states", "motor_voltage"]'))
+    cmd += extra
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 

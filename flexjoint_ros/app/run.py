@@ -22,6 +22,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.errors import ConfigError, ParameterError, RunError
 from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, load_params_file
 
@@ -93,14 +94,7 @@ class _Procs:
     def start(self, node: str) -> None:
         log = (self.logs / f"{node}.log").open("w")
         self._files.append(log)
-        cmd = [
-            sys.executable,
-            "-m",
-            f"flexjoint_ros.nodes.{node}_node",
-            "--ros-args",
-            "--params-file",
-            str(self.params),
-        ]
+        cmd = node_command(node, params_file=self.params)
         # No nice and no process group tricks: the loop must keep time however its
         # processes are started (separate terminals, a service manager, a launch file).
         self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env)

@@ -144,7 +144,7 @@ def _row4(owner: str, field: str, row: object) -> tuple[float, float, float, flo
     if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
         msg = f"{owner}.{field} must be 4 finite numbers, got {row!r}"
         raise ParameterError(msg)
-    return vals  # type: ignore[return-value]
+    return vals
 
 
 class _CompanionForm:

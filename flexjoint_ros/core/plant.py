@@ -149,7 +149,8 @@ class PlantSimulator:
         v = np.asarray(v, dtype=np.float64)
         if self.voltage_limit is None:
             return v
-        return np.clip(v, -self.voltage_limit, self.voltage_limit)
+        clipped: FloatArray = np.clip(v, -self.voltage_limit, self.voltage_limit)
+        return clipped
 
     def step(self, v: ArrayLike) -> FloatArray:
         """Hold voltage ``v`` for one sample; return the voltage actually applied.
