@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from flexjoint_ros.errors import ParameterError
+from flexjoint_ros.errors import ConfigError, ParameterError
 from flexjoint_ros.parameters import NODE_PARAMS, ControllerConfig, PlantConfig, load_params_file
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
@@ -38,3 +38,38 @@ def test_an_unknown_qos_is_refused_by_name():
 def test_a_command_timeout_shorter_than_a_sample_is_refused():
     with pytest.raises(ParameterError, match=r"command_timeout=0.0015 s is shorter than one sample \(0.002 s\)"):
         PlantConfig.from_params({"rate_hz": 500.0, "command_timeout": 0.0015})
+
+
+def _timed_refusal(path, match):
+    import time
+
+    t0 = time.monotonic()
+    with pytest.raises(ConfigError, match=match) as info:
+        load_params_file(path)
+    took = time.monotonic() - t0
+    print(f"{path.name}: refused in {took * 1e3:.0f} ms")
+    assert took < 5.0  # a bounded answer, not the unbounded expansion it was (killed at 30 s, 1.6 GB)
+    return str(info.value)
+
+
+def test_yaml_aliases_are_refused_so_a_billion_laughs_file_cannot_expand(tmp_path):
+    lines = ['a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 10)]
+    body = "\n".join(lines) + "\nplant:\n  ros__parameters:\n    initial_state: *a9\n"
+    path = tmp_path / "laughs.yaml"
+    path.write_text(body)
+    msg = _timed_refusal(path, r"laughs\.yaml: not valid YAML at line 2, column \d+: aliases \(\*a0\) are not allowed")
+    assert len(msg) < 300
+
+
+def test_a_huge_value_is_refused_with_a_short_message(tmp_path):
+    path = tmp_path / "huge.yaml"
+    path.write_text('controller:\n  ros__parameters:\n    command_shape: "' + "x" * 500_000 + '"\n')
+    msg = _timed_refusal(path, r"command_shape='x+'\.\.\. \(500000 characters\) is not one of")
+    assert len(msg) < 300
+
+
+def test_a_params_file_over_the_size_limit_is_refused_before_parsing(tmp_path):
+    path = tmp_path / "big.yaml"
+    path.write_text("plant:\n  ros__parameters:\n    initial_state: [" + "0.0, " * 400_000 + "0.0]\n")
+    _timed_refusal(path, r"big\.yaml: \d+ bytes is too large for a parameters file \(at most 1048576\)")

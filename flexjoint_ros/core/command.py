@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flexjoint_ros.core.validate import finite_positive
+from flexjoint_ros.core.validate import finite_positive, short
 from flexjoint_ros.errors import ParameterError
 
 __all__ = ["COMMAND_SHAPES", "Command"]
@@ -24,7 +24,7 @@ class Command:
 
     def __post_init__(self) -> None:
         if self.shape not in COMMAND_SHAPES:
-            msg = f"command shape {self.shape!r} is not one of {list(COMMAND_SHAPES)}"
+            msg = f"command shape {short(self.shape)} is not one of {list(COMMAND_SHAPES)}"
             raise ParameterError(msg)
         if not math.isfinite(self.amplitude):
             msg = f"command amplitude must be finite, got {self.amplitude!r}"

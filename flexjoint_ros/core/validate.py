@@ -8,7 +8,7 @@ import numpy as np
 
 from flexjoint_ros.errors import ParameterError
 
-__all__ = ["finite_positive"]
+__all__ = ["finite_positive", "short"]
 
 
 def finite_positive(name: str, value: object, unit: str = "") -> float:
@@ -28,3 +28,18 @@ def finite_positive(name: str, value: object, unit: str = "") -> float:
         msg = f"{name} must be > 0{unit}, got {v!r}"
         raise ParameterError(msg)
     return v
+
+
+def short(value: object, limit: int = 60) -> str:
+    """``repr(value)`` cut to about ``limit`` characters, for error messages.
+
+    A hostile or mistaken value (a 10 MB string, a huge list) must not become a
+    10 MB error message: strings and sequences are cut before ``repr``.
+    """
+    if isinstance(value, str) and len(value) > limit:
+        return f"{value[:limit]!r}... ({len(value)} characters)"
+    if isinstance(value, (list, tuple)) and len(value) > 8:
+        head = ", ".join(short(v, 20) for v in value[:8])
+        return f"[{head}, ...] ({len(value)} items)"
+    r = repr(value)
+    return r if len(r) <= 2 * limit else f"{r[: 2 * limit]}... ({len(r)} characters)"

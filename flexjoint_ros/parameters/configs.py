@@ -18,6 +18,7 @@ from flexjoint_ros.core.controller import ANTI_WINDUP, Gains
 from flexjoint_ros.core.filters import check_filter
 from flexjoint_ros.core.model import QuanserParams, physical_matrices, reference_preset
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
+from flexjoint_ros.core.validate import short
 from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.parameters.schema import (
     CONTROLLER_PARAMS,
@@ -54,7 +55,7 @@ def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str,
         if spec.range is not None and isinstance(value, (int, float)):
             lo, hi = spec.range
             if not (lo <= value <= hi):
-                msg = f"{name}={value!r} is outside its range [{lo:g}, {hi:g}]"
+                msg = f"{name}={short(value)} is outside its range [{lo:g}, {hi:g}]"
                 raise ParameterError(msg)
         out[name] = value
     return out
@@ -62,7 +63,7 @@ def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str,
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
     if value not in choices:
-        msg = f"{name}={value!r} is not one of {list(choices)}"
+        msg = f"{name}={short(value)} is not one of {list(choices)}"
         raise ParameterError(msg)
 
 
@@ -108,9 +109,8 @@ class PlantConfig:
     def __post_init__(self) -> None:
         _check_choice("executor", self.executor, EXECUTORS)
         if len(self.initial_state) != 4 or not all(math.isfinite(v) for v in self.initial_state):
-            msg = (
-                f"initial_state must be 4 finite numbers [theta, alpha, theta_dot, alpha_dot], got {self.initial_state}"
-            )
+            got = short(self.initial_state)
+            msg = f"initial_state must be 4 finite numbers [theta, alpha, theta_dot, alpha_dot], got {got}"
             raise ParameterError(msg)
         _check_loop(
             rate_hz=self.rate_hz,

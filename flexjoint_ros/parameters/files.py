@@ -9,7 +9,27 @@ from flexjoint_ros.errors import ConfigError, ParameterError
 from flexjoint_ros.parameters.configs import CONFIGS
 from flexjoint_ros.parameters.schema import NODE_PARAMS
 
-__all__ = ["load_params_file"]
+__all__ = ["MAX_PARAMS_FILE_BYTES", "load_params_file"]
+
+#: A params file is a few kilobytes; anything this large is refused before parsing.
+MAX_PARAMS_FILE_BYTES = 1 << 20
+
+
+def _loader() -> Any:
+    """PyYAML's SafeLoader that refuses aliases: an alias can expand a small file
+    into gigabytes ("billion laughs"), and a params file has no use for one."""
+    import yaml
+
+    class NoAliasLoader(yaml.SafeLoader):
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if self.check_event(yaml.AliasEvent):
+                event = self.peek_event()
+                raise yaml.composer.ComposerError(
+                    None, None, f"aliases (*{event.anchor}) are not allowed in a params file", event.start_mark
+                )
+            return super().compose_node(parent, index)
+
+    return NoAliasLoader
 
 
 def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
@@ -22,6 +42,10 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
 
     path = Path(path)
     try:
+        size = path.stat().st_size
+        if size > MAX_PARAMS_FILE_BYTES:
+            msg = f"{path}: {size} bytes is too large for a parameters file (at most {MAX_PARAMS_FILE_BYTES})"
+            raise ConfigError(msg)
         text = path.read_text()
     except FileNotFoundError:
         msg = f"{path}: no such parameters file"
@@ -30,7 +54,7 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         msg = f"{path}: cannot read: {exc.strerror}"
         raise ConfigError(msg) from None
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_loader())
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ
+from flexjoint_ros.core.validate import short
 from flexjoint_ros.errors import ParameterError
 
 __all__ = [
@@ -70,7 +71,7 @@ class ParamSpec:
             hint = f" (write {value}.0: ROS 2 does not turn an integer into a double)"
         if t == "double array" and isinstance(value, list):
             hint = " (write every element with a decimal point, e.g. [100.0, 50.0])"
-        msg = f"{self.name} must be a {t}, got {value!r}{hint}"
+        msg = f"{self.name} must be a {t}, got {short(value)}{hint}"
         raise ParameterError(msg)
 
 
