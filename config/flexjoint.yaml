@@ -45,6 +45,8 @@ plant:
     initial_state: [0.0, 0.0, 0.0, 0.0]
     # stop stepping after this much simulated time, s (0: run until stopped)
     duration: 0.0
+    # more than one publisher on motor_voltage: report it and hold 0 V until one is left (false: only report) (live)
+    exclusive_command: true
     # rclpy executor: 'events' (EventsExecutor, about a third of the CPU per message) or 'single_threaded'
     executor: "events"
     # SCHED_FIFO priority of the loop thread, 1-99 (0: normal scheduling; needs CAP_SYS_NICE or an rtprio limit)
@@ -85,6 +87,8 @@ controller:
     anti_windup: "back_calculation"
     # control steps per controller/internals message (rows of its layout)
     internals_batch: 10
+    # more than one publisher on joint_states: report it and hold 0 V until one is left (false: only report) (live)
+    exclusive_command: true
     # rclpy executor: 'events' or 'single_threaded'
     executor: "events"
     # SCHED_FIFO priority of the loop thread, 1-99 (0: normal scheduling)

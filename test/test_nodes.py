@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -264,3 +265,47 @@ def test_use_sim_time_is_refused_once_running():
         res = _set(ex, client, use_sim_time=True)
         assert not res.successful and "use_sim_time is fixed at start" in res.reason
         assert not ctrl.get_parameter("use_sim_time").value
+
+
+def test_a_second_voltage_source_is_reported_and_the_plant_holds_zero_volts():
+    with ros_context() as (ctx, ex):
+        plant, pub, states = _plant_alone(ctx, ex, command_timeout=5.0)
+        intruder = plant.__class__.__mro__[1]("intruder", context=ctx)
+        ex.add_node(intruder)
+        assert spin_until(ex, lambda: len(states.msgs) > 20, 10.0)
+        pub.publish(Float64(data=3.0))
+        assert spin_until(ex, lambda: states.msgs and states.msgs[-1].data[6] == 3.0, 5.0)
+        second = intruder.create_publisher(Float64, "motor_voltage", 50)
+        assert spin_until(ex, lambda: plant.rt.exclusive_hold, 5.0)
+        seen = len(states.msgs)
+        for _ in range(50):
+            pub.publish(Float64(data=3.0))
+            second.publish(Float64(data=10.0))
+            spin_until(ex, lambda: False, 0.002)
+        assert spin_until(ex, lambda: len(states.msgs) > seen + 20, 5.0)
+        assert all(m.data[6] == 0.0 for m in states.msgs[seen + 2 :])  # neither master is obeyed
+        assert plant.diagnostics()["command_sources"] == 2
+        intruder.destroy_publisher(second)
+        assert spin_until(ex, lambda: not plant.rt.exclusive_hold, 5.0)
+        pub.publish(Float64(data=2.0))
+        assert spin_until(ex, lambda: states.msgs[-1].data[6] == 2.0, 5.0)  # one master again: obeyed
+
+
+def test_a_second_plant_is_reported_and_the_controller_holds_zero_volts():
+    from sensor_msgs.msg import JointState
+
+    with ros_context() as (ctx, ex):
+        ctrl = ControllerNode(context=ctx)
+        probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
+        volts = Collector(probe, "motor_voltage", Float64)
+        a = probe.create_publisher(JointState, "joint_states", 50)
+        probe.create_publisher(JointState, "joint_states", 50)  # a second plant, left running elsewhere
+        for n in (ctrl, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: a.get_subscription_count() > 0, 5.0)
+        m = JointState(name=["servo", "arm"], position=[0.0, 0.0])
+        m.header.stamp.sec = int(time.time())
+        a.publish(m)
+        assert spin_until(ex, lambda: bool(volts.msgs) and ctrl.source.count == 2, 5.0)
+        assert ctrl.rt.steps == 0 and all(v.data == 0.0 for v in volts.msgs)
+        assert ctrl.diagnostics()["measurement_sources"] == 2

@@ -33,6 +33,7 @@ __all__ = [
     "EXECUTORS",
     "BatchedRows",
     "ParameterBinding",
+    "SingleSource",
     "control_publisher",
     "control_qos",
     "cpu_usage",
@@ -131,6 +132,33 @@ class BatchedRows:
         ]
         self._rows = []
         self.pub.publish(msg)
+
+
+class SingleSource:
+    """Watches that ``topic`` has one publisher, as an amplifier has one master.
+
+    :meth:`check` (call it often; it looks at the graph every ``period_s``)
+    returns True while more than one publisher is there and ``exclusive`` is
+    set: the node then holds 0 V. It warns once at each change, naming the topic
+    and the count.
+    """
+
+    def __init__(self, node: Node, topic: str, *, exclusive: bool, period_s: float = 0.1) -> None:
+        self.node, self.topic, self.exclusive, self.period_s = node, topic, exclusive, period_s
+        self.count = 0
+        self._next = 0.0
+
+    def check(self, now: float) -> bool:
+        if now >= self._next:
+            self._next = now + self.period_s
+            n = self.node.count_publishers(self.topic)
+            if n > 1 and self.count <= 1:
+                hold = "; holding 0 V until one is left (exclusive_command)" if self.exclusive else ""
+                self.node.get_logger().error(f"{n} publishers on {self.topic}: the loop has one source{hold}")
+            elif n <= 1 < self.count:
+                self.node.get_logger().info(f"one publisher on {self.topic} again")
+            self.count = n
+        return self.exclusive and self.count > 1
 
 
 def latched_trigger(node: Node, topic: str) -> threading.Event:

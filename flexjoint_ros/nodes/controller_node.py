@@ -65,6 +65,7 @@ class ControllerNode(Node):
         newest = QoSProfile(depth=1, reliability=qos.reliability, durability=qos.durability)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, newest, raw=True)
         self._codec = JointStateCodec(JOINT_NAMES)
+        self.source = common.SingleSource(self, "joint_states", exclusive=cfg.exclusive_command)
         # Best effort matches a publisher of either reliability (a user's script).
         self.create_subscription(Float64, "reference", self._on_reference, common.control_qos("best_effort"))
         self._rejected = 0
@@ -80,7 +81,7 @@ class ControllerNode(Node):
     def _on_params(self, old: ControllerConfig, new: ControllerConfig) -> None:
         self.cfg = new
         self.rt.controller.voltage_limit = new.voltage_limit
-        self.rt.measurement_timeout = new.measurement_timeout
+        self.rt.measurement_timeout, self.source.exclusive = new.measurement_timeout, new.exclusive_command
         command = (new.command_shape, new.command_amplitude, new.command_period)
         changed = command != (old.command_shape, old.command_amplitude, old.command_period)
         gains = new.gains if (old.k, old.tau) != (new.k, new.tau) else None
@@ -95,6 +96,10 @@ class ControllerNode(Node):
             self._cpu0 = (time.process_time(), time.monotonic())
         # From the serialized bytes: the plant's shape directly, any other through rclpy (nodes/wire.py).
         stamp, names, positions, velocities = self._codec.decode(data)
+        if self.source.check(time.monotonic()):  # two plants: neither is measured; re-initialise after
+            self.rt.stale = True
+            self.pub_u.publish(encode_float64(0.0))
+            return
         out = self.rt.on_measurement(stamp, names, positions, velocities, time.time())
         if out is not None:
             self._publish(out)
@@ -125,7 +130,8 @@ class ControllerNode(Node):
             self.get_logger().warn(f"no good measurement for {self.cfg.measurement_timeout:g} s: {what}")
 
     def diagnostics(self) -> dict[str, object]:
-        return {**self.rt.diagnostics(), **common.cpu_usage(self._cpu0), "executor": self.cfg.executor}
+        d = {**self.rt.diagnostics(), **common.cpu_usage(self._cpu0), "measurement_sources": self.source.count}
+        return {**d, "executor": self.cfg.executor}
 
     def close(self) -> None:
         self.internals.flush(wait_s=2.0)

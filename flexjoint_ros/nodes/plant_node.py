@@ -21,10 +21,7 @@ from flexjoint_ros.nodes import common
 from flexjoint_ros.nodes.wire import JointStateCodec, decode_float64
 from flexjoint_ros.parameters import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.runtime.controller import JOINT_NAMES
-from flexjoint_ros.runtime.plant import PlantRuntime, PlantSample
-
-SUBSTEPS = 10
-STATE_LABELS = "stamp,t,theta,alpha,theta_dot,alpha_dot,voltage"
+from flexjoint_ros.runtime.plant import STATE_LABELS, SUBSTEPS, PlantRuntime, PlantSample
 
 
 class PlantNode(Node):
@@ -48,6 +45,7 @@ class PlantNode(Node):
         self.start = common.latched_trigger(self, "plant/start")
         if not cfg.wait_for_start:
             self.start.set()
+        self.source = common.SingleSource(self, "motor_voltage", exclusive=cfg.exclusive_command)
         self._joint = JointState(name=list(JOINT_NAMES))
         self._codec = JointStateCodec(JOINT_NAMES)
         self._next_check = self._next_diag = time.monotonic()
@@ -64,7 +62,7 @@ class PlantNode(Node):
     def _on_params(self, old: PlantConfig, new: PlantConfig) -> None:
         self.cfg = new
         self.rt.sim.voltage_limit = self.rt.voltage_limit = new.voltage_limit
-        self.rt.command_timeout = new.command_timeout
+        self.rt.command_timeout, self.source.exclusive = new.command_timeout, new.exclusive_command
 
     def _on_command(self, data: bytes) -> None:
         refused = self.rt.counters.refused_nonfinite
@@ -100,6 +98,7 @@ class PlantNode(Node):
                 self._cpu0 = (time.process_time(), now)
                 self._publish(self.rt.start(now, 0 if self.cfg.lockstep else time.time_ns()))
         if self.rt.started:
+            self.rt.exclusive_hold = self.source.check(now)
             self._publish(self.rt.tick(now))
         if self.rt.watchdog_active != self._warned_watchdog:
             self._warned_watchdog = self.rt.watchdog_active
@@ -133,7 +132,8 @@ class PlantNode(Node):
             self.state.add((s.stamp_ns * 1e-9, s.t, *s.state, s.applied))
 
     def diagnostics(self) -> dict[str, object]:
-        return {**self.rt.diagnostics(), **common.cpu_usage(self._cpu0), "executor": self.cfg.executor}
+        d = {**self.rt.diagnostics(), **common.cpu_usage(self._cpu0), "command_sources": self.source.count}
+        return {**d, "executor": self.cfg.executor}
 
     def close(self) -> None:
         self.state.flush(wait_s=2.0)

@@ -103,6 +103,7 @@ class PlantConfig:
     damping_scale: float
     initial_state: list[float]
     duration: float
+    exclusive_command: bool
     executor: str
     realtime_priority: int
 
@@ -204,6 +205,7 @@ class ControllerConfig:
     voltage_limit: float
     anti_windup: str
     internals_batch: int
+    exclusive_command: bool
     executor: str
     realtime_priority: int
 

@@ -87,6 +87,13 @@ _QOS_SPEC = _p(
     "'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)",
 )
 
+_EXCLUSIVE_SPEC = _p(
+    "exclusive_command",
+    True,
+    "with more than one publisher on the loop topic this node reads (the plant: motor_voltage, the controller: "
+    "joint_states), report it and hold 0 V until one is left; false: only report it",
+    live=True,
+)
 _EXECUTOR_SPEC = _p(
     "executor",
     "events",
@@ -171,6 +178,7 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p("damping_scale", 1.0, "true viscous damping Beq / nominal", range=(0.01, 100.0)),
     _p("initial_state", [0.0, 0.0, 0.0, 0.0], "[theta, alpha, theta_dot, alpha_dot] at start, rad and rad/s"),
     _p("duration", 0.0, "stop stepping after this much simulated time, s (0: run until stopped)", range=(0.0, 1e7)),
+    _EXCLUSIVE_SPEC,
     _EXECUTOR_SPEC,
     _PRIORITY_SPEC,
 )
@@ -236,6 +244,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         "saves the controller and the recorder a message send and receive per step",
         range=(1, 1000),
     ),
+    _EXCLUSIVE_SPEC,
     _EXECUTOR_SPEC,
     _PRIORITY_SPEC,
 )

@@ -33,7 +33,12 @@ import numpy as np
 from flexjoint_ros.core.plant import PlantSimulator
 from flexjoint_ros.runtime.stats import Percentiles
 
-__all__ = ["PlantRuntime", "PlantSample"]
+__all__ = ["STATE_LABELS", "SUBSTEPS", "PlantRuntime", "PlantSample"]
+
+#: Sub-steps per sample free-running: a command acts from the tenth of a sample it arrived in.
+SUBSTEPS = 10
+#: The columns of plant/state: the true state and the voltage applied over the sample.
+STATE_LABELS = "stamp,t,theta,alpha,theta_dot,alpha_dot,voltage"
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +83,8 @@ class PlantRuntime:
     lateness: Percentiles = field(default_factory=Percentiles)
     done: bool = False
     watchdog_active: bool = False
+    #: more than one source of commands: hold 0 V (set by the node from the graph)
+    exclusive_hold: bool = False
     started: bool = False
     _t0_wall: float = 0.0
     _t0_ns: int = 0
@@ -133,8 +140,8 @@ class PlantRuntime:
 
     def hold_zero(self, now: float) -> bool:
         """True when 0 V must be held: no command yet, or the watchdog has tripped."""
-        if self._last_command is None:
-            return True  # the watchdog is armed by the first command
+        if self._last_command is None or self.exclusive_hold:
+            return True  # the watchdog is armed by the first command; two masters: neither
         if now - self._last_command > self.command_timeout:
             if not self.watchdog_active:
                 self.watchdog_active = True
@@ -231,6 +238,7 @@ class PlantRuntime:
             "saturated_commands": c.saturated_commands,
             "watchdog_trips": c.watchdog_trips,
             "watchdog_active": self.watchdog_active,
+            "exclusive_hold": self.exclusive_hold,
             "samples_published": c.published,
             "samples_on_time": c.on_time,
             "samples_late": c.late,
