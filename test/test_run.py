@@ -171,3 +171,43 @@ def _cmdline(pid: str) -> bytes:
             return f.read()
     except OSError:
         return b""
+
+
+def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
+    """Another process on the run's own domain publishes {"done": true} on
+    plant/diagnostics through the first second of stepping: the run takes progress
+    only from its single plant, so it goes on to its full duration."""
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+    from std_msgs.msg import String
+
+    domain = next_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "3", "--no-plots"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "logs" / "plant.log"
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    try:
+        node = rclpy.create_node("forger", context=ctx)
+        pub = node.create_publisher(String, "plant/diagnostics", 10)
+        started = None
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and time.monotonic() < deadline:
+            if started is None and log.exists() and "controller found: starting" in log.read_text():
+                started = time.monotonic()
+            if started is not None and time.monotonic() > started + 1.0:
+                break  # the forger leaves after a second of the run's stepping
+            pub.publish(String(data=json.dumps({"done": True, "t": 3.0})))
+            time.sleep(0.05)  # a forger's publishing rate, not a synchronization
+        node.destroy_publisher(pub)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    assert started is not None, stderr
+    assert proc.returncode == 0, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["plant"]["steps"] == 3000, summary["plant"]  # every sample, not 1 s of them

@@ -142,6 +142,11 @@ class _Monitor:
         from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import String
 
+        # The monitor lives in the run's isolated scope too (discovery range, domain):
+        # a peer on the LAN must not see it, nor receive its latched plant/start.
+        for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS", "ROS_DOMAIN_ID"):
+            if key in env:
+                os.environ[key] = env[key]
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node("flexjoint_run", context=self.ctx, start_parameter_services=False)
@@ -149,7 +154,8 @@ class _Monitor:
         self.ex.add_node(self.node)
         self.diag: dict[str, Any] = {}
         self.recorder: dict[str, Any] = {}
-        self.node.create_subscription(String, "plant/diagnostics", lambda m: self._set("diag", m.data), 10)  # type: ignore[attr-defined]
+        self.node.create_subscription(String, "plant/diagnostics", self._on_diagnostics, 10)
+        self.foreign: set[str] = set()  # publishers of plant/diagnostics other than the run's plant
         self.node.create_subscription(String, "recorder/status", lambda m: self._set("recorder", m.data), 10)  # type: ignore[attr-defined]
 
     def start_plant(self) -> None:
@@ -161,6 +167,15 @@ class _Monitor:
         )
         self._start_pub = self.node.create_publisher(Empty, "plant/start", latched)
         self._start_pub.publish(Empty())
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        """Progress and "done" only from the run's own plant: one publisher, named plant."""
+        infos = self.node.get_publishers_info_by_topic("plant/diagnostics")
+        names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+        if names != ["/plant"]:
+            self.foreign |= set(names) if len(names) > 1 else set(names) - {"/plant"}
+            return
+        self._set("diag", msg.data)
 
     def _set(self, attr: str, data: str) -> None:
         with contextlib.suppress(ValueError):
@@ -310,9 +325,15 @@ def run(args: argparse.Namespace) -> int:
             bar.update(max(0.0, min(float(monitor.diag.get("t", 0.0)), args.duration) - bar.n))
             bar.close()
         if not done:
+            forged = (
+                f"; plant/diagnostics also had other publishers ({sorted(monitor.foreign)}), so the run could not "
+                "trust its progress and ignored it"
+                if monitor.foreign
+                else ""
+            )
             raise RunError(
                 f"the plant did not reach {args.duration:g} s of simulated time within {budget:g} s "
-                f"(at {monitor.diag.get('t', 0.0):.2f} s); see {logs}"
+                f"(at {monitor.diag.get('t', 0.0):.2f} s){forged}; see {logs}"
             )
         running = False
         monitor_cpu = _own_cpu() - monitor_cpu0
