@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -188,3 +190,37 @@ def test_plot_of_an_empty_bag_says_it_is_empty(tmp_path, capsys):
     _stop(proc, signal.SIGINT)
     assert cli(["plot", str(bag)]) == 2
     assert "the bag has no messages" in capsys.readouterr().err
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB tmpfs to fill; skips with the reason where this process may not mount one."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if res.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {res.stderr.strip() or res.returncode}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+@pytest.mark.root
+def test_a_full_disk_stops_the_recording_in_one_line_and_keeps_what_is_on_disk(small_disk):
+    bag = small_disk / "bag"
+    domain = next_domain_id()
+    proc = _start_recorder(bag, domain, "-p", "chunk_size:=4096", "-p", "flush_period:=0.05")
+    with contextlib.suppress(AssertionError):  # the acks stop once the recorder has stopped
+        _publish(domain, 12_000, pause_every=500)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 3, out
+    assert "Traceback" not in out
+    lines = [line for line in out.splitlines() if "recording stopped:" in line]
+    assert len(lines) == 1, out
+    assert "No space left on device" in lines[0] and "flexjoint recover" in lines[0]
+    assert not (bag / "metadata.yaml").exists()
+    kept = _count_on_disk(bag / "bag.mcap")
+    assert kept > 1000  # the flushed chunks are there, readable
+    final = json.loads(out.split("recorder stopped: ", 1)[1].splitlines()[0])
+    assert final["failed"] and final["bag_state"].startswith("bag incomplete")

@@ -34,7 +34,7 @@ GRACE_S = 5.0
 #: Below this fraction of samples on time a run says that real time was not held.
 ON_TIME_REQUIRED = 0.99
 #: The final line each node logs, with its counters as JSON.
-FINAL_MARKERS = {"plant": "plant stopped: ", "controller": "controller stopped: ", "recorder": "bag closed: "}
+FINAL_MARKERS = {"plant": "plant stopped: ", "controller": "controller stopped: ", "recorder": "recorder stopped: "}
 
 
 def default_params_file() -> Path:
@@ -348,8 +348,13 @@ def run(args: argparse.Namespace) -> int:
         procs.close()
         monitor.close()
     if failure is not None:
-        if bag.exists():
+        if (bag / "metadata.yaml").exists():
             failure = RunError(f"{failure}\n  the bag recorded so far is closed and kept: {bag}")
+        elif bag.exists():
+            failure = RunError(
+                f"{failure}\n  the bag is incomplete (no metadata.yaml); its flushed chunks are kept: "
+                f"rebuild it with `flexjoint recover {bag}`"
+            )
         raise failure
     return _report(out, bag, args, say, lockstep, logs, monitor_cpu)
 

@@ -132,20 +132,45 @@ class BagWriter:
         return topic in self._connections
 
     def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
-        self._writer.write(self._connections[topic], timestamp_ns, data)
+        """Write one message; a failed write (a full disk) raises BagError and ends the bag."""
+        try:
+            self._writer.write(self._connections[topic], timestamp_ns, data)
+        except OSError as exc:
+            raise self._failed(exc) from None
         self.counts[topic] += 1
 
     def flush(self) -> None:
         """Close the open chunk, if it is older than ``flush_period``, and flush it to disk."""
         storage = self._writer.storage
         if self._open and isinstance(storage, _FlushingMcapWriter):
-            storage.close_chunk_if_due()
+            try:
+                storage.close_chunk_if_due()
+            except OSError as exc:
+                raise self._failed(exc) from None
+
+    def _failed(self, exc: OSError) -> BagError:
+        # Nothing more can be written: the closed chunks already on disk are what
+        # is kept, and `flexjoint recover` rebuilds a bag from them.
+        self._open = False
+        n = sum(self.counts.values())
+        msg = (
+            f"{self.path}: cannot write: {exc.strerror or exc}; recording stopped after {n} messages "
+            f"(those in closed chunks are on disk: rebuild the bag with `flexjoint recover {self.path}`)"
+        )
+        return BagError(msg)
 
     def close(self) -> None:
-        """Write the MCAP summary and ``metadata.yaml``; idempotent."""
+        """Write the MCAP summary and ``metadata.yaml``; idempotent.
+
+        After a failed write there is nothing more to write: the bag stays as the
+        disk has it, for ``flexjoint recover``.
+        """
         if self._open:
             self._open = False
-            self._writer.close()
+            try:
+                self._writer.close()
+            except OSError as exc:
+                raise self._failed(exc) from None
 
 
 @dataclass

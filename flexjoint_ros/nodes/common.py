@@ -338,7 +338,7 @@ def spin_loop(executor: Any, node: Node, stop: threading.Event, *, idle_s: float
     timeout_of = getattr(node, "poll_timeout", None)
     poll = getattr(node, "poll", None)
     ctx = node.context
-    while ctx.ok() and not stop.is_set():
+    while ctx.ok() and not stop.is_set() and not getattr(node, "stop_requested", False):
         timeout = idle_s if timeout_of is None else min(idle_s, timeout_of())
         if timeout > 0.0:
             executor.spin_once(timeout_sec=timeout)

@@ -1,11 +1,7 @@
-"""``recorder``: records the run's topics to a rosbag2 bag with MCAP storage.
+"""``recorder``: the run's topics, raw, into a rosbag2 bag with MCAP storage, stamped on receipt.
 
-Subscribes raw (the CDR bytes as published, nothing re-serialised) to every
-topic in ``topics`` as soon as discovery shows it, reliable where every
-publisher offers reliable (so nothing that was sent is dropped) and best effort
-otherwise, and writes each message stamped with its receive time. SIGINT and
-SIGTERM close the bag (summary and metadata.yaml); after SIGKILL the closed
-chunks remain readable and ``flexjoint recover BAG`` rebuilds the rest.
+Reliable where every publisher offers reliable, best effort otherwise. SIGINT and SIGTERM close
+the bag; after SIGKILL or a full disk the closed chunks remain and ``flexjoint recover`` rebuilds it.
 """
 
 from __future__ import annotations
@@ -14,12 +10,13 @@ import functools
 import importlib
 import json
 import time
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 from rclpy.validate_topic_name import validate_topic_name
 from std_msgs.msg import String
@@ -30,11 +27,6 @@ from flexjoint_ros.nodes.common import ParameterBinding, cpu_usage, final_log, r
 from flexjoint_ros.parameters import RECORDER_PARAMS, RecorderConfig
 
 DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
-
-
-def _msg_class(msgtype: str):
-    pkg, kind, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
 class RecorderNode(Node):
@@ -65,11 +57,13 @@ class RecorderNode(Node):
         self._types: dict[str, str] = {}
         self.activity = 0  # messages taken: the drain at shutdown watches it
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first message
+        self.failed = ""  # why recording stopped, if a write failed
+        self.stop_requested = False  # read by the spin loop
         self.pub_status = self.create_publisher(String, "recorder/status", 10)
         self.create_timer(0.2, self._discover)
-        self.create_timer(0.25, self._publish_status)
+        self.create_timer(0.25, lambda: self.pub_status.publish(String(data=json.dumps(self.status()))))
         # A quiet topic still reaches the disk: close the open chunk once it is old.
-        self.create_timer(cfg.flush_period, self.bag.flush)
+        self.create_timer(cfg.flush_period, functools.partial(self._guard, self.bag.flush))
         self._discover()
         self.get_logger().info(f"recording {len(self._wanted)} topics to {self.path}")
 
@@ -84,14 +78,11 @@ class RecorderNode(Node):
                 self._subscribe(topic, types[topic][0], reliable=reliable)
 
     def _subscribe(self, topic: str, msgtype: str, *, reliable: bool) -> None:
-        qos = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=DEPTH,
-            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-            durability=DurabilityPolicy.VOLATILE,
-        )
+        r = ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH, reliability=r)  # volatile
         try:
-            cls = _msg_class(msgtype)
+            pkg, kind, name = msgtype.split("/")
+            cls = getattr(importlib.import_module(f"{pkg}.{kind}"), name)
         except (ImportError, AttributeError, ValueError) as exc:
             self.get_logger().warn(f"not recording {topic}: cannot load {msgtype}: {exc}")
             self._subs[topic] = None
@@ -116,9 +107,21 @@ class RecorderNode(Node):
             except BagError as exc:
                 self.get_logger().warn(f"not recording {topic}: {exc}", throttle_duration_sec=5.0)
                 return
+        if self.failed:
+            return  # the disk said no: what is on it is kept, nothing more is taken
         self.received[topic] += 1
         self.activity += 1
-        self.bag.write(topic, now, data)
+        self._guard(self.bag.write, topic, now, data)
+
+    def _guard(self, write: Callable[..., None], *args: object) -> None:
+        """A write that fails (a full disk) is said in one line; the node then stops and exits 3."""
+        try:
+            write(*args)
+        except BagError as exc:
+            if not self.failed:
+                self.failed = str(exc)
+                self.get_logger().error(f"recording stopped: {exc}")
+                self.stop_requested = True
 
     def status(self) -> dict[str, object]:
         return {
@@ -128,14 +131,15 @@ class RecorderNode(Node):
             "missing_topics": [t for t in self._wanted if t not in self._subs],
             "matched_publishers": {t: s.get_publisher_count() for t, s in self._subs.items() if s is not None},
             **cpu_usage(self._cpu0),
+            "failed": self.failed or None,
         }
 
-    def _publish_status(self) -> None:
-        self.pub_status.publish(String(data=json.dumps(self.status())))
-
-    def close(self) -> None:
-        self.bag.close()
-        final_log(self, "bag closed: " + json.dumps(self.status()))
+    def close(self) -> int:
+        if not self.failed:
+            self._guard(self.bag.close)
+        what = "bag incomplete, kept for flexjoint recover" if self.failed else "bag closed"
+        final_log(self, "recorder stopped: " + json.dumps({**self.status(), "bag_state": what}))
+        return 3 if self.failed else 0
 
 
 def main(args: list[str] | None = None) -> int:
