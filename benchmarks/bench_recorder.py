@@ -22,7 +22,7 @@ from sensor_msgs.msg import JointState
 
 from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.io.bag import read_bag
-from flexjoint_ros.nodes.common import CONTROL_QOS
+from flexjoint_ros.nodes.topics import CONTROL_QOS
 
 TICK = os.sysconf("SC_CLK_TCK")
 

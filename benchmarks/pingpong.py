@@ -3,7 +3,7 @@
     python benchmarks/pingpong.py echo EXECUTOR            # one process
     python benchmarks/pingpong.py ping EXECUTOR SECONDS    # another: prints JSON
 
-The same QoS, the same spin loop (``nodes.common.spin_loop``) and the same
+The same QoS, the same spin loop (``nodes.entry.spin_loop``) and the same
 executors as the nodes, with nothing else: what any 1 kHz rclpy loop costs
 here. Also ``python benchmarks/pingpong.py sleep SECONDS``: a plain Python
 loop sleeping to the same deadlines, no ROS, for the machine's own wake-up
@@ -50,7 +50,8 @@ def echo(kind: str) -> None:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from flexjoint_ros.nodes.common import CONTROL_QOS, control_publisher, make_executor, spin_loop
+    from flexjoint_ros.nodes.entry import make_executor, spin_loop
+    from flexjoint_ros.nodes.topics import CONTROL_QOS, control_publisher
 
     rclpy.init()
     node = rclpy.create_node("pingpong_echo")
@@ -81,7 +82,8 @@ def ping(kind: str, duration: float) -> None:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from flexjoint_ros.nodes.common import CONTROL_QOS, control_publisher, make_executor
+    from flexjoint_ros.nodes.entry import make_executor
+    from flexjoint_ros.nodes.topics import CONTROL_QOS, control_publisher
 
     rclpy.init()
     node = rclpy.create_node("pingpong_ping")

@@ -13,7 +13,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
-from flexjoint_ros.nodes.common import make_executor
+from flexjoint_ros.nodes.entry import make_executor, poll_step
 
 _ids = itertools.count()
 
@@ -30,7 +30,7 @@ def ros_context(
     assert os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
     ctx = Context()
     rclpy.init(context=ctx, domain_id=next_domain_id() if domain_id is None else domain_id, args=args)
-    # The nodes' own executor (nodes.common.make_executor): a third of the CPU
+    # The nodes' own executor (nodes.entry.make_executor): a third of the CPU
     # per message, which three 1 kHz nodes in one test process need.
     ex = make_executor("events", ctx)
     # As the nodes' entry point does: a full collection over the whole test
@@ -50,16 +50,12 @@ def ros_context(
 def spin_until(ex: SingleThreadedExecutor, cond: Callable[[], bool], timeout: float) -> bool:
     """Spin until ``cond()`` holds or ``timeout`` seconds pass; return ``cond()``.
 
-    As the nodes' own loop does (``nodes.common.spin_loop``): between events,
-    each node's ``poll()`` runs its deadlines (the plant's samples, the
-    controller's supervision).
+    Each turn is the nodes' own (``nodes.entry.poll_step``): between events, every
+    node's ``poll()`` runs its deadlines (the plant's samples, the controller's
+    supervision).
     """
     deadline = time.monotonic() + timeout
-    polled = [n for n in ex.get_nodes() if hasattr(n, "poll")]
+    nodes = list(ex.get_nodes())
     while not cond() and time.monotonic() < deadline:
-        wait = min([0.01, *(n.poll_timeout() for n in polled)])
-        if wait > 0:
-            ex.spin_once(timeout_sec=wait)
-        for n in polled:
-            n.poll()
+        poll_step(ex, nodes, 0.01)
     return cond()

@@ -21,9 +21,9 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.app.run import _isolated_env
 from flexjoint_ros.errors import ConfigError
-from flexjoint_ros.nodes.common import CONTROL_QOS
 from flexjoint_ros.nodes.controller_node import ControllerNode
 from flexjoint_ros.nodes.plant_node import PlantNode
+from flexjoint_ros.nodes.topics import CONTROL_QOS
 from flexjoint_ros.parameters import load_params_file
 
 pytestmark = pytest.mark.ros

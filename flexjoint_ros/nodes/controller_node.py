@@ -21,7 +21,7 @@ from std_msgs.msg import Float64
 from flexjoint_ros.core.controller import UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
 from flexjoint_ros.core.model import QuanserParams, phase_model, reference_preset
-from flexjoint_ros.nodes import common
+from flexjoint_ros.nodes import binding, entry, topics
 from flexjoint_ros.nodes.wire import JointStateCodec, encode_float64
 from flexjoint_ros.parameters import CONTROLLER_PARAMS, ControllerConfig, safe_gain_ranges
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS, JOINT_NAMES, ControllerRuntime, ControlOutput
@@ -41,7 +41,7 @@ def _gain_descriptors(cfg: ControllerConfig) -> dict[str, tuple[tuple[float, flo
 class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("controller", **kwargs)
-        self.binding = common.ParameterBinding(self, CONTROLLER_PARAMS, ControllerConfig, describe=_gain_descriptors)
+        self.binding = binding.ParameterBinding(self, CONTROLLER_PARAMS, ControllerConfig, describe=_gain_descriptors)
         self.binding.on_change = self._on_params
         cfg: ControllerConfig = self.binding.config
         self.cfg, self.executor_kind = cfg, cfg.executor
@@ -57,20 +57,20 @@ class ControllerNode(Node):
             est, law, cfg.command, cfg.sample_time, cfg.measurement_timeout, lockstep=cfg.lockstep,
             velocities_from_message=cfg.velocity_source == "message", timer_trigger=cfg.trigger == "timer",
         )  # fmt: skip
-        qos = common.control_qos(cfg.qos_reliability)
-        self.pub_u = common.control_publisher(self, Float64, "motor_voltage", qos)
-        self.internals = common.BatchedRows(self, "controller/internals", "step", INTERNALS_LABELS, cfg.internals_batch)
+        qos = topics.control_qos(cfg.qos_reliability)
+        self.pub_u = topics.control_publisher(self, Float64, "motor_voltage", qos)
+        self.internals = topics.BatchedRows(self, "controller/internals", "step", INTERNALS_LABELS, cfg.internals_batch)
         # Depth 1: after a stall the reader holds only the newest sample, so the
         # controller never works through a backlog of history.
         newest = QoSProfile(depth=1, reliability=qos.reliability, durability=qos.durability)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, newest, raw=True)
         self._codec = JointStateCodec(JOINT_NAMES)
-        self.source = common.SingleSource(self, "joint_states", exclusive=cfg.exclusive_command)
+        self.source = topics.SingleSource(self, "joint_states", exclusive=cfg.exclusive_command)
         # Best effort matches a publisher of either reliability (a user's script).
-        self.create_subscription(Float64, "reference", self._on_reference, common.control_qos("best_effort"))
+        self.create_subscription(Float64, "reference", self._on_reference, topics.control_qos("best_effort"))
         self._rejected = 0
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first measurement
-        common.set_realtime(self, cfg.realtime_priority)
+        entry.set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(
             f"controller ready: k={cfg.k:g} 1/s, tau={cfg.tau:g} s, Ts={cfg.sample_time:g} s, limit "
             f"+/-{cfg.voltage_limit:g} V (anti-windup {cfg.anti_windup}), trigger="
@@ -130,16 +130,16 @@ class ControllerNode(Node):
             self.get_logger().warn(f"no good measurement for {self.cfg.measurement_timeout:g} s: {what}")
 
     def diagnostics(self) -> dict[str, object]:
-        d = {**self.rt.diagnostics(), **common.cpu_usage(self._cpu0), "measurement_sources": self.source.count}
+        d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), "measurement_sources": self.source.count}
         return {**d, "executor": self.cfg.executor}
 
     def close(self) -> None:
         self.internals.flush(wait_s=2.0)
-        common.final_log(self, "controller stopped: " + json.dumps(self.diagnostics()))
+        entry.final_log(self, "controller stopped: " + json.dumps(self.diagnostics()))
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run_node(ControllerNode, args)
+    return entry.run_node(ControllerNode, args)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
-from flexjoint_ros.nodes import common
+from flexjoint_ros.nodes import binding, entry, topics
 from flexjoint_ros.nodes.wire import JointStateCodec, decode_float64
 from flexjoint_ros.parameters import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.runtime.controller import JOINT_NAMES
@@ -27,7 +27,7 @@ from flexjoint_ros.runtime.plant import STATE_LABELS, SUBSTEPS, PlantRuntime, Pl
 class PlantNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("plant", **kwargs)
-        self.binding = common.ParameterBinding(self, PLANT_PARAMS, PlantConfig)
+        self.binding = binding.ParameterBinding(self, PLANT_PARAMS, PlantConfig)
         self.binding.on_change = self._on_params
         cfg: PlantConfig = self.binding.config
         self.cfg, self.executor_kind = cfg, cfg.executor
@@ -36,22 +36,22 @@ class PlantNode(Node):
             cfg.simulator(substeps=1 if cfg.lockstep else SUBSTEPS), cfg.sample_time, cfg.voltage_limit,
             cfg.command_timeout, lockstep=cfg.lockstep, max_steps=round(cfg.duration * cfg.rate_hz) or None,
         )  # fmt: skip
-        qos = common.control_qos(cfg.qos_reliability)
-        self.pub_joint = common.control_publisher(self, JointState, "joint_states", qos)
-        self.state = common.BatchedRows(self, "plant/state", "sample", STATE_LABELS, cfg.state_batch)
+        qos = topics.control_qos(cfg.qos_reliability)
+        self.pub_joint = topics.control_publisher(self, JointState, "joint_states", qos)
+        self.state = topics.BatchedRows(self, "plant/state", "sample", STATE_LABELS, cfg.state_batch)
         self.pub_diag = self.create_publisher(String, "plant/diagnostics", 10)
-        self.pub_clock = common.control_publisher(self, Clock, "/clock") if cfg.lockstep else None
+        self.pub_clock = topics.control_publisher(self, Clock, "/clock") if cfg.lockstep else None
         self.create_subscription(Float64, "motor_voltage", self._on_command, qos, raw=True)
-        self.start = common.latched_trigger(self, "plant/start")
+        self.start = topics.latched_trigger(self, "plant/start")
         if not cfg.wait_for_start:
             self.start.set()
-        self.source = common.SingleSource(self, "motor_voltage", exclusive=cfg.exclusive_command)
+        self.source = topics.SingleSource(self, "motor_voltage", exclusive=cfg.exclusive_command)
         self._joint = JointState(name=list(JOINT_NAMES))
         self._codec = JointStateCodec(JOINT_NAMES)
         self._next_check = self._next_diag = time.monotonic()
         self._warned_watchdog = self._done_logged = False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started
-        common.set_realtime(self, cfg.realtime_priority)
+        entry.set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(
             f"plant ready: {cfg.rate_hz:g} Hz, {'lockstep' if cfg.lockstep else 'free-running'}, limit "
             f"+/-{cfg.voltage_limit:g} V, {cfg.counts_per_rev} counts/rev, disturbance {cfg.disturbance_amplitude:g} V "
@@ -132,16 +132,16 @@ class PlantNode(Node):
             self.state.add((s.stamp_ns * 1e-9, s.t, *s.state, s.applied))
 
     def diagnostics(self) -> dict[str, object]:
-        d = {**self.rt.diagnostics(), **common.cpu_usage(self._cpu0), "command_sources": self.source.count}
+        d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), "command_sources": self.source.count}
         return {**d, "executor": self.cfg.executor}
 
     def close(self) -> None:
         self.state.flush(wait_s=2.0)
-        common.final_log(self, "plant stopped: " + json.dumps(self.diagnostics()))
+        entry.final_log(self, "plant stopped: " + json.dumps(self.diagnostics()))
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run_node(PlantNode, args)
+    return entry.run_node(PlantNode, args)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from std_msgs.msg import String
 
 from flexjoint_ros.errors import BagError, ConfigError
 from flexjoint_ros.io.bag import BagWriter
-from flexjoint_ros.nodes.common import ParameterBinding, cpu_usage, final_log, run_node, to_bag_qos
+from flexjoint_ros.nodes import binding, entry, topics
 from flexjoint_ros.parameters import RECORDER_PARAMS, RecorderConfig
 
 DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
@@ -35,7 +35,7 @@ class RecorderNode(Node):
         # and six fewer services make each spin of its executor cheaper.
         kwargs.setdefault("start_parameter_services", False)
         super().__init__("recorder", **kwargs)
-        self.binding = ParameterBinding(self, RECORDER_PARAMS, RecorderConfig)
+        self.binding = binding.ParameterBinding(self, RECORDER_PARAMS, RecorderConfig)
         cfg: RecorderConfig = self.binding.config
         out = cfg.output or datetime.now().strftime("flexjoint_%Y%m%d_%H%M%S")
         try:
@@ -101,7 +101,7 @@ class RecorderNode(Node):
         if not self.bag.has_topic(topic):
             # The connection goes into the bag with its first message, when the
             # publishers' offered QoS can be read from the graph.
-            offered = [to_bag_qos(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
+            offered = [topics.to_bag_qos(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
             try:
                 self.bag.add_topic(topic, self._types[topic], offered_qos=offered)
             except BagError as exc:
@@ -130,7 +130,7 @@ class RecorderNode(Node):
             "written": dict(self.bag.counts),
             "missing_topics": [t for t in self._wanted if t not in self._subs],
             "matched_publishers": {t: s.get_publisher_count() for t, s in self._subs.items() if s is not None},
-            **cpu_usage(self._cpu0),
+            **entry.cpu_usage(self._cpu0),
             "failed": self.failed or None,
         }
 
@@ -138,12 +138,12 @@ class RecorderNode(Node):
         if not self.failed:
             self._guard(self.bag.close)
         what = "bag incomplete, kept for flexjoint recover" if self.failed else "bag closed"
-        final_log(self, "recorder stopped: " + json.dumps({**self.status(), "bag_state": what}))
+        entry.final_log(self, "recorder stopped: " + json.dumps({**self.status(), "bag_state": what}))
         return 3 if self.failed else 0
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(RecorderNode, args, drain=True)
+    return entry.run_node(RecorderNode, args, drain=True)
 
 
 if __name__ == "__main__":
