@@ -169,7 +169,8 @@ def safe_gain_ranges(sample_time: float) -> dict[str, tuple[float, float]]:
 
 
 def _check_safe_gains(k: float, tau: float, sample_time: float) -> None:
-    (_, k_max), (tau_min, _) = safe_gain_ranges(sample_time).values()
+    ranges = safe_gain_ranges(sample_time)
+    k_max, tau_min = ranges["k"][1], ranges["tau"][0]
     if k > k_max * (1 + 1e-12):
         msg = (
             f"k={k:g} 1/s is above the safe {k_max:g} 1/s (0.1/Ts): stable in theory, but with the encoders' "

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flexjoint_ros.core.command import Command
-from flexjoint_ros.core.controller import ControlStep, UdeSlidingModeController
+from flexjoint_ros.core.controller import ControlStep, Gains, UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
 
 __all__ = ["INTERNALS_LABELS", "JOINT_NAMES", "REASONS", "ControlOutput", "ControllerRuntime"]
@@ -100,13 +100,11 @@ class ControllerRuntime:
 
     # ------------------------------------------------------------------ inputs
 
-    def set_gains_and_command(self, gains: object | None = None, command: Command | None = None) -> None:
+    def set_gains_and_command(self, gains: Gains | None = None, command: Command | None = None) -> None:
         """A live parameter change, applied between two steps."""
         if gains is not None:
-            self.controller.set_gains(gains)  # type: ignore[arg-type]
-            g = self.controller.gains
-            k, tau = (g.k, g.tau) if not isinstance(g, tuple) else (g[0].k, g[0].tau)
-            self.gain_changes.append((self.steps, k, tau))
+            self.controller.set_gains(gains)
+            self.gain_changes.append((self.steps, gains.k, gains.tau))
         if command is not None:
             self.command = command
             self.override = None
