@@ -274,8 +274,9 @@ def test_the_timer_trigger_steps_on_absolute_deadlines_from_the_latest_measureme
 # --------------------------------------------------------------------------- the two together
 
 
-def closed_loop(c: ControllerRuntime, p: PlantRuntime, steps: int, *, events=()):
-    """Lockstep plant and controller runtimes wired directly; ``events``: (step, callable)."""
+def closed_loop(c: ControllerRuntime, p: PlantRuntime, steps: int, *, events=(), wall=lambda i: i * TS):
+    """Lockstep plant and controller runtimes wired directly; ``events``: (step, callable);
+    ``wall(i)``: the wall time at which sample i reaches the controller."""
     s = p.start(0.0, 0)
     rows = []
     todo = dict(events)
@@ -283,7 +284,9 @@ def closed_loop(c: ControllerRuntime, p: PlantRuntime, steps: int, *, events=())
         if i in todo:
             todo[i](c, p)
         assert s is not None
-        out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], i * TS)
+        now = wall(i)
+        assert c.tick(now) is None  # lockstep: supervision never commands
+        out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now)
         assert out is not None
         rows.append(out.internals)
         s = p.on_command(out.u, i * TS)
@@ -301,6 +304,16 @@ def test_runtimes_in_lockstep_equal_the_offline_limited_simulation_to_1e_12():
         record=True,
     )  # fmt: skip
     np.testing.assert_allclose(rows[:, 1], ref.trajectories["u"], rtol=0, atol=1e-12)
+
+
+def test_a_lockstep_run_is_the_same_however_long_the_machine_stalls():
+    # A loaded machine (CI) can hold a process for longer than measurement_timeout;
+    # in lockstep the plant's time stands still meanwhile, so nothing is re-initialised.
+    steady = closed_loop(make_controller(lockstep=True), make_plant(lockstep=True), 1500)
+    c = make_controller(lockstep=True)
+    stalled = closed_loop(c, make_plant(lockstep=True), 1500, wall=lambda i: i * TS + 0.2 * (i // 300))
+    np.testing.assert_array_equal(stalled, steady)
+    assert c.timeouts == 4 and c.reinitialisations == 0
 
 
 @pytest.mark.parametrize(

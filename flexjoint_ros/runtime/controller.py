@@ -20,6 +20,9 @@ What it guarantees, each tested on the runtime with an injected clock:
   not, and nothing can lock the loop out for longer than that;
 * no good measurement for ``measurement_timeout`` -> 0 V (``tick`` returns it)
   and, at the next good one, a re-initialisation at that (newest) state;
+  in lockstep the plant's time waits for the controller, so a silence is a
+  stall, not lost samples: it is counted and the state is kept (the run
+  stays deterministic however loaded the machine is);
 * samples that never arrived (a lossy network) are caught up over, up to
   ``measurement_timeout``; a longer gap re-initialises instead.
 """
@@ -97,6 +100,7 @@ class ControllerRuntime:
     _suspect: list[tuple[int, float]] = field(default_factory=list)
     _next_timer: float | None = None
     _warming: int = 0
+    _stalled: bool = False
 
     # ------------------------------------------------------------------ inputs
 
@@ -198,8 +202,8 @@ class ControllerRuntime:
         if parsed is None:
             return None
         if self.started and not self.stale and now - self._last_good > self.measurement_timeout:
-            self.stale = True
-            self.timeouts += 1
+            self._timed_out()
+        self._stalled = False
         if not self._time_base_ok(stamp_ns, now):
             return None
         if self._last_stamp is not None and stamp_ns <= self._last_stamp and not self.stale:
@@ -310,6 +314,17 @@ class ControllerRuntime:
             ],
         )
 
+    def _timed_out(self) -> None:
+        """Count a silence once; free-running, re-initialise at the next good sample."""
+        if self.lockstep:
+            # the plant's time stood still with the loop: nothing was missed
+            if not self._stalled:
+                self._stalled = True
+                self.timeouts += 1
+        elif not self.stale:
+            self.stale = True
+            self.timeouts += 1
+
     def next_wakeup(self, now: float) -> float:
         """When :meth:`tick` next has work: the timer trigger, else supervision."""
         sup = now + min(self.measurement_timeout / 2, 0.01)
@@ -319,18 +334,14 @@ class ControllerRuntime:
 
     def tick(self, now: float) -> ControlOutput | None:
         """Timer trigger and supervision. Returns a step (timer) or a 0 V command
-        (timeout, free-running; lockstep only counts: a 0 V would be taken as the
-        command for the held sample)."""
+        (timeout, free-running; lockstep only counts)."""
         if not self.started:
             return None
         if now - self._last_good > self.measurement_timeout:
-            if not self.stale:
-                self.stale = True
-                self.timeouts += 1
+            self._timed_out()
             self._next_timer = None
-            if self.lockstep:
-                return None
-            return ControlOutput(0.0, [])
+            # lockstep: a 0 V would be taken as the command for the held sample
+            return None if self.lockstep else ControlOutput(0.0, [])
         if self.timer_trigger and not self.lockstep and self._latest is not None and not self._warming:
             if self._next_timer is None:
                 self._next_timer = now
