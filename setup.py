@@ -35,10 +35,13 @@ setup(
         "tqdm>=4.60",
         "rosbags>=0.11,<0.12",
         "mcap>=1.1",
+        "threadpoolctl>=3.1",
     ],
     extras_require={
         "ros": ROS_WHEELS,
         "test": [*ROS_WHEELS, "pytest>=7", "mcap-ros2-support>=0.5", "ruff", "mypy"],
+        # benchmarks/bench_core.py compares with python-control when it is installed
+        "bench": ["control>=0.10"],
     },
     zip_safe=True,
     maintainer="flexjoint_ros maintainers",

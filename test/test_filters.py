@@ -48,3 +48,14 @@ def test_wrong_channel_count_is_refused():
     f = FilteredDerivative((50.0, 25.0), sample_time=TS)
     with pytest.raises(ParameterError, match="expected 2 positions"):
         f.step([1.0, 2.0, 3.0])
+
+
+@pytest.mark.parametrize("cutoff_hz", [25.0, 100.0, 400.0])
+def test_the_biquad_is_scipys_bilinear_discretisation(cutoff_hz):
+    from scipy.signal import cont2discrete
+
+    w = 2 * math.pi * cutoff_hz
+    num, den, _ = cont2discrete(([w**2, 0.0], [1.0, 1.8 * w, w**2]), 1e-3, method="bilinear")
+    f = FilteredDerivative([cutoff_hz], sample_time=1e-3, damping=0.9)
+    np.testing.assert_allclose(f._b[0], np.ravel(num), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(f._a[0], den, rtol=1e-12, atol=1e-15)

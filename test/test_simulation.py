@@ -74,3 +74,64 @@ def test_command_shapes():
     assert Command("sine", 1.0, 4.0)(1.0) == pytest.approx(1.0)
     with pytest.raises(ParameterError, match=r"command shape 'ramp' is not one of \['step', 'square', 'sine'\]"):
         Command("ramp")
+
+
+# --------------------------------------------------------------------------- the single-run path
+
+_SCENARIOS = {
+    "paper case": {},
+    "saturating, back-calculation": {"gains": Gains(50.0, 0.002, TS)},
+    "saturating, conditional": {"gains": Gains(50.0, 0.002, TS), "anti_windup": "conditional"},
+    "saturating, integral": {"gains": Gains(50.0, 0.002, TS), "anti_windup": "integral"},
+    "saturating, none": {"gains": Gains(50.0, 0.002, TS), "anti_windup": "none"},
+    "two samples of delay": {"delay_steps": 2},
+    "gain change": {"gain_changes": ((0.7, Gains(20.0, 0.005, TS)),)},
+    "without the UDE": {"use_ude": False},
+    "unlimited controller": {"limited_controller": False, "gains": Gains(50.0, 0.002, TS)},
+    "square set-point, unit-DC model": {"command": Command("square", 0.5, 0.8), "reference": "unit_dc"},
+    "phase-variable plant": {"true_params": None, "true_phase": PAPER_PLANT, "nominal": PAPER_PLANT},
+    "no quantisation": {"counts_per_rev": None},
+    "from a deflected arm": {"x0": (0.1, 0.05, 0.0, 0.0)},
+}
+
+
+@pytest.mark.parametrize("changes", list(_SCENARIOS.values()), ids=list(_SCENARIOS))
+def test_the_single_run_path_gives_the_batch_paths_trajectory_to_1e_12(changes):
+    from flexjoint_ros.core.model import reference_preset
+
+    p = QuanserParams()
+    kw = {"nominal": phase_model(p), "reference": PAPER_REFERENCE, "duration": 1.5, "true_params": p, **changes}
+    if isinstance(kw["reference"], str):
+        kw["reference"] = reference_preset(kw["reference"])
+    g = kw.pop("gains", Gains(5.0, 0.01, TS))
+    single = simulate_sampled(SampledScenario(gains=g, uncertainty=0.4, **kw), record=True)
+    batch = simulate_sampled(SampledScenario(gains=[g], uncertainty=[0.4], **kw), record=True)
+    for key, ref in batch.trajectories.items():
+        got = single.trajectories[key]
+        ref = ref[:, 0] if ref.ndim > 1 and ref.shape[1] == 1 else ref.reshape(got.shape)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * max(np.max(np.abs(ref)), 1.0), err_msg=key)
+    # The metrics to 1e-12 of the scale of what they come from (e = y - y_m loses digits).
+    for name, key in (("rms_tracking_error", "y"), ("max_abs_tracking_error", "y"), ("max_abs_sigma", "sigma"),
+                      ("max_abs_voltage", "u")):  # fmt: skip
+        scale = 1e-12 * np.max(np.abs(batch.trajectories[key]))
+        assert float(getattr(single, name)) == pytest.approx(float(getattr(batch, name)[0]), rel=0, abs=scale), name
+    assert float(single.time_at_limit) == float(batch.time_at_limit[0])
+
+
+def test_the_reference_trajectory_in_blocks_equals_the_step_by_step_recursion():
+    from flexjoint_ros.core.controller import discretize_zoh
+    from flexjoint_ros.core.scalar import reference_response
+
+    Ad, Bd = discretize_zoh(PAPER_REFERENCE.A, PAPER_REFERENCE.B, TS)
+    u = Command("sine", 1.0, 0.37).samples(1000, TS)  # 1000 = 15 blocks and a partial one
+    x = np.array([0.1, -0.2, 0.3, -0.4])
+    expect = []
+    for ui in u:
+        expect.append(x)
+        x = Ad @ x + Bd * ui
+    np.testing.assert_allclose(reference_response(Ad, Bd, np.array([0.1, -0.2, 0.3, -0.4]), u), expect, atol=1e-13)
+
+
+def test_command_samples_equal_the_command_at_each_sample():
+    for c in (Command("step", 2.0), Command("square", 1.5, 0.3), Command("sine", 0.7, 0.25)):
+        np.testing.assert_allclose(c.samples(1000, TS), [c(i * TS) for i in range(1000)], rtol=0, atol=1e-15)

@@ -5,8 +5,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
 from flexjoint_ros.core.validate import finite_positive, short
 from flexjoint_ros.errors import ParameterError
+
+FloatArray = NDArray[np.float64]
 
 __all__ = ["COMMAND_SHAPES", "Command"]
 
@@ -38,3 +43,14 @@ class Command:
         if self.shape == "square":
             return self.amplitude if phase < 0.5 else -self.amplitude
         return self.amplitude * math.sin(2.0 * math.pi * phase)
+
+    def samples(self, n: int, sample_time: float) -> FloatArray:
+        """``u_m`` at ``t = i * sample_time`` for ``i < n``, all at once (as ``__call__``)."""
+        t = np.arange(n) * sample_time
+        if self.shape == "step":
+            return np.full(n, self.amplitude)
+        phase = (t % self.period) / self.period
+        if self.shape == "square":
+            return np.where(phase < 0.5, self.amplitude, -self.amplitude)
+        out: FloatArray = self.amplitude * np.sin(2.0 * math.pi * phase)
+        return out

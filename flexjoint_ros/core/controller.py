@@ -46,15 +46,16 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import expm
 
+from flexjoint_ros.core.linalg import expm
 from flexjoint_ros.core.model import PhaseModel, ReferenceModel
 from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError, StabilityError
 
 FloatArray = NDArray[np.float64]
+Num = FloatArray | float  # one loop or a batch
 
-__all__ = ["ANTI_WINDUP", "ControlStep", "Gains", "UdeSlidingModeController", "discretize_zoh"]
+__all__ = ["ANTI_WINDUP", "ControlStep", "Gains", "UdeSlidingModeController", "bumpless_integral", "discretize_zoh"]
 
 ANTI_WINDUP = ("back_calculation", "conditional", "integral", "none")
 
@@ -110,6 +111,14 @@ def discretize_zoh(A: ArrayLike, B: ArrayLike, Ts: float) -> tuple[FloatArray, F
     M[..., :n, n] = B
     E = expm(M * Ts)
     return E[..., :n, :n], E[..., :n, n]
+
+
+def bumpless_integral(k0: Num, it0: Num, k1: Num, it1: Num, sigma: Num, integral: Num) -> Num:
+    """The integral of sigma after a change (k0, 1/tau0) -> (k1, 1/tau1) that keeps the
+    gain-dependent voltage ``k sigma + (sigma + k I) / tau`` (over b'b) at ``sigma``."""
+    # k0 s + (s + k0 I0) it0 = k1 s + (s + k1 I1) it1, solved for I1
+    total = k0 * sigma + (sigma + k0 * integral) * it0
+    return ((total - k1 * sigma) / it1 - sigma) / k1
 
 
 @dataclass(slots=True)
@@ -212,11 +221,7 @@ class UdeSlidingModeController:
         old = (self._k, self._inv_tau) if hasattr(self, "_k") else None
         self._set(gains, seq)
         if bumpless and old is not None and self.use_ude:
-            k0, it0 = old
-            s = self._last_sigma
-            # k0 s + (s + k0 I0) it0 = k1 s + (s + k1 I1) it1, solved for I1
-            total = k0 * s + (s + k0 * self.integral) * it0
-            self.integral = ((total - self._k * s) / self._inv_tau - s) / self._k
+            self.integral = bumpless_integral(*old, self._k, self._inv_tau, self._last_sigma, self.integral)
 
     def _set(self, gains: Gains | Sequence[Gains], seq: tuple[Gains, ...]) -> None:
         self._gains = gains if isinstance(gains, Gains) else seq

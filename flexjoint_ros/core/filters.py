@@ -13,7 +13,6 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import cont2discrete
 
 from flexjoint_ros.core.model import QuanserParams, phase_transform
 from flexjoint_ros.errors import ParameterError
@@ -67,11 +66,16 @@ class FilteredDerivative:
         # ZOH-discretised filter at the samples is biased low once wc*Ts is not
         # small (the response to each encoder step has decayed by the next sample);
         # the bilinear filter passes a ramp's slope exactly at any cut-off.
-        coeffs = [
-            cont2discrete(([w**2, 0.0], [1.0, 2.0 * damping * w, w**2]), sample_time, method="bilinear") for w in wc
-        ]
-        self._b = np.array([np.ravel(c[0]) for c in coeffs])  # (channels, 3)
-        self._a = np.array([c[1] for c in coeffs])  # (channels, 3), a[:, 0] == 1
+        # s = K (z - 1)/(z + 1), K = 2/Ts, in wc^2 s / (s^2 + 2 zeta wc s + wc^2),
+        # in closed form: scipy's cont2discrete gives the same (tested) but wakes
+        # OpenBLAS's threads, which then spin on the other core during the run.
+        K = 2.0 / sample_time
+        a0 = K * K + 2.0 * damping * wc * K + wc * wc
+        g = wc * wc * K / a0
+        self._b = np.stack([g, np.zeros_like(g), -g], axis=-1)  # (channels, 3)
+        self._a = np.stack(
+            [np.ones_like(g), 2.0 * (wc * wc - K * K) / a0, (K * K - 2.0 * damping * wc * K + wc * wc) / a0], axis=-1
+        )  # (channels, 3), a[:, 0] == 1
         self.channels = wc.size
         self._w: FloatArray | None = None
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import expm
 
+from flexjoint_ros.core.linalg import expm
 from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError
 

@@ -19,6 +19,7 @@ from flexjoint_ros.core.controller import Gains, UdeSlidingModeController
 from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ, PhaseEstimator
 from flexjoint_ros.core.model import PhaseModel, QuanserParams, ReferenceModel, physical_matrices
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
+from flexjoint_ros.core.scalar import run_scalar
 from flexjoint_ros.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
@@ -182,6 +183,16 @@ def simulate_sampled(
         ctrl.reset(est.step(first, np.zeros_like(first)))
     else:
         ctrl.reset(first)
+    if N is None:
+        # one loop: plain floats (core/scalar.py), ten times the speed of the arrays below
+        (sq1, e1, s1, u1, lim1, n1), rec1 = run_scalar(sc, plant, ctrl, est, record=record)
+        if progress is not None:
+            progress(sc.steps)
+        rms, max_e, max_s, max_u, at_lim = (np.asarray(v) for v in (math.sqrt(sq1 / n1), e1, s1, u1, lim1 * Ts))
+        res = SampledResult(Ts, rms, max_e, max_s, max_u, at_lim)
+        if record:
+            res.trajectories = {k: np.array(v, dtype=np.float64) for k, v in rec1.items()}
+        return _finite(res)
     pending: list[FloatArray | float] = [np.zeros(shape)] * sc.delay_steps  # commands in flight
 
     sq = np.zeros(shape)
@@ -237,6 +248,11 @@ def simulate_sampled(
     )
     if record:
         res.trajectories = {k: np.array(v) for k, v in rec.items()}
+    return _finite(res)
+
+
+def _finite(res: SampledResult) -> SampledResult:
+    """A diverged run's RMS is inf, not nan: it sorts last in a sweep."""
     if not np.all(np.isfinite(res.rms_tracking_error)):
         res.rms_tracking_error = np.where(np.isfinite(res.rms_tracking_error), res.rms_tracking_error, math.inf)
     return res
