@@ -77,25 +77,61 @@ def paper_report(tmp_path_factory):
 
 def test_paper_json_has_the_documented_layout(paper_report):
     assert set(paper_report) == {"assumptions", "cases", "without_ude"}
-    fields = {"k", "tau", "rms_tracking_error", "max_abs_tracking_error", "max_abs_sigma", "max_abs_voltage"}
-    for rows in (paper_report["cases"], paper_report["without_ude"]):
-        assert [(r["k"], r["tau"]) for r in rows] == CASES
-        assert all(set(r) == fields for r in rows)
+    metrics = {"rms_tracking_error", "max_abs_tracking_error", "max_abs_sigma", "max_abs_voltage"}
+    assert [(r["k"], r["tau"]) for r in paper_report["cases"]] == CASES
+    assert all(set(r) == {"k", "tau", *metrics} for r in paper_report["cases"])
+    # without the UDE tau plays no part: one row per k, not one per tau
+    assert [r["k"] for r in paper_report["without_ude"]] == [1.0, 5.0]
+    assert all(set(r) == {"k", *metrics} for r in paper_report["without_ude"])
     assert "unit step" in paper_report["assumptions"]["command"]
 
 
+def test_the_assumptions_do_not_claim_a_voltage_bound_the_table_breaks(paper_report):
+    worst = max(r["max_abs_voltage"] for r in paper_report["without_ude"])
+    assert worst > 10.0  # the without-UDE law asks for more than the amplifier has
+    assert "below 2 V" not in json.dumps(paper_report["assumptions"])
+    assert "10 V" in paper_report["assumptions"]["saturation"]
+
+
 @pytest.mark.parametrize("i", range(4))
-def test_paper_case_matches_the_exact_solution_within_half_a_percent(paper_report, i):
+def test_paper_case_matches_the_exact_solution(paper_report, i):
     row = paper_report["cases"][i]
     ref = exact_paper_case(row["k"], row["tau"])
     for key in ("rms_tracking_error", "max_abs_tracking_error", "max_abs_sigma", "max_abs_voltage"):
-        assert row[key] == pytest.approx(ref[key], rel=5e-3), key
+        assert row[key] == pytest.approx(ref[key], rel=1e-9), key
 
 
 def test_without_ude_matches_the_exact_solution(paper_report):
-    for row in paper_report["without_ude"][:2]:
-        ref = exact_paper_case(row["k"], row["tau"], use_ude=False)
-        assert row["rms_tracking_error"] == pytest.approx(ref["rms_tracking_error"], rel=5e-3)
+    for row in paper_report["without_ude"]:
+        ref = exact_paper_case(row["k"], 0.01, use_ude=False)
+        for key in ("rms_tracking_error", "max_abs_voltage"):
+            assert row[key] == pytest.approx(ref[key], rel=1e-9), key
+
+
+@pytest.mark.parametrize(("k", "tau", "use_ude"), [(5.0, 0.01, True), (1.0, 0.001, True), (5.0, 0.01, False)])
+def test_the_exact_loop_agrees_with_the_dop853_integration(k, tau, use_ude):
+    from flexjoint_ros.app.paper import paper_loop
+    from flexjoint_ros.core.continuous import simulate_continuous, simulate_exact
+
+    loop = paper_loop(k, tau, use_ude=use_ude)
+    exact = simulate_exact(loop, duration=10.0).metrics()
+    integrated = simulate_continuous(loop, duration=10.0).metrics()
+    for key in ("rms_tracking_error", "max_abs_voltage"):
+        assert exact[key] == pytest.approx(integrated[key], rel=1e-6), key
+
+
+def test_the_exact_loop_refuses_what_is_not_linear_or_not_a_step():
+    from dataclasses import replace
+
+    from flexjoint_ros.app.paper import paper_loop
+    from flexjoint_ros.core.command import Command
+    from flexjoint_ros.core.continuous import simulate_exact
+    from flexjoint_ros.errors import SimulationError
+
+    with pytest.raises(SimulationError, match="voltage limit makes the loop nonlinear"):
+        simulate_exact(replace(paper_loop(5.0, 0.01), voltage_limit=10.0), duration=1.0)
+    with pytest.raises(SimulationError, match=r"takes a step command .* got 'square'"):
+        simulate_exact(paper_loop(5.0, 0.01), duration=1.0, command=Command("square"))
 
 
 def test_error_falls_as_k_rises_and_tau_falls_as_section_vi_states(paper_report):
@@ -107,8 +143,9 @@ def test_error_falls_as_k_rises_and_tau_falls_as_section_vi_states(paper_report)
 
 
 def test_the_estimator_buys_an_order_of_magnitude_or_more(paper_report):
-    for with_, without in zip(paper_report["cases"], paper_report["without_ude"]):
-        assert without["rms_tracking_error"] > 10 * with_["rms_tracking_error"]
+    without = {r["k"]: r["rms_tracking_error"] for r in paper_report["without_ude"]}
+    for with_ in paper_report["cases"]:
+        assert without[with_["k"]] > 10 * with_["rms_tracking_error"]
 
 
 def test_brief_reference_figures_are_reproduced(paper_report):

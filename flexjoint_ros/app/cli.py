@@ -30,7 +30,8 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     report = run_paper(args.out, plots=not args.no_plots)
     print("Shendge & Suryawanshi (WCECS 2011), Section V: unit-step u_m, 10 s, 40 % uncertainty, d = 2 sin t")
     print(format_table(report))
-    print(f"\nwrote {args.out / 'paper.json'}" + ("" if args.no_plots else " and one PNG per case"))
+    figures = "" if args.no_plots else ", one PNG per case and paper_without_ude.png"
+    print(f"\nwrote {args.out / 'paper.json'}{figures}")
     return 0
 
 

@@ -1,8 +1,17 @@
 """The paper's continuous-time closed loop (Sections V-VI).
 
-:func:`simulate_continuous` integrates plant, reference model, zeta and the
-integral of sigma with an adaptive high-order Runge-Kutta method
-(``dynamics(t, x, u, params)`` in the manner of python-control's nlsys).
+Two ways to the same trajectory:
+
+* :func:`simulate_exact`: without a voltage limit and with a step command the
+  loop is linear and time-invariant once ``sin wt``, ``cos wt`` (the
+  disturbance, as an oscillator) and ``u_m`` are states: 13 states, advanced
+  from sample to sample by one matrix exponential, the samples by doubling
+  (``X[n:2n] = X[:n] Phi^n'``). Exact up to rounding, and about a hundred times
+  faster than integrating. ``flexjoint paper`` uses it.
+* :func:`simulate_continuous`: integrates plant, reference model, zeta and the
+  integral of sigma with an adaptive high-order Runge-Kutta method
+  (``dynamics(t, x, u, params)`` in the manner of python-control's nlsys);
+  any command, and the voltage limit. The tests hold the two together.
 """
 
 from __future__ import annotations
@@ -15,13 +24,14 @@ from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
 from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.linalg import expm, one_blas_thread
 from flexjoint_ros.core.model import PhaseModel, ReferenceModel
 from flexjoint_ros.core.plant import Disturbance
 from flexjoint_ros.errors import SimulationError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ContinuousLoop", "ContinuousResult", "closed_loop_dynamics", "simulate_continuous"]
+__all__ = ["ContinuousLoop", "ContinuousResult", "closed_loop_dynamics", "simulate_continuous", "simulate_exact"]
 
 
 # --------------------------------------------------------------------------- continuous
@@ -165,3 +175,53 @@ def simulate_continuous(
     X = sol.y.T
     u_m = np.array([command(t) for t in sol.t])
     return ContinuousResult(sol.t, X[:, :4], X[:, 4:8], loop.voltage(X, u_m), loop.sigma(X), -loop.u_n(X))
+
+
+def augmented_matrix(loop: ContinuousLoop, step: float) -> FloatArray:
+    """The 13 x 13 generator of ``[x(10), sin wt, cos wt, u_m]`` for a constant ``u_m``
+    of size ``step`` entering through the last state (no voltage limit)."""
+    if loop.voltage_limit is not None:
+        msg = "the voltage limit makes the loop nonlinear: simulate_continuous integrates it"
+        raise SimulationError(msg)
+    p, w = loop, loop.disturbance.omega
+    F = np.zeros((13, 13))
+    F[:10, :10] = p._F + np.outer(p._G_v, p._K_x)
+    F[:10, 10] = p._G_d * p.disturbance.amplitude
+    F[:10, 12] = p._G_m + p._G_v * p._K_m
+    F[10, 11], F[11, 10] = w, -w
+    return F
+
+
+def simulate_exact(
+    loop: ContinuousLoop,
+    *,
+    duration: float,
+    dt_out: float = 1e-3,
+    command: Command | None = None,
+) -> ContinuousResult:
+    """The loop from ``z = z_m = 0`` at the samples ``i * dt_out``, exactly (see the module doc).
+
+    ``command`` must be a step (the paper's); other shapes and a voltage limit
+    are :func:`simulate_continuous`'s.
+    """
+    command = Command() if command is None else command
+    if command.shape != "step":
+        msg = f"simulate_exact takes a step command (a constant u_m), got {command.shape!r}: use simulate_continuous"
+        raise SimulationError(msg)
+    n_out = round(duration / dt_out) + 1
+    x0 = np.zeros(13)
+    x0[8] = -loop.nominal.b4 * x0[3]  # zeta(0) = -b'z(0): sigma(0) = 0
+    x0[11], x0[12] = 1.0, command.amplitude  # cos 0, u_m
+    Phi = expm(augmented_matrix(loop, command.amplitude) * dt_out)
+    X = np.empty((n_out, 13))
+    X[0] = x0
+    done, P = 1, Phi  # P = Phi^done
+    with one_blas_thread():  # products of this size are faster on one thread, and leave none spinning
+        while done < n_out:
+            take = min(done, n_out - done)
+            X[done : done + take] = X[:take] @ P.T
+            done += take
+            P = P @ P
+    t = np.arange(n_out, dtype=np.float64) * dt_out
+    x, u_m = X[:, :10], X[:, 12]
+    return ContinuousResult(t, x[:, :4], x[:, 4:8], loop.voltage(x, u_m), loop.sigma(x), -loop.u_n(x))

@@ -10,6 +10,7 @@ thread burned the other core. One thread is also the faster way for these sizes.
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from functools import lru_cache
 
 import numpy as np
@@ -17,7 +18,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 from threadpoolctl import ThreadpoolController
 
-__all__ = ["expm"]
+__all__ = ["expm", "one_blas_thread"]
 
 
 @lru_cache(maxsize=1)
@@ -25,7 +26,13 @@ def _controller() -> ThreadpoolController:
     return ThreadpoolController()  # finds the loaded BLAS libraries once (about 5 ms)
 
 
+def one_blas_thread() -> AbstractContextManager[object]:
+    """A context in which BLAS runs on the calling thread only."""
+    limit: AbstractContextManager[object] = _controller().limit(limits=1, user_api="blas")
+    return limit
+
+
 def expm(M: ArrayLike) -> NDArray[np.float64]:
     """``scipy.linalg.expm(M)`` (stacks of matrices too) with BLAS on one thread."""
-    with _controller().limit(limits=1, user_api="blas"):
+    with one_blas_thread():
         return np.asarray(scipy.linalg.expm(np.asarray(M, dtype=np.float64)), dtype=np.float64)
