@@ -38,3 +38,7 @@ class MessageError(FlexjointError):
 
 class RunError(FlexjointError):
     """A run that could not start or did not finish; the message names the node."""
+
+
+class OutputError(FlexjointError):
+    """An output directory that a command will not write into as asked."""

@@ -73,3 +73,20 @@ def test_a_params_file_over_the_size_limit_is_refused_before_parsing(tmp_path):
     path = tmp_path / "big.yaml"
     path.write_text("plant:\n  ros__parameters:\n    initial_state: [" + "0.0, " * 400_000 + "0.0]\n")
     _timed_refusal(path, r"big\.yaml: \d+ bytes is too large for a parameters file \(at most 1048576\)")
+
+
+@pytest.mark.parametrize(
+    ("given", "message"),
+    [
+        ({"tau": 0.0005}, r"tau=0.0005 s is outside its range \[0.005, 100\] s at 1000 Hz: below 5 Ts"),
+        ({"tau": -0.01}, r"tau=-0.01 s is outside its range \[0.005, 100\] s at 1000 Hz \(README"),
+        ({"tau": 0.003, "rate_hz": 500.0}, r"tau=0.003 s is outside its range \[0.01, 100\] s at 500 Hz: below 5 Ts"),
+        ({"k": 500.0}, r"k=500 1/s is outside its range \[1e-06, 100\] 1/s at 1000 Hz: above 0.1/Ts"),
+        ({"k": -1.0}, r"k=-1 1/s is outside its range \[1e-06, 100\] 1/s at 1000 Hz \(README"),
+    ],
+    ids=["tau below 5 Ts", "tau negative", "tau at 500 Hz", "k above 0.1/Ts", "k negative"],
+)
+def test_k_and_tau_out_of_range_name_the_one_range_that_holds_at_this_rate(given, message):
+    # one range in every message, the one `ros2 param describe` shows (not a rate-free bound)
+    with pytest.raises(ParameterError, match=message):
+        ControllerConfig.from_params(given)

@@ -119,7 +119,7 @@ def test_a_bad_params_file_stops_the_run_before_anything_starts(tmp_path):
     params.write_text("controller:\n  ros__parameters:\n    tau: 0.0001\n")
     proc = _run(tmp_path, "--params-file", str(params))
     assert proc.returncode == 2
-    assert f"{params}: controller: tau=0.0001 s is below the sample time Ts=0.001 s" in proc.stderr
+    assert f"{params}: controller: tau=0.0001 s is outside its range [0.005, 100] s at 1000 Hz" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "run").exists()
 

@@ -9,7 +9,9 @@ from pathlib import Path
 
 from flexjoint_ros.errors import FlexjointError
 
-__all__ = ["main"]
+__all__ = ["FORCE_HELP", "main"]
+
+FORCE_HELP = "write into a non-empty --out, replacing only the files this command writes there"
 
 
 def _floats(text: str) -> list[float]:
@@ -25,8 +27,10 @@ def _floats(text: str) -> list[float]:
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
+    from flexjoint_ros.app import outdir
     from flexjoint_ros.app.paper import format_table, run_paper
 
+    outdir.claim(args.out, ["paper.json", "paper_*.png"], force=args.force, command="paper")
     report = run_paper(args.out, plots=not args.no_plots)
     print("Shendge & Suryawanshi (WCECS 2011), Section V: unit-step u_m, 10 s, 40 % uncertainty, d = 2 sin t")
     print(format_table(report))
@@ -36,8 +40,10 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    from flexjoint_ros.app import outdir
     from flexjoint_ros.app.sweep import run_sweep
 
+    outdir.check(args.out, ["sweep.json", "sweep.png"], force=args.force, command="sweep")  # refused before the work
     report = run_sweep(
         args.out,
         k=args.k,
@@ -51,28 +57,32 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         counts_per_rev=None if args.counts_per_rev <= 0 else args.counts_per_rev,
         show_progress=not args.quiet,
     )
-    worst = max(
-        report["runs"], key=lambda r: float("inf") if r["rms_tracking_error"] is None else r["rms_tracking_error"]
-    )
-    best = min(
-        report["runs"], key=lambda r: float("inf") if r["rms_tracking_error"] is None else r["rms_tracking_error"]
-    )
-    print(
-        f"{len(report['runs'])} runs; best RMS {best['rms_tracking_error']:.4g} rad at k={best['k']:g}, "
-        f"tau={best['tau'] * 1e3:g} ms, uncertainty {best['uncertainty']:.0%}; worst "
-        f"{worst['rms_tracking_error']} rad at k={worst['k']:g}, tau={worst['tau'] * 1e3:g} ms, "
-        f"uncertainty {worst['uncertainty']:.0%}"
-    )
+
+    def rms(r: dict) -> float:
+        return float("inf") if r["rms_tracking_error"] is None else r["rms_tracking_error"]
+
+    def at(r: dict) -> str:
+        value = "diverged" if r["rms_tracking_error"] is None else f"{r['rms_tracking_error']:.4g} rad"
+        limit = f", {r['time_at_limit_s']:.2g} s at the voltage limit" if r.get("time_at_limit_s") else ""
+        return f"{value} at k={r['k']:g}, tau={r['tau'] * 1e3:g} ms, uncertainty {r['uncertainty']:.0%}{limit}"
+
+    best, worst = min(report["runs"], key=rms), max(report["runs"], key=rms)
+    print(f"{len(report['runs'])} runs; best RMS {at(best)}; worst {at(worst)}")
     print(f"wrote {args.out / 'sweep.json'} and {args.out / 'sweep.png'}")
     return 0
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from flexjoint_ros.app.figures import plot_run
+    from flexjoint_ros.app import outdir
+    from flexjoint_ros.app.figures import FIGURES, plot_run
     from flexjoint_ros.app.report import format_summary, load_run, summarize
+    from flexjoint_ros.io.bag import bag_directory
 
+    bag = bag_directory(args.bag)  # `plot bag/bag_0.mcap` is the bag bag/: figures beside it, not inside
+    out = args.out if args.out is not None else bag.parent / (bag.name + "_figures")
+    outdir.check(out, FIGURES, force=args.force, command="plot")
     run = load_run(args.bag)
-    out = args.out if args.out is not None else args.bag.parent / (args.bag.name + "_figures")
+    outdir.claim(out, FIGURES, force=args.force, command="plot")
     paths = plot_run(run, out)
     print(format_summary(summarize(run)))
     print("figures: " + ", ".join(str(p) for p in paths))
@@ -82,7 +92,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_recover(args: argparse.Namespace) -> int:
     from flexjoint_ros.io.bag import recover
 
-    out, counts = recover(args.bag, args.out)
+    out, counts = recover(args.bag, args.out, force=args.force)
     print(f"recovered {sum(counts.values())} messages into {out}:")
     for topic, n in sorted(counts.items()):
         print(f"  {topic:<38} {n:>8}")
@@ -101,6 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("paper", help="reproduce the paper's numeric example (Sections V-VI)")
     sp.add_argument("--out", type=Path, default=Path("out/paper"), help="output folder (default: out/paper)")
     sp.add_argument("--no-plots", action="store_true", help="write paper.json only")
+    sp.add_argument("--force", action="store_true", help=FORCE_HELP)
     sp.set_defaults(func=_cmd_paper)
 
     ss = sub.add_parser("sweep", help="robustness map over k, tau and plant uncertainty (batched)")
@@ -125,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--voltage-limit", type=float, default=10.0, help="saturation, V; 0 turns it off")
     ss.add_argument("--counts-per-rev", type=int, default=4096, help="encoder resolution; 0 turns quantisation off")
     ss.add_argument("--quiet", action="store_true", help="no progress bar")
+    ss.add_argument("--force", action="store_true", help=FORCE_HELP)
     ss.set_defaults(func=_cmd_sweep)
 
     from flexjoint_ros.app.run import add_run_parser
@@ -134,11 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
     sl = sub.add_parser("plot", help="figures and a summary from a recorded bag")
     sl.add_argument("bag", type=Path, help="the bag directory (with metadata.yaml)")
     sl.add_argument("--out", type=Path, default=None, help="figure folder (default: BAG_figures beside the bag)")
+    sl.add_argument("--force", action="store_true", help=FORCE_HELP)
     sl.set_defaults(func=_cmd_plot)
 
     sr = sub.add_parser("recover", help="rebuild a complete bag from one whose recorder was killed")
     sr.add_argument("bag", type=Path, help="the killed recording's bag directory (or its .mcap file)")
     sr.add_argument("--out", type=Path, default=None, help="new bag directory (default: BAG_recovered)")
+    sr.add_argument("--force", action="store_true", help="replace an existing recovered bag at --out")
     sr.set_defaults(func=_cmd_recover)
     return p
 

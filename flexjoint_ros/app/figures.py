@@ -23,7 +23,10 @@ from flexjoint_ros.app.report import (
     summarize,
 )
 
-__all__ = ["plot_run"]
+__all__ = ["FIGURES", "plot_run"]
+
+#: The files plot_run writes.
+FIGURES = ("tracking.png", "states.png", "control.png")
 
 
 def plot_run(run: RunData, out: Path) -> list[Path]:

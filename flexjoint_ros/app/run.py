@@ -18,10 +18,10 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from flexjoint_ros.app import outdir
 from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.errors import ConfigError, ParameterError, RunError
 from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, load_params_file
@@ -29,6 +29,8 @@ from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, load_params_file
 __all__ = ["RunError", "add_run_parser", "default_params_file", "run"]
 
 NODES = ("recorder", "plant", "controller")
+#: What a run writes into its directory (what --force replaces).
+RUN_OWNED = ("bag", "figures", "logs", "params.yaml", "summary.json")
 RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "topics")
 GRACE_S = 5.0
 #: Below this fraction of samples on time a run says that real time was not held.
@@ -212,10 +214,8 @@ def run(args: argparse.Namespace) -> int:
     params_file = args.params_file or default_params_file()
     params: dict[str, dict[str, Any]] = {n: {} for n in NODES}
     params.update(load_params_file(params_file))  # ConfigError names the file, node and key
-    out: Path = args.out or Path("out") / datetime.now().strftime("run_%Y%m%d_%H%M%S")
-    if out.exists() and any(out.iterdir()):
-        msg = f"{out} exists and is not empty; a run never overwrites one (choose another --out)"
-        raise RunError(msg)
+    if args.out is not None:
+        outdir.check(args.out, RUN_OWNED, force=args.force, command="run")
     # Command-line options over the file, checked by the same validators as the nodes.
     ctrl, plant, rec = params["controller"], params["plant"], params["recorder"]
     for key in ("k", "tau"):
@@ -237,15 +237,20 @@ def run(args: argparse.Namespace) -> int:
     if plant.get("lockstep", False) != ctrl.get("lockstep", False):
         msg = f"{params_file}: lockstep must be the same for the plant and the controller"
         raise ConfigError(msg)
-    bag = out / "bag"
-    rec["output"] = str(bag.resolve())
+    rec["output"] = "bag"  # the run directory's, once it exists
     for node, values in params.items():
         try:
             CONFIGS[node].from_params(values)
         except ParameterError as exc:
             msg = f"{node}: {exc}"
             raise ConfigError(msg) from None
-    out.mkdir(parents=True, exist_ok=True)  # only once everything checked out
+    # Only once everything checked out; a default directory is a fresh one, never shared.
+    if args.out is not None:
+        out = outdir.claim(args.out, RUN_OWNED, force=args.force, command="run")
+    else:
+        out = outdir.fresh(Path("out"), "run")
+    bag = out / "bag"
+    rec["output"] = str(bag.resolve())
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     run_params = out / "params.yaml"
@@ -496,7 +501,8 @@ def _json_default(x: Any) -> Any:
 
 def add_run_parser(sub: Any) -> None:
     sp = sub.add_parser("run", help="plant, controller and recorder as processes: a recorded closed-loop run")
-    sp.add_argument("--out", type=Path, default=None, help="run directory (default: out/run_YYYYmmdd_HHMMSS)")
+    sp.add_argument("--out", type=Path, default=None, help="run directory (default: a new out/run_YYYYmmdd_HHMMSS)")
+    sp.add_argument("--force", action="store_true", help="write into a non-empty --out, replacing a run's files there")
     sp.add_argument("--duration", type=float, default=10.0, help="simulated seconds to run (default 10)")
     sp.add_argument("--k", type=float, default=None, help="sliding-surface pole, 1/s (overrides the file)")
     sp.add_argument("--tau", type=float, default=None, help="UDE time constant, s (overrides the file)")

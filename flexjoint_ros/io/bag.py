@@ -13,6 +13,7 @@ Nothing here imports ROS.
 
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -27,7 +28,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from flexjoint_ros.errors import BagError
 
-__all__ = ["BagWriter", "TopicData", "read_bag", "recover"]
+__all__ = ["BagWriter", "TopicData", "bag_directory", "read_bag", "recover"]
 
 MAX_CHUNK = 1 << 20  # rosbags closes a chunk at 1 MiB itself
 
@@ -182,6 +183,24 @@ class TopicData:
     msgs: list[Any] = field(default_factory=list)
 
 
+def bag_directory(path: str | Path) -> Path:
+    """The bag directory ``path`` names: itself, or the directory of its .mcap file."""
+    path = Path(path)
+    return path.parent if path.is_file() and path.suffix == ".mcap" else path
+
+
+def _not_a_closed_bag(path: Path) -> str:
+    """Why a directory without metadata.yaml cannot be read, and what to run instead."""
+    if any(path.glob("*.mcap")):
+        return (
+            f"{path}: no metadata.yaml: the recorder did not close the bag (killed?); "
+            f"rebuild it with: flexjoint recover {path}"
+        )
+    inner = [p.parent for p in sorted(path.glob("*/metadata.yaml"))]
+    hint = f"; the bag in it is {inner[0]}" if len(inner) == 1 else ""
+    return f"{path}: not a bag (no metadata.yaml and no .mcap file){hint}"
+
+
 def read_bag(path: str | Path, *, topics: Sequence[str] | None = None) -> dict[str, TopicData]:
     """Decode a bag's messages (all topics, or ``topics``) with rosbags' Reader."""
     from rosbags.rosbag2 import Reader
@@ -191,12 +210,10 @@ def read_bag(path: str | Path, *, topics: Sequence[str] | None = None) -> dict[s
     if not path.exists():
         msg = f"{path}: no such bag"
         raise BagError(msg)
+    if path.is_file() and path.suffix == ".mcap" and (path.parent / "metadata.yaml").exists():
+        path = path.parent  # the bag's own file: read the bag it belongs to
     if path.is_dir() and not (path / "metadata.yaml").exists():
-        msg = (
-            f"{path}: no metadata.yaml: the recorder did not close the bag (killed?); "
-            f"rebuild it with: flexjoint recover {path}"
-        )
-        raise BagError(msg)
+        raise BagError(_not_a_closed_bag(path))
     store = typestore()
     out: dict[str, TopicData] = {}
     try:
@@ -228,7 +245,7 @@ def _intact_records(mcap_path: Path) -> Iterator[Any]:
             return  # a killed writer leaves a truncated tail: stop there
 
 
-def recover(path: str | Path, out: str | Path | None = None) -> tuple[Path, dict[str, int]]:
+def recover(path: str | Path, out: str | Path | None = None, *, force: bool = False) -> tuple[Path, dict[str, int]]:
     """Rebuild a complete bag from a killed recording's intact chunks.
 
     Reads ``<path>/*.mcap`` with the ``mcap`` library's stream reader, which
@@ -245,8 +262,14 @@ def recover(path: str | Path, out: str | Path | None = None) -> tuple[Path, dict
         raise BagError(msg)
     out = Path(out) if out is not None else path.with_name(path.name + "_recovered")
     if out.exists():
-        msg = f"{out} exists already; a bag is never overwritten"
-        raise BagError(msg)
+        if not force:
+            msg = f"{out} exists already; a bag is never overwritten: choose another --out, or pass --force"
+            raise BagError(msg)
+        others = sorted(p.name for p in out.iterdir() if p.name != "metadata.yaml" and p.suffix != ".mcap")
+        if others:
+            msg = f"{out} holds more than a bag ({others[:5]}); not replacing it"
+            raise BagError(msg)
+        shutil.rmtree(out)
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}
     store = typestore()

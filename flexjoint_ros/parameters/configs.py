@@ -38,6 +38,7 @@ __all__ = [
 
 # Parameters rclpy itself declares on every node.
 _ROS_OWN = {"use_sim_time", "start_type_description_service"}
+_RATE_DEPENDENT = {"k", "tau"}
 
 
 def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str, Any]:
@@ -52,7 +53,8 @@ def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str,
             continue
         spec = known[name]
         spec.check_type(value)
-        if spec.range is not None and isinstance(value, (int, float)):
+        # k and tau: their range depends on the rate, checked with it (ControllerConfig)
+        if spec.range is not None and isinstance(value, (int, float)) and name not in _RATE_DEPENDENT:
             lo, hi = spec.range
             if not (lo <= value <= hi):
                 msg = f"{name}={short(value)} is outside its range [{lo:g}, {hi:g}]"
@@ -169,20 +171,24 @@ def safe_gain_ranges(sample_time: float) -> dict[str, tuple[float, float]]:
 
 
 def _check_safe_gains(k: float, tau: float, sample_time: float) -> None:
+    """k and tau within their ranges at this rate, one message form for every way out."""
     ranges = safe_gain_ranges(sample_time)
-    k_max, tau_min = ranges["k"][1], ranges["tau"][0]
-    if k > k_max * (1 + 1e-12):
-        msg = (
-            f"k={k:g} 1/s is above the safe {k_max:g} 1/s (0.1/Ts): stable in theory, but with the encoders' "
-            "quantisation and the velocity filter the loop rings into the voltage limit (README: gains)"
-        )
-        raise ParameterError(msg)
-    if tau < tau_min * (1 - 1e-12):
-        msg = (
-            f"tau={tau:g} s is below the safe {tau_min:g} s (5 Ts): with the encoders' quantisation the UDE "
-            "drives the voltage into its limit (README: gains)"
-        )
-        raise ParameterError(msg)
+    rate = f"{1.0 / sample_time:g} Hz"
+    why = {
+        "k": "above 0.1/Ts, the encoders' quantisation and the velocity filter ring the loop into the voltage limit",
+        "tau": "below 5 Ts, the encoders' quantisation drives the UDE into the voltage limit",
+    }
+    for name, value, unit in (("k", k, " 1/s"), ("tau", tau, " s")):
+        lo, hi = ranges[name]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            msg = f"{name} must be a finite number, got {short(value)}"
+            raise ParameterError(msg)
+        if not (lo * (1 - 1e-12) <= value <= hi * (1 + 1e-12)):
+            # the safe edge (k high, tau low) has a reason; the other ends are plain bounds
+            at_safe_edge = value > hi if name == "k" else 0 < value < lo
+            edge = f": {why[name]}" if at_safe_edge else ""
+            msg = f"{name}={value:g}{unit} is outside its range [{lo:g}, {hi:g}]{unit} at {rate}{edge} (README: gains)"
+            raise ParameterError(msg)
 
 
 @dataclass(frozen=True)
@@ -213,8 +219,7 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         _check_choice("executor", self.executor, EXECUTORS)
         _check_choice("anti_windup", self.anti_windup, ANTI_WINDUP)
-        self.gains  # noqa: B018 - the core's own validator for k and tau (stability)
-        _check_safe_gains(self.k, self.tau, self.sample_time)
+        _check_safe_gains(self.k, self.tau, self.sample_time)  # within them the core's Gains holds too
         self.command  # noqa: B018
         reference_preset(self.reference_model)
         _check_choice("trigger", self.trigger, ("measurement", "timer"))

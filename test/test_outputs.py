@@ -1,0 +1,115 @@
+"""What the commands write, and what they say when they will not: no DDS, no nodes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flexjoint_ros.app import outdir
+from flexjoint_ros.app.cli import main as cli
+from flexjoint_ros.app.report import N_INTERNALS
+from flexjoint_ros.errors import OutputError
+from flexjoint_ros.io.bag import BagWriter, typestore
+
+INTERNALS_TYPE = "std_msgs/msg/Float64MultiArray"
+
+
+def _bag(path, rows: int = 300):
+    """A closed bag with controller internals only (rows of N_INTERNALS), written with rosbags."""
+    store = typestore()
+    Array = store.types[INTERNALS_TYPE]
+    Layout = store.types["std_msgs/msg/MultiArrayLayout"]
+    data = np.zeros((rows, N_INTERNALS))
+    data[:, 0] = np.arange(rows) * 1e-3
+    data[:, 1] = np.sin(np.arange(rows) * 1e-2)
+    with BagWriter(path) as bag:
+        bag.add_topic("/controller/internals", INTERNALS_TYPE)
+        for i in range(0, rows, 10):
+            msg = Array(layout=Layout(dim=[], data_offset=0), data=data[i : i + 10].ravel())
+            bag.write("/controller/internals", int(i * 1e6), store.serialize_cdr(msg, INTERNALS_TYPE))
+    return path
+
+
+def test_plot_of_a_directory_that_is_not_a_bag_says_so_and_does_not_send_to_recover(tmp_path, capsys):
+    (tmp_path / "paper.json").write_text("{}")
+    assert cli(["plot", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path}: not a bag (no metadata.yaml and no .mcap file)" in err
+    assert "recover" not in err
+
+
+def test_plot_of_a_run_directory_points_to_the_bag_inside(tmp_path, capsys):
+    _bag(tmp_path / "bag")
+    assert cli(["plot", str(tmp_path)]) == 2
+    assert f"not a bag (no metadata.yaml and no .mcap file); the bag in it is {tmp_path / 'bag'}" in (
+        capsys.readouterr().err
+    )
+
+
+def test_plot_of_a_bags_mcap_file_writes_the_figures_beside_the_bag_not_inside(tmp_path, capsys):
+    bag = _bag(tmp_path / "bag")
+    (mcap,) = bag.glob("*.mcap")
+    assert cli(["plot", str(mcap)]) == 0
+    assert sorted(p.name for p in (tmp_path / "bag_figures").iterdir()) == ["control.png", "states.png", "tracking.png"]
+    assert sorted(p.suffix for p in bag.iterdir()) == [".mcap", ".yaml"]  # nothing written into the bag
+
+
+def test_a_second_plot_refuses_the_figure_folder_unless_forced_and_keeps_other_files(tmp_path, capsys):
+    bag = _bag(tmp_path / "bag")
+    assert cli(["plot", str(bag)]) == 0
+    notes = tmp_path / "bag_figures" / "notes.txt"
+    notes.write_text("mine")
+    assert cli(["plot", str(bag)]) == 2
+    assert "flexjoint plot never overwrites a directory" in capsys.readouterr().err
+    assert cli(["plot", str(bag), "--force"]) == 0
+    assert notes.read_text() == "mine"  # --force replaces the figures only
+
+
+def test_paper_refuses_a_non_empty_out_unless_forced(tmp_path, capsys):
+    keep = tmp_path / "keep.txt"
+    keep.write_text("mine")
+    assert cli(["paper", "--out", str(tmp_path), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path} exists and is not empty; flexjoint paper never overwrites a directory" in err
+    assert "--force" in err and not (tmp_path / "paper.json").exists()
+    assert cli(["paper", "--out", str(tmp_path), "--no-plots", "--force"]) == 0
+    assert (tmp_path / "paper.json").exists() and keep.read_text() == "mine"
+
+
+def test_sweep_refuses_a_non_empty_out_before_it_computes(tmp_path, capsys):
+    (tmp_path / "sweep.json").write_text("{}")
+    assert cli(["sweep", "--out", str(tmp_path), "--k", "5", "--tau", "0.01", "--uncertainty", "0", "--quiet"]) == 2
+    assert "flexjoint sweep never overwrites a directory" in capsys.readouterr().err
+    assert (tmp_path / "sweep.json").read_text() == "{}"
+
+
+def test_default_directories_started_in_the_same_second_never_collide(tmp_path):
+    made = {outdir.fresh(tmp_path, "run") for _ in range(5)}
+    assert len(made) == 5 and all(p.is_dir() and not any(p.iterdir()) for p in made)
+
+
+def test_an_out_that_is_a_file_is_refused_by_name(tmp_path):
+    f = tmp_path / "f"
+    f.write_text("")
+    with pytest.raises(OutputError, match=r"is a file, not a directory"):
+        outdir.claim(f, ["x"], force=True, command="paper")
+
+
+def test_sweep_prints_best_and_worst_formatted_with_time_at_the_limit(tmp_path, capsys):
+    args = ["sweep", "--out", str(tmp_path), "--k", "5,100", "--tau", "0.005", "--uncertainty", "0", "--quiet"]
+    args += ["--duration", "2"]
+    assert cli(args) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert line.startswith("2 runs; best RMS ")
+    worst = line.split("; worst ")[1]
+    value = worst.split(" ")[0]
+    assert value == "diverged" or value == f"{float(value):.4g}", line  # 4 significant digits, not a raw float
+
+
+def test_run_refuses_a_non_empty_out_before_anything_starts(tmp_path, capsys):
+    (tmp_path / "summary.json").write_text("{}")
+    assert cli(["run", "--out", str(tmp_path), "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path} exists and is not empty; flexjoint run never overwrites a directory" in err
+    assert "bag, figures, logs, params.yaml, summary.json" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
