@@ -14,6 +14,7 @@ ROS_WHEELS = [
     "ros-jazzy-sensor-msgs",
     "ros-jazzy-rosgraph-msgs",
     "ros-jazzy-rcl-interfaces",
+    "ros-jazzy-diagnostic-msgs",
 ]
 
 setup(

@@ -61,14 +61,16 @@ controller:
     tau: 0.01
     # 'measurement': one control step per new joint_states (lowest latency); 'timer': a timer at rate_hz on the latest joint_states
     trigger: "measurement"
-    # reference model preset: 'paper' (eq. 39, tip-rate command) or 'unit_dc'
-    reference_model: "paper"
+    # reference model preset: 'unit_dc' (y_m settles at u_m: a tip-angle set-point) or 'paper' (eq. 39, which integrates u_m: the paper's ramp)
+    # The default is a set-point demo: the tip swings between +20 and -20 deg every 2.5 s (the model settles to 95 % in 2 s).
+    # The paper's ramp: reference_model "paper", command_shape "step", command_amplitude 1.0.
+    reference_model: "unit_dc"
     # u_m(t): 'step', 'square' or 'sine' (live)
-    command_shape: "step"
-    # u_m amplitude (live)
-    command_amplitude: 1.0
+    command_shape: "square"
+    # u_m amplitude (rad with unit_dc: 0.35 = 20 deg) (live)
+    command_amplitude: 0.35
     # u_m period for square and sine, s (live)
-    command_period: 10.0
+    command_period: 5.0
     # 'filter': filtered derivative of the encoder positions; 'message': the velocities in joint_states (plant with publish_velocities)
     velocity_source: "filter"
     # [servo, arm] cut-offs of the filtered derivative, Hz (Quanser's own 50/25 make this loop limit-cycle)
@@ -99,7 +101,7 @@ recorder:
     output: ""
     # topics to record: the batched controller/internals and plant/state hold every sample of the loop;
     # add "joint_states" and "motor_voltage" for the raw 1 kHz streams (each costs about a tenth of a core)
-    topics: ["controller/internals", "plant/state", "plant/diagnostics", "reference", "/parameter_events"]
+    topics: ["controller/internals", "plant/state", "/diagnostics", "reference", "/parameter_events"]
     # MCAP chunk size, bytes (at most 1 MiB, rosbags' own): a chunk is flushed to disk, and survives a kill, once full or flush_period old
     chunk_size: 1048576
     # close and flush the open chunk at least this often, s

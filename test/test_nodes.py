@@ -2,25 +2,24 @@
 
 from __future__ import annotations
 
-import json
 import math
 import time
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rosutil import ros_context, spin_until
-from std_msgs.msg import Float64, Float64MultiArray, String
+from std_msgs.msg import Float64, Float64MultiArray
 
-from flexjoint_ros.core.command import Command
 from flexjoint_ros.core.controller import Gains
-from flexjoint_ros.core.model import PAPER_REFERENCE, QuanserParams, phase_model
-from flexjoint_ros.core.plant import Disturbance
-from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
+from flexjoint_ros.core.sampled import simulate_sampled
 from flexjoint_ros.errors import ConfigError
+from flexjoint_ros.io.diagnostics import level_name, status_values
 from flexjoint_ros.nodes.controller_node import ControllerNode
 from flexjoint_ros.nodes.plant_node import PlantNode
+from flexjoint_ros.parameters import ControllerConfig, PlantConfig, offline_scenario
 
 pytestmark = pytest.mark.ros
 
@@ -29,22 +28,15 @@ BIG_QUEUE = 100_000
 
 
 def offline(duration: float, *, delay_steps: int = 0, gain_changes=()):
-    """The offline simulation of the nodes' default scenario (config defaults)."""
-    return simulate_sampled(
-        SampledScenario(
-            nominal=phase_model(QuanserParams()),
-            reference=PAPER_REFERENCE,
-            gains=Gains(5.0, 0.01, TS),
-            duration=duration,
-            true_params=QuanserParams(),
-            uncertainty=0.4,
-            disturbance=Disturbance(2.0, 1 / (2 * math.pi)),
-            command=Command("step", 1.0),
-            delay_steps=delay_steps,
-            gain_changes=gain_changes,
-        ),
-        record=True,
+    """The offline simulation of the nodes' default scenario (the schema's defaults, the shipped YAML's)."""
+    sc = offline_scenario(
+        PlantConfig.from_params({}),
+        ControllerConfig.from_params({}),
+        duration=duration,
+        delay_steps=delay_steps,
+        gain_changes=gain_changes,
     )
+    return simulate_sampled(sc, record=True)
 
 
 class Collector:
@@ -211,15 +203,25 @@ def _plant_alone(ctx, ex, **overrides):
     return plant, pub, states
 
 
-def test_diagnostics_report_the_counts_as_json():
+def _statuses(msgs, name):
+    """(level, message, values) of each status named ``name`` in DiagnosticArray messages."""
+    return [(level_name(st.level), st.message, status_values(st)) for m in msgs for st in m.status if st.name == name]
+
+
+def test_the_plant_reports_its_status_and_counters_on_diagnostics():
     with ros_context() as (ctx, ex):
         plant, pub, _ = _plant_alone(ctx, ex)
         listener = plant.__class__.__mro__[1]("listener", context=ctx)
-        diag = Collector(listener, "plant/diagnostics", String)
+        diag = Collector(listener, "/diagnostics", DiagnosticArray)
         ex.add_node(listener)
-        pub.publish(Float64(data=float("nan")))
-        assert spin_until(ex, lambda: any(json.loads(m.data)["refused_nonfinite"] == 1 for m in diag.msgs), 5.0)
-        last = json.loads(diag.msgs[-1].data)
+        assert spin_until(ex, lambda: bool(_statuses(diag.msgs, "plant")), 5.0)
+        assert _statuses(diag.msgs, "plant")[0][0] == "OK"
+        pub.publish(Float64(data=float("nan")))  # refused, and then silence: the watchdog trips
+        assert spin_until(ex, lambda: any(v["refused_nonfinite"] == 1 for *_, v in _statuses(diag.msgs, "plant")), 5.0)
+        level, message, last = _statuses(diag.msgs, "plant")[-1]
+    assert (level, message) == ("WARN", "no command for 0.05 s: watchdog holding 0 V")
+    assert last["watchdog_active"] is True and last["refused_nonfinite"] == 1
+    assert diag.msgs[-1].status[0].hardware_id.startswith("flexjoint_ros")
     for key in ("samples_on_time", "samples_late", "samples_skipped", "on_time_fraction", "cpu_s", "latency_max_s"):
         assert key in last, key
 

@@ -8,15 +8,14 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from rosutil import next_domain_id
 
-from flexjoint_ros.core.command import Command
-from flexjoint_ros.core.controller import Gains
-from flexjoint_ros.core.model import PAPER_REFERENCE, QuanserParams, phase_model
-from flexjoint_ros.core.plant import Disturbance
-from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
+from flexjoint_ros.app.report import I_UM, I_ZM, N_INTERNALS
+from flexjoint_ros.core.sampled import simulate_sampled
 from flexjoint_ros.io.bag import read_bag
+from flexjoint_ros.parameters import ControllerConfig, PlantConfig, offline_scenario
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -47,21 +46,11 @@ def _run(tmp_path, *args: str) -> subprocess.CompletedProcess:
     )
 
 
-def _offline(duration: float, delay_steps: int) -> float:
-    res = simulate_sampled(
-        SampledScenario(
-            nominal=phase_model(QuanserParams()),
-            reference=PAPER_REFERENCE,
-            gains=Gains(5.0, 0.01, 1e-3),
-            duration=duration,
-            true_params=QuanserParams(),
-            uncertainty=0.4,
-            disturbance=Disturbance(2.0, 1 / (2 * math.pi)),
-            command=Command(),
-            delay_steps=delay_steps,
-        )
-    )
-    return float(res.rms_tracking_error)
+def _offline(duration: float, delay_steps: int, **controller) -> float:
+    """The offline twin of the shipped configuration (schema defaults = config/flexjoint.yaml)."""
+    cfg = ControllerConfig.from_params(controller)
+    sc = offline_scenario(PlantConfig.from_params({}), cfg, duration=duration, delay_steps=delay_steps)
+    return float(simulate_sampled(sc).rms_tracking_error)
 
 
 def _check(tmp_path, proc, duration):
@@ -83,26 +72,37 @@ def _check(tmp_path, proc, duration):
     return summary
 
 
-def test_free_running_run_tracks_and_leaves_a_bag_and_figures(tmp_path):
+def test_the_default_run_tracks_a_square_wave_set_point_and_leaves_a_bag_and_figures(tmp_path):
     proc = _run(tmp_path, "--duration", "3")
     summary = _check(tmp_path, proc, 3.0)
     assert summary["mode"] == "free-running"
     assert summary["achieved_control_rate_hz"] > 500
+    assert "reference unit_dc, u_m square 0.35, period 5 s" in proc.stdout
+    # The set-point: u_m is +-0.35 rad, and the model's tip angle y_m goes to both sides.
+    rows = np.concatenate([m.data for m in read_bag(tmp_path / "run" / "bag")["/controller/internals"].msgs])
+    rows = rows.reshape(-1, N_INTERNALS)
+    assert set(np.round(rows[:, I_UM], 9)) == {0.35, -0.35}
+    y_m = rows[:, I_ZM][:, 0]
+    assert y_m.max() > 0.9 * 0.35 and y_m[-1] < y_m.max() - 0.05  # settled near +0.35, then on its way down
     # The offline loop with one sample of transport delay, plus a margin for a
     # scheduler's hiccups on a loaded 2-core machine and the encoder's half count.
     assert summary["rms_tracking_error"] <= 1.5 * _offline(3.0, 1) + math.pi / 4096
 
 
-def test_lockstep_run_matches_the_offline_simulation(tmp_path):
-    proc = _run(tmp_path, "--duration", "2", "--lockstep", "--record-loop")
+def test_a_lockstep_run_of_the_papers_ramp_matches_the_offline_simulation(tmp_path):
+    paper = ("--reference", "paper", "--command", "step", "--amplitude", "1")
+    proc = _run(tmp_path, "--duration", "2", "--lockstep", "--record-loop", *paper)
     summary = _check(tmp_path, proc, 2.0)
     assert summary["mode"] == "lockstep"
     assert summary["max_abs_voltage"] < 10.0  # deterministic: never at the limit
     assert summary["topics"]["/clock"]["messages"] == 2000
     data = read_bag(tmp_path / "run" / "bag")
     assert len(data["/motor_voltage"].msgs) == len(data["/joint_states"].msgs) == 2000
+    # every command the bag holds reached the plant, and the summary says so (not 2 fewer)
+    assert summary["plant"]["commands"] == len(data["/motor_voltage"].msgs)
     # Measured (encoder) tip angle against the offline true one: within the encoder's resolution.
-    assert summary["rms_tracking_error"] == pytest.approx(_offline(2.0, 0), abs=2 * math.pi / 4096)
+    offline = _offline(2.0, 0, reference_model="paper", command_shape="step", command_amplitude=1.0)
+    assert summary["rms_tracking_error"] == pytest.approx(offline, abs=2 * math.pi / 4096)
 
 
 def test_a_node_that_cannot_start_fails_the_run_with_its_name_and_log(tmp_path):
@@ -174,14 +174,14 @@ def _cmdline(pid: str) -> bytes:
 
 
 def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
-    """Another process on the run's own domain publishes {"done": true} on
-    plant/diagnostics through the first second of stepping: the run takes progress
-    only from its single plant, so it goes on to its full duration."""
+    """Another process on the run's own domain publishes a plant status with done
+    on /diagnostics through the first second of stepping: the run takes progress
+    only while its own three nodes are the publishers, so it goes on to its full duration."""
     import time
 
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.context import Context
-    from std_msgs.msg import String
 
     domain = next_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
@@ -193,7 +193,9 @@ def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
     rclpy.init(context=ctx, domain_id=domain)
     try:
         node = rclpy.create_node("forger", context=ctx)
-        pub = node.create_publisher(String, "plant/diagnostics", 10)
+        pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        done = [KeyValue(key="done", value="true"), KeyValue(key="t", value="3.0")]
+        forged = DiagnosticArray(status=[DiagnosticStatus(name="plant", values=done)])
         started = None
         deadline = time.monotonic() + 120
         while proc.poll() is None and time.monotonic() < deadline:
@@ -201,7 +203,7 @@ def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
                 started = time.monotonic()
             if started is not None and time.monotonic() > started + 1.0:
                 break  # the forger leaves after a second of the run's stepping
-            pub.publish(String(data=json.dumps({"done": True, "t": 3.0})))
+            pub.publish(forged)
             time.sleep(0.05)  # a forger's publishing rate, not a synchronization
         node.destroy_publisher(pub)
         _, stderr = proc.communicate(timeout=120)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -11,6 +10,7 @@ import numpy as np
 
 from flexjoint_ros.errors import BagError
 from flexjoint_ros.io.bag import TopicData, read_bag
+from flexjoint_ros.io.diagnostics import status_values
 
 __all__ = ["RunData", "format_summary", "load_run", "summarize"]
 
@@ -63,12 +63,12 @@ def load_run(path: str | Path) -> RunData:
             for p in ev.changed_parameters:
                 if p.name in ("k", "tau"):
                     events.append((ev.stamp.sec + ev.stamp.nanosec * 1e-9, p.name, float(p.value.double_value)))
-    diag = None
-    if "/plant/diagnostics" in topics and topics["/plant/diagnostics"].msgs:
-        try:
-            diag = json.loads(topics["/plant/diagnostics"].msgs[-1].data)
-        except ValueError:
-            diag = None
+    diag = None  # the plant's last status on /diagnostics
+    for array in reversed(topics.get("/diagnostics", TopicData("")).msgs):
+        plant = [s for s in array.status if s.name == "plant"]
+        if plant:
+            diag = status_values(plant[0])
+            break
     return RunData(path, topics, internals, state, events, diag)
 
 

@@ -23,8 +23,10 @@ from typing import Any
 
 from flexjoint_ros.app import outdir
 from flexjoint_ros.app.launch import node_command
+from flexjoint_ros.core.command import COMMAND_SHAPES
 from flexjoint_ros.errors import ConfigError, ParameterError, RunError
-from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, load_params_file
+from flexjoint_ros.io.diagnostics import status_values
+from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, ControllerConfig, load_params_file
 
 __all__ = ["RunError", "add_run_parser", "default_params_file", "run"]
 
@@ -33,6 +35,7 @@ NODES = ("recorder", "plant", "controller")
 RUN_OWNED = ("bag", "figures", "logs", "params.yaml", "summary.json")
 RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "topics")
 GRACE_S = 5.0
+DIAGNOSTICS = "/diagnostics"
 #: Below this fraction of samples on time a run says that real time was not held.
 ON_TIME_REQUIRED = 0.99
 #: The final line each node logs, with its counters as JSON.
@@ -140,9 +143,9 @@ class _Monitor:
 
     def __init__(self, env: dict[str, str]) -> None:
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
-        from std_msgs.msg import String
 
         # The monitor lives in the run's isolated scope too (discovery range, domain):
         # a peer on the LAN must not see it, nor receive its latched plant/start.
@@ -156,9 +159,8 @@ class _Monitor:
         self.ex.add_node(self.node)
         self.diag: dict[str, Any] = {}
         self.recorder: dict[str, Any] = {}
-        self.node.create_subscription(String, "plant/diagnostics", self._on_diagnostics, 10)
-        self.foreign: set[str] = set()  # publishers of plant/diagnostics other than the run's plant
-        self.node.create_subscription(String, "recorder/status", lambda m: self._set("recorder", m.data), 10)  # type: ignore[attr-defined]
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, 10)
+        self.foreign: set[str] = set()  # publishers of /diagnostics other than the run's three nodes
 
     def start_plant(self) -> None:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -171,17 +173,18 @@ class _Monitor:
         self._start_pub.publish(Empty())
 
     def _on_diagnostics(self, msg: Any) -> None:
-        """Progress and "done" only from the run's own plant: one publisher, named plant."""
-        infos = self.node.get_publishers_info_by_topic("plant/diagnostics")
-        names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
-        if names != ["/plant"]:
-            self.foreign |= set(names) if len(names) > 1 else set(names) - {"/plant"}
+        """Progress and "done" only while the run's own nodes are the publishers: plant, controller, recorder."""
+        infos = self.node.get_publishers_info_by_topic(DIAGNOSTICS)
+        names = {f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos}
+        if not names <= {"/plant", "/controller", "/recorder"}:
+            self.foreign |= names - {"/plant", "/controller", "/recorder"}
             return
-        self._set("diag", msg.data)
-
-    def _set(self, attr: str, data: str) -> None:
-        with contextlib.suppress(ValueError):
-            setattr(self, attr, json.loads(data))
+        for status in msg.status:
+            values = status_values(status)
+            if status.name == "plant":
+                self.diag = values
+            elif status.name == "recorder":
+                self.recorder = values
 
     def spin_until(self, cond: Callable[[], bool], timeout: float, check: Callable[[], None]) -> bool:
         deadline = time.monotonic() + timeout
@@ -221,6 +224,12 @@ def run(args: argparse.Namespace) -> int:
     for key in ("k", "tau"):
         if getattr(args, key) is not None:
             ctrl[key] = float(getattr(args, key))
+    for opt, key in (("reference", "reference_model"), ("command", "command_shape")):
+        if getattr(args, opt) is not None:
+            ctrl[key] = getattr(args, opt)
+    for opt, key in (("amplitude", "command_amplitude"), ("period", "command_period")):
+        if getattr(args, opt) is not None:
+            ctrl[key] = float(getattr(args, opt))
     if args.lockstep:
         plant["lockstep"] = ctrl["lockstep"] = True
     loop_topics = ["joint_states", "motor_voltage"] + (["/clock"] if args.lockstep or plant.get("lockstep") else [])
@@ -262,9 +271,13 @@ def run(args: argparse.Namespace) -> int:
             print(*a, flush=True)
 
     lockstep = bool(plant.get("lockstep", False))
+    c = CONFIGS["controller"].from_params(ctrl)
+    assert isinstance(c, ControllerConfig)
+    period = f", period {c.command_period:g} s" if c.command_shape != "step" else ""
+    shape = f"{c.command_shape} {c.command_amplitude:g}{period}"
     say(
         f"flexjoint run: {args.duration:g} s, {'lockstep' if lockstep else 'free-running'}, "
-        f"k={ctrl.get('k', 5.0):g}, tau={ctrl.get('tau', 0.01):g} s; " + "; ".join(notes)
+        f"k={c.k:g} 1/s, tau={c.tau:g} s, reference {c.reference_model}, u_m {shape}; " + "; ".join(notes)
     )
     say(f"  parameters: {params_file} -> {run_params}")
 
@@ -281,7 +294,7 @@ def run(args: argparse.Namespace) -> int:
     running = False
     try:
         procs.start("recorder")
-        if not monitor.spin_until(lambda: monitor.publishers("recorder/status") >= 1, args.startup_timeout, check):
+        if not monitor.spin_until(lambda: bool(monitor.recorder), args.startup_timeout, check):
             raise procs.failure("recorder", f"was not discovered within {args.startup_timeout:g} s")
         # Both at once (each takes a second or two to import); the plant waits
         # for the controller before it steps.
@@ -331,7 +344,7 @@ def run(args: argparse.Namespace) -> int:
             bar.close()
         if not done:
             forged = (
-                f"; plant/diagnostics also had other publishers ({sorted(monitor.foreign)}), so the run could not "
+                f"; {DIAGNOSTICS} also had other publishers ({sorted(monitor.foreign)}), so the run could not "
                 "trust its progress and ignored it"
                 if monitor.foreign
                 else ""
@@ -506,6 +519,16 @@ def add_run_parser(sub: Any) -> None:
     sp.add_argument("--duration", type=float, default=10.0, help="simulated seconds to run (default 10)")
     sp.add_argument("--k", type=float, default=None, help="sliding-surface pole, 1/s (overrides the file)")
     sp.add_argument("--tau", type=float, default=None, help="UDE time constant, s (overrides the file)")
+    sp.add_argument(
+        "--reference",
+        choices=["unit_dc", "paper"],
+        default=None,
+        help="reference model (overrides the file): unit_dc, a tip-angle set-point (the default file's); "
+        "paper, eq. 39, which integrates u_m (the paper's ramp: --reference paper --command step --amplitude 1)",
+    )
+    sp.add_argument("--command", choices=list(COMMAND_SHAPES), default=None, help="u_m shape (overrides the file)")
+    sp.add_argument("--amplitude", type=float, default=None, help="u_m amplitude (unit_dc: rad); overrides the file")
+    sp.add_argument("--period", type=float, default=None, help="u_m period for square and sine, s")
     sp.add_argument("--lockstep", action="store_true", help="deterministic: the plant drives simulated time")
     sp.add_argument("--params-file", type=Path, default=None, help="parameters (default: the package's flexjoint.yaml)")
     sp.add_argument(

@@ -3,8 +3,9 @@
 Subscribes ``joint_states`` and ``reference`` (std_msgs/Float64: u_m until a
 ``command_*`` parameter is set again); publishes ``motor_voltage`` (V, within
 +/- ``voltage_limit``) and ``controller/internals`` (batched rows of
-``INTERNALS_LABELS``). Checks, time base, catch-up, supervision and the timer
-trigger are :class:`ControllerRuntime`'s; this node moves messages and parameters.
+``INTERNALS_LABELS``), and its status on ``/diagnostics`` (1 Hz). Checks, time
+base, catch-up, supervision and the timer trigger are :class:`ControllerRuntime`'s;
+this node moves messages and parameters.
 """
 
 from __future__ import annotations
@@ -22,26 +23,19 @@ from flexjoint_ros.core.controller import UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
 from flexjoint_ros.core.model import QuanserParams, phase_model, reference_preset
 from flexjoint_ros.nodes import binding, entry, topics
+from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.nodes.wire import JointStateCodec, encode_float64
-from flexjoint_ros.parameters import CONTROLLER_PARAMS, ControllerConfig, safe_gain_ranges
+from flexjoint_ros.parameters import CONTROLLER_PARAMS, ControllerConfig, gain_descriptors
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS, JOINT_NAMES, ControllerRuntime, ControlOutput
+from flexjoint_ros.runtime.status import controller_status
 
 __all__ = ["INTERNALS_LABELS", "ControllerNode", "main"]
-
-
-def _gain_descriptors(cfg: ControllerConfig) -> dict[str, tuple[tuple[float, float], str]]:
-    """k and tau ranges at this node's (read-only) rate, with the reason."""
-    r, ts = safe_gain_ranges(cfg.sample_time), cfg.sample_time
-    return {
-        "k": (r["k"], f"k <= 0.1/Ts = {0.1 / ts:g} 1/s: beyond it encoder quantisation rings the loop into the limit"),
-        "tau": (r["tau"], f"tau >= 5 Ts = {5 * ts:g} s: below it encoder quantisation drives the UDE into the limit"),
-    }
 
 
 class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("controller", **kwargs)
-        self.binding = binding.ParameterBinding(self, CONTROLLER_PARAMS, ControllerConfig, describe=_gain_descriptors)
+        self.binding = binding.ParameterBinding(self, CONTROLLER_PARAMS, ControllerConfig, describe=gain_descriptors)
         self.binding.on_change = self._on_params
         cfg: ControllerConfig = self.binding.config
         self.cfg, self.executor_kind = cfg, cfg.executor
@@ -68,7 +62,8 @@ class ControllerNode(Node):
         self.source = topics.SingleSource(self, "joint_states", exclusive=cfg.exclusive_command)
         # Best effort matches a publisher of either reliability (a user's script).
         self.create_subscription(Float64, "reference", self._on_reference, topics.control_qos("best_effort"))
-        self._rejected = 0
+        self._rejected = self._reported = 0
+        self.diag, self._next_diag = DiagnosticsPublisher(self), 0.0
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first measurement
         entry.set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(
@@ -128,9 +123,15 @@ class ControllerNode(Node):
             self.internals.flush()  # the plant stopped or stalled: no step waits in a batch
             what = "holding (lockstep)" if self.cfg.lockstep else "commanding 0 V"
             self.get_logger().warn(f"no good measurement for {self.cfg.measurement_timeout:g} s: {what}")
+        if (now := time.monotonic()) >= self._next_diag:
+            self._next_diag, d = now + 1.0, self.diagnostics()
+            n, self._reported = sum(self.rt.rejected.values()) - self._reported, sum(self.rt.rejected.values())
+            self.diag.publish(*controller_status(d, stale=self.rt.stale, new_rejections=n,
+                                                 last_reason=self.rt.last_reason), d)  # fmt: skip
 
     def diagnostics(self) -> dict[str, object]:
         d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), "measurement_sources": self.source.count}
+        d["exclusive_hold"] = self.source.exclusive and self.source.count > 1
         return {**d, "executor": self.cfg.executor}
 
     def close(self) -> None:

@@ -2,7 +2,7 @@
 
 Publishes ``joint_states`` (``servo`` = theta, ``arm`` = alpha, quantised like
 the encoders), ``plant/state`` (true state and applied voltage, batched rows)
-and ``plant/diagnostics`` (JSON, 1 Hz); takes ``motor_voltage`` (V). The loop
+and its status on ``/diagnostics`` (1 Hz); takes ``motor_voltage`` (V). The loop
 -- deadlines, sub-steps, watchdog, accounting -- is :class:`PlantRuntime`.
 """
 
@@ -15,13 +15,15 @@ from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64
 
 from flexjoint_ros.nodes import binding, entry, topics
+from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.nodes.wire import JointStateCodec, decode_float64
 from flexjoint_ros.parameters import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.runtime.controller import JOINT_NAMES
 from flexjoint_ros.runtime.plant import STATE_LABELS, SUBSTEPS, PlantRuntime, PlantSample
+from flexjoint_ros.runtime.status import plant_status
 
 
 class PlantNode(Node):
@@ -39,7 +41,7 @@ class PlantNode(Node):
         qos = topics.control_qos(cfg.qos_reliability)
         self.pub_joint = topics.control_publisher(self, JointState, "joint_states", qos)
         self.state = topics.BatchedRows(self, "plant/state", "sample", STATE_LABELS, cfg.state_batch)
-        self.pub_diag = self.create_publisher(String, "plant/diagnostics", 10)
+        self.diag = DiagnosticsPublisher(self)
         self.pub_clock = topics.control_publisher(self, Clock, "/clock") if cfg.lockstep else None
         self.create_subscription(Float64, "motor_voltage", self._on_command, qos, raw=True)
         self.start = topics.latched_trigger(self, "plant/start")
@@ -78,12 +80,9 @@ class PlantNode(Node):
         n, c = self.cfg.wait_for_subscribers, self.cfg
         return self.start.is_set() and (
             not (c.lockstep or c.wait_for_controller)
-            or (
-                self.count_publishers("motor_voltage") > 0
-                and self.pub_joint.get_subscription_count() >= max(n, 1 if c.lockstep else 0)
-                and self.count_subscribers("motor_voltage") >= n
-            )
-        )
+            or (self.count_publishers("motor_voltage") > 0 and self.count_subscribers("motor_voltage") >= n
+                and self.pub_joint.get_subscription_count() >= max(n, 1 if c.lockstep else 0))
+        )  # fmt: skip
 
     def poll_timeout(self) -> float:
         deadline = self.rt.next_deadline()
@@ -101,14 +100,16 @@ class PlantNode(Node):
             self.rt.exclusive_hold = self.source.check(now)
             self._publish(self.rt.tick(now))
         if self.rt.watchdog_active != self._warned_watchdog:
-            self._warned_watchdog = self.rt.watchdog_active
-            if self._warned_watchdog:
-                self.get_logger().warn(f"no command for {self.cfg.command_timeout:g} s: holding 0 V")
-            else:
-                self.get_logger().info("commands are back; watchdog released")
+            self._warned_watchdog = on = self.rt.watchdog_active
+            log = self.get_logger().warn if on else self.get_logger().info
+            log(f"no command for {self.cfg.command_timeout:g} s: holding 0 V" if on else "commands are back")
         if now >= self._next_diag:
             self._next_diag = now + 1.0
-            self.pub_diag.publish(String(data=json.dumps(self.diagnostics())))
+            self._send_status()
+
+    def _send_status(self) -> None:
+        d = self.diagnostics()
+        self.diag.publish(*plant_status(d, command_timeout=self.cfg.command_timeout), d)
 
     def _publish(self, s: PlantSample | None) -> None:
         if s is None:
@@ -116,7 +117,7 @@ class PlantNode(Node):
                 self._done_logged = True
                 self.state.flush()
                 self.get_logger().info(f"duration reached: {self.rt.sim.steps} samples, t = {self.rt.sim.t:.3f} s")
-                self.pub_diag.publish(String(data=json.dumps(self.diagnostics())))
+                self._send_status()
             return
         sec, nsec = divmod(s.stamp_ns, 1_000_000_000)
         if self.pub_clock is not None:

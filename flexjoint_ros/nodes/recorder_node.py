@@ -7,24 +7,22 @@ the bag; after SIGKILL or a full disk the closed chunks remain and ``flexjoint r
 from __future__ import annotations
 
 import functools
-import importlib
 import json
 import time
 from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 
-from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
-from rclpy.validate_topic_name import validate_topic_name
-from std_msgs.msg import String
 
 from flexjoint_ros.errors import BagError, ConfigError
 from flexjoint_ros.io.bag import BagWriter
 from flexjoint_ros.nodes import binding, entry, topics
+from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.parameters import RECORDER_PARAMS, RecorderConfig
+from flexjoint_ros.runtime.status import recorder_status
 
 DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
 
@@ -38,6 +36,7 @@ class RecorderNode(Node):
         self.binding = binding.ParameterBinding(self, RECORDER_PARAMS, RecorderConfig)
         cfg: RecorderConfig = self.binding.config
         out = cfg.output or datetime.now().strftime("flexjoint_%Y%m%d_%H%M%S")
+        self._wanted = topics.resolve_names(self, cfg.topics)  # before the bag: a bad name leaves no file
         try:
             self.bag = BagWriter(
                 out, chunk_size=cfg.chunk_size, compression=cfg.compression, flush_period=cfg.flush_period
@@ -46,22 +45,15 @@ class RecorderNode(Node):
             raise ConfigError(f"recorder: {exc}") from None
         self.path = Path(out)
         self.received: dict[str, int] = {}
-        try:
-            for t in cfg.topics:
-                validate_topic_name(t)
-            self._wanted = [self.resolve_topic_name(t) for t in cfg.topics]
-        except InvalidTopicNameException as exc:
-            self.bag.close()
-            raise ConfigError(f"recorder: invalid topic in topics: {exc}") from None
         self._subs: dict[str, Subscription | None] = {}
         self._types: dict[str, str] = {}
         self.activity = 0  # messages taken: the drain at shutdown watches it
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first message
         self.failed = ""  # why recording stopped, if a write failed
         self.stop_requested = False  # read by the spin loop
-        self.pub_status = self.create_publisher(String, "recorder/status", 10)
+        self.diag, self._said = DiagnosticsPublisher(self), ""
         self.create_timer(0.2, self._discover)
-        self.create_timer(0.25, lambda: self.pub_status.publish(String(data=json.dumps(self.status()))))
+        self.create_timer(1.0, self._send_status)
         # A quiet topic still reaches the disk: close the open chunk once it is old.
         self.create_timer(cfg.flush_period, functools.partial(self._guard, self.bag.flush))
         self._discover()
@@ -76,15 +68,21 @@ class RecorderNode(Node):
             if infos:
                 reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
                 self._subscribe(topic, types[topic][0], reliable=reliable)
+        matched = json.dumps(self.status()["matched_publishers"])
+        if matched != self._said:  # at once when a topic is matched: a run waits for that to start
+            self._send_status()
+
+    def _send_status(self) -> None:
+        d = self.status()
+        self._said = json.dumps(d["matched_publishers"])
+        self.diag.publish(*recorder_status(d), d)
 
     def _subscribe(self, topic: str, msgtype: str, *, reliable: bool) -> None:
         r = ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH, reliability=r)  # volatile
-        try:
-            pkg, kind, name = msgtype.split("/")
-            cls = getattr(importlib.import_module(f"{pkg}.{kind}"), name)
-        except (ImportError, AttributeError, ValueError) as exc:
-            self.get_logger().warn(f"not recording {topic}: cannot load {msgtype}: {exc}")
+        cls = topics.message_class(msgtype)
+        if isinstance(cls, str):
+            self.get_logger().warn(f"not recording {topic}: {cls}")
             self._subs[topic] = None
             return
         self._types[topic] = msgtype

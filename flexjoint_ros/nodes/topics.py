@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import importlib
 import threading
 from collections.abc import Sequence
 from typing import Any
 
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.validate_topic_name import validate_topic_name
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from std_msgs.msg import Empty, Float64MultiArray, MultiArrayDimension
+
+from flexjoint_ros.errors import ConfigError
 
 __all__ = [
     "CONTROL_QOS",
@@ -149,3 +154,24 @@ def to_bag_qos(p: QoSProfile) -> Qos:
         liveliness_lease_duration=_qos_time(p.liveliness_lease_duration),
         avoid_ros_namespace_conventions=p.avoid_ros_namespace_conventions,
     )
+
+
+def message_class(msgtype: str) -> type | str:
+    """The message class of ``pkg/msg/Name``, or why it cannot be loaded."""
+    try:
+        pkg, kind, name = msgtype.split("/")
+        cls: type = getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+    except (ImportError, AttributeError, ValueError) as exc:
+        return f"cannot load {msgtype}: {exc}"
+    return cls
+
+
+def resolve_names(node: Node, names: list[str]) -> list[str]:
+    """``names`` resolved in ``node``'s namespace; ConfigError names the first invalid one."""
+    try:
+        for t in names:
+            validate_topic_name(t)
+        return [node.resolve_topic_name(t) for t in names]
+    except InvalidTopicNameException as exc:
+        msg = f"{node.get_name()}: invalid topic in topics: {exc}"
+        raise ConfigError(msg) from None

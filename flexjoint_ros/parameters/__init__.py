@@ -5,7 +5,15 @@
 * :mod:`.files` -- a ``ros__parameters`` YAML file read and checked.
 """
 
-from flexjoint_ros.parameters.configs import CONFIGS, ControllerConfig, PlantConfig, RecorderConfig, safe_gain_ranges
+from flexjoint_ros.parameters.configs import (
+    CONFIGS,
+    ControllerConfig,
+    PlantConfig,
+    RecorderConfig,
+    gain_descriptors,
+    offline_scenario,
+    safe_gain_ranges,
+)
 from flexjoint_ros.parameters.files import load_params_file
 from flexjoint_ros.parameters.schema import (
     CONTROLLER_PARAMS,
@@ -27,6 +35,8 @@ __all__ = [
     "ParamSpec",
     "PlantConfig",
     "RecorderConfig",
+    "gain_descriptors",
     "load_params_file",
+    "offline_scenario",
     "safe_gain_ranges",
 ]

@@ -16,8 +16,9 @@ from typing import Any
 from flexjoint_ros.core.command import COMMAND_SHAPES, Command
 from flexjoint_ros.core.controller import ANTI_WINDUP, Gains
 from flexjoint_ros.core.filters import check_filter
-from flexjoint_ros.core.model import QuanserParams, physical_matrices, reference_preset
+from flexjoint_ros.core.model import QuanserParams, phase_model, physical_matrices, reference_preset
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
+from flexjoint_ros.core.sampled import SampledScenario
 from flexjoint_ros.core.validate import short
 from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.parameters.schema import (
@@ -33,6 +34,8 @@ __all__ = [
     "ControllerConfig",
     "PlantConfig",
     "RecorderConfig",
+    "gain_descriptors",
+    "offline_scenario",
     "safe_gain_ranges",
 ]
 
@@ -170,6 +173,15 @@ def safe_gain_ranges(sample_time: float) -> dict[str, tuple[float, float]]:
     return {"k": (1e-6, SAFE_K_TS / sample_time), "tau": (SAFE_TAU_TS * sample_time, 100.0)}
 
 
+def gain_descriptors(cfg: ControllerConfig) -> dict[str, tuple[tuple[float, float], str]]:
+    """k and tau ranges at a controller's (read-only) rate, with the reason: its parameter descriptors."""
+    r, ts = safe_gain_ranges(cfg.sample_time), cfg.sample_time
+    return {
+        "k": (r["k"], f"k <= 0.1/Ts = {0.1 / ts:g} 1/s: beyond it encoder quantisation rings the loop into the limit"),
+        "tau": (r["tau"], f"tau >= 5 Ts = {5 * ts:g} s: below it encoder quantisation drives the UDE into the limit"),
+    }
+
+
 def _check_safe_gains(k: float, tau: float, sample_time: float) -> None:
     """k and tau within their ranges at this rate, one message form for every way out."""
     ranges = safe_gain_ranges(sample_time)
@@ -274,3 +286,47 @@ class RecorderConfig:
 
 
 CONFIGS: dict[str, Any] = {"plant": PlantConfig, "controller": ControllerConfig, "recorder": RecorderConfig}
+
+
+def offline_scenario(
+    plant: PlantConfig,
+    controller: ControllerConfig,
+    *,
+    duration: float,
+    delay_steps: int = 0,
+    gain_changes: tuple[tuple[float, Gains], ...] = (),
+) -> SampledScenario:
+    """The offline twin of a plant and a controller node with these parameters.
+
+    ``delay_steps`` 0 is lockstep; a free-running loop applies each command
+    about one sample later. The nodes' controller knows the nominal Quanser
+    model, as :class:`ControllerNode` does.
+    """
+    if plant.rate_hz != controller.rate_hz:
+        msg = f"plant rate_hz {plant.rate_hz:g} and controller rate_hz {controller.rate_hz:g} differ"
+        raise ParameterError(msg)
+    if plant.voltage_limit != controller.voltage_limit:
+        msg = (
+            f"plant voltage_limit {plant.voltage_limit:g} V and controller voltage_limit "
+            f"{controller.voltage_limit:g} V differ; the offline loop has one limit"
+        )
+        raise ParameterError(msg)
+    x0 = plant.initial_state
+    return SampledScenario(
+        nominal=phase_model(QuanserParams()),
+        reference=reference_preset(controller.reference_model),
+        gains=controller.gains,
+        duration=duration,
+        true_params=plant.true_params,
+        uncertainty=plant.uncertainty,
+        disturbance=plant.disturbance,
+        voltage_limit=plant.voltage_limit,
+        counts_per_rev=plant.counts_per_rev,
+        cutoffs_hz=(float(controller.filter_cutoffs_hz[0]), float(controller.filter_cutoffs_hz[1])),
+        filter_damping=controller.filter_damping,
+        delay_steps=delay_steps,
+        gain_changes=gain_changes,
+        x0=(float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3])),
+        command=controller.command,
+        anti_windup=controller.anti_windup,
+    )

@@ -199,10 +199,15 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         "'measurement': one control step per new joint_states (lowest latency); "
         "'timer': a timer at rate_hz on the latest joint_states",
     ),
-    _p("reference_model", "paper", "reference model preset: 'paper' (eq. 39, tip-rate command) or 'unit_dc'"),
-    _p("command_shape", "step", "u_m(t): 'step', 'square' or 'sine'", live=True),
-    _p("command_amplitude", 1.0, "u_m amplitude", live=True, range=(-100.0, 100.0)),
-    _p("command_period", 10.0, "u_m period for square and sine, s", live=True, range=(1e-3, 1e6)),
+    _p(
+        "reference_model",
+        "unit_dc",
+        "reference model preset: 'unit_dc' (y_m settles at u_m: a tip-angle set-point) "
+        "or 'paper' (eq. 39, which integrates u_m: the paper's ramp)",
+    ),
+    _p("command_shape", "square", "u_m(t): 'step', 'square' or 'sine'", live=True),
+    _p("command_amplitude", 0.35, "u_m amplitude (rad with unit_dc: 0.35 = 20 deg)", live=True, range=(-100.0, 100.0)),
+    _p("command_period", 5.0, "u_m period for square and sine, s", live=True, range=(1e-3, 1e6)),
     _p(
         "velocity_source",
         "filter",
@@ -256,7 +261,7 @@ RECORDER_PARAMS: tuple[ParamSpec, ...] = (
         [
             "controller/internals",
             "plant/state",
-            "plant/diagnostics",
+            "/diagnostics",
             "reference",
             "/parameter_events",
         ],

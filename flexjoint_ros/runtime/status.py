@@ -1,0 +1,67 @@
+"""Each node's status, as ``diagnostic_msgs/DiagnosticStatus`` carries it: a level, a line, key-values.
+
+The levels follow the ROS convention (what rqt_robot_monitor, Foxglove's
+diagnostics panel and diagnostic_aggregator read on ``/diagnostics``):
+
+* ``OK``;
+* ``WARN``: the loop runs but not as it should -- real time not held, the
+  watchdog holding 0 V, measurements ignored, a topic not yet recorded;
+* ``ERROR``: stopped by a fault -- two sources of commands or of
+  measurements (both held at 0 V), a recording the disk refused.
+
+The counters go out as key-values (:mod:`flexjoint_ros.io.diagnostics`).
+Nothing here imports ROS; the nodes publish what these functions return.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+__all__ = ["ERROR", "OK", "WARN", "controller_status", "plant_status", "recorder_status"]
+
+OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
+#: Below this fraction of samples on time the plant says real time is not held.
+ON_TIME_REQUIRED = 0.99
+
+
+def plant_status(d: Mapping[str, Any], *, command_timeout: float) -> tuple[int, str]:
+    """The plant's level and line from its diagnostics (:meth:`PlantRuntime.diagnostics`)."""
+    if d.get("exclusive_hold"):
+        return ERROR, f"{d.get('command_sources')} sources of motor_voltage: holding 0 V until one remains"
+    if d.get("watchdog_active"):
+        return WARN, f"no command for {command_timeout:g} s: watchdog holding 0 V"
+    frac = d.get("on_time_fraction")
+    if isinstance(frac, float) and frac < ON_TIME_REQUIRED:
+        return WARN, f"real time not held: {100 * frac:.1f} % of samples on time"
+    if d.get("refused_nonfinite"):
+        return WARN, f"refused {d['refused_nonfinite']} non-finite commands (0 V instead)"
+    if d.get("done"):
+        return OK, f"duration reached at t = {d.get('t', 0.0):.3f} s"
+    if not d.get("samples_published"):
+        return OK, "waiting for the start and the controller"
+    return OK, f"running, t = {d.get('t', 0.0):.1f} s"
+
+
+def controller_status(d: Mapping[str, Any], *, stale: bool, new_rejections: int, last_reason: str) -> tuple[int, str]:
+    """The controller's level and line from its diagnostics (:meth:`ControllerRuntime.diagnostics`)."""
+    sources = int(d.get("measurement_sources") or 0)
+    if d.get("exclusive_hold"):
+        return ERROR, f"{sources} sources of joint_states: commanding 0 V until one remains"
+    if stale and d.get("steps"):
+        return WARN, "no good measurement: holding (see measurement_timeout)"
+    if new_rejections:
+        return WARN, f"ignored {new_rejections} measurements in the last second: {last_reason}"
+    if not d.get("steps"):
+        return OK, "waiting for joint_states"
+    return OK, f"controlling, {d['steps']} steps"
+
+
+def recorder_status(d: Mapping[str, Any]) -> tuple[int, str]:
+    """The recorder's level and line from its status (:meth:`RecorderNode.status`)."""
+    if d.get("failed"):
+        return ERROR, f"recording stopped: {d['failed']}"
+    missing = d.get("missing_topics") or []
+    if missing:
+        return WARN, f"no publisher yet for {missing}"
+    return OK, f"recording {len(d.get('received') or {})} topics to {d.get('bag')}"
