@@ -36,6 +36,7 @@ RUN_OWNED = ("bag", "figures", "logs", "params.yaml", "summary.json")
 RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "topics")
 GRACE_S = 5.0
 DIAGNOSTICS = "/diagnostics"
+OWN_NODES = {"/plant", "/controller", "/recorder"}
 #: Below this fraction of samples on time a run says that real time was not held.
 ON_TIME_REQUIRED = 0.99
 #: The final line each node logs, with its counters as JSON.
@@ -173,18 +174,17 @@ class _Monitor:
         self._start_pub.publish(Empty())
 
     def _on_diagnostics(self, msg: Any) -> None:
-        """Progress and "done" only while the run's own nodes are the publishers: plant, controller, recorder."""
+        """The recorder's status always; the plant's (progress, "done") only while the run's own
+        three nodes are the only publishers of /diagnostics: a forged "done" must not end a run."""
         infos = self.node.get_publishers_info_by_topic(DIAGNOSTICS)
         names = {f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos}
-        if not names <= {"/plant", "/controller", "/recorder"}:
-            self.foreign |= names - {"/plant", "/controller", "/recorder"}
-            return
+        trusted = names <= OWN_NODES
+        self.foreign |= names - OWN_NODES
         for status in msg.status:
-            values = status_values(status)
-            if status.name == "plant":
-                self.diag = values
+            if status.name == "plant" and trusted:
+                self.diag = status_values(status)
             elif status.name == "recorder":
-                self.recorder = values
+                self.recorder = status_values(status)  # only says when to start: harmless if forged
 
     def spin_until(self, cond: Callable[[], bool], timeout: float, check: Callable[[], None]) -> bool:
         deadline = time.monotonic() + timeout

@@ -195,3 +195,12 @@ def _teardown(node: Node | None, rc: int, *, limit_s: float = 5.0) -> None:
         print(f"[WARN] ROS teardown did not finish within {limit_s:g} s; exiting", file=sys.stderr, flush=True)
         sys.stdout.flush()
         os._exit(rc)
+
+
+def log_change(node: Node, on: bool, warning: str, back: str) -> None:
+    """A condition that came (a warning) or went (info). Two call sites: rclpy refuses a
+    change of severity at one."""
+    if on:
+        node.get_logger().warn(warning)
+    else:
+        node.get_logger().info(back)

@@ -101,8 +101,7 @@ class PlantNode(Node):
             self._publish(self.rt.tick(now))
         if self.rt.watchdog_active != self._warned_watchdog:
             self._warned_watchdog = on = self.rt.watchdog_active
-            log = self.get_logger().warn if on else self.get_logger().info
-            log(f"no command for {self.cfg.command_timeout:g} s: holding 0 V" if on else "commands are back")
+            entry.log_change(self, on, f"no command for {self.cfg.command_timeout:g} s: hold 0 V", "commands are back")
         if now >= self._next_diag:
             self._next_diag = now + 1.0
             self._send_status()

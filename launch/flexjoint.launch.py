@@ -1,0 +1,109 @@
+"""Plant, controller and, with ``record:=true``, the recorder.
+
+    ros2 launch flexjoint_ros flexjoint.launch.py [record:=true] [bag:=DIR] [k:=5.0] [tau:=0.01]
+        [lockstep:=true] [params_file:=FILE]
+
+``params_file`` defaults to the package's ``config/flexjoint.yaml``; ``k`` and
+``tau`` override it for the controller, ``lockstep`` for both nodes, ``bag``
+is the recorder's output directory. The values are checked by the package's
+own validators before any node starts, so a bad one fails the launch with the
+rule it broke. Each node is a ``launch_ros`` Node where the package's
+executables are installed the colcon way (``lib/flexjoint_ros``), else the
+same node as a process of this Python (a pip install).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from launch import LaunchContext, LaunchDescription
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+
+from flexjoint_ros.app.launch import node_command
+from flexjoint_ros.app.run import default_params_file
+from flexjoint_ros.errors import ConfigError, ParameterError
+from flexjoint_ros.parameters import CONFIGS, load_params_file
+
+ARGUMENTS = {
+    "params_file": ("", "parameters file (default: the package's config/flexjoint.yaml)"),
+    "k": ("", "sliding-surface pole, 1/s (overrides the file)"),
+    "tau": ("", "UDE time constant, s (overrides the file)"),
+    "lockstep": ("false", "true: deterministic, the plant drives simulated time"),
+    "record": ("false", "true: also start the recorder"),
+    "bag": ("", "the recorder's bag directory (default: flexjoint_YYYYmmdd_HHMMSS here)"),
+}
+
+
+def _flag(text: str, name: str) -> bool:
+    if text.lower() not in ("true", "false", "1", "0"):
+        msg = f"{name}:={text!r} must be true or false"
+        raise ParameterError(msg)
+    return text.lower() in ("true", "1")
+
+
+def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]]]:
+    """The parameters file and each node's overrides, validated as the nodes will."""
+    params_file = Path(get("params_file")) if get("params_file") else default_params_file()
+    over: dict[str, dict[str, Any]] = {"plant": {}, "controller": {}, "recorder": {}}
+    for key in ("k", "tau"):
+        if get(key):
+            try:
+                over["controller"][key] = float(get(key))
+            except ValueError:
+                msg = f"{key}:={get(key)!r} is not a number"
+                raise ParameterError(msg) from None
+    if _flag(get("lockstep"), "lockstep"):
+        over["plant"]["lockstep"] = over["controller"]["lockstep"] = True
+    if get("bag"):
+        over["recorder"]["output"] = get("bag")
+    loaded = load_params_file(params_file)
+    for node, values in over.items():
+        try:
+            CONFIGS[node].from_params({**loaded.get(node, {}), **values})
+        except ParameterError as exc:
+            msg = f"{params_file}: {node}: {exc}"
+            raise ConfigError(msg) from None
+    return params_file, over
+
+
+def _colcon_executable(name: str) -> bool:
+    try:
+        from ament_index_python.packages import get_package_prefix
+
+        return (Path(get_package_prefix("flexjoint_ros")) / "lib" / "flexjoint_ros" / name).exists()
+    except (ImportError, LookupError, OSError):
+        return False
+
+
+def _node(name: str, params_file: Path, overrides: dict[str, Any]) -> Any:
+    if _colcon_executable(name):
+        try:
+            from launch_ros.actions import Node
+        except ImportError:
+            pass  # launch without launch_ros: the process below is the same node
+        else:
+            return Node(
+                package="flexjoint_ros",
+                executable=name,
+                name=name,
+                parameters=[str(params_file), overrides],
+                output="screen",
+            )
+    params = [f"{k}:={str(v).lower() if isinstance(v, bool) else v}" for k, v in overrides.items()]
+    return ExecuteProcess(cmd=node_command(name, params_file=params_file, params=params), name=name, output="screen")
+
+
+def _nodes(context: LaunchContext) -> list[Any]:
+    def get(name: str) -> str:
+        return LaunchConfiguration(name).perform(context).strip()
+
+    params_file, over = _overrides(get)
+    names = ["plant", "controller"] + (["recorder"] if _flag(get("record"), "record") else [])
+    return [_node(n, params_file, over[n]) for n in names]
+
+
+def generate_launch_description() -> LaunchDescription:
+    args = [DeclareLaunchArgument(n, default_value=d, description=h) for n, (d, h) in ARGUMENTS.items()]
+    return LaunchDescription([*args, OpaqueFunction(function=_nodes)])
