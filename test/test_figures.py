@@ -52,3 +52,34 @@ def test_the_control_figure_draws_commanded_applied_demand_and_the_limit_lines(t
     title = ax.get_title()
     assert "at the +/-10 V limit" in title and "max |u| 10 V" in title
     assert "rad/s$^3$" in saved[-1].axes[1].get_ylabel()  # sigma shown as sigma/b4 with its unit
+
+
+def _sweep_report():
+    runs = []
+    for k in (1.0, 5.0):
+        for tau in (0.002, 0.01):
+            rms = {(1.0, 0.002): None, (5.0, 0.002): 2.5}.get((k, tau), 0.01 * k)
+            limit = 1.9 if (k, tau) == (5.0, 0.002) else 0.0
+            runs.append({"k": k, "tau": tau, "uncertainty": 0.4, "rms_tracking_error": rms, "time_at_limit_s": limit})
+    settings = {"plant": "quanser", "sample_time_s": 1e-3, "duration_s": 10.0, "voltage_limit_v": 10.0}
+    return {"settings": settings, "runs": runs}
+
+
+def test_the_sweep_map_frames_cells_at_the_limit_and_keeps_its_labels_readable(tmp_path, saved):
+    from matplotlib.patches import Rectangle
+
+    from flexjoint_ros.app.sweep import _heatmap
+
+    _heatmap(_sweep_report(), [1.0, 5.0], [0.002, 0.01], [0.4], tmp_path / "sweep.png")
+    (fig,) = saved
+    ax = fig.axes[0]
+    frames = [p for p in ax.patches if isinstance(p, Rectangle) and p.get_edgecolor()[:3] == (1.0, 0.0, 0.0)]
+    assert [(p.get_x() + 0.5, p.get_y() + 0.5) for p in frames] == [(1.0, 0.0)]  # k = 5, tau = 2 ms only
+    texts = {t.get_text(): t.get_color() for t in ax.texts}
+    assert texts["2.5\n1.9 s lim"] == "black"  # on the light (yellow) end: dark text
+    assert texts["0.01"] == "white"  # on the dark end
+    assert "diverged" in texts
+    # the figure title sits above the panel titles, not on them
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    assert fig._suptitle.get_window_extent(renderer).y0 >= ax.title.get_window_extent(renderer).y1

@@ -119,30 +119,51 @@ def _num(x: float) -> float | None:
 
 
 def _heatmap(report: dict[str, Any], ks: list[float], taus: list[float], uncs: list[float], path: Path) -> None:
+    """One panel per uncertainty: RMS error per (k, tau), a red frame where the command hit the limit."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
+    from matplotlib.patches import Rectangle
 
-    rms = {(r["k"], r["tau"], r["uncertainty"]): r["rms_tracking_error"] for r in report["runs"]}
-    fig, axes = plt.subplots(1, len(uncs), figsize=(3.6 * len(uncs) + 1, 3.8), squeeze=False)
-    vals = [v for v in rms.values() if v is not None and v > 0]
+    runs = {(r["k"], r["tau"], r["uncertainty"]): r for r in report["runs"]}
+    fig, axes = plt.subplots(
+        1, len(uncs), figsize=(3.2 * len(uncs) + 1.6, 4.4), squeeze=False, sharey=True, layout="constrained"
+    )
+    vals = [r["rms_tracking_error"] for r in runs.values() if r["rms_tracking_error"]]
     norm = LogNorm(vmin=min(vals), vmax=max(vals)) if vals else None
+    cmap = plt.get_cmap("viridis")
+    im = None
     for ax, u in zip(axes[0], uncs):
-        grid = np.array([[rms[(kk, tt, u)] if rms[(kk, tt, u)] is not None else np.nan for kk in ks] for tt in taus])
-        im = ax.imshow(grid, origin="lower", cmap="viridis", norm=norm, aspect="auto")
+        cells = [[runs[(kk, tt, u)] for kk in ks] for tt in taus]
+        grid = np.array([[c["rms_tracking_error"] or np.nan for c in row] for row in cells], dtype=float)
+        im = ax.imshow(grid, origin="lower", cmap=cmap, norm=norm, aspect="auto")
         for (i, j), v in np.ndenumerate(grid):
-            ax.text(j, i, "div" if np.isnan(v) else f"{v:.3g}", ha="center", va="center", fontsize=7, color="w")
+            limit = cells[i][j].get("time_at_limit_s") or 0.0
+            if np.isnan(v):
+                label, shade = "diverged", 0.0
+            else:
+                label, shade = f"{v:.2g}", float(norm(v)) if norm is not None else 0.0
+            # dark text on the light (yellow) end of viridis, white on the dark end
+            colour = "black" if shade > 0.6 else "white"
+            if limit > 0:
+                label += f"\n{limit:.2g} s lim"
+                ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="red", lw=2.0))
+            ax.text(j, i, label, ha="center", va="center", fontsize=7, color=colour)
         ax.set_xticks(range(len(ks)), [f"{x:g}" for x in ks])
         ax.set_yticks(range(len(taus)), [f"{x * 1e3:g}" for x in taus])
         ax.set_xlabel("k (1/s)")
-        ax.set_title(f"uncertainty {u:.0%}")
+        ax.set_title(f"uncertainty {u:.0%}", fontsize=10)
     axes[0, 0].set_ylabel("tau (ms)")
-    fig.colorbar(im, ax=axes[0].tolist(), label="RMS tracking error (rad)")
+    if im is not None:
+        fig.colorbar(im, ax=axes[0].tolist(), label="RMS tracking error (rad)")
     s = report["settings"]
+    limit = f"+/-{s['voltage_limit_v']:g} V" if s["voltage_limit_v"] else "no"
     fig.suptitle(
-        f"RMS of y - y_m, {s['plant']} plant, Ts = {s['sample_time_s'] * 1e3:g} ms, {s['duration_s']:g} s", fontsize=10
+        f"RMS of y - y_m: {s['plant']} plant, Ts = {s['sample_time_s'] * 1e3:g} ms, {s['duration_s']:g} s, "
+        f"{limit} limit. Red frame: the command reached the limit (seconds at it in the cell)",
+        fontsize=10,
     )
-    fig.savefig(path, dpi=90, bbox_inches="tight")
+    fig.savefig(path, dpi=90)
     plt.close(fig)
