@@ -9,6 +9,8 @@ needs composition_interfaces, which is not on the index either).
 from __future__ import annotations
 
 import asyncio
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -29,6 +31,21 @@ def _ros2_launch():
     if launch is None or not hasattr(launch, "LaunchService"):
         pytest.skip("ros2/launch is not installed: not on the package index (its 'launch' is another project)")
     return launch
+
+
+def _kill_our_nodes() -> list[int]:
+    """Kill (and return) this package's node processes still running as our children."""
+    left = []
+    for proc in Path("/proc").iterdir():
+        try:
+            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (proc / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == os.getpid() and b"flexjoint_ros.nodes" in cmdline:
+            left.append(int(proc.name))
+            os.kill(int(proc.name), signal.SIGKILL)
+    return left
 
 
 def _description(launch, **arguments: str):
@@ -82,7 +99,11 @@ def test_the_launch_file_starts_plant_controller_and_recorder_with_the_arguments
                     await stopping
                 await asyncio.wait_for(running, 60.0)
 
-        k, lockstep = asyncio.run(scenario())
+        try:
+            k, lockstep = asyncio.run(scenario())
+        finally:
+            left = _kill_our_nodes()
+    assert not left, f"the launch left nodes running: {left}"
     assert (k.double_value, lockstep.bool_value) == (3.0, True)
     assert (bag / "metadata.yaml").exists()  # the recorder closed its bag on the launch's SIGINT
 
