@@ -97,6 +97,9 @@ def run_scalar(
         assert est is not None
         fb, fa = est.derivative._b, est.derivative._a
         b00, b01, b02, b10, b11, b12 = _rows(fb)
+        # Tustin's biquad of wc^2 s / (...): b = g [1, 0, -1] per channel (filters.py), so
+        # the b1 terms vanish and b2 = -b0: two products a channel fewer per step.
+        assert b01 == b11 == 0.0 and b02 == -b00 and b12 == -b10
         a01, a02, a11, a12 = float(fa[0, 1]), float(fa[0, 2]), float(fa[1, 1]), float(fa[1, 2])
         w = est.derivative._w
         assert w is not None
@@ -114,6 +117,9 @@ def run_scalar(
     M = float(ctrl.M)
     zz0, zz1, zz2, zz3 = _rows(ctrl._zeta_z @ T)
     c0, c1, c2, c3 = _rows(T[3])
+    # z4 = c3 s4 in both coordinate systems (phase_transform; the identity): sigma = b4 c3 s4 + zeta
+    assert c0 == c1 == c2 == 0.0
+    bc3 = b4 * c3
     zu = float(ctrl._zeta_u)
     use_ude = ctrl.use_ude
     clim = ctrl.voltage_limit
@@ -150,12 +156,13 @@ def run_scalar(
                 q0 = (q0 / res + _RINT - _RINT) * res
                 q1 = (q1 / res + _RINT - _RINT) * res
             # velocities: the filtered derivative (FilteredDerivative.step)
-            v0 = b00 * q0 + w00
-            w00 = b01 * q0 - a01 * v0 + w01
-            w01 = b02 * q0 - a02 * v0
-            v1 = b10 * q1 + w10
-            w10 = b11 * q1 - a11 * v1 + w11
-            w11 = b12 * q1 - a12 * v1
+            bq0, bq1 = b00 * q0, b10 * q1
+            v0 = bq0 + w00
+            w00 = w01 - a01 * v0
+            w01 = -bq0 - a02 * v0
+            v1 = bq1 + w10
+            w10 = w11 - a11 * v1
+            w11 = -bq1 - a12 * v1
             s0, s1, s2, s3 = q0, q1, v0, v1
         else:
             s0, s1, s2, s3 = x0, x1, x2, x3
@@ -167,7 +174,7 @@ def run_scalar(
         if record:
             ss.append((s0, s1, s2, s3))
         # control (UdeSlidingModeController.step)
-        sigma = b4 * (s0 * c0 + s1 * c1 + s2 * c2 + s3 * c3) + zeta
+        sigma = bc3 * s3 + zeta
         u_raw = -(s0 * L0 + s1 * L1 + s2 * L2 + s3 * L3) + M * u_m - kb * sigma
         if use_ude:
             u_n = -(sigma + k * integ) * itb
