@@ -287,6 +287,12 @@ def test_a_second_voltage_source_is_reported_and_the_plant_holds_zero_volts():
         assert spin_until(ex, lambda: len(states.msgs) > seen + 20, 5.0)
         assert all(m.data[6] == 0.0 for m in states.msgs[seen + 2 :])  # neither master is obeyed
         assert plant.diagnostics()["command_sources"] == 2
+        diag = Collector(intruder, "/diagnostics", DiagnosticArray)
+        assert spin_until(ex, lambda: bool(_statuses(diag.msgs, "plant")), 5.0)
+        assert _statuses(diag.msgs, "plant")[-1][:2] == (
+            "ERROR",
+            "2 sources of motor_voltage: holding 0 V until one remains",
+        )
         intruder.destroy_publisher(second)
         assert spin_until(ex, lambda: not plant.rt.exclusive_hold, 5.0)
         pub.publish(Float64(data=2.0))
@@ -311,3 +317,9 @@ def test_a_second_plant_is_reported_and_the_controller_holds_zero_volts():
         assert spin_until(ex, lambda: bool(volts.msgs) and ctrl.source.count == 2, 5.0)
         assert ctrl.rt.steps == 0 and all(v.data == 0.0 for v in volts.msgs)
         assert ctrl.diagnostics()["measurement_sources"] == 2
+        diag = Collector(probe, "/diagnostics", DiagnosticArray)
+        assert spin_until(ex, lambda: bool(_statuses(diag.msgs, "controller")), 5.0)
+        assert _statuses(diag.msgs, "controller")[-1][:2] == (
+            "ERROR",
+            "2 sources of joint_states: commanding 0 V until one remains",
+        )

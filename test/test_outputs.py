@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -113,3 +115,23 @@ def test_run_refuses_a_non_empty_out_before_anything_starts(tmp_path, capsys):
     assert f"{tmp_path} exists and is not empty; flexjoint run never overwrites a directory" in err
     assert "bag, figures, logs, params.yaml, summary.json" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+@pytest.mark.parametrize(
+    ("last_line", "expect"),
+    [
+        ('plant stopped: {"steps": 1000}', "ended after 1000 of its 3000 samples by the plant's own count"),
+        ("plant stopped: not json", "ended after an unknown number of its 3000 samples"),
+        (None, "ended after an unknown number of its 3000 samples"),
+    ],
+    ids=["short", "unreadable", "no log"],
+)
+def test_a_run_is_done_only_when_the_plants_own_log_counts_every_sample(tmp_path, last_line, expect):
+    from flexjoint_ros.app.run import RunError, verify_done
+
+    if last_line is not None:
+        (tmp_path / "plant.log").write_text(f"[INFO] [plant]: ready\n[INFO] [plant]: {last_line}\n")
+    with pytest.raises(RunError, match=re.escape(expect)):
+        verify_done(tmp_path, 3000)
+    (tmp_path / "plant.log").write_text('[INFO] [plant]: plant stopped: {"steps": 3000}\n')
+    verify_done(tmp_path, 3000)  # every sample: done

@@ -192,20 +192,6 @@ def test_plot_of_an_empty_bag_says_it_is_empty(tmp_path, capsys):
     assert "the bag has no messages" in capsys.readouterr().err
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 1 MiB tmpfs to fill; skips with the reason where this process may not mount one."""
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], capture_output=True, text=True)
-    if res.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here: {res.stderr.strip() or res.returncode}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
-
-
 @pytest.mark.root
 def test_a_full_disk_stops_the_recording_in_one_line_and_keeps_what_is_on_disk(small_disk):
     bag = small_disk / "bag"

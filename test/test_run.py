@@ -213,3 +213,44 @@ def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
     assert proc.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["plant"]["steps"] == 3000, summary["plant"]  # every sample, not 1 s of them
+
+
+@pytest.mark.root
+def test_a_full_disk_stops_the_run_truthfully_and_keeps_every_flushed_chunk(small_disk, tmp_path):
+    import struct
+
+    from mcap.exceptions import McapError
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    out = small_disk / "run"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "60"]
+    params = tmp_path / "p.yaml"  # small chunks, flushed often: what a full disk costs is small
+    params.write_text("recorder:\n  ros__parameters:\n    chunk_size: 4096\n    flush_period: 0.05\n")
+    cmd += ["--record-loop", "--no-plots", "--params-file", str(params)]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr
+    line = next(x for x in proc.stderr.splitlines() if "recording stopped at t = " in x)
+    assert "No space left on device" in line and "the loop was stopped (0 V)" in line
+    kept = int(line.split("; ")[1].split(" messages are safely on disk")[0])
+    bag = out / "bag"
+    # an independent count: the mcap library's stream reader over the file as the disk has it
+    with (bag / "bag.mcap").open("rb") as f:
+        on_disk = 0
+        try:
+            for record in StreamReader(f, skip_magic=False, emit_chunks=False).records:
+                on_disk += isinstance(record, Message)
+        except (McapError, struct.error, EOFError):
+            pass  # the truncated tail a full disk leaves ends the count
+    assert kept == on_disk > 1000
+    assert f"flexjoint recover {bag}" in line
+    fixed = subprocess.run(
+        [sys.executable, "-m", "flexjoint_ros.app.cli", "recover", str(bag), "--out", str(tmp_path / "fixed")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert fixed.returncode == 0, fixed.stderr
+    assert f"recovered {kept} messages" in fixed.stdout

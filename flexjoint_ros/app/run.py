@@ -28,7 +28,7 @@ from flexjoint_ros.errors import ConfigError, ParameterError, RunError
 from flexjoint_ros.io.diagnostics import status_values
 from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, ControllerConfig, load_params_file
 
-__all__ = ["RunError", "add_run_parser", "default_params_file", "run"]
+__all__ = ["RunError", "add_run_parser", "default_params_file", "run", "verify_done"]
 
 NODES = ("recorder", "plant", "controller")
 #: What a run writes into its directory (what --force replaces).
@@ -158,8 +158,8 @@ class _Monitor:
         self.node = rclpy.create_node("flexjoint_run", context=self.ctx, start_parameter_services=False)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
-        self.diag: dict[str, Any] = {}
-        self.recorder: dict[str, Any] = {}
+        self.diag: dict[str, Any] = {}  # the plant's status, while it can be trusted
+        self.ready: dict[str, dict[str, Any]] = {}  # each node's last status, for the start
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, 10)
         self.foreign: set[str] = set()  # publishers of /diagnostics other than the run's three nodes
 
@@ -177,14 +177,17 @@ class _Monitor:
         """The recorder's status always; the plant's (progress, "done") only while the run's own
         three nodes are the only publishers of /diagnostics: a forged "done" must not end a run."""
         infos = self.node.get_publishers_info_by_topic(DIAGNOSTICS)
-        names = {f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos}
-        trusted = names <= OWN_NODES
-        self.foreign |= names - OWN_NODES
+        names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+        # a second "/plant" is as foreign as any other name
+        strangers = {n for n in names if n not in OWN_NODES or names.count(n) > 1}
+        trusted = not strangers
+        self.foreign |= strangers
         for status in msg.status:
+            # Readiness (who reads what) from anyone: a forgery could only start the loop early.
+            if status.name in ("plant", "controller", "recorder"):
+                self.ready[status.name] = status_values(status)
             if status.name == "plant" and trusted:
-                self.diag = status_values(status)
-            elif status.name == "recorder":
-                self.recorder = status_values(status)  # only says when to start: harmless if forged
+                self.diag = self.ready["plant"]
 
     def spin_until(self, cond: Callable[[], bool], timeout: float, check: Callable[[], None]) -> bool:
         deadline = time.monotonic() + timeout
@@ -288,13 +291,15 @@ def run(args: argparse.Namespace) -> int:
 
     def check() -> None:
         node = procs.dead()
+        if node == "recorder" and running and (why := _recording_failure(logs, bag, monitor.diag)):
+            raise RunError(why)
         if node is not None:
             raise procs.failure(node, "exited during start-up" if not running else "died during the run")
 
     running = False
     try:
         procs.start("recorder")
-        if not monitor.spin_until(lambda: bool(monitor.recorder), args.startup_timeout, check):
+        if not monitor.spin_until(lambda: "recorder" in monitor.ready, args.startup_timeout, check):
             raise procs.failure("recorder", f"was not discovered within {args.startup_timeout:g} s")
         # Both at once (each takes a second or two to import); the plant waits
         # for the controller before it steps.
@@ -308,8 +313,13 @@ def run(args: argparse.Namespace) -> int:
             needed += ["/" + t.lstrip("/") for t in loop_topics]
 
         def matched() -> bool:
-            m = monitor.recorder.get("matched_publishers") or {}
-            return all(m.get(t, 0) >= 1 for t in needed if t in m) and all(t in m for t in needed)
+            """The recorder reads every topic, and the writers see it (no first batch lost)."""
+            m = monitor.ready.get("recorder", {}).get("matched_publishers") or {}
+            recorder = all(m.get(t, 0) >= 1 for t in needed)
+            writers = (monitor.ready.get("plant", {}).get("state_readers", 0) >= 1) and (
+                monitor.ready.get("controller", {}).get("internals_readers", 0) >= 1
+            )
+            return recorder and writers
 
         if not monitor.spin_until(matched, args.startup_timeout, check):
             raise procs.failure("recorder", f"did not match {needed} within {args.startup_timeout:g} s")
@@ -366,6 +376,8 @@ def run(args: argparse.Namespace) -> int:
         procs.close()
         monitor.close()
     if failure is not None:
+        if "flexjoint recover" in str(failure):
+            raise failure  # it says what is on disk already
         if (bag / "metadata.yaml").exists():
             failure = RunError(f"{failure}\n  the bag recorded so far is closed and kept: {bag}")
         elif bag.exists():
@@ -374,7 +386,36 @@ def run(args: argparse.Namespace) -> int:
                 f"rebuild it with `flexjoint recover {bag}`"
             )
         raise failure
-    return _report(out, bag, args, say, lockstep, logs, monitor_cpu)
+    expected = round(args.duration * float(plant.get("rate_hz", 1000.0)))
+    return _report(out, bag, args, say, lockstep, logs, monitor_cpu, expected)
+
+
+def _recording_failure(logs: Path, bag: Path, plant: dict[str, Any]) -> str | None:
+    """What to say when the recorder stopped on a write error (a full disk), or None."""
+    from flexjoint_ros.io.bag import messages_on_disk
+
+    rec = final_counters(logs).get("recorder") or {}
+    if not rec.get("failed"):
+        return None
+    reason = str(rec["failed"]).split(": cannot write: ", 1)[-1].split(";", 1)[0]
+    kept = messages_on_disk(bag)
+    return (
+        f"recording stopped at t = {float(plant.get('t', 0.0)):.2f} s: {reason}; {kept} messages are safely on "
+        f"disk in {bag}; the loop was stopped (0 V); rebuild the bag with `flexjoint recover {bag}`"
+    )
+
+
+def verify_done(logs: Path, expected_steps: int) -> None:
+    """ "done" came over DDS; the plant process's own last log line is the proof: every sample."""
+    plant = final_counters(logs).get("plant")
+    steps = None if plant is None else plant.get("steps")
+    if not isinstance(steps, int) or steps < expected_steps:
+        msg = (
+            f"the run ended after {steps if isinstance(steps, int) else 'an unknown number'} of its "
+            f"{expected_steps} samples by the plant's own count (its last log line): it was told it was done, "
+            f"and it was not; see {logs}"
+        )
+        raise RunError(msg)
 
 
 def _own_cpu() -> float:
@@ -434,10 +475,12 @@ def _report(
     lockstep: bool,
     logs: Path,
     monitor_cpu: float,
+    expected_steps: int,
 ) -> int:
     from flexjoint_ros.app.figures import plot_run
     from flexjoint_ros.app.report import format_summary, load_run, summarize
 
+    verify_done(logs, expected_steps)
     data = load_run(bag)
     summary = summarize(data)
     plant = summary.get("plant") or {}

@@ -28,7 +28,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from flexjoint_ros.errors import BagError
 
-__all__ = ["BagWriter", "TopicData", "bag_directory", "read_bag", "recover"]
+__all__ = ["BagWriter", "TopicData", "bag_directory", "messages_on_disk", "read_bag", "recover"]
 
 MAX_CHUNK = 1 << 20  # rosbags closes a chunk at 1 MiB itself
 
@@ -243,6 +243,15 @@ def _intact_records(mcap_path: Path) -> Iterator[Any]:
             yield from StreamReader(f, skip_magic=False, emit_chunks=False).records
         except (McapError, struct.error, EOFError):
             return  # a killed writer leaves a truncated tail: stop there
+
+
+def messages_on_disk(path: str | Path) -> int:
+    """How many messages a (possibly unclosed) bag's .mcap files hold intact."""
+    from mcap.records import Message
+
+    path = Path(path)
+    files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    return sum(sum(isinstance(r, Message) for r in _intact_records(f)) for f in files if f.exists())
 
 
 def recover(path: str | Path, out: str | Path | None = None, *, force: bool = False) -> tuple[Path, dict[str, int]]:

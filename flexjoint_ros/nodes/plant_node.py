@@ -133,7 +133,7 @@ class PlantNode(Node):
 
     def diagnostics(self) -> dict[str, object]:
         d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), "command_sources": self.source.count}
-        return {**d, "executor": self.cfg.executor}
+        return {**d, "executor": self.cfg.executor, "state_readers": self.state.pub.get_subscription_count()}
 
     def close(self) -> None:
         self.state.flush(wait_s=2.0)
