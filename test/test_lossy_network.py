@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from netns import Link, _sh
 
 from flexjoint_ros.app.launch import node_command
 
@@ -28,43 +29,8 @@ DURATION = 5.0
 QOS = os.environ.get("FLEXJOINT_TEST_QOS", "best_effort")  # the setting for a lossy network
 
 
-def _sh(*cmd: str) -> subprocess.CompletedProcess:
-    return subprocess.run(list(cmd), capture_output=True, text=True, timeout=30)
-
-
-class Link:
-    """Namespaces ``a`` and ``b`` joined by veth, with a loss applier."""
-
-    def __init__(self, tag: str) -> None:
-        self.ns = (f"fj{tag}a", f"fj{tag}b")
-        self.dev = (f"fj{tag}va", f"fj{tag}vb")
-        octet = 1 + int(tag) % 250
-        self.ip = (f"10.254.{octet}.1", f"10.254.{octet}.2")
-        self.method = ""
-
-    def up(self) -> None:
-        a, b = self.ns
-        va, vb = self.dev
-        steps = [
-            ("ip", "netns", "add", a),
-            ("ip", "netns", "add", b),
-            ("ip", "link", "add", va, "type", "veth", "peer", "name", vb),
-            ("ip", "link", "set", va, "netns", a),
-            ("ip", "link", "set", vb, "netns", b),
-        ]
-        for ns, dev, ip in ((a, va, self.ip[0]), (b, vb, self.ip[1])):
-            steps += [
-                ("ip", "-n", ns, "addr", "add", f"{ip}/30", "dev", dev),
-                ("ip", "-n", ns, "link", "set", dev, "up"),
-                ("ip", "-n", ns, "link", "set", "lo", "up"),
-                # DDS discovery multicast, onto the veth only
-                ("ip", "-n", ns, "route", "add", "224.0.0.0/4", "dev", dev),
-            ]
-        for cmd in steps:
-            r = _sh(*cmd)
-            if r.returncode != 0:
-                self.down()
-                pytest.skip(f"cannot build the test network ({' '.join(cmd)}): {r.stderr.strip()}")
+class LossyLink(Link):
+    """The namespaces, with a loss applier on both ends of the link."""
 
     def set_loss(self, percent: float) -> None:
         for ns, dev in zip(self.ns, self.dev):
@@ -102,10 +68,6 @@ class Link:
                 )
             self.method = "iptables statistic"
 
-    def down(self) -> None:
-        for ns in self.ns:
-            _sh("ip", "netns", "del", ns)  # takes its end of the veth with it
-
 
 @pytest.fixture
 def link():
@@ -115,7 +77,7 @@ def link():
         pytest.skip("iproute2 (ip) is not installed")
     if shutil.which("tc") is None and shutil.which("iptables") is None:
         pytest.skip("neither tc (netem) nor iptables is installed to drop packets")
-    link = Link(str(os.getpid() % 10000))
+    link = LossyLink(str(os.getpid() % 10000))
     link.up()
     try:
         yield link
@@ -141,7 +103,7 @@ def _start(ns: str, node: str, log: Path, domain: int, *params: str) -> tuple[su
     return proc, f
 
 
-def _one_run(link: Link, tmp: Path, percent: float, domain: int) -> dict:
+def _one_run(link: LossyLink, tmp: Path, percent: float, domain: int) -> dict:
     link.set_loss(percent)
     tmp.mkdir()
     a, b = link.ns

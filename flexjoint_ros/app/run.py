@@ -37,6 +37,8 @@ RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "
 GRACE_S = 5.0
 DIAGNOSTICS = "/diagnostics"
 OWN_NODES = {"/plant", "/controller", "/recorder"}
+#: What the plant logs when it has stepped its duration (nodes/plant_node.py).
+DONE_MARKER = "]: duration reached: "
 #: Below this fraction of samples on time a run says that real time was not held.
 ON_TIME_REQUIRED = 0.99
 #: The final line each node logs, with its counters as JSON.
@@ -348,7 +350,9 @@ def run(args: argparse.Namespace) -> int:
                 if t > bar.n:
                     bar.update(t - bar.n)
 
-        done = monitor.spin_until(lambda: bool(monitor.diag.get("done")), budget, progress)
+        # "Done" is what the run's own plant process writes to its log, which no peer can
+        # forge; /diagnostics only moves the progress bar.
+        done = monitor.spin_until(functools.partial(_plant_done, logs / "plant.log"), budget, progress)
         if bar is not None:
             bar.update(max(0.0, min(float(monitor.diag.get("t", 0.0)), args.duration) - bar.n))
             bar.close()
@@ -403,6 +407,13 @@ def _recording_failure(logs: Path, bag: Path, plant: dict[str, Any]) -> str | No
         f"recording stopped at t = {float(plant.get('t', 0.0)):.2f} s: {reason}; {kept} messages are safely on "
         f"disk in {bag}; the loop was stopped (0 V); rebuild the bag with `flexjoint recover {bag}`"
     )
+
+
+def _plant_done(log: Path) -> bool:
+    try:
+        return DONE_MARKER in log.read_text(errors="replace")
+    except OSError:
+        return False
 
 
 def verify_done(logs: Path, expected_steps: int) -> None:
