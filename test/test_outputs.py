@@ -135,3 +135,8 @@ def test_a_run_is_done_only_when_the_plants_own_log_counts_every_sample(tmp_path
         verify_done(tmp_path, 3000)
     (tmp_path / "plant.log").write_text('[INFO] [plant]: plant stopped: {"steps": 3000}\n')
     verify_done(tmp_path, 3000)  # every sample: done
+
+
+def test_run_errors_name_the_run_command_even_with_a_command_option(tmp_path, capsys):
+    assert cli(["run", "--out", str(tmp_path / "r"), "--command", "step", "--tau", "0.0001"]) == 2
+    assert capsys.readouterr().err.startswith("flexjoint run: error: controller: tau=0.0001 s is outside its range")

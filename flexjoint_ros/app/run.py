@@ -229,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
     for key in ("k", "tau"):
         if getattr(args, key) is not None:
             ctrl[key] = float(getattr(args, key))
-    for opt, key in (("reference", "reference_model"), ("command", "command_shape")):
+    for opt, key in (("reference", "reference_model"), ("command_shape", "command_shape")):
         if getattr(args, opt) is not None:
             ctrl[key] = getattr(args, opt)
     for opt, key in (("amplitude", "command_amplitude"), ("period", "command_period")):
@@ -580,7 +580,13 @@ def add_run_parser(sub: Any) -> None:
         help="reference model (overrides the file): unit_dc, a tip-angle set-point (the default file's); "
         "paper, eq. 39, which integrates u_m (the paper's ramp: --reference paper --command step --amplitude 1)",
     )
-    sp.add_argument("--command", choices=list(COMMAND_SHAPES), default=None, help="u_m shape (overrides the file)")
+    sp.add_argument(
+        "--command",
+        dest="command_shape",  # not "command": that is the sub-command's name
+        choices=list(COMMAND_SHAPES),
+        default=None,
+        help="u_m shape (overrides the file)",
+    )
     sp.add_argument("--amplitude", type=float, default=None, help="u_m amplitude (unit_dc: rad); overrides the file")
     sp.add_argument("--period", type=float, default=None, help="u_m period for square and sine, s")
     sp.add_argument("--lockstep", action="store_true", help="deterministic: the plant drives simulated time")
