@@ -254,3 +254,41 @@ def test_a_full_disk_stops_the_run_truthfully_and_keeps_every_flushed_chunk(smal
     )
     assert fixed.returncode == 0, fixed.stderr
     assert f"recovered {kept} messages" in fixed.stdout
+
+
+def test_a_recorder_killed_mid_run_is_reported_as_an_incomplete_bag_with_how_to_rebuild_it(tmp_path):
+    import signal
+    import time
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "20", "--no-plots"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "logs" / "plant.log"
+    deadline = time.monotonic() + 120
+    while not (log.exists() and "controller found: starting" in log.read_text()) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)  # polling a file another process writes, not a synchronisation of ours
+    recorder = [p for p in _children(proc.pid) if b"recorder_node" in _cmdline(p)]
+    assert recorder, "no recorder process under the run"
+    os.kill(recorder[0], signal.SIGKILL)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 2
+    assert "recorder died during the run" in stderr
+    assert "closed and kept" not in stderr  # there is no metadata.yaml: it must not say so
+    truth = "the bag is incomplete (no metadata.yaml); its flushed chunks are kept: rebuild it with"
+    assert f"{truth} `flexjoint recover {out / 'bag'}`" in stderr
+    assert not (out / "bag" / "metadata.yaml").exists()
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for proc in os.listdir("/proc"):
+        if proc.isdigit():
+            try:
+                with open(f"/proc/{proc}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        kids.append(int(proc))
+            except (OSError, ValueError, IndexError):
+                continue
+    return kids
