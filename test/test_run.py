@@ -136,15 +136,7 @@ def test_a_stalled_plant_is_reported_as_real_time_not_held_and_strict_fails_the_
     import signal
     import time
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "4", "--strict"]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    log = out / "logs" / "plant.log"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not (log.exists() and "controller found: starting" in log.read_text()):
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(0.05)  # polling a file another process writes: no ROS event to wait on
+    proc, out = _stepping_run(tmp_path, "--duration", "4", "--strict")
     params = str(out / "params.yaml")
     pid = next(
         int(d)
@@ -163,6 +155,22 @@ def test_a_stalled_plant_is_reported_as_real_time_not_held_and_strict_fails_the_
     assert rt["samples_skipped"] >= 250, rt  # 0.3 s at 1 kHz, caught up in one step
     assert rt["longest_skip_s"] >= 0.25, rt
     assert "real time" in stdout
+
+
+def _stepping_run(tmp_path, *args: str) -> tuple[subprocess.Popen, object]:
+    """``flexjoint run`` started, returned once its plant has begun stepping."""
+    import time
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), *args]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "logs" / "plant.log"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (log.exists() and "controller found: starting" in log.read_text()):
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)  # polling a file another process writes: no ROS event to wait on
+    return proc, out
 
 
 def _cmdline(pid: str) -> bytes:
@@ -258,17 +266,8 @@ def test_a_full_disk_stops_the_run_truthfully_and_keeps_every_flushed_chunk(smal
 
 def test_a_recorder_killed_mid_run_is_reported_as_an_incomplete_bag_with_how_to_rebuild_it(tmp_path):
     import signal
-    import time
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "20", "--no-plots"]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    log = out / "logs" / "plant.log"
-    deadline = time.monotonic() + 120
-    while not (log.exists() and "controller found: starting" in log.read_text()) and time.monotonic() < deadline:
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(0.1)  # polling a file another process writes, not a synchronisation of ours
+    proc, out = _stepping_run(tmp_path, "--duration", "20", "--no-plots")
     recorder = [p for p in _children(proc.pid) if b"recorder_node" in _cmdline(p)]
     assert recorder, "no recorder process under the run"
     os.kill(recorder[0], signal.SIGKILL)
