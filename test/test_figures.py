@@ -83,3 +83,19 @@ def test_the_sweep_map_frames_cells_at_the_limit_and_keeps_its_labels_readable(t
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     assert fig._suptitle.get_window_extent(renderer).y0 >= ax.title.get_window_extent(renderer).y1
+
+
+@pytest.mark.parametrize(("reference", "drawn"), [("unit_dc", True), ("paper", False)])
+def test_the_tracking_figure_draws_the_set_point_only_where_u_m_is_a_tip_angle(tmp_path, saved, reference, drawn):
+    from dataclasses import replace
+
+    from flexjoint_ros.app.report import I_UM
+
+    run = _run()
+    run.internals[:, I_UM] = np.where(np.arange(len(run.internals)) < 1000, 0.35, -0.35)
+    figures.plot_run(replace(run, controller={"reference_model": reference}), tmp_path)
+    top = saved[0].axes[0]
+    lines = {ln.get_label(): ln for ln in top.get_lines()}
+    assert ("set-point $u_m$" in lines) == drawn
+    if drawn:
+        assert set(np.round(lines["set-point $u_m$"].get_ydata(), 6)) == {0.35, -0.35}

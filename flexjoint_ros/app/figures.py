@@ -12,6 +12,7 @@ from flexjoint_ros.app.report import (
     I_SIGMA,
     I_STAMP,
     I_U,
+    I_UM,
     I_URAW,
     I_Z,
     I_ZM,
@@ -60,6 +61,8 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
             label="tip angle y (true)",
         )
     ax.plot(t, it[:, I_ZM][:, 0], "--", label="reference model $y_m$")
+    if (run.controller or {}).get("reference_model") == "unit_dc":  # u_m is then a tip angle
+        ax.step(t, it[:, I_UM], where="post", color="k", lw=0.8, ls=":", label="set-point $u_m$")
     ax.set_ylabel("rad")
     ax.legend(loc="best", fontsize=8)
     mark(ax)

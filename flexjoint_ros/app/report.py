@@ -31,7 +31,8 @@ class RunData:
     internals: np.ndarray  # (N, N_INTERNALS)
     state: np.ndarray | None  # (M, 7)
     gain_events: list[tuple[float, str, float]]  # (stamp s, name, value)
-    diagnostics: dict[str, Any] | None
+    diagnostics: dict[str, Any] | None  # the plant's last status
+    controller: dict[str, Any] | None = None  # the controller's last status
 
 
 def load_run(path: str | Path) -> RunData:
@@ -63,13 +64,17 @@ def load_run(path: str | Path) -> RunData:
             for p in ev.changed_parameters:
                 if p.name in ("k", "tau"):
                     events.append((ev.stamp.sec + ev.stamp.nanosec * 1e-9, p.name, float(p.value.double_value)))
-    diag = None  # the plant's last status on /diagnostics
-    for array in reversed(topics.get("/diagnostics", TopicData("")).msgs):
-        plant = [s for s in array.status if s.name == "plant"]
-        if plant:
-            diag = status_values(plant[0])
-            break
-    return RunData(path, topics, internals, state, events, diag)
+    last = _last_statuses(topics)
+    return RunData(path, topics, internals, state, events, last.get("plant"), last.get("controller"))
+
+
+def _last_statuses(topics: dict[str, TopicData]) -> dict[str, dict[str, Any]]:
+    """Each node's last status on /diagnostics, decoded."""
+    last: dict[str, dict[str, Any]] = {}
+    for array in topics.get("/diagnostics", TopicData("")).msgs:
+        for status in array.status:
+            last[status.name] = status_values(status)
+    return last
 
 
 def _true_error(run: RunData) -> np.ndarray | None:

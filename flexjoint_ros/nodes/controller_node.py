@@ -132,7 +132,8 @@ class ControllerNode(Node):
     def diagnostics(self) -> dict[str, object]:
         d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), "measurement_sources": self.source.count}
         d["exclusive_hold"] = self.source.exclusive and self.source.count > 1
-        return {**d, "executor": self.cfg.executor, "internals_readers": self.internals.pub.get_subscription_count()}
+        d["internals_readers"] = self.internals.pub.get_subscription_count()
+        return {**d, "executor": self.cfg.executor, "reference_model": self.cfg.reference_model}
 
     def close(self) -> None:
         self.internals.flush(wait_s=2.0)
