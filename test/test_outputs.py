@@ -76,6 +76,8 @@ def test_paper_refuses_a_non_empty_out_unless_forced(tmp_path, capsys):
     assert "--force" in err and not (tmp_path / "paper.json").exists()
     assert cli(["paper", "--out", str(tmp_path), "--no-plots", "--force"]) == 0
     assert (tmp_path / "paper.json").exists() and keep.read_text() == "mine"
+    table = capsys.readouterr().out
+    assert [line.split()[2] for line in table.splitlines() if line.startswith("without UDE")] == ["1", "5"]
 
 
 def test_sweep_refuses_a_non_empty_out_before_it_computes(tmp_path, capsys):
