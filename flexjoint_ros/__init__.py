@@ -7,22 +7,29 @@ checks it):
                  variables (``model``), the UDE sliding-mode law with its
                  voltage limit and anti-wind-up (``controller``), the exact plant
                  step (``plant``), the velocity filter (``filters``), the command
-                 u_m(t) (``command``), the paper's continuous-time loop
-                 (``continuous``) and the sampled loop of the nodes (``sampled``).
-                 Imports nothing of ROS or matplotlib.
+                 u_m(t) (``command``), the paper's continuous-time loop, exact
+                 and integrated (``continuous``), the sampled loop of the nodes
+                 (``sampled``; one run in plain floats: ``scalar``), expm on one
+                 BLAS thread (``linalg``). Imports nothing of ROS or matplotlib.
 ``parameters/``  the nodes' ROS parameters declared once (``schema``), one
                  validator per node (``configs``), the YAML file (``files``).
                  Imports the core.
 ``runtime/``     the plant's and the controller's loops with time and messages
                  as plain values: deadlines, watchdog, time base, catch-up,
-                 accounting. Imports the core; never rclpy.
-``io/``          bags: rosbag2 with MCAP storage through rosbags, recovery.
+                 accounting; each node's status level and line (``status``).
+                 Imports the core; never rclpy.
+``io/``          bags: rosbag2 with MCAP storage through rosbags, recovery; the
+                 key-values of a diagnostic status (``diagnostics``).
 ``nodes/``       the rclpy shells (``plant_node``, ``controller_node``,
                  ``recorder_node``): parameters, publishers, subscriptions, the
-                 executor, calls into their runtime. Import the layers above.
+                 executor, calls into their runtime; ``/diagnostics``
+                 (``diagnostics``). Import the layers above.
 ``app/``         the ``flexjoint`` command line: ``run`` (the three nodes as
-                 processes), ``paper``, ``sweep``, reports and figures. Imports
+                 processes), ``paper``, ``sweep``, ``plot``, ``recover``, reports,
+                 figures, one policy for output directories (``outdir``). Imports
                  core, parameters and io; starts the nodes, never imports them.
+
+``launch/flexjoint.launch.py`` (beside the package) starts the nodes with ros2/launch.
 
 ``errors.py`` holds every exception the package raises.
 """
