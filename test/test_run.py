@@ -268,7 +268,11 @@ def test_a_recorder_killed_mid_run_is_reported_as_an_incomplete_bag_with_how_to_
     import signal
 
     proc, out = _stepping_run(tmp_path, "--duration", "20", "--no-plots")
-    recorder = [p for p in _children(proc.pid) if b"recorder_node" in _cmdline(p)]
+    nodes = [p for p in _children(proc.pid) if b"flexjoint_ros.nodes." in _cmdline(p)]
+    # Nothing depends on how the nodes were started: none is niced below the run (issue: a
+    # niced recorder stopped counting once the nodes were started with setsid).
+    assert len(nodes) == 3 and {_nice(p) for p in nodes} == {_nice(proc.pid)}
+    recorder = [p for p in nodes if b"recorder_node" in _cmdline(p)]
     assert recorder, "no recorder process under the run"
     os.kill(recorder[0], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=120)
@@ -278,6 +282,11 @@ def test_a_recorder_killed_mid_run_is_reported_as_an_incomplete_bag_with_how_to_
     truth = "the bag is incomplete (no metadata.yaml); its flushed chunks are kept: rebuild it with"
     assert f"{truth} `flexjoint recover {out / 'bag'}`" in stderr
     assert not (out / "bag" / "metadata.yaml").exists()
+
+
+def _nice(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[16])  # field 19: nice
 
 
 def _children(pid: int) -> list[int]:
