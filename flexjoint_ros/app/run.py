@@ -26,7 +26,7 @@ from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.core.command import COMMAND_SHAPES
 from flexjoint_ros.errors import ConfigError, ParameterError, RunError
 from flexjoint_ros.io.diagnostics import status_values
-from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, ControllerConfig, load_params_file
+from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, ControllerConfig, PlantConfig, load_params_file
 
 __all__ = ["RunError", "add_run_parser", "default_params_file", "run", "verify_done"]
 
@@ -252,9 +252,10 @@ def run(args: argparse.Namespace) -> int:
         msg = f"{params_file}: lockstep must be the same for the plant and the controller"
         raise ConfigError(msg)
     rec["output"] = "bag"  # the run directory's, once it exists
+    configs = {}
     for node, values in params.items():
         try:
-            CONFIGS[node].from_params(values)
+            configs[node] = CONFIGS[node].from_params(values)
         except ParameterError as exc:
             msg = f"{node}: {exc}"
             raise ConfigError(msg) from None
@@ -275,9 +276,9 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(*a, flush=True)
 
-    lockstep = bool(plant.get("lockstep", False))
-    c = CONFIGS["controller"].from_params(ctrl)
-    assert isinstance(c, ControllerConfig)
+    c, plant_cfg = configs["controller"], configs["plant"]
+    assert isinstance(c, ControllerConfig) and isinstance(plant_cfg, PlantConfig)
+    lockstep = plant_cfg.lockstep
     period = f", period {c.command_period:g} s" if c.command_shape != "step" else ""
     shape = f"{c.command_shape} {c.command_amplitude:g}{period}"
     say(
@@ -390,7 +391,7 @@ def run(args: argparse.Namespace) -> int:
                 f"rebuild it with `flexjoint recover {bag}`"
             )
         raise failure
-    expected = round(args.duration * float(plant.get("rate_hz", 1000.0)))
+    expected = round(args.duration * plant_cfg.rate_hz)
     return _report(out, bag, args, say, lockstep, logs, monitor_cpu, expected)
 
 
@@ -416,9 +417,10 @@ def _plant_done(log: Path) -> bool:
         return False
 
 
-def verify_done(logs: Path, expected_steps: int) -> None:
-    """ "done" came over DDS; the plant process's own last log line is the proof: every sample."""
-    plant = final_counters(logs).get("plant")
+def verify_done(logs: Path, expected_steps: int, nodes: dict[str, dict[str, Any]] | None = None) -> None:
+    """ "done" came over DDS; the plant process's own last log line is the proof: every sample.
+    ``nodes``: :func:`final_counters` of ``logs``, where the caller has read them already."""
+    plant = (final_counters(logs) if nodes is None else nodes).get("plant")
     steps = None if plant is None else plant.get("steps")
     if not isinstance(steps, int) or steps < expected_steps:
         msg = (
@@ -491,7 +493,8 @@ def _report(
     from flexjoint_ros.app.figures import plot_run
     from flexjoint_ros.app.report import format_summary, load_run, summarize
 
-    verify_done(logs, expected_steps)
+    nodes = final_counters(logs)
+    verify_done(logs, expected_steps, nodes)
     data = load_run(bag)
     summary = summarize(data)
     plant = summary.get("plant") or {}
@@ -500,7 +503,6 @@ def _report(
     summary["latency_p99_s"] = plant.get("latency_p99_s")
     summary["latency_max_s"] = plant.get("latency_max_s")
     summary["mode"] = "lockstep" if lockstep else "free-running"
-    nodes = final_counters(logs)
     if "plant" in nodes:  # the final counters are the complete ones (the last diagnostics may be older)
         summary["plant"] = plant = nodes["plant"]
         for key in ("achieved_rate_hz", "latency_p50_s", "latency_p99_s", "latency_max_s"):

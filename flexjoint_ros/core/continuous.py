@@ -177,9 +177,9 @@ def simulate_continuous(
     return ContinuousResult(sol.t, X[:, :4], X[:, 4:8], loop.voltage(X, u_m), loop.sigma(X), -loop.u_n(X))
 
 
-def augmented_matrix(loop: ContinuousLoop, step: float) -> FloatArray:
-    """The 13 x 13 generator of ``[x(10), sin wt, cos wt, u_m]`` for a constant ``u_m``
-    of size ``step`` entering through the last state (no voltage limit)."""
+def augmented_matrix(loop: ContinuousLoop) -> FloatArray:
+    """The 13 x 13 generator of ``[x(10), sin wt, cos wt, u_m]``: a constant ``u_m`` is the
+    last state, its size set by the initial state (no voltage limit)."""
     if loop.voltage_limit is not None:
         msg = "the voltage limit makes the loop nonlinear: simulate_continuous integrates it"
         raise SimulationError(msg)
@@ -212,7 +212,7 @@ def simulate_exact(
     x0 = np.zeros(13)
     x0[8] = -loop.nominal.b4 * x0[3]  # zeta(0) = -b'z(0): sigma(0) = 0
     x0[11], x0[12] = 1.0, command.amplitude  # cos 0, u_m
-    Phi = expm(augmented_matrix(loop, command.amplitude) * dt_out)
+    Phi = expm(augmented_matrix(loop) * dt_out)
     X = np.empty((n_out, 13))
     X[0] = x0
     done, P = 1, Phi  # P = Phi^done

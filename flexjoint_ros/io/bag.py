@@ -249,9 +249,12 @@ def messages_on_disk(path: str | Path) -> int:
     """How many messages a (possibly unclosed) bag's .mcap files hold intact."""
     from mcap.records import Message
 
-    path = Path(path)
-    files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
-    return sum(sum(isinstance(r, Message) for r in _intact_records(f)) for f in files if f.exists())
+    return sum(sum(isinstance(r, Message) for r in _intact_records(f)) for f in _mcap_files(Path(path)) if f.exists())
+
+
+def _mcap_files(path: Path) -> list[Path]:
+    """The .mcap files of a bag directory, or the one file ``path`` names."""
+    return sorted(path.glob("*.mcap")) if path.is_dir() else [path]
 
 
 def recover(path: str | Path, out: str | Path | None = None, *, force: bool = False) -> tuple[Path, dict[str, int]]:
@@ -265,7 +268,7 @@ def recover(path: str | Path, out: str | Path | None = None, *, force: bool = Fa
     from rosbags.rosbag2 import Writer as PlainWriter
 
     path = Path(path)
-    files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    files = _mcap_files(path)
     if not files or not files[0].exists():
         msg = f"{path}: no .mcap file to recover"
         raise BagError(msg)

@@ -125,13 +125,13 @@ class ControllerNode(Node):
             self.get_logger().warn(f"no good measurement for {self.cfg.measurement_timeout:g} s: {what}")
         if (now := time.monotonic()) >= self._next_diag:
             self._next_diag, d = now + 1.0, self.diagnostics()
-            n, self._reported = sum(self.rt.rejected.values()) - self._reported, sum(self.rt.rejected.values())
+            n, self._reported = self._rejected - self._reported, self._rejected
             self.diag.publish(*controller_status(d, stale=self.rt.stale, new_rejections=n,
                                                  last_reason=self.rt.last_reason), d)  # fmt: skip
 
     def diagnostics(self) -> dict[str, object]:
         d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), "measurement_sources": self.source.count}
-        d["exclusive_hold"] = self.source.exclusive and self.source.count > 1
+        d["exclusive_hold"] = self.source.holding
         d["internals_readers"] = self.internals.pub.get_subscription_count()
         return {**d, "executor": self.cfg.executor, "reference_model": self.cfg.reference_model}
 

@@ -51,7 +51,8 @@ class RecorderNode(Node):
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first message
         self.failed = ""  # why recording stopped, if a write failed
         self.stop_requested = False  # read by the spin loop
-        self.diag, self._said = DiagnosticsPublisher(self), ""
+        self.diag = DiagnosticsPublisher(self)
+        self._last: dict[str, object] = {}  # the last status sent
         self.create_timer(0.2, self._discover)
         self.create_timer(1.0, self._send_status)
         # A quiet topic still reaches the disk: close the open chunk once it is old.
@@ -68,14 +69,15 @@ class RecorderNode(Node):
             if infos:
                 reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
                 self._subscribe(topic, types[topic][0], reliable=reliable)
-        matched = json.dumps(self.status()["matched_publishers"])
-        if matched != self._said:  # at once when a topic is matched: a run waits for that to start
+        if self._matched() != self._last.get("matched_publishers"):  # at once: a run waits for it to start
             self._send_status()
 
+    def _matched(self) -> dict[str, int]:
+        return {t: s.get_publisher_count() for t, s in self._subs.items() if s is not None}
+
     def _send_status(self) -> None:
-        d = self.status()
-        self._said = json.dumps(d["matched_publishers"])
-        self.diag.publish(*recorder_status(d), d)
+        self._last = self.status()
+        self.diag.publish(*recorder_status(self._last), self._last)
 
     def _subscribe(self, topic: str, msgtype: str, *, reliable: bool) -> None:
         r = ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
@@ -127,7 +129,7 @@ class RecorderNode(Node):
             "received": dict(self.received),
             "written": dict(self.bag.counts),
             "missing_topics": [t for t in self._wanted if t not in self._subs],
-            "matched_publishers": {t: s.get_publisher_count() for t, s in self._subs.items() if s is not None},
+            "matched_publishers": self._matched(),
             **entry.cpu_usage(self._cpu0),
             "failed": self.failed or None,
         }

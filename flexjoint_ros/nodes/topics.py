@@ -125,6 +125,11 @@ class SingleSource:
             elif n <= 1 < self.count:
                 self.node.get_logger().info(f"one publisher on {self.topic} again")
             self.count = n
+        return self.holding
+
+    @property
+    def holding(self) -> bool:
+        """More than one publisher and ``exclusive``: the loop holds 0 V (as of the last look)."""
         return self.exclusive and self.count > 1
 
 
