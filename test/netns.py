@@ -5,7 +5,11 @@ Nothing leaves the namespaces; DDS discovery multicast is routed onto the veth o
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import pytest
 
@@ -51,3 +55,17 @@ class Link:
     def down(self) -> None:
         for ns in self.ns:
             _sh("ip", "netns", "del", ns)  # takes its end of the veth with it
+
+
+@contextmanager
+def built(link: Link) -> Iterator[Link]:
+    """``link`` up for the test and down after it; skips with the reason where it cannot be."""
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root")
+    if shutil.which("ip") is None:
+        pytest.skip("iproute2 (ip) is not installed")
+    link.up()
+    try:
+        yield link
+    finally:
+        link.down()

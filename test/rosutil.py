@@ -59,3 +59,46 @@ def spin_until(ex: SingleThreadedExecutor, cond: Callable[[], bool], timeout: fl
     while not cond() and time.monotonic() < deadline:
         poll_step(ex, nodes, 0.01)
     return cond()
+
+
+def statuses(msgs, name: str) -> list[tuple[str, str, dict]]:
+    """(level, message, values) of each status named ``name`` in DiagnosticArray messages."""
+    from flexjoint_ros.io.diagnostics import level_name, status_values
+
+    return [(level_name(st.level), st.message, status_values(st)) for m in msgs for st in m.status if st.name == name]
+
+
+# --------------------------------------------------------------------------- processes, from /proc
+
+
+def cmdline(pid: int | str) -> bytes:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read()
+    except OSError:
+        return b""
+
+
+def _stat_fields(pid: int | str) -> list[str]:
+    """/proc/PID/stat after the command name: field 3 (state) is index 0."""
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()
+
+
+def nice(pid: int) -> int:
+    return int(_stat_fields(pid)[16])  # field 19: nice
+
+
+def node_children(pid: int) -> list[int]:
+    """This package's node processes whose parent is ``pid``."""
+    kids = []
+    for proc in os.listdir("/proc"):
+        if not proc.isdigit():
+            continue
+        try:
+            parent = int(_stat_fields(proc)[1])  # field 4: ppid
+        except (OSError, ValueError, IndexError):
+            continue
+        if parent == pid and b"flexjoint_ros.nodes." in cmdline(proc):
+            kids.append(int(proc))
+    return kids

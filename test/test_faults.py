@@ -16,13 +16,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rosutil import next_domain_id, ros_context, spin_until
+from rosutil import next_domain_id, ros_context, spin_until, statuses
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.app.run import _isolated_env
 from flexjoint_ros.errors import ConfigError
-from flexjoint_ros.io.diagnostics import status_values
 from flexjoint_ros.nodes.controller_node import ControllerNode
 from flexjoint_ros.nodes.plant_node import PlantNode
 from flexjoint_ros.nodes.topics import CONTROL_QOS
@@ -277,7 +276,11 @@ def test_a_storm_of_1000_parameter_sets_keeps_the_loop_and_only_accepted_gains_a
         client = AsyncParameterClient(node, "controller")
         assert client.wait_for_services(30.0)
         diag: list[dict] = []
-        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.extend(_plant(m)), 10)
+
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            diag.extend(v for *_, v in statuses([msg], "plant"))
+
+        node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         assert spin_until(ex, lambda: bool(diag) and diag[-1]["steps"] > 500, 30.0)
         for i in range(1000):
             if i % 3 == 0:  # invalid: out of range, NaN, or tau below Ts
@@ -314,8 +317,3 @@ def test_a_storm_of_1000_parameter_sets_keeps_the_loop_and_only_accepted_gains_a
     # (3390 stepped + 1308 caught up over of 5024 in one run; in another a single gap
     # over measurement_timeout, re-initialised), but the loop never stops.
     assert c["steps"] + c["missed"] >= 0.85 * d["steps"], (c, d)
-
-
-def _plant(msg: DiagnosticArray) -> list[dict]:
-    """The plant's counters in a /diagnostics message (none when it is another node's)."""
-    return [status_values(st) for st in msg.status if st.name == "plant"]

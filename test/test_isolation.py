@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
 
 import pytest
-from netns import Link
+from netns import Link, built
 from rosutil import next_domain_id
 
 pytestmark = [pytest.mark.ros, pytest.mark.root, pytest.mark.slow]
@@ -62,16 +61,8 @@ LISTENER = textwrap.dedent(
 
 @pytest.fixture
 def link():
-    if os.geteuid() != 0:
-        pytest.skip("network namespaces need root")
-    if shutil.which("ip") is None:
-        pytest.skip("iproute2 (ip) is not installed")
-    link = Link(str(10000 + os.getpid() % 10000))
-    link.up()
-    try:
+    with built(Link(str(10000 + os.getpid() % 10000))) as link:
         yield link
-    finally:
-        link.down()
 
 
 def _env(domain: int, *, subnet: bool) -> dict[str, str]:

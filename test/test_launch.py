@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from rosutil import next_domain_id, ros_context, spin_until
+from rosutil import next_domain_id, node_children, ros_context, spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -35,16 +35,9 @@ def _ros2_launch():
 
 def _kill_our_nodes() -> list[int]:
     """Kill (and return) this package's node processes still running as our children."""
-    left = []
-    for proc in Path("/proc").iterdir():
-        try:
-            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmdline = (proc / "cmdline").read_bytes()
-        except (OSError, ValueError, IndexError):
-            continue
-        if ppid == os.getpid() and b"flexjoint_ros.nodes" in cmdline:
-            left.append(int(proc.name))
-            os.kill(int(proc.name), signal.SIGKILL)
+    left = node_children(os.getpid())
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
     return left
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from netns import Link, _sh
+from netns import Link, _sh, built
 
 from flexjoint_ros.app.launch import node_command
 
@@ -71,18 +71,10 @@ class LossyLink(Link):
 
 @pytest.fixture
 def link():
-    if os.geteuid() != 0:
-        pytest.skip("network namespaces need root")
-    if shutil.which("ip") is None:
-        pytest.skip("iproute2 (ip) is not installed")
     if shutil.which("tc") is None and shutil.which("iptables") is None:
         pytest.skip("neither tc (netem) nor iptables is installed to drop packets")
-    link = LossyLink(str(os.getpid() % 10000))
-    link.up()
-    try:
+    with built(LossyLink(str(os.getpid() % 10000))) as link:
         yield link
-    finally:
-        link.down()
 
 
 def _start(ns: str, node: str, log: Path, domain: int, *params: str) -> tuple[subprocess.Popen, object]:

@@ -10,13 +10,12 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rosutil import ros_context, spin_until
+from rosutil import ros_context, spin_until, statuses
 from std_msgs.msg import Float64, Float64MultiArray
 
 from flexjoint_ros.core.controller import Gains
 from flexjoint_ros.core.sampled import simulate_sampled
 from flexjoint_ros.errors import ConfigError
-from flexjoint_ros.io.diagnostics import level_name, status_values
 from flexjoint_ros.nodes.controller_node import ControllerNode
 from flexjoint_ros.nodes.plant_node import PlantNode
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig, offline_scenario
@@ -204,22 +203,17 @@ def _plant_alone(ctx, ex, **overrides):
     return plant, pub, states
 
 
-def _statuses(msgs, name):
-    """(level, message, values) of each status named ``name`` in DiagnosticArray messages."""
-    return [(level_name(st.level), st.message, status_values(st)) for m in msgs for st in m.status if st.name == name]
-
-
 def test_the_plant_reports_its_status_and_counters_on_diagnostics():
     with ros_context() as (ctx, ex):
         plant, pub, _ = _plant_alone(ctx, ex)
         listener = plant.__class__.__mro__[1]("listener", context=ctx)
         diag = Collector(listener, "/diagnostics", DiagnosticArray)
         ex.add_node(listener)
-        assert spin_until(ex, lambda: bool(_statuses(diag.msgs, "plant")), 5.0)
-        assert _statuses(diag.msgs, "plant")[0][0] == "OK"
+        assert spin_until(ex, lambda: bool(statuses(diag.msgs, "plant")), 5.0)
+        assert statuses(diag.msgs, "plant")[0][0] == "OK"
         pub.publish(Float64(data=float("nan")))  # refused, and then silence: the watchdog trips
-        assert spin_until(ex, lambda: any(v["refused_nonfinite"] == 1 for *_, v in _statuses(diag.msgs, "plant")), 5.0)
-        level, message, last = _statuses(diag.msgs, "plant")[-1]
+        assert spin_until(ex, lambda: any(v["refused_nonfinite"] == 1 for *_, v in statuses(diag.msgs, "plant")), 5.0)
+        level, message, last = statuses(diag.msgs, "plant")[-1]
     assert (level, message) == ("WARN", "no command for 0.05 s: watchdog holding 0 V")
     assert last["watchdog_active"] is True and last["refused_nonfinite"] == 1
     assert diag.msgs[-1].status[0].hardware_id.startswith("flexjoint_ros")
@@ -289,8 +283,8 @@ def test_a_second_voltage_source_is_reported_and_the_plant_holds_zero_volts():
         assert all(m.data[6] == 0.0 for m in states.msgs[seen + 2 :])  # neither master is obeyed
         assert plant.diagnostics()["command_sources"] == 2
         diag = Collector(intruder, "/diagnostics", DiagnosticArray)
-        assert spin_until(ex, lambda: bool(_statuses(diag.msgs, "plant")), 5.0)
-        assert _statuses(diag.msgs, "plant")[-1][:2] == (
+        assert spin_until(ex, lambda: bool(statuses(diag.msgs, "plant")), 5.0)
+        assert statuses(diag.msgs, "plant")[-1][:2] == (
             "ERROR",
             "2 sources of motor_voltage: holding 0 V until one remains",
         )
@@ -319,8 +313,8 @@ def test_a_second_plant_is_reported_and_the_controller_holds_zero_volts():
         assert ctrl.rt.steps == 0 and all(v.data == 0.0 for v in volts.msgs)
         assert ctrl.diagnostics()["measurement_sources"] == 2
         diag = Collector(probe, "/diagnostics", DiagnosticArray)
-        assert spin_until(ex, lambda: bool(_statuses(diag.msgs, "controller")), 5.0)
-        assert _statuses(diag.msgs, "controller")[-1][:2] == (
+        assert spin_until(ex, lambda: bool(statuses(diag.msgs, "controller")), 5.0)
+        assert statuses(diag.msgs, "controller")[-1][:2] == (
             "ERROR",
             "2 sources of joint_states: commanding 0 V until one remains",
         )

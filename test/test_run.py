@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 import pytest
-from rosutil import next_domain_id
+from rosutil import cmdline, next_domain_id, nice, node_children
 
 from flexjoint_ros.app.report import I_UM, I_ZM, N_INTERNALS
 from flexjoint_ros.core.sampled import simulate_sampled
@@ -141,7 +141,7 @@ def test_a_stalled_plant_is_reported_as_real_time_not_held_and_strict_fails_the_
     pid = next(
         int(d)
         for d in os.listdir("/proc")
-        if d.isdigit() and b"plant_node" in _cmdline(d) and params.encode() in _cmdline(d)
+        if d.isdigit() and b"plant_node" in cmdline(d) and params.encode() in cmdline(d)
     )
     time.sleep(1.0)  # let the loop run a while first
     os.kill(pid, signal.SIGSTOP)
@@ -171,14 +171,6 @@ def _stepping_run(tmp_path, *args: str) -> tuple[subprocess.Popen, object]:
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.05)  # polling a file another process writes: no ROS event to wait on
     return proc, out
-
-
-def _cmdline(pid: str) -> bytes:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read()
-    except OSError:
-        return b""
 
 
 def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
@@ -268,11 +260,11 @@ def test_a_recorder_killed_mid_run_is_reported_as_an_incomplete_bag_with_how_to_
     import signal
 
     proc, out = _stepping_run(tmp_path, "--duration", "20", "--no-plots")
-    nodes = [p for p in _children(proc.pid) if b"flexjoint_ros.nodes." in _cmdline(p)]
+    nodes = node_children(proc.pid)
     # Nothing depends on how the nodes were started: none is niced below the run (issue: a
     # niced recorder stopped counting once the nodes were started with setsid).
-    assert len(nodes) == 3 and {_nice(p) for p in nodes} == {_nice(proc.pid)}
-    recorder = [p for p in nodes if b"recorder_node" in _cmdline(p)]
+    assert len(nodes) == 3 and {nice(p) for p in nodes} == {nice(proc.pid)}
+    recorder = [p for p in nodes if b"recorder_node" in cmdline(p)]
     assert recorder, "no recorder process under the run"
     os.kill(recorder[0], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=120)
@@ -282,21 +274,3 @@ def test_a_recorder_killed_mid_run_is_reported_as_an_incomplete_bag_with_how_to_
     truth = "the bag is incomplete (no metadata.yaml); its flushed chunks are kept: rebuild it with"
     assert f"{truth} `flexjoint recover {out / 'bag'}`" in stderr
     assert not (out / "bag" / "metadata.yaml").exists()
-
-
-def _nice(pid: int) -> int:
-    with open(f"/proc/{pid}/stat") as f:
-        return int(f.read().rsplit(")", 1)[1].split()[16])  # field 19: nice
-
-
-def _children(pid: int) -> list[int]:
-    kids = []
-    for proc in os.listdir("/proc"):
-        if proc.isdigit():
-            try:
-                with open(f"/proc/{proc}/stat") as f:
-                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
-                        kids.append(int(proc))
-            except (OSError, ValueError, IndexError):
-                continue
-    return kids
