@@ -203,9 +203,6 @@ class _Monitor:
     def publishers(self, topic: str) -> int:
         return self.node.count_publishers(topic)
 
-    def subscribers(self, topic: str) -> int:
-        return self.node.count_subscribers(topic)
-
     def close(self) -> None:
         import rclpy
 
