@@ -57,6 +57,7 @@ setup(
             "plant = flexjoint_ros.nodes.plant_node:main",
             "controller = flexjoint_ros.nodes.controller_node:main",
             "recorder = flexjoint_ros.nodes.recorder_node:main",
+            "loop = flexjoint_ros.nodes.loop_node:main",
         ],
     },
 )

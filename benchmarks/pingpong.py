@@ -21,28 +21,17 @@ import time
 
 import numpy as np
 
+from flexjoint_ros.runtime.floor import lateness_report, sleep_floor
+
 TS = 1e-3
 
 
-def _lateness_report(late: list[float]) -> dict[str, float]:
-    a = np.array(late)
-    return {
-        "deadlines": int(a.size),
-        "on_time_fraction": float(np.mean(a <= TS / 2)),
-        "lateness_p99_s": float(np.percentile(a, 99)),
-    }
+def _lateness_report(late: list[float]) -> dict[str, float | int]:
+    return lateness_report(late, TS)
 
 
 def sleep_loop(seconds: float) -> None:
-    t0 = time.monotonic() + 0.01
-    late = []
-    for k in range(int(seconds / TS)):
-        deadline = t0 + k * TS
-        wait = deadline - time.monotonic()
-        if wait > 0:
-            time.sleep(wait)
-        late.append(time.monotonic() - deadline)
-    print(json.dumps(_lateness_report(late)))
+    print(json.dumps(sleep_floor(seconds, TS)))
 
 
 def echo(kind: str) -> None:

@@ -6,8 +6,15 @@ plant:
   ros__parameters:
     # simulation and encoder sample rate, Hz
     rate_hz: 1000.0
-    # drive simulated time: publish /clock, advance one sample per command
-    lockstep: false
+    # drive simulated time: publish /clock, advance one sample per command (the default: results do not
+    # depend on how busy the machine is); false: free-running on the wall clock, for timing studies
+    lockstep: true
+    # lockstep: simulated seconds per wall-clock second (1: paced for a person watching; 0: as fast as it can)
+    real_time_factor: 1.0
+    # lockstep: no command for this long (wall clock) -> the controller is reported missing, s (live)
+    stall_timeout: 1.0
+    # [theta, alpha] joint names in joint_states, in the order published
+    joint_names: ["servo", "arm"]
     # joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message)
     # or 'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)
     qos_reliability: "reliable"
@@ -55,6 +62,8 @@ controller:
   ros__parameters:
     # control rate, Hz; the sample time Ts = 1/rate_hz
     rate_hz: 1000.0
+    # [theta, alpha] joint names, found by name in joint_states (any order; other joints ignored)
+    joint_names: ["servo", "arm"]
     # sliding-surface pole, 1/s (> 0; safe: <= 0.1/Ts, 100 at 1 kHz) (live)
     k: 5.0
     # UDE filter time constant, s (safe: >= 5 Ts, 5 ms at 1 kHz; the discrete UDE diverges from Ts/2) (live)
@@ -82,7 +91,7 @@ controller:
     # joint_states and motor_voltage QoS: 'reliable' or 'best_effort' (the plant's setting, for lossy networks)
     qos_reliability: "reliable"
     # run on the plant's simulated time, one step per measurement
-    lockstep: false
+    lockstep: true
     # amplifier limit, V: the command is clipped to +/- this (the plant's voltage_limit) (live)
     voltage_limit: 10.0
     # while clipped: 'back_calculation' (no wind-up), 'integral', 'conditional' or 'none' (see the README)

@@ -1,8 +1,14 @@
-"""``flexjoint run``: plant, controller and recorder as three processes, end to end.
+"""``flexjoint run``: the loop and its recorder, end to end, as a short supervisor of named steps.
+
+1. **plan** (:func:`flexjoint_ros.app.runplan.plan_run`, pure): the configs, the processes, the mode;
+2. **start**: the recorder, then the loop (the plant and the controller composed in one process,
+   or ``--separate``), each discovered and matched before the plant may step;
+3. **supervise**: until the plant has stepped its duration; a process that dies, a recording that
+   fails or (lockstep) a controller missing for ``--stall-timeout`` ends the run with one line;
+4. **report**: the bag read back, the summary, the figures.
 
 The run directory holds ``params.yaml`` (what the nodes were started with),
-``logs/<node>.log``, the bag ``bag/``, the figures ``figures/`` and
-``summary.json``.
+``logs/<process>.log``, the bag ``bag/``, the figures ``figures/`` and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -13,54 +19,32 @@ import functools
 import json
 import math
 import os
-import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from flexjoint_ros.app import outdir
-from flexjoint_ros.app.launch import node_command
+from flexjoint_ros.app.runplan import RunPlan, default_params_file, plan_run
+from flexjoint_ros.app.supervise import DIAGNOSTICS, Monitor, Processes
 from flexjoint_ros.core.command import COMMAND_SHAPES
-from flexjoint_ros.errors import ConfigError, ParameterError, RunError
-from flexjoint_ros.io.diagnostics import status_values
-from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, ControllerConfig, PlantConfig, load_params_file
+from flexjoint_ros.errors import ParameterError, RunError
+from flexjoint_ros.runtime.status import plant_waiting_line
 
-__all__ = ["RunError", "add_run_parser", "default_params_file", "run", "verify_done"]
+__all__ = ["RunError", "add_run_parser", "default_params_file", "final_counters", "run", "verify_done"]
 
-NODES = ("recorder", "plant", "controller")
 #: What a run writes into its directory (what --force replaces).
 RUN_OWNED = ("bag", "figures", "logs", "params.yaml", "summary.json")
-RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "topics")
-GRACE_S = 5.0
-DIAGNOSTICS = "/diagnostics"
-OWN_NODES = {"/plant", "/controller", "/recorder"}
 #: What the plant logs when it has stepped its duration (nodes/plant_node.py).
 DONE_MARKER = "]: duration reached: "
-#: Below this fraction of samples on time a run says that real time was not held.
+#: Below this fraction of samples on time a free-running run says that real time was not held.
 ON_TIME_REQUIRED = 0.99
 #: The final line each node logs, with its counters as JSON.
 FINAL_MARKERS = {"plant": "plant stopped: ", "controller": "controller stopped: ", "recorder": "recorder stopped: "}
-
-
-def default_params_file() -> Path:
-    """The package's ``config/flexjoint.yaml``: installed share/ first, else the source tree."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        p = Path(get_package_share_directory("flexjoint_ros")) / "config" / "flexjoint.yaml"
-        if p.exists():
-            return p
-    except (ImportError, LookupError, OSError):  # no package, not in the index, no AMENT_PREFIX_PATH
-        pass  # no ament index here (a pip venv): the installed share/ or the source tree
-    for base in (Path(sys.prefix) / "share" / "flexjoint_ros", Path(__file__).resolve().parents[2]):
-        p = base / "config" / "flexjoint.yaml"
-        if p.exists():
-            return p
-    msg = "cannot find the package's config/flexjoint.yaml; pass --params-file"
-    raise ConfigError(msg)
+#: Free-running: the machine's own floor (a sleeping loop) is measured this long before the nodes start.
+FLOOR_S = 1.0
 
 
 def _isolated_env() -> tuple[dict[str, str], list[str]]:
@@ -78,325 +62,215 @@ def _isolated_env() -> tuple[dict[str, str], list[str]]:
     return env, notes
 
 
-def _write_params(path: Path, params: dict[str, dict[str, Any]]) -> None:
+def _write_params(path: Path, params: dict[str, dict[str, Any]], namespace: str) -> None:
     import yaml
 
-    doc = {node: {"ros__parameters": values} for node, values in params.items()}
+    from flexjoint_ros.parameters.files import join_name
+
+    doc = {join_name(namespace, node): {"ros__parameters": values} for node, values in params.items()}
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
-def _tail(path: Path, n: int = 15) -> str:
+def _ros_args(plan: RunPlan) -> list[str]:
+    """The namespace, and /clock into it: two lockstep benches on one domain keep their own time."""
+    if plan.namespace == "/":
+        return []
+    return ["-r", f"__ns:={plan.namespace}", "-r", "/clock:=clock"]
+
+
+@dataclass
+class _Run:
+    """What the steps share: the plan, the directory, the processes and the monitor."""
+
+    plan: RunPlan
+    out: Path
+    procs: Processes
+    monitor: Monitor
+    say: Callable[..., None]
+    running: bool = False
+
+    @property
+    def logs(self) -> Path:
+        return self.out / "logs"
+
+    @property
+    def bag(self) -> Path:
+        return self.out / "bag"
+
+    def log_of(self, node: str) -> Path:
+        return self.logs / f"{self.plan.host(node)}.log"
+
+    def check(self) -> None:
+        """A process that ended, or a recording that failed, ends the run with what it said."""
+        proc = self.procs.dead()
+        if proc == "recorder" and self.running and (why := _recording_failure(self, self.monitor.diag)):
+            raise RunError(why)
+        if proc is not None:
+            raise self.procs.failure(proc, "exited during start-up" if not self.running else "died during the run")
+
+
+def _start(r: _Run, timeout: float) -> None:
+    """The recorder, then the loop; the plant starts once the recorder reads every topic."""
+    plan, monitor = r.plan, r.monitor
+    r.procs.start("recorder")
+    if not monitor.spin_until(lambda: "recorder" in monitor.ready, timeout, r.check):
+        raise r.procs.failure("recorder", f"was not discovered within {timeout:g} s")
+    for proc in plan.processes:  # both at once when separate (each takes a second or two to import)
+        if proc != "recorder":
+            r.procs.start(proc)
+    for node, topic in (("plant", "joint_states"), ("controller", "motor_voltage")):
+        if not monitor.spin_until(functools.partial(monitor.has_publisher, plan.fqn(topic)), timeout, r.check):
+            raise r.procs.failure(plan.host(node), f"({node}) was not discovered within {timeout:g} s")
+
+    def matched() -> bool:
+        """The recorder reads every topic, and the writers see it (no first batch lost)."""
+        m = monitor.ready.get("recorder", {}).get("matched_publishers") or {}
+        recorder = all(m.get(t, 0) >= 1 for t in plan.needed_topics)
+        writers = (monitor.ready.get("plant", {}).get("state_readers", 0) >= 1) and (
+            monitor.ready.get("controller", {}).get("internals_readers", 0) >= 1
+        )
+        return recorder and writers
+
+    if not monitor.spin_until(matched, timeout, r.check):
+        raise r.procs.failure("recorder", f"did not match {plan.needed_topics} within {timeout:g} s")
+    monitor.start_plant()
+
+
+def _supervise(r: _Run, *, quiet: bool, stall_timeout: float) -> None:
+    """Until the plant has stepped its duration: progress, and every way the run can fail."""
+    plan, monitor = r.plan, r.monitor
+    bar = None
+    if not quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=plan.duration,
+            unit="s",
+            mininterval=0.5,
+            bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s simulated [{elapsed}]",
+        )
+    budget = plan.budget_s()
+
+    def progress() -> None:
+        r.check()
+        d = monitor.diag
+        if plan.lockstep and float(d.get("waiting_s") or 0.0) > stall_timeout:
+            raise RunError(f"{plant_waiting_line(d)}; gave up after --stall-timeout {stall_timeout:g} s")
+        if bar is not None and d:
+            t = min(float(d.get("t", 0.0)), plan.duration)
+            if t > bar.n:
+                bar.update(t - bar.n)
+
+    # "Done" is what the run's own plant process writes to its log, which no peer can
+    # forge; /diagnostics only moves the progress bar.
     try:
-        lines = path.read_text(errors="replace").splitlines()
-    except OSError:
-        return "(no log)"
-    return "\n".join("    " + line for line in lines[-n:]) or "    (empty log)"
+        done = monitor.spin_until(lambda: _plant_done(r.log_of("plant")), budget, progress)
+    finally:
+        if bar is not None:
+            bar.update(max(0.0, min(float(monitor.diag.get("t", 0.0)), plan.duration) - bar.n))
+            bar.close()
+    if not done:
+        forged = (
+            f"; {DIAGNOSTICS} also had other publishers ({sorted(monitor.foreign)}), so the run could not "
+            "trust its progress and ignored it"
+            if monitor.foreign
+            else ""
+        )
+        raise RunError(
+            f"the plant did not reach {plan.duration:g} s of simulated time within {budget:g} s "
+            f"(at {monitor.diag.get('t', 0.0):.2f} s){forged}; see {r.logs}"
+        )
 
 
-class _Procs:
-    def __init__(self, logs: Path, env: dict[str, str], params: Path) -> None:
-        self.logs, self.env, self.params = logs, env, params
-        self.procs: dict[str, subprocess.Popen] = {}
-        self._files: list[Any] = []
+def _stop(r: _Run) -> None:
+    loop = tuple(p for p in r.plan.processes if p != "recorder")
+    r.procs.stop(loop)
+    # The recorder takes what is queued for it before it closes the bag.
+    r.procs.stop(("recorder",), grace=60.0)
+    r.procs.close()
+    r.monitor.close()
 
-    def start(self, node: str) -> None:
-        log = (self.logs / f"{node}.log").open("w")
-        self._files.append(log)
-        cmd = node_command(node, params_file=self.params)
-        # No nice and no process group tricks: the loop must keep time however its
-        # processes are started (separate terminals, a service manager, a launch file).
-        self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env)
 
-    def dead(self) -> str | None:
-        for node, p in self.procs.items():
-            if p.poll() is not None:
-                return node
-        return None
-
-    def failure(self, node: str, what: str) -> RunError:
-        rc = self.procs[node].poll()
-        status = f" (exit code {rc})" if rc is not None else ""
+def _failed(r: _Run, failure: RunError) -> RunError:
+    """The failure, with what is on disk of the bag."""
+    if "flexjoint recover" in str(failure):
+        return failure  # it says what is on disk already
+    if (r.bag / "metadata.yaml").exists():
+        return RunError(f"{failure}\n  the bag recorded so far is closed and kept: {r.bag}")
+    if r.bag.exists():
         return RunError(
-            f"{node} {what}{status}; its last log lines ({self.logs / (node + '.log')}):\n"
-            + _tail(self.logs / f"{node}.log")
+            f"{failure}\n  the bag is incomplete (no metadata.yaml); its flushed chunks are kept: "
+            f"rebuild it with `flexjoint recover {r.bag}`"
         )
-
-    def stop(self, nodes: tuple[str, ...], *, grace: float = GRACE_S) -> None:
-        """SIGINT, then SIGTERM after a grace period, then SIGKILL."""
-        live = [self.procs[n] for n in nodes if n in self.procs and self.procs[n].poll() is None]
-        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, GRACE_S), (signal.SIGKILL, 2.0)):
-            for p in live:
-                if p.poll() is None:
-                    p.send_signal(sig)
-            deadline = time.monotonic() + wait
-            while time.monotonic() < deadline and any(p.poll() is None for p in live):
-                time.sleep(0.05)
-            live = [p for p in live if p.poll() is None]
-            if not live:
-                break
-
-    def close(self) -> None:
-        self.stop(tuple(self.procs))
-        for f in self._files:
-            f.close()
-
-
-class _Monitor:
-    """A small rclpy node of the orchestrator's: discovery, progress, status."""
-
-    def __init__(self, env: dict[str, str]) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        # The monitor lives in the run's isolated scope too (discovery range, domain):
-        # a peer on the LAN must not see it, nor receive its latched plant/start.
-        for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS", "ROS_DOMAIN_ID"):
-            if key in env:
-                os.environ[key] = env[key]
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
-        self.node = rclpy.create_node("flexjoint_run", context=self.ctx, start_parameter_services=False)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
-        self.diag: dict[str, Any] = {}  # the plant's status, while it can be trusted
-        self.ready: dict[str, dict[str, Any]] = {}  # each node's last status, for the start
-        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, 10)
-        self.foreign: set[str] = set()  # publishers of /diagnostics other than the run's three nodes
-
-    def start_plant(self) -> None:
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from std_msgs.msg import Empty
-
-        latched = QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
-        )
-        self._start_pub = self.node.create_publisher(Empty, "plant/start", latched)
-        self._start_pub.publish(Empty())
-
-    def _on_diagnostics(self, msg: Any) -> None:
-        """The recorder's status always; the plant's (progress, "done") only while the run's own
-        three nodes are the only publishers of /diagnostics: a forged "done" must not end a run."""
-        infos = self.node.get_publishers_info_by_topic(DIAGNOSTICS)
-        names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
-        # a second "/plant" is as foreign as any other name
-        strangers = {n for n in names if n not in OWN_NODES or names.count(n) > 1}
-        trusted = not strangers
-        self.foreign |= strangers
-        for status in msg.status:
-            # Readiness (who reads what) from anyone: a forgery could only start the loop early.
-            if status.name in ("plant", "controller", "recorder"):
-                self.ready[status.name] = status_values(status)
-            if status.name == "plant" and trusted:
-                self.diag = self.ready["plant"]
-
-    def spin_until(self, cond: Callable[[], bool], timeout: float, check: Callable[[], None]) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if cond():
-                return True
-            check()
-            self.ex.spin_once(timeout_sec=0.05)
-        return cond()
-
-    def publishers(self, topic: str) -> int:
-        return self.node.count_publishers(topic)
-
-    def close(self) -> None:
-        import rclpy
-
-        self.ex.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
-
-
-def _has_publisher(monitor: _Monitor, topic: str) -> bool:
-    return monitor.publishers(topic) >= 1
+    return failure
 
 
 def run(args: argparse.Namespace) -> int:
-    params_file = args.params_file or default_params_file()
-    params: dict[str, dict[str, Any]] = {n: {} for n in NODES}
-    params.update(load_params_file(params_file))  # ConfigError names the file, node and key
+    plan = plan_run(args)  # every value checked before anything starts
     if args.out is not None:
         outdir.check(args.out, RUN_OWNED, force=args.force, command="run")
-    # Command-line options over the file, checked by the same validators as the nodes.
-    ctrl, plant, rec = params["controller"], params["plant"], params["recorder"]
-    for key in ("k", "tau"):
-        if getattr(args, key) is not None:
-            ctrl[key] = float(getattr(args, key))
-    for opt, key in (("reference", "reference_model"), ("command_shape", "command_shape")):
-        if getattr(args, opt) is not None:
-            ctrl[key] = getattr(args, opt)
-    for opt, key in (("amplitude", "command_amplitude"), ("period", "command_period")):
-        if getattr(args, opt) is not None:
-            ctrl[key] = float(getattr(args, opt))
-    if args.lockstep:
-        plant["lockstep"] = ctrl["lockstep"] = True
-    loop_topics = ["joint_states", "motor_voltage"] + (["/clock"] if args.lockstep or plant.get("lockstep") else [])
-    if args.record_loop:
-        rec["topics"] = list(rec.get("topics", RECORDER_DEFAULT_TOPICS)) + loop_topics
-    plant["duration"] = float(args.duration)
-    plant["wait_for_controller"] = True
-    # the controller, and the recorder where it records the 1 kHz topics: a bag from the first sample
-    plant["wait_for_subscribers"] = 2 if args.record_loop else 1
-    plant["wait_for_start"] = True  # sent once the recorder has matched every topic
-    if ("rate_hz" in plant or "rate_hz" in ctrl) and plant.get("rate_hz", 1000.0) != ctrl.get("rate_hz", 1000.0):
-        msg = f"{params_file}: plant rate_hz and controller rate_hz differ; the loop needs one rate"
-        raise ConfigError(msg)
-    if plant.get("lockstep", False) != ctrl.get("lockstep", False):
-        msg = f"{params_file}: lockstep must be the same for the plant and the controller"
-        raise ConfigError(msg)
-    rec["output"] = "bag"  # the run directory's, once it exists
-    configs = {}
-    for node, values in params.items():
-        try:
-            configs[node] = CONFIGS[node].from_params(values)
-        except ParameterError as exc:
-            msg = f"{node}: {exc}"
-            raise ConfigError(msg) from None
+    floor = None
+    if not plan.lockstep:
+        from flexjoint_ros.runtime.floor import sleep_floor
+
+        floor = sleep_floor(FLOOR_S, plan.plant.sample_time)  # the machine's own, before the nodes load it
     # Only once everything checked out; a default directory is a fresh one, never shared.
     if args.out is not None:
         out = outdir.claim(args.out, RUN_OWNED, force=args.force, command="run")
     else:
         out = outdir.fresh(Path("out"), "run")
-    bag = out / "bag"
-    rec["output"] = str(bag.resolve())
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
+    plan.params["recorder"]["output"] = str((out / "bag").resolve())
+    (out / "logs").mkdir(exist_ok=True)
     run_params = out / "params.yaml"
-    _write_params(run_params, params)
+    _write_params(run_params, plan.params, plan.namespace)
     env, notes = _isolated_env()
 
     def say(*a: object) -> None:
         if not args.quiet:
             print(*a, flush=True)
 
-    c, plant_cfg = configs["controller"], configs["plant"]
-    assert isinstance(c, ControllerConfig) and isinstance(plant_cfg, PlantConfig)
-    lockstep = plant_cfg.lockstep
+    c = plan.controller
     period = f", period {c.command_period:g} s" if c.command_shape != "step" else ""
-    shape = f"{c.command_shape} {c.command_amplitude:g}{period}"
+    where = "plant and controller in one process" if plan.composed else "plant and controller as two processes"
+    ns = f", namespace {plan.namespace}" if plan.namespace != "/" else ""
     say(
-        f"flexjoint run: {args.duration:g} s, {'lockstep' if lockstep else 'free-running'}, "
-        f"k={c.k:g} 1/s, tau={c.tau:g} s, reference {c.reference_model}, u_m {shape}; " + "; ".join(notes)
+        f"flexjoint run: {args.duration:g} s, {plan.mode} ({where}{ns}), k={c.k:g} 1/s, tau={c.tau:g} s, "
+        f"reference {c.reference_model}, u_m {c.command_shape} {c.command_amplitude:g}{period}; " + "; ".join(notes)
     )
-    say(f"  parameters: {params_file} -> {run_params}")
-
-    procs = _Procs(logs, env, run_params)
-    monitor = _Monitor(env)
-    failure: RunError | None = None
+    say(f"  parameters: {plan.params_file} -> {run_params}")
+    own = {plan.fqn(n) for n in ("plant", "controller", "recorder")}
+    r = _Run(
+        plan, out, Processes(out / "logs", env, run_params, _ros_args(plan)), Monitor(env, own, plan.namespace), say
+    )
     started = time.monotonic()
-
-    def check() -> None:
-        node = procs.dead()
-        if node == "recorder" and running and (why := _recording_failure(logs, bag, monitor.diag)):
-            raise RunError(why)
-        if node is not None:
-            raise procs.failure(node, "exited during start-up" if not running else "died during the run")
-
-    running = False
+    failure: RunError | None = None
+    monitor_cpu = 0.0
     try:
-        procs.start("recorder")
-        if not monitor.spin_until(lambda: "recorder" in monitor.ready, args.startup_timeout, check):
-            raise procs.failure("recorder", f"was not discovered within {args.startup_timeout:g} s")
-        # Both at once (each takes a second or two to import); the plant waits
-        # for the controller before it steps.
-        procs.start("plant")
-        procs.start("controller")
-        for node, topic in (("plant", "joint_states"), ("controller", "motor_voltage")):
-            if not monitor.spin_until(functools.partial(_has_publisher, monitor, topic), args.startup_timeout, check):
-                raise procs.failure(node, f"was not discovered within {args.startup_timeout:g} s")
-        needed = ["/plant/state", "/controller/internals"]
-        if args.record_loop:
-            needed += ["/" + t.lstrip("/") for t in loop_topics]
-
-        def matched() -> bool:
-            """The recorder reads every topic, and the writers see it (no first batch lost)."""
-            m = monitor.ready.get("recorder", {}).get("matched_publishers") or {}
-            recorder = all(m.get(t, 0) >= 1 for t in needed)
-            writers = (monitor.ready.get("plant", {}).get("state_readers", 0) >= 1) and (
-                monitor.ready.get("controller", {}).get("internals_readers", 0) >= 1
-            )
-            return recorder and writers
-
-        if not monitor.spin_until(matched, args.startup_timeout, check):
-            raise procs.failure("recorder", f"did not match {needed} within {args.startup_timeout:g} s")
-        monitor.start_plant()
+        _start(r, args.startup_timeout)
         say(f"  nodes up after {time.monotonic() - started:.1f} s; running")
-        monitor_cpu0 = _own_cpu()
-        running = True
-        bar = None
-        if not args.quiet:
-            from tqdm import tqdm
-
-            bar = tqdm(
-                total=args.duration,
-                unit="s",
-                mininterval=0.5,
-                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s simulated [{elapsed}]",
-            )
-        # Free-running, simulated time keeps pace with the wall clock; lockstep
-        # may be slower: allow it 20x real time before calling it stuck.
-        budget = args.duration * (20.0 if lockstep else 2.0) + 10.0
-
-        def progress() -> None:
-            check()
-            if bar is not None and monitor.diag:
-                t = min(float(monitor.diag.get("t", 0.0)), args.duration)
-                if t > bar.n:
-                    bar.update(t - bar.n)
-
-        # "Done" is what the run's own plant process writes to its log, which no peer can
-        # forge; /diagnostics only moves the progress bar.
-        done = monitor.spin_until(functools.partial(_plant_done, logs / "plant.log"), budget, progress)
-        if bar is not None:
-            bar.update(max(0.0, min(float(monitor.diag.get("t", 0.0)), args.duration) - bar.n))
-            bar.close()
-        if not done:
-            forged = (
-                f"; {DIAGNOSTICS} also had other publishers ({sorted(monitor.foreign)}), so the run could not "
-                "trust its progress and ignored it"
-                if monitor.foreign
-                else ""
-            )
-            raise RunError(
-                f"the plant did not reach {args.duration:g} s of simulated time within {budget:g} s "
-                f"(at {monitor.diag.get('t', 0.0):.2f} s){forged}; see {logs}"
-            )
-        running = False
+        monitor_cpu0, wall0 = _own_cpu(), time.monotonic()
+        r.running = True
+        _supervise(r, quiet=args.quiet, stall_timeout=args.stall_timeout)
+        r.running = False
         monitor_cpu = _own_cpu() - monitor_cpu0
+        wall = time.monotonic() - wall0
     except RunError as exc:
         failure = exc
     except KeyboardInterrupt:
         failure = RunError("interrupted; the bag recorded so far is kept")
     finally:
-        procs.stop(("controller", "plant"))
-        # The recorder takes what is queued for it before it closes the bag.
-        procs.stop(("recorder",), grace=60.0)
-        procs.close()
-        monitor.close()
+        _stop(r)
     if failure is not None:
-        if "flexjoint recover" in str(failure):
-            raise failure  # it says what is on disk already
-        if (bag / "metadata.yaml").exists():
-            failure = RunError(f"{failure}\n  the bag recorded so far is closed and kept: {bag}")
-        elif bag.exists():
-            failure = RunError(
-                f"{failure}\n  the bag is incomplete (no metadata.yaml); its flushed chunks are kept: "
-                f"rebuild it with `flexjoint recover {bag}`"
-            )
-        raise failure
-    expected = round(args.duration * plant_cfg.rate_hz)
-    return _report(out, bag, args, say, lockstep, logs, monitor_cpu, expected)
+        raise _failed(r, failure)
+    return _report(r, args, monitor_cpu, wall, floor)
 
 
-def _recording_failure(logs: Path, bag: Path, plant: dict[str, Any]) -> str | None:
+def _recording_failure(r: _Run, plant: dict[str, Any]) -> str | None:
     """What to say when the recorder stopped on a write error (a full disk), or None."""
     from flexjoint_ros.io.bag import messages_on_disk
 
-    rec = final_counters(logs).get("recorder") or {}
+    bag = r.bag
+    rec = final_counters(r.logs).get("recorder") or {}
     if not rec.get("failed"):
         return None
     reason = str(rec["failed"]).split(": cannot write: ", 1)[-1].split(";", 1)[0]
@@ -436,17 +310,21 @@ def _own_cpu() -> float:
 
 
 def final_counters(logs: Path) -> dict[str, dict[str, Any]]:
-    """Each node's last counters, from the JSON of its final log line."""
+    """Each node's last counters, from the JSON of its final log line (in whichever process's log:
+    composed, the plant and the controller share one)."""
+    texts = []
+    for log in sorted(logs.glob("*.log")):
+        with contextlib.suppress(OSError):
+            texts.append(log.read_text(errors="replace").splitlines())
     out: dict[str, dict[str, Any]] = {}
     for node, marker in FINAL_MARKERS.items():
-        try:
-            lines = (logs / f"{node}.log").read_text(errors="replace").splitlines()
-        except OSError:
-            continue
-        for line in reversed(lines):
-            if marker in line:
-                with contextlib.suppress(ValueError):
-                    out[node] = json.loads(line.split(marker, 1)[1])
+        for lines in texts:
+            for line in reversed(lines):
+                if marker in line:
+                    with contextlib.suppress(ValueError):
+                        out[node] = json.loads(line.split(marker, 1)[1])
+                    break
+            if node in out:
                 break
     return out
 
@@ -477,78 +355,105 @@ def real_time_report(plant: dict[str, Any], samples: int) -> tuple[dict[str, Any
     )
 
 
-def _report(
-    out: Path,
-    bag: Path,
-    args: argparse.Namespace,
-    say: Callable[..., None],
-    lockstep: bool,
-    logs: Path,
-    monitor_cpu: float,
-    expected_steps: int,
-) -> int:
+def pace_report(plant: dict[str, Any], wall_s: float, duration: float) -> dict[str, Any]:
+    """Lockstep: how closely simulated time kept the pace asked for (information, not a verdict)."""
+    return {
+        "mode": "lockstep",
+        "held": True,  # every sample stepped: the results do not depend on the pace
+        "real_time_factor_asked": plant.get("real_time_factor"),
+        "real_time_factor": duration / wall_s if wall_s > 0 else None,
+        "on_time_fraction": plant.get("on_time_fraction"),
+        "samples_late": plant.get("samples_late"),
+        "lateness_p99_s": plant.get("lateness_p99_s"),
+        "longest_lag_s": plant.get("lateness_max_s"),
+        "command_stalls": plant.get("command_stalls"),
+        "longest_wait_s": plant.get("longest_wait_s"),
+    }
+
+
+def _cpu_report(nodes: dict[str, dict[str, Any]], steps: int, monitor_cpu: float, wall: float) -> dict[str, Any]:
+    """CPU per process and per sample; composed nodes share a process, counted once under both names."""
+    cpu: dict[str, Any] = {}
+    by_pid: dict[Any, list[str]] = {}
+    for node in ("plant", "controller", "recorder"):
+        if nodes.get(node, {}).get("cpu_s") is not None:
+            by_pid.setdefault(nodes[node].get("pid", node), []).append(node)
+    for names in by_pid.values():
+        c = nodes[names[0]]  # the first node of a process counts from the loop's start
+        cpu["+".join(names)] = {
+            "cpu_s": c["cpu_s"],
+            "wall_s": c["wall_s"],
+            "cores": c["cpu_s"] / c["wall_s"] if c["wall_s"] else None,
+            "us_per_sample": 1e6 * c["cpu_s"] / steps if steps else None,
+        }
+    cpu["run_monitor"] = {"cpu_s": monitor_cpu, "us_per_sample": 1e6 * monitor_cpu / steps if steps else None}
+    cpu["total_cores"] = sum(v.get("cores") or 0.0 for k, v in cpu.items() if k != "run_monitor") + (
+        monitor_cpu / wall if wall > 0 else 0.0
+    )
+    return cpu
+
+
+def _report(r: _Run, args: argparse.Namespace, monitor_cpu: float, wall: float, floor: dict[str, Any] | None) -> int:
     from flexjoint_ros.app.figures import plot_run
     from flexjoint_ros.app.report import format_summary, load_run, summarize
 
-    nodes = final_counters(logs)
-    verify_done(logs, expected_steps, nodes)
+    plan, say, out, bag = r.plan, r.say, r.out, r.bag
+    nodes = final_counters(r.logs)
+    verify_done(r.logs, plan.expected_steps, nodes)
     data = load_run(bag)
     summary = summarize(data)
     plant = summary.get("plant") or {}
-    summary["achieved_control_rate_hz"] = plant.get("achieved_rate_hz")
-    summary["latency_p50_s"] = plant.get("latency_p50_s")
-    summary["latency_p99_s"] = plant.get("latency_p99_s")
-    summary["latency_max_s"] = plant.get("latency_max_s")
-    summary["mode"] = "lockstep" if lockstep else "free-running"
     if "plant" in nodes:  # the final counters are the complete ones (the last diagnostics may be older)
         summary["plant"] = plant = nodes["plant"]
-        for key in ("achieved_rate_hz", "latency_p50_s", "latency_p99_s", "latency_max_s"):
-            summary[key.replace("achieved_rate_hz", "achieved_control_rate_hz")] = plant.get(key)
+    summary["achieved_control_rate_hz"] = plant.get("achieved_rate_hz")
+    for key in ("latency_p50_s", "latency_p99_s", "latency_max_s"):
+        summary[key] = plant.get(key)
+    summary["mode"] = plan.mode
+    summary["composed"] = plan.composed
+    summary["namespace"] = plan.namespace
     steps = int(plant.get("steps") or 0)
-    cpu: dict[str, Any] = {}
-    for node in ("plant", "controller", "recorder"):
-        c = nodes.get(node, {})
-        if c.get("cpu_s") is not None:
-            cpu[node] = {
-                "cpu_s": c["cpu_s"],
-                "wall_s": c["wall_s"],
-                "cores": c["cpu_s"] / c["wall_s"] if c["wall_s"] else None,
-                "us_per_sample": 1e6 * c["cpu_s"] / steps if steps else None,
-            }
-    cpu["run_monitor"] = {"cpu_s": monitor_cpu, "us_per_sample": 1e6 * monitor_cpu / steps if steps else None}
-    cpu["total_cores"] = sum(v["cores"] or 0.0 for k, v in cpu.items() if k != "run_monitor") + (
-        monitor_cpu / cpu["plant"]["wall_s"] if "plant" in cpu and cpu["plant"]["wall_s"] else 0.0
-    )
-    summary["cpu"] = cpu
+    summary["cpu"] = cpu = _cpu_report(nodes, steps, monitor_cpu, wall)
     summary["controller"] = nodes.get("controller")
-    rt: dict[str, Any] = {"held": True, "mode": "lockstep"}
     warning = None
-    if not lockstep:
+    if plan.lockstep:
+        rt = pace_report(plant, wall, plan.duration)
+    else:
         rt, warning = real_time_report(plant, steps)
+        rt["floor"] = floor
     summary["real_time"] = rt
     figures = [] if args.no_plots else plot_run(data, out / "figures")
     summary["figures"] = [str(p) for p in figures]
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     say(format_summary(summary))
-    rate = summary["achieved_control_rate_hz"]
     p50, p99 = summary["latency_p50_s"], summary["latency_p99_s"]
-    if rate is not None:
-        say(f"  control rate       {rate:.1f} Hz (plant ticks)")
+    if not plan.lockstep and summary["achieved_control_rate_hz"] is not None:
+        say(f"  control rate       {summary['achieved_control_rate_hz']:.1f} Hz (plant ticks)")
     if p50 is not None and p99 is not None:
         say(f"  latency            p50 {p50 * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms (joint_states sent -> command back)")
     frac = rt.get("on_time_fraction")
-    if not lockstep and isinstance(frac, float):
+    if plan.lockstep:
+        rtf = rt["real_time_factor"]
+        pace = (
+            f"; {100 * frac:.2f} % of samples within Ts/2 of their wall-clock time, longest lag "
+            f"{1e3 * float(rt.get('longest_lag_s') or 0.0):.1f} ms"
+            if isinstance(frac, float)
+            else " (unpaced)"
+        )
+        say(f"  pace               {plan.duration:g} s simulated in {wall:.2f} s (x{rtf:.2f}){pace}")
+    elif isinstance(frac, float):
+        fl = f"; the machine's floor (a sleeping loop, {FLOOR_S:g} s before the start): " + (
+            f"{100 * floor['on_time_fraction']:.2f} %" if floor else "not measured"
+        )
         say(
             f"  real time          {100 * frac:.2f} % of samples on time "
             f"({rt['samples_late']} late, {rt['samples_skipped']} skipped, longest gap "
-            f"{1e3 * float(rt.get('longest_skip_s') or 0.0):.0f} ms)"
+            f"{1e3 * float(rt.get('longest_skip_s') or 0.0):.0f} ms){fl}"
         )
-    if "plant" in cpu and "controller" in cpu:
+    procs = [k for k in cpu if k not in ("run_monitor", "total_cores")]
+    if procs:
         say(
             "  CPU                "
-            + ", ".join(
-                f"{n} {cpu[n]['us_per_sample']:.0f} us/sample" for n in ("plant", "controller", "recorder") if n in cpu
-            )
+            + ", ".join(f"{n} {cpu[n]['us_per_sample']:.0f} us/sample" for n in procs)
             + f", run monitor {cpu['run_monitor']['us_per_sample']:.0f}; all {cpu['total_cores']:.2f} cores"
         )
     say(f"  bag: {bag}\n  summary: {out / 'summary.json'}" + (f"\n  figures: {out / 'figures'}" if figures else ""))
@@ -566,7 +471,7 @@ def _json_default(x: Any) -> Any:
 
 
 def add_run_parser(sub: Any) -> None:
-    sp = sub.add_parser("run", help="plant, controller and recorder as processes: a recorded closed-loop run")
+    sp = sub.add_parser("run", help="the loop and its recorder, end to end: a recorded closed-loop run")
     sp.add_argument("--out", type=Path, default=None, help="run directory (default: a new out/run_YYYYmmdd_HHMMSS)")
     sp.add_argument("--force", action="store_true", help="write into a non-empty --out, replacing a run's files there")
     sp.add_argument("--duration", type=float, default=10.0, help="simulated seconds to run (default 10)")
@@ -588,19 +493,48 @@ def add_run_parser(sub: Any) -> None:
     )
     sp.add_argument("--amplitude", type=float, default=None, help="u_m amplitude (unit_dc: rad); overrides the file")
     sp.add_argument("--period", type=float, default=None, help="u_m period for square and sine, s")
-    sp.add_argument("--lockstep", action="store_true", help="deterministic: the plant drives simulated time")
+    sp.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="simulated time (the shipped config's default): the plant steps once per command; results do not "
+        "depend on the machine",
+    )
+    sp.add_argument(
+        "--free-running",
+        action="store_true",
+        help="the plant on the wall clock at rate_hz, as hardware: for timing studies (on-time accounting, "
+        "the warning, --strict)",
+    )
+    sp.add_argument(
+        "--rtf",
+        type=float,
+        default=None,
+        help="lockstep: real-time factor, simulated s per wall s (default 1: paced; 0: as fast as it can)",
+    )
+    sp.add_argument(
+        "--separate",
+        action="store_true",
+        help="the plant and the controller as two processes (default: composed in one, on one executor)",
+    )
+    sp.add_argument("--namespace", default=None, help="ROS namespace of the run's nodes and topics (e.g. /bench1)")
+    sp.add_argument(
+        "--stall-timeout",
+        type=float,
+        default=10.0,
+        help="lockstep: fail when the plant has waited this long for a command (default 10 s)",
+    )
     sp.add_argument("--params-file", type=Path, default=None, help="parameters (default: the package's flexjoint.yaml)")
     sp.add_argument(
         "--record-loop",
         action="store_true",
-        help="also record the raw 1 kHz joint_states and motor_voltage (and /clock in lockstep); costs CPU",
+        help="also record /clock in lockstep (joint_states and motor_voltage are recorded by default)",
     )
     sp.add_argument("--startup-timeout", type=float, default=20.0, help="seconds to wait for each node (default 20)")
     sp.add_argument("--no-plots", action="store_true", help="no figures")
     sp.add_argument(
         "--strict",
         action="store_true",
-        help=f"exit 3 when fewer than {100 * ON_TIME_REQUIRED:g} %% of the samples were on time (real time not held)",
+        help=f"free-running: exit 3 when fewer than {100 * ON_TIME_REQUIRED:g} %% of the samples were on time",
     )
     sp.add_argument("--quiet", action="store_true", help="no progress bar or summary on stdout")
     sp.set_defaults(func=_cmd_run)
@@ -609,5 +543,8 @@ def add_run_parser(sub: Any) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.duration) or args.duration <= 0:
         msg = f"--duration must be a positive number of seconds, got {args.duration}"
+        raise ParameterError(msg)
+    if args.rtf is not None and not (math.isfinite(args.rtf) and 0.0 <= args.rtf <= 1000.0):
+        msg = f"--rtf must be between 0 (as fast as it can) and 1000, got {args.rtf}"
         raise ParameterError(msg)
     return run(args)

@@ -11,7 +11,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from flexjoint_ros.errors import ConfigError, FlexjointError, ParameterError
-from flexjoint_ros.parameters import ParamSpec
+from flexjoint_ros.parameters import NODE_PARAMS, ParamSpec, files
 
 __all__ = ["ParameterBinding"]
 
@@ -50,17 +50,18 @@ class ParameterBinding:
     ) -> None:
         self.node = node
         self.specs = {s.name: s for s in specs}
+        self.kind = next(n for n, v in NODE_PARAMS.items() if v is specs)
         self.config_cls = config_cls
         self.on_change: Callable[[Any, Any], None] | None = None
         self._sim_time_fixed = False
-        # rclpy keeps undeclared overrides only here; the params file itself is
-        # checked by name before rclpy starts (run_node), this catches `-p`.
+        # rclpy keeps undeclared overrides only here. The entry point checked the
+        # files by key (run_node); here, without knowing which entry a value came
+        # from, a near miss of one of this node's names is a typo, and another
+        # node's or ROS's own (a /** entry, a dump) is left alone.
         overrides = getattr(node, "_parameter_overrides", {})
-        unknown = sorted(
-            n for n in overrides if n not in self.specs and n != "use_sim_time" and not n.startswith("qos_overrides.")
-        )
-        if unknown:
-            msg = f"{node.get_name()}: unknown parameter(s) {unknown}; known: {sorted(self.specs)}"
+        refused, _ = files.unknown_for(self.kind, overrides, strict=False)
+        if refused:
+            msg = f"{node.get_name()}: {'; '.join(refused)}; known: {sorted(self.specs)}"
             raise ConfigError(msg)
         # The package's own validator first, so that a bad start-up value gets
         # the rule in the package's words rather than rclpy's range message.

@@ -26,15 +26,17 @@ from flexjoint_ros.nodes import binding, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.nodes.wire import JointStateCodec, encode_float64
 from flexjoint_ros.parameters import CONTROLLER_PARAMS, ControllerConfig, gain_descriptors
-from flexjoint_ros.runtime.controller import INTERNALS_LABELS, JOINT_NAMES, ControllerRuntime, ControlOutput
+from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime, ControlOutput
 from flexjoint_ros.runtime.status import controller_status
 
 __all__ = ["INTERNALS_LABELS", "ControllerNode", "main"]
 
 
 class ControllerNode(Node):
+    NAME = "controller"
+
     def __init__(self, **kwargs) -> None:
-        super().__init__("controller", **kwargs)
+        super().__init__(self.NAME, **kwargs)
         self.binding = binding.ParameterBinding(self, CONTROLLER_PARAMS, ControllerConfig, describe=gain_descriptors)
         self.binding.on_change = self._on_params
         cfg: ControllerConfig = self.binding.config
@@ -50,6 +52,7 @@ class ControllerNode(Node):
         self.rt = ControllerRuntime(
             est, law, cfg.command, cfg.sample_time, cfg.measurement_timeout, lockstep=cfg.lockstep,
             velocities_from_message=cfg.velocity_source == "message", timer_trigger=cfg.trigger == "timer",
+            joint_names=tuple(cfg.joint_names),
         )  # fmt: skip
         qos = topics.control_qos(cfg.qos_reliability)
         self.pub_u = topics.control_publisher(self, Float64, "motor_voltage", qos)
@@ -58,7 +61,7 @@ class ControllerNode(Node):
         # controller never works through a backlog of history.
         newest = QoSProfile(depth=1, reliability=qos.reliability, durability=qos.durability)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, newest, raw=True)
-        self._codec = JointStateCodec(JOINT_NAMES)
+        self._codec = JointStateCodec(cfg.joint_names)
         self.source = topics.SingleSource(self, "joint_states", exclusive=cfg.exclusive_command)
         # Best effort matches a publisher of either reliability (a user's script).
         self.create_subscription(Float64, "reference", self._on_reference, topics.control_qos("best_effort"))

@@ -18,16 +18,28 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from flexjoint_ros.errors import FlexjointError
-from flexjoint_ros.parameters import EXECUTORS, load_params_file
+from flexjoint_ros.parameters import EXECUTORS
+from flexjoint_ros.parameters.files import check_ros_args
 
-__all__ = ["EXECUTORS", "cpu_usage", "final_log", "make_executor", "poll_step", "run_node", "set_realtime", "spin_loop"]
+__all__ = [
+    "EXECUTORS",
+    "cpu_usage",
+    "final_log",
+    "make_executor",
+    "poll_step",
+    "run_node",
+    "run_nodes",
+    "set_realtime",
+    "spin_loop",
+]
 
 
-def cpu_usage(start: tuple[float, float] | None) -> dict[str, float | None]:
-    """CPU seconds of this process since ``start`` = (process_time, monotonic), and the wall time."""
+def cpu_usage(start: tuple[float, float] | None) -> dict[str, float | int | None]:
+    """CPU seconds of this process since ``start`` = (process_time, monotonic), the wall time, and the
+    process id (composed nodes share one process: its CPU is counted once)."""
     if start is None:
-        return {"cpu_s": None, "wall_s": None}
-    return {"cpu_s": time.process_time() - start[0], "wall_s": time.monotonic() - start[1]}
+        return {"cpu_s": None, "wall_s": None, "pid": os.getpid()}
+    return {"cpu_s": time.process_time() - start[0], "wall_s": time.monotonic() - start[1], "pid": os.getpid()}
 
 
 def final_log(node: Node, text: str) -> None:
@@ -36,19 +48,6 @@ def final_log(node: Node, text: str) -> None:
         node.get_logger().info(text)
     else:
         print(f"[INFO] [{node.get_name()}]: {text}", file=sys.stderr, flush=True)
-
-
-def params_files(argv: list[str]) -> list[str]:
-    """The ``--params-file`` arguments after ``--ros-args``."""
-    out, ros = [], False
-    for i, a in enumerate(argv):
-        if a == "--ros-args":
-            ros = True
-        elif a == "--" and ros:
-            ros = False
-        elif ros and a == "--params-file" and i + 1 < len(argv):
-            out.append(argv[i + 1])
-    return out
 
 
 def make_executor(kind: str, context: Any = None) -> Any:
@@ -86,11 +85,12 @@ def poll_step(executor: Any, nodes: Sequence[Any], idle_s: float = 0.1) -> None:
             n.poll()
 
 
-def spin_loop(executor: Any, node: Node, stop: threading.Event, *, idle_s: float = 0.1) -> None:
-    """Run :func:`poll_step` until shutdown, ``stop`` or the node's ``stop_requested``."""
-    ctx = node.context
-    while ctx.ok() and not stop.is_set() and not getattr(node, "stop_requested", False):
-        poll_step(executor, [node], idle_s)
+def spin_loop(executor: Any, nodes: Node | Sequence[Node], stop: threading.Event, *, idle_s: float = 0.1) -> None:
+    """Run :func:`poll_step` until shutdown, ``stop`` or a node's ``stop_requested``."""
+    nodes = [nodes] if isinstance(nodes, Node) else list(nodes)
+    ctx = nodes[0].context
+    while ctx.ok() and not stop.is_set() and not any(getattr(n, "stop_requested", False) for n in nodes):
+        poll_step(executor, nodes, idle_s)
 
 
 def _drain(executor: Any, node: Node, *, quiet_s: float = 0.5, limit_s: float = 60.0) -> None:
@@ -124,59 +124,73 @@ def set_realtime(node: Node, priority: int) -> None:
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, drain: bool = False) -> int:
-    """The entry point of each node (ros2/examples talker.py, Jazzy).
+    """The entry point of each node (ros2/examples talker.py, Jazzy): :func:`run_nodes` with one."""
+    return run_nodes([factory], args, drain=drain)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None, *, drain: bool = False) -> int:
+    """Run the nodes made by ``factories`` in this process, on one executor (ROS 2 composition).
 
     A configuration error is printed as one line naming the file or parameter
     and the rule, and the process exits 2 without a traceback. SIGINT and
-    SIGTERM end the loop, then the node closes (``close()``) while ROS is still
-    up; with ``drain`` (the recorder) it first takes what its subscriptions
-    have queued, until nothing has come for 0.5 s.
+    SIGTERM end the loop, then each node closes (``close()``) while ROS is
+    still up; with ``drain`` (the recorder) it first takes what its
+    subscriptions have queued, until nothing has come for 0.5 s. Each factory
+    has a ``NAME`` (the package's node it makes), for the check of the
+    ``--ros-args`` before rclpy's own parser sees them.
     """
-    node = None
+    nodes: list[Node] = []
     rc = 0
     argv = sys.argv if args is None else args
     stop = threading.Event()
+    initialised = False
     try:
-        for path in params_files(argv):
-            load_params_file(path)  # a clear message before rclpy's own parser
-        # SIGINT and SIGTERM end the loop, not ROS: the node then closes with its
-        # context alive, so its last batched rows still go out and are acknowledged.
+        check_ros_args(argv, [getattr(f, "NAME") for f in factories])  # noqa: B009 (a class attribute)
+        # SIGINT and SIGTERM end the loop, not ROS: the nodes then close with their
+        # context alive, so their last batched rows still go out and are acknowledged.
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        initialised = True
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
-        node = factory()
+        for factory in factories:
+            nodes.append(factory())
         # Everything built so far lives for the whole run: keep it out of the
         # garbage collector's way, so that a full collection cannot stall a
         # 1 kHz loop for tens of milliseconds.
         gc.collect()
         gc.freeze()
         faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
-        executor = make_executor(getattr(node, "executor_kind", "events"))
-        executor.add_node(node)
-        spin_loop(executor, node, stop)
+        executor = make_executor(getattr(nodes[0], "executor_kind", "events"))
+        for node in nodes:
+            executor.add_node(node)
+        spin_loop(executor, nodes, stop)
         if drain:
-            _drain(executor, node)
+            for node in nodes:
+                _drain(executor, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RuntimeError as exc:
-        # rclpy's RCLError (a RuntimeError): a signal can shut the context down
-        # while a callback publishes; that is the shutdown we asked for.
-        if rclpy.ok():
-            raise
-        print(f"[INFO] shut down during a callback ({exc})", file=sys.stderr, flush=True)
     except FlexjointError as exc:
         print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
         rc = 2
+    except RecursionError as exc:  # never "shut down": a fault, and not a clean exit
+        print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
+        rc = 2
+    except RuntimeError as exc:
+        # rclpy's RCLError (a RuntimeError): a signal can shut the context down
+        # while a callback publishes; that is the shutdown we asked for.
+        if not initialised or rclpy.ok():
+            raise
+        print(f"[INFO] shut down during a callback ({exc})", file=sys.stderr, flush=True)
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             close = getattr(node, "close", None)
             if close is not None:
                 rc = close() or rc
-        _teardown(node, rc)
+        _teardown(nodes, rc)
     return rc
 
 
-def _teardown(node: Node | None, rc: int, *, limit_s: float = 5.0) -> None:
+def _teardown(nodes: Sequence[Node], rc: int, *, limit_s: float = 5.0) -> None:
     """Destroy the node and shut ROS down, but never hang the process on it.
 
     Rarely, rclpy's teardown blocks inside the DDS layer after a run with many
@@ -184,7 +198,7 @@ def _teardown(node: Node | None, rc: int, *, limit_s: float = 5.0) -> None:
     """
 
     def work() -> None:
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
 

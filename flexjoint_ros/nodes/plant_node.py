@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import time
 
-from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -19,16 +18,17 @@ from std_msgs.msg import Float64
 
 from flexjoint_ros.nodes import binding, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
-from flexjoint_ros.nodes.wire import JointStateCodec, decode_float64
+from flexjoint_ros.nodes.wire import JointStateCodec, decode_float64, encode_clock
 from flexjoint_ros.parameters import PLANT_PARAMS, PlantConfig
-from flexjoint_ros.runtime.controller import JOINT_NAMES
 from flexjoint_ros.runtime.plant import STATE_LABELS, SUBSTEPS, PlantRuntime, PlantSample
-from flexjoint_ros.runtime.status import plant_status
+from flexjoint_ros.runtime.status import plant_status, plant_waiting_line
 
 
 class PlantNode(Node):
+    NAME = "plant"
+
     def __init__(self, **kwargs) -> None:
-        super().__init__("plant", **kwargs)
+        super().__init__(self.NAME, **kwargs)
         self.binding = binding.ParameterBinding(self, PLANT_PARAMS, PlantConfig)
         self.binding.on_change = self._on_params
         cfg: PlantConfig = self.binding.config
@@ -37,6 +37,7 @@ class PlantNode(Node):
         self.rt = PlantRuntime(
             cfg.simulator(substeps=1 if cfg.lockstep else SUBSTEPS), cfg.sample_time, cfg.voltage_limit,
             cfg.command_timeout, lockstep=cfg.lockstep, max_steps=round(cfg.duration * cfg.rate_hz) or None,
+            real_time_factor=cfg.real_time_factor, stall_timeout=cfg.stall_timeout,
         )  # fmt: skip
         qos = topics.control_qos(cfg.qos_reliability)
         self.pub_joint = topics.control_publisher(self, JointState, "joint_states", qos)
@@ -48,10 +49,10 @@ class PlantNode(Node):
         if not cfg.wait_for_start:
             self.start.set()
         self.source = topics.SingleSource(self, "motor_voltage", exclusive=cfg.exclusive_command)
-        self._joint = JointState(name=list(JOINT_NAMES))
-        self._codec = JointStateCodec(JOINT_NAMES)
+        self._joint = JointState(name=list(cfg.joint_names))
+        self._codec = JointStateCodec(cfg.joint_names)
         self._next_check = self._next_diag = time.monotonic()
-        self._warned_watchdog = self._done_logged = False
+        self._warned_watchdog = self._warned_missing = self._done_logged = False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started
         entry.set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(
@@ -65,6 +66,7 @@ class PlantNode(Node):
         self.cfg = new
         self.rt.sim.voltage_limit = self.rt.voltage_limit = new.voltage_limit
         self.rt.command_timeout, self.source.exclusive = new.command_timeout, new.exclusive_command
+        self.rt.stall_timeout = new.stall_timeout
 
     def _on_command(self, data: bytes) -> None:
         refused = self.rt.counters.refused_nonfinite
@@ -85,10 +87,17 @@ class PlantNode(Node):
         )  # fmt: skip
 
     def poll_timeout(self) -> float:
+        if self.rt.pending_due() is not None:
+            return 0.0  # poll() sleeps to it: nothing of the loop moves before the sample is out
         deadline = self.rt.next_deadline()
         return 0.02 if deadline is None else deadline - time.monotonic()
 
     def poll(self) -> None:
+        due = self.rt.pending_due()
+        if due is not None and 0.0 < (wait := due - time.monotonic()) < 0.1:
+            # A plain sleep wakes within tens of microseconds; the executor's timed wait, about a
+            # millisecond late (measured: benchmarks/bench_nodes.py), which would miss Ts/2.
+            time.sleep(wait)
         now = time.monotonic()
         if not self.rt.started and now >= self._next_check:
             self._next_check = now + 0.02
@@ -99,6 +108,10 @@ class PlantNode(Node):
         if self.rt.started:
             self.rt.exclusive_hold = self.source.check(now)
             self._publish(self.rt.tick(now))
+        if self.rt.peer_missing != self._warned_missing:
+            self._warned_missing = on = self.rt.peer_missing
+            entry.log_change(self, on, plant_waiting_line(self.rt.diagnostics()),
+                             f"commands are back after {self.rt.counters.longest_wait:.2f} s")  # fmt: skip
         if self.rt.watchdog_active != self._warned_watchdog:
             self._warned_watchdog = on = self.rt.watchdog_active
             entry.log_change(self, on, f"no command for {self.cfg.command_timeout:g} s: hold 0 V", "commands are back")
@@ -120,7 +133,7 @@ class PlantNode(Node):
             return
         sec, nsec = divmod(s.stamp_ns, 1_000_000_000)
         if self.pub_clock is not None:
-            self.pub_clock.publish(Clock(clock=Time(sec=sec, nanosec=nsec)))
+            self.pub_clock.publish(encode_clock(s.stamp_ns))  # serialized: no conversion (nodes/wire.py)
         if self.cfg.publish_velocities:
             j = self._joint
             j.header.stamp.sec, j.header.stamp.nanosec = sec, nsec

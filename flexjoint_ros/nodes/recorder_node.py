@@ -28,11 +28,13 @@ DEPTH = 10_000  # a deep queue rides out a slow disk write without dropping
 
 
 class RecorderNode(Node):
+    NAME = "recorder"
+
     def __init__(self, **kwargs) -> None:
         # No parameter services: the recorder takes its parameters at start only,
         # and six fewer services make each spin of its executor cheaper.
         kwargs.setdefault("start_parameter_services", False)
-        super().__init__("recorder", **kwargs)
+        super().__init__(self.NAME, **kwargs)
         self.binding = binding.ParameterBinding(self, RECORDER_PARAMS, RecorderConfig)
         cfg: RecorderConfig = self.binding.config
         out = cfg.output or datetime.now().strftime("flexjoint_%Y%m%d_%H%M%S")

@@ -27,7 +27,7 @@ from std_msgs.msg import Float64
 
 from flexjoint_ros.errors import MessageError
 
-__all__ = ["JointStateCodec", "decode_float64", "encode_float64"]
+__all__ = ["JointStateCodec", "decode_float64", "encode_clock", "encode_float64"]
 
 _F64 = struct.Struct("<d")
 _STAMP = struct.Struct("<iI")
@@ -45,6 +45,12 @@ def decode_float64(data: bytes) -> float:
     if len(data) == 12 and data[:4] == _F64_HEAD:
         return _F64.unpack_from(data, 4)[0]
     return float(deserialize_message(data, Float64).data)
+
+
+def encode_clock(stamp_ns: int) -> bytes:
+    """A rosgraph_msgs/Clock, serialized: the encapsulation header, then {sec, nanosec}."""
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    return _F64_HEAD + _STAMP.pack(sec, nsec)
 
 
 def _align(buf: bytearray, n: int) -> None:

@@ -8,6 +8,7 @@ rule they break. Nothing here imports ROS.
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from flexjoint_ros.parameters.schema import (
 
 __all__ = [
     "CONFIGS",
+    "ROS_OWN",
     "ControllerConfig",
     "PlantConfig",
     "RecorderConfig",
@@ -39,21 +41,23 @@ __all__ = [
     "safe_gain_ranges",
 ]
 
-# Parameters rclpy itself declares on every node.
-_ROS_OWN = {"use_sim_time", "start_type_description_service"}
+#: Parameters rclpy itself declares on every node (``ros2 param dump`` writes them).
+ROS_OWN = frozenset({"use_sim_time", "start_type_description_service"})
 _RATE_DEPENDENT = {"k", "tau"}
 
 
 def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str, Any]:
     known = {s.name: s for s in specs}
-    unknown = sorted(set(given) - set(known) - _ROS_OWN)
+    unknown = sorted(n for n in given if n not in known and n not in ROS_OWN and not n.startswith("qos_overrides."))
     if unknown:
-        msg = f"unknown parameter(s) {unknown}; known: {sorted(known)}"
+        near = difflib.get_close_matches(unknown[0], list(known), n=1, cutoff=0.75)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        msg = f"unknown parameter(s) {unknown}{hint}; known: {sorted(known)}"
         raise ParameterError(msg)
     out = {s.name: s.default for s in specs}
     for name, value in given.items():
-        if name in _ROS_OWN:
-            continue
+        if name not in known:
+            continue  # ROS's own
         spec = known[name]
         spec.check_type(value)
         # k and tau: their range depends on the rate, checked with it (ControllerConfig)
@@ -64,6 +68,13 @@ def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str,
                 raise ParameterError(msg)
         out[name] = value
     return out
+
+
+def check_joint_names(names: list[str]) -> None:
+    """[theta, alpha]: two different, non-empty joint names."""
+    if len(names) != 2 or len(set(names)) != 2 or not all(n.strip() for n in names):
+        msg = f"joint_names must be two different names [theta, alpha], got {short(names)}"
+        raise ParameterError(msg)
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
@@ -90,6 +101,9 @@ class PlantConfig:
 
     rate_hz: float
     lockstep: bool
+    real_time_factor: float
+    stall_timeout: float
+    joint_names: list[str]
     publish_velocities: bool
     qos_reliability: str
     wait_for_controller: bool
@@ -114,6 +128,7 @@ class PlantConfig:
 
     def __post_init__(self) -> None:
         _check_choice("executor", self.executor, EXECUTORS)
+        check_joint_names(self.joint_names)
         if len(self.initial_state) != 4 or not all(math.isfinite(v) for v in self.initial_state):
             got = short(self.initial_state)
             msg = f"initial_state must be 4 finite numbers [theta, alpha, theta_dot, alpha_dot], got {got}"
@@ -208,6 +223,7 @@ class ControllerConfig:
     """Validated controller-node parameters (``gains`` carries k, tau and Ts)."""
 
     rate_hz: float
+    joint_names: list[str]
     k: float
     tau: float
     trigger: str
@@ -231,6 +247,7 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         _check_choice("executor", self.executor, EXECUTORS)
         _check_choice("anti_windup", self.anti_windup, ANTI_WINDUP)
+        check_joint_names(self.joint_names)
         _check_safe_gains(self.k, self.tau, self.sample_time)  # within them the core's Gains holds too
         self.command  # noqa: B018
         reference_preset(self.reference_model)

@@ -108,9 +108,32 @@ _PRIORITY_SPEC = _p(
     range=(0, 99),
 )
 
+_JOINT_NAMES_SPEC = _p(
+    "joint_names",
+    ["servo", "arm"],
+    "[theta, alpha] joint names in joint_states (the plant publishes them in this order; the controller finds "
+    "them by name in any order, ignoring other joints), e.g. a ros2_control joint_state_broadcaster's names",
+)
+
 PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p("rate_hz", 1000.0, "simulation and encoder sample rate, Hz", range=(1.0, 20000.0)),
     _p("lockstep", False, "drive simulated time: publish /clock, advance one sample per command"),
+    _p(
+        "real_time_factor",
+        1.0,
+        "lockstep: simulated seconds per wall-clock second (1: paced to the wall clock, for a person watching; "
+        "0: as fast as the loop can go); free-running ignores it",
+        range=(0.0, 1000.0),
+    ),
+    _p(
+        "stall_timeout",
+        1.0,
+        "lockstep: no command for this long (wall clock) -> the controller is reported missing (simulated time "
+        "stands still until it is back), s",
+        live=True,
+        range=(0.01, 3600.0),
+    ),
+    _JOINT_NAMES_SPEC,
     _p("publish_velocities", False, "also publish encoder-free true velocities (the real encoders give none)"),
     _QOS_SPEC,
     _p(
@@ -185,6 +208,7 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     _p("rate_hz", 1000.0, "control rate, Hz; the sample time Ts = 1/rate_hz", range=(1.0, 20000.0)),
+    _JOINT_NAMES_SPEC,
     _p("k", 5.0, "sliding-surface pole, 1/s (> 0; safe: <= 0.1/Ts, 100 at 1 kHz)", live=True, range=(1e-6, 20000.0)),
     _p(
         "tau",

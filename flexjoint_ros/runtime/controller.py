@@ -73,6 +73,8 @@ class ControllerRuntime:
     velocities_from_message: bool = False
     lockstep: bool = False
     timer_trigger: bool = False
+    #: [theta, alpha] as named in joint_states: found by name, in any order, other joints ignored
+    joint_names: tuple[str, ...] = JOINT_NAMES
     stamp_tolerance: int = 5
     resync_samples: int = 20
     #: After a gap, samples the velocity filter runs alone (0 V) before the
@@ -128,13 +130,15 @@ class ControllerRuntime:
         self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float]
     ) -> tuple[np.ndarray, np.ndarray | None] | None:
         names = list(names)
-        if sorted(names) != sorted(JOINT_NAMES):
-            self._reject("joint_names", f"joint names {names[:4]}, expected {list(JOINT_NAMES)}")
+        missing = [n for n in self.joint_names if n not in names]
+        if missing or len(set(names)) != len(names):
+            why = f"no joint {missing}" if missing else "a joint named twice"
+            self._reject("joint_names", f"{why} in joint names {names[:6]} (joint_names: {list(self.joint_names)})")
             return None
         if len(positions) != len(names):
             self._reject("lengths", f"{len(positions)} positions for {len(names)} joints")
             return None
-        idx = [names.index(n) for n in JOINT_NAMES]
+        idx = [names.index(n) for n in self.joint_names]
         pos = np.array([positions[i] for i in idx], dtype=np.float64)
         if not np.all(np.isfinite(pos)):
             self._reject("non_finite", "non-finite position")

@@ -15,8 +15,17 @@ wait). Each sample is advanced in ``substeps`` exact sub-steps, each holding
 the latest command that had arrived by its start, as a DAC updates when a
 command arrives.
 
-Lockstep, the joint advances one sample per command (:meth:`on_command`
-returns the new sample), so a run is deterministic.
+Lockstep, the joint advances one sample per command, so a run is
+deterministic (simulated time). Paced (``real_time_factor`` > 0, 1 by
+default in the shipped configuration), sample ``k`` is not published before
+the wall clock reaches ``start + k Ts / real_time_factor``: simulated time
+never runs ahead of the wall clock, and a late machine slows the simulation
+down without changing a single sample. How closely the pace was held (samples
+published within half a wall-clock sample of their time, the longest lag) is
+counted as information. Unpaced (0), each command's sample goes out at once:
+as fast as the loop can go. A lockstep plant waiting longer than
+``stall_timeout`` (wall clock) for a command says so (:attr:`peer_missing`):
+its time stands still, nothing is lost, and it goes on when a command comes.
 
 Safety, like the Quanser HIL watchdog: no command for ``command_timeout`` ->
 0 V (one trip counted); a NaN or infinite command -> refused, counted, 0 V;
@@ -66,6 +75,9 @@ class PlantCounters:
     skipped: int = 0
     #: the longest run of consecutive samples that were skipped
     longest_skip: int = 0
+    #: lockstep: times the controller was missing for stall_timeout, and the longest wait, s
+    command_stalls: int = 0
+    longest_wait: float = 0.0
 
 
 @dataclass
@@ -78,6 +90,12 @@ class PlantRuntime:
     command_timeout: float
     lockstep: bool = False
     max_steps: int | None = None
+    #: lockstep: simulated seconds per wall-clock second (0: as fast as possible)
+    real_time_factor: float = 0.0
+    #: lockstep: wall-clock seconds without a command before the controller is called missing
+    stall_timeout: float = 1.0
+    #: lockstep: waiting longer than stall_timeout for a command (the controller is gone or stalled)
+    peer_missing: bool = False
     counters: PlantCounters = field(default_factory=PlantCounters)
     latency: Percentiles = field(default_factory=Percentiles)
     lateness: Percentiles = field(default_factory=Percentiles)
@@ -97,21 +115,61 @@ class PlantRuntime:
     _waiting: bool = False
     _first_tick: float | None = None
     _last_tick: float | None = None
+    #: lockstep, paced: the wall time of sample 0 on the pace clock, and a sample stepped but not yet due
+    _pace_t0: float = 0.0
+    _due: bool = False
+    _now: float = 0.0  # the latest wall time given to tick or on_command
 
     # ------------------------------------------------------------------ start
 
     def start(self, now: float, stamp0_ns: int) -> PlantSample | None:
         """Start the sample clock at wall time ``now``; sample 0 is stamped ``stamp0_ns``."""
         self.started = True
-        self._t0_wall = now
+        self._t0_wall = self._pace_t0 = now
         self._t0_ns = stamp0_ns
         return self._publish(now)
 
+    @property
+    def paced(self) -> bool:
+        return self.lockstep and self.real_time_factor > 0.0
+
+    def _pace_time(self) -> float:
+        """Paced lockstep: the wall time at which the current sample is due."""
+        return self._pace_t0 + self.sim.steps * self.sample_time / self.real_time_factor
+
     def next_deadline(self) -> float | None:
-        """Wall time of the next sample (free-running), or None when none is due."""
-        if not self.started or self.lockstep or self.done:
+        """Wall time of the next sample to publish (free-running, or paced lockstep), else None."""
+        if not self.started or self.done:
             return None
+        if self.lockstep:
+            return self._pace_time() if self._due else None
         return self._t0_wall + (self.sim.steps + 1) * self.sample_time
+
+    def pending_due(self) -> float | None:
+        """Paced lockstep: the wall time of the stepped sample waiting for its time, else None."""
+        return self._pace_time() if self._due and not self.done else None
+
+    def _paced_publish(self, now: float) -> PlantSample | None:
+        """Paced lockstep: publish the stepped sample if its wall time has come, counting its lag."""
+        due = self._pace_time()
+        if now < due:
+            self._due = True
+            return None
+        self._due = False
+        wall_ts = self.sample_time / self.real_time_factor
+        lag = now - due
+        self.lateness.add(lag)
+        if lag > wall_ts / 2:
+            self.counters.late += 1
+        else:
+            self.counters.on_time += 1
+        if lag > max(0.1, 100 * wall_ts):
+            # far behind (a stall): re-base the pace clock rather than run flat out to catch up
+            self._pace_t0 = now - self.sim.steps * wall_ts
+        if self._first_tick is None:
+            self._first_tick = now
+        self._last_tick = now
+        return self._publish(now)
 
     # ------------------------------------------------------------------ commands
 
@@ -119,6 +177,7 @@ class PlantRuntime:
         """A command arrived at ``now``; in lockstep, the next sample it produced."""
         c = self.counters
         c.commands += 1
+        self._now = now
         if self._last_publish is not None and not self._answered:
             self.latency.add(now - self._last_publish)
             self._answered = True
@@ -133,9 +192,12 @@ class PlantRuntime:
         self.watchdog_active = False
         if self.lockstep and self._waiting and not self.done:
             self._waiting = False
+            self.peer_missing = False
+            if self._last_publish is not None:
+                self.counters.longest_wait = max(self.counters.longest_wait, now - self._last_publish)
             self._arrivals.clear()
             self._applied = float(self.sim.step(v))
-            return self._publish(now)
+            return self._paced_publish(now) if self.paced else self._publish(now)
         return None
 
     def hold_zero(self, now: float) -> bool:
@@ -152,7 +214,17 @@ class PlantRuntime:
     # ------------------------------------------------------------------ stepping
 
     def tick(self, now: float) -> PlantSample | None:
-        """Free-running: advance to the newest sample due at ``now`` and return it."""
+        """Free-running: advance to the newest sample due at ``now`` and return it.
+        Lockstep: publish a paced sample whose time has come; watch for a missing controller."""
+        self._now = now
+        if self.lockstep:
+            if self._due and not self.done:
+                return self._paced_publish(now)
+            waited = now - self._last_publish if self._waiting and self._last_publish is not None else 0.0
+            if waited > self.stall_timeout and not self.peer_missing:
+                self.peer_missing = True
+                self.counters.command_stalls += 1
+            return None
         deadline = self.next_deadline()
         if deadline is None or now < deadline:
             return None
@@ -223,6 +295,12 @@ class PlantRuntime:
 
     # ------------------------------------------------------------------ reporting
 
+    def waiting_for(self) -> float:
+        """Lockstep: how long the published sample had waited for its command at the last call, s."""
+        if not (self.lockstep and self._waiting and self._last_publish is not None) or self.done:
+            return 0.0
+        return max(0.0, self._now - self._last_publish)
+
     def diagnostics(self) -> dict[str, object]:
         c = self.counters
         accounted = c.on_time + c.late + c.skipped
@@ -251,6 +329,11 @@ class PlantRuntime:
             "latency_p99_s": p99,
             "latency_max_s": pmax,
             "achieved_rate_hz": (ticks - 1) / span if span > 0 and ticks > 1 else None,
+            "real_time_factor": self.real_time_factor if self.lockstep else None,
+            "command_stalls": c.command_stalls,
+            "longest_wait_s": c.longest_wait,
+            "peer_missing": self.peer_missing,
+            "waiting_s": self.waiting_for(),
             "done": self.done,
             "voltage_limit": self.voltage_limit,
             "sample_time": self.sample_time,

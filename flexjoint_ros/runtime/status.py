@@ -18,21 +18,35 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["ERROR", "OK", "WARN", "controller_status", "plant_status", "recorder_status"]
+__all__ = ["ERROR", "OK", "WARN", "controller_status", "plant_status", "plant_waiting_line", "recorder_status"]
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 #: Below this fraction of samples on time the plant says real time is not held.
 ON_TIME_REQUIRED = 0.99
 
 
+def plant_waiting_line(d: Mapping[str, Any]) -> str:
+    """A lockstep plant that has waited for a command too long: who is missing, and what it means."""
+    return (
+        f"no command on motor_voltage for {float(d.get('waiting_s') or 0.0):.1f} s (lockstep): the controller is "
+        f"missing or stalled; simulated time stands still at t = {float(d.get('t') or 0.0):.3f} s (0 V held) "
+        "until it is back"
+    )
+
+
 def plant_status(d: Mapping[str, Any], *, command_timeout: float) -> tuple[int, str]:
-    """The plant's level and line from its diagnostics (:meth:`PlantRuntime.diagnostics`)."""
+    """The plant's level and line from its diagnostics (:meth:`PlantRuntime.diagnostics`).
+
+    In lockstep the pace (samples on time against the wall clock) is
+    information, never a warning: a late sample changes no result there."""
     if d.get("exclusive_hold"):
         return ERROR, f"{d.get('command_sources')} sources of motor_voltage: holding 0 V until one remains"
+    if d.get("peer_missing"):
+        return WARN, plant_waiting_line(d)
     if d.get("watchdog_active"):
         return WARN, f"no command for {command_timeout:g} s: watchdog holding 0 V"
     frac = d.get("on_time_fraction")
-    if isinstance(frac, float) and frac < ON_TIME_REQUIRED:
+    if isinstance(frac, float) and frac < ON_TIME_REQUIRED and d.get("real_time_factor") is None:
         return WARN, f"real time not held: {100 * frac:.1f} % of samples on time"
     if d.get("refused_nonfinite"):
         return WARN, f"refused {d['refused_nonfinite']} non-finite commands (0 V instead)"
