@@ -108,9 +108,12 @@ recorder:
   ros__parameters:
     # bag directory to create (empty: flexjoint_YYYYmmdd_HHMMSS in the working directory)
     output: ""
-    # topics to record: the batched controller/internals and plant/state hold every sample of the loop;
-    # add "joint_states" and "motor_voltage" for the raw 1 kHz streams (each costs about a tenth of a core)
-    topics: ["controller/internals", "plant/state", "/diagnostics", "reference", "/parameter_events"]
+    # topics to record: the loop's own joint_states and motor_voltage in their standard types (every
+    # message: Foxglove, PlotJuggler and ros2 bag read them), the batched controller/internals and
+    # plant/state (every sample of the controller and of the true plant), /diagnostics
+    topics: ["joint_states", "motor_voltage", "controller/internals", "plant/state", "/diagnostics", "reference", "/parameter_events"]
+    # recorded when somebody publishes them; their absence is not a warning
+    optional_topics: ["reference", "/parameter_events"]
     # MCAP chunk size, bytes (at most 1 MiB, rosbags' own): a chunk is flushed to disk, and survives a kill, once full or flush_period old
     chunk_size: 1048576
     # close and flush the open chunk at least this often, s

@@ -12,22 +12,26 @@ checks it):
                  (``sampled``; one run in plain floats: ``scalar``), expm on one
                  BLAS thread (``linalg``). Imports nothing of ROS or matplotlib.
 ``parameters/``  the nodes' ROS parameters declared once (``schema``), one
-                 validator per node (``configs``), the YAML file (``files``).
-                 Imports the core.
+                 validator per node (``configs``), params files matched to nodes
+                 as rcl matches them (``files``). Imports the core.
 ``runtime/``     the plant's and the controller's loops with time and messages
                  as plain values: deadlines, watchdog, time base, catch-up,
-                 accounting; each node's status level and line (``status``).
+                 accounting, lockstep pacing; each node's status level and line
+                 (``status``); the machine's own wake-up floor (``floor``).
                  Imports the core; never rclpy.
 ``io/``          bags: rosbag2 with MCAP storage through rosbags, recovery; the
                  key-values of a diagnostic status (``diagnostics``).
 ``nodes/``       the rclpy shells (``plant_node``, ``controller_node``,
-                 ``recorder_node``): parameters, publishers, subscriptions, the
+                 ``recorder_node``; ``loop_node``: the plant and the controller
+                 composed in one process): parameters, publishers, subscriptions, the
                  executor, calls into their runtime; ``/diagnostics``
                  (``diagnostics``). Import the layers above.
-``app/``         the ``flexjoint`` command line: ``run`` (the three nodes as
-                 processes), ``paper``, ``sweep``, ``plot``, ``recover``, reports,
-                 figures, one policy for output directories (``outdir``). Imports
-                 core, parameters and io; starts the nodes, never imports them.
+``app/``         the ``flexjoint`` command line: ``run`` (a supervisor of named
+                 steps: ``runplan`` plans, pure; ``supervise`` holds the processes
+                 and the run's monitor node), ``paper``, ``sweep``, ``plot``,
+                 ``recover``, reports, figures, one policy for output directories
+                 (``outdir``). Imports core, parameters, runtime and io; starts
+                 the nodes, never imports them.
 
 ``launch/flexjoint.launch.py`` (beside the package) starts the nodes with ros2/launch.
 

@@ -16,7 +16,7 @@ ALLOWED = {
     "parameters": {"core"},
     "runtime": {"core"},
     "nodes": {"core", "parameters", "runtime", "io"},
-    "app": {"core", "parameters", "io"},
+    "app": {"core", "parameters", "runtime", "io"},
 }
 #: Third-party modules a layer must never import.
 FORBIDDEN = {

@@ -121,7 +121,7 @@ def test_a_node_given_a_broken_params_file_exits_2_without_a_traceback(tmp_path)
 def test_an_unknown_node_in_the_params_file_is_named(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("controler:\n  ros__parameters:\n    k: 1.0\n")
-    with pytest.raises(ConfigError, match=r"unknown node 'controler'; this package's nodes are"):
+    with pytest.raises(ConfigError, match=r"unknown node 'controler' \(did you mean 'controller'\?\); this package's"):
         load_params_file(bad)
 
 

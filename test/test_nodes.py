@@ -241,7 +241,7 @@ def test_yaml_file_loads_into_both_nodes(tmp_path):
 @pytest.mark.parametrize(
     ("body", "match"),
     [
-        ("    kk: 1.0\n", r"controller: unknown parameter\(s\) \['kk'\]"),
+        ("    kk: 1.0\n", r"controller: unknown parameter 'kk' \(did you mean 'k'\?\)"),
         ("    k: 5\n", r"controller: k must be a double, got 5 \(write 5.0"),
         ("    tau: 0.0001\n", r"controller: tau=0.0001 s is outside its range \[0.005, 100\] s at 1000 Hz"),
     ],

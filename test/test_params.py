@@ -10,6 +10,11 @@ from flexjoint_ros.parameters import NODE_PARAMS, ControllerConfig, PlantConfig,
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
 
 
+#: Where the shipped file chooses differently from a node started bare: the loop on
+#: simulated time (a node alone, without a file, is free-running on the wall clock).
+SHIPPED_CHOICES = {("plant", "lockstep"): True, ("controller", "lockstep"): True}
+
+
 def test_the_shipped_yaml_names_every_parameter_with_its_default():
     loaded = load_params_file(CONFIG)
     assert set(loaded) == set(NODE_PARAMS)
@@ -17,6 +22,9 @@ def test_the_shipped_yaml_names_every_parameter_with_its_default():
         assert set(loaded[node]) == {s.name for s in specs}, node
         for s in specs:
             value = loaded[node][s.name]
+            if (node, s.name) in SHIPPED_CHOICES:
+                assert value == SHIPPED_CHOICES[node, s.name] != s.default, (node, s.name)
+                continue
             if isinstance(s.default, float):
                 assert value == pytest.approx(s.default, rel=1e-9), (node, s.name)
             else:

@@ -1,4 +1,4 @@
-"""``flexjoint run`` end to end: three processes, a bag, a summary."""
+"""``flexjoint run`` end to end: the loop (composed, or --separate), the recorder, a bag, a summary."""
 
 from __future__ import annotations
 
@@ -72,37 +72,72 @@ def _check(tmp_path, proc, duration):
     return summary
 
 
-def test_the_default_run_tracks_a_square_wave_set_point_and_leaves_a_bag_and_figures(tmp_path):
+def _tip_from_bag(bag) -> np.ndarray:
+    """The true tip angle theta + alpha per sample, from plant/state (rows stamp,t,theta,alpha,...)."""
+    rows = np.concatenate([m.data for m in read_bag(bag)["/plant/state"].msgs]).reshape(-1, 7)
+    return rows[:, 2] + rows[:, 3]
+
+
+def _offline_tip(duration: float, **controller) -> np.ndarray:
+    sc = offline_scenario(
+        PlantConfig.from_params({}), ControllerConfig.from_params(controller), duration=duration, delay_steps=0
+    )
+    return simulate_sampled(sc, record=True).trajectories["y"]
+
+
+def test_the_default_run_is_paced_lockstep_composed_equals_offline_and_is_healthy(tmp_path):
     proc = _run(tmp_path, "--duration", "3")
+    summary = _check(tmp_path, proc, 3.0)
+    assert summary["mode"] == "lockstep, paced at 1x real time" and summary["composed"] is True
+    assert sorted(os.listdir(tmp_path / "run" / "logs")) == ["loop.log", "recorder.log"]
+    assert "plant and controller in one process" in proc.stdout and "WARNING" not in proc.stderr
+    # simulated time never ran ahead of the wall clock (sample k no earlier than k Ts after sample 0)
+    assert 0.3 < summary["real_time"]["real_time_factor"] <= 1.01, summary["real_time"]
+    assert "reference unit_dc, u_m square 0.35, period 5 s" in proc.stdout
+    # every sample the same as the offline simulation of the same scenario (an independent solution)
+    np.testing.assert_allclose(_tip_from_bag(tmp_path / "run" / "bag"), _offline_tip(3.0), rtol=0, atol=1e-9)
+    # The set-point: u_m is +-0.35 rad, and the model's tip angle y_m goes to both sides.
+    data = read_bag(tmp_path / "run" / "bag")
+    rows = np.concatenate([m.data for m in data["/controller/internals"].msgs]).reshape(-1, N_INTERNALS)
+    assert set(np.round(rows[:, I_UM], 9)) == {0.35, -0.35}
+    # the loop's own topics in their standard types, every message (Foxglove, PlotJuggler, ros2 bag)
+    assert data["/joint_states"].msgtype == "sensor_msgs/msg/JointState"
+    assert data["/motor_voltage"].msgtype == "std_msgs/msg/Float64"
+    assert len(data["/joint_states"].msgs) == len(data["/motor_voltage"].msgs) == 3000
+    assert list(data["/joint_states"].msgs[0].name) == ["servo", "arm"]
+    # healthy is green: every status of every node on /diagnostics is OK (level 0)
+    levels = {(st.name, st.level) for m in data["/diagnostics"].msgs for st in m.status}
+    assert {name for name, _ in levels} == {"plant", "controller", "recorder"}
+    assert {level for _, level in levels} == {0}, sorted(levels)
+
+
+def test_a_free_running_run_tracks_and_prints_its_on_time_share_beside_the_machines_floor(tmp_path):
+    proc = _run(tmp_path, "--duration", "3", "--free-running")
     summary = _check(tmp_path, proc, 3.0)
     assert summary["mode"] == "free-running"
     assert summary["achieved_control_rate_hz"] > 500
-    assert "reference unit_dc, u_m square 0.35, period 5 s" in proc.stdout
-    # The set-point: u_m is +-0.35 rad, and the model's tip angle y_m goes to both sides.
-    rows = np.concatenate([m.data for m in read_bag(tmp_path / "run" / "bag")["/controller/internals"].msgs])
-    rows = rows.reshape(-1, N_INTERNALS)
-    assert set(np.round(rows[:, I_UM], 9)) == {0.35, -0.35}
-    y_m = rows[:, I_ZM][:, 0]
-    assert y_m.max() > 0.9 * 0.35 and y_m[-1] < y_m.max() - 0.05  # settled near +0.35, then on its way down
+    floor = summary["real_time"]["floor"]
+    assert floor["deadlines"] == 1000 and 0.0 <= floor["on_time_fraction"] <= 1.0
+    assert "the machine's floor (a sleeping loop, 1 s before the start)" in proc.stdout
     # The offline loop with one sample of transport delay, plus a margin for a
     # scheduler's hiccups on a loaded 2-core machine and the encoder's half count.
     assert summary["rms_tracking_error"] <= 1.5 * _offline(3.0, 1) + math.pi / 4096
 
 
-def test_a_lockstep_run_of_the_papers_ramp_matches_the_offline_simulation(tmp_path):
+def test_separate_processes_unpaced_run_the_papers_ramp_exactly_as_offline(tmp_path):
     paper = ("--reference", "paper", "--command", "step", "--amplitude", "1")
-    proc = _run(tmp_path, "--duration", "2", "--lockstep", "--record-loop", *paper)
+    proc = _run(tmp_path, "--duration", "2", "--separate", "--rtf", "0", "--record-loop", *paper)
     summary = _check(tmp_path, proc, 2.0)
-    assert summary["mode"] == "lockstep"
+    assert summary["mode"] == "lockstep, as fast as it can" and summary["composed"] is False
+    assert sorted(os.listdir(tmp_path / "run" / "logs")) == ["controller.log", "plant.log", "recorder.log"]
     assert summary["max_abs_voltage"] < 10.0  # deterministic: never at the limit
     assert summary["topics"]["/clock"]["messages"] == 2000
     data = read_bag(tmp_path / "run" / "bag")
     assert len(data["/motor_voltage"].msgs) == len(data["/joint_states"].msgs) == 2000
     # every command the bag holds reached the plant, and the summary says so (not 2 fewer)
     assert summary["plant"]["commands"] == len(data["/motor_voltage"].msgs)
-    # Measured (encoder) tip angle against the offline true one: within the encoder's resolution.
-    offline = _offline(2.0, 0, reference_model="paper", command_shape="step", command_amplitude=1.0)
-    assert summary["rms_tracking_error"] == pytest.approx(offline, abs=2 * math.pi / 4096)
+    offline = _offline_tip(2.0, reference_model="paper", command_shape="step", command_amplitude=1.0)
+    np.testing.assert_allclose(_tip_from_bag(tmp_path / "run" / "bag"), offline, rtol=0, atol=1e-9)
 
 
 def test_a_node_that_cannot_start_fails_the_run_with_its_name_and_log(tmp_path):
@@ -136,7 +171,7 @@ def test_a_stalled_plant_is_reported_as_real_time_not_held_and_strict_fails_the_
     import signal
     import time
 
-    proc, out = _stepping_run(tmp_path, "--duration", "4", "--strict")
+    proc, out = _stepping_run(tmp_path, "--duration", "4", "--strict", "--free-running", "--separate")
     params = str(out / "params.yaml")
     pid = next(
         int(d)
@@ -165,7 +200,7 @@ def _stepping_run(tmp_path, *args: str) -> tuple[subprocess.Popen, object]:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), *args]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    log = out / "logs" / "plant.log"
+    log = out / "logs" / ("plant.log" if "--separate" in args else "loop.log")
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (log.exists() and "controller found: starting" in log.read_text()):
         assert proc.poll() is None, proc.communicate()
@@ -188,7 +223,7 @@ def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "3", "--no-plots"]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    log = out / "logs" / "plant.log"
+    log = out / "logs" / "loop.log"
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     try:
@@ -263,7 +298,7 @@ def test_a_recorder_killed_mid_run_is_reported_as_an_incomplete_bag_with_how_to_
     nodes = node_children(proc.pid)
     # Nothing depends on how the nodes were started: none is niced below the run (issue: a
     # niced recorder stopped counting once the nodes were started with setsid).
-    assert len(nodes) == 3 and {nice(p) for p in nodes} == {nice(proc.pid)}
+    assert len(nodes) == 2 and {nice(p) for p in nodes} == {nice(proc.pid)}  # the loop (composed), the recorder
     recorder = [p for p in nodes if b"recorder_node" in cmdline(p)]
     assert recorder, "no recorder process under the run"
     os.kill(recorder[0], signal.SIGKILL)

@@ -398,3 +398,73 @@ def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up
     assert np.max(np.abs(after[:, 1])) <= 10.0
     steady = np.max(np.abs(rows[(steps > 500) & (steps < 1000), 8]))
     assert np.max(np.abs(after[:, 8])) <= 2 * steady + math.pi / 4096
+
+
+# --------------------------------------------------------------------------- paced lockstep
+
+
+def paced_loop(c: ControllerRuntime, p: PlantRuntime, steps: int, *, reply=lambda i: 2e-4, clock=None):
+    """A paced lockstep loop on an injected wall clock: the controller answers each sample
+    ``reply(i)`` seconds after it is published; the plant is polled as poll_step does (a
+    sleep to ``pending_due``). Returns the internals rows and each sample's publish time."""
+    now = 0.0
+    s = p.start(now, 0)
+    rows, published = [], [now]
+    for i in range(steps):
+        assert s is not None
+        now += reply(i)
+        out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now)
+        assert out is not None
+        rows.append(out.internals)
+        s = p.on_command(out.u, now)
+        if s is None and not p.done:
+            due = p.pending_due()
+            assert due is not None and due > now  # held back: simulated time must not run ahead
+            now = due  # the sleep to it
+            s = p.tick(now)
+        if s is not None:
+            published.append(now)
+    return np.array(rows), np.array(published)
+
+
+@pytest.mark.parametrize("rtf", [1.0, 2.0, 0.5])
+def test_paced_lockstep_publishes_no_sample_before_its_wall_time_and_changes_no_result(rtf):
+    unpaced = closed_loop(make_controller(lockstep=True), make_plant(lockstep=True), 1000)
+    p = make_plant(lockstep=True)
+    p.real_time_factor = rtf
+    rows, published = paced_loop(make_controller(lockstep=True), p, 1000)
+    np.testing.assert_array_equal(rows, unpaced)  # pacing changes when, never what
+    due = np.arange(published.size) * TS / rtf
+    assert np.all(published >= due - 1e-12)
+    np.testing.assert_allclose(published, due, atol=1e-12)  # a quick controller: each exactly on time
+    d = p.diagnostics()
+    assert d["on_time_fraction"] == 1.0 and d["real_time_factor"] == rtf
+
+
+def test_a_slow_controller_slows_paced_lockstep_down_without_changing_a_sample_and_is_counted():
+    unpaced = closed_loop(make_controller(lockstep=True), make_plant(lockstep=True), 1000)
+    p = make_plant(lockstep=True)
+    p.real_time_factor = 1.0
+    # every 100th answer takes 3 ms: that sample and those it takes to catch up are late
+    slow = lambda i: 3e-3 if i % 100 == 99 else 2e-4  # noqa: E731
+    rows, published = paced_loop(make_controller(lockstep=True), p, 1000, reply=slow)
+    np.testing.assert_array_equal(rows, unpaced)
+    lag = (published - np.arange(published.size) * TS)[1:]  # from the publish times; sample 0 starts the clock
+    assert lag.min() >= -1e-12
+    d = p.diagnostics()
+    assert d["samples_late"] == np.sum(lag > TS / 2) >= 10
+    assert d["samples_on_time"] == np.sum(lag <= TS / 2)
+    assert d["lateness_max_s"] == pytest.approx(lag.max(), abs=1e-12) == pytest.approx(2e-3, abs=1e-9)
+
+
+def test_a_lockstep_plant_without_commands_reports_the_controller_missing_and_goes_on_when_it_is_back():
+    p = make_plant(lockstep=True)
+    p.stall_timeout = 1.0
+    s = p.start(0.0, 0)
+    assert s is not None and p.tick(0.5) is None and not p.peer_missing
+    assert p.tick(1.2) is None and p.peer_missing and p.diagnostics()["waiting_s"] == pytest.approx(1.2)
+    assert p.sim.steps == 0  # simulated time stood still
+    s = p.on_command(1.0, 1.5)
+    assert s is not None and s.index == 1 and not p.peer_missing
+    d = p.diagnostics()
+    assert d["command_stalls"] == 1 and d["longest_wait_s"] == pytest.approx(1.5)

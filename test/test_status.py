@@ -56,6 +56,8 @@ def test_the_controller_status_follows_its_state_worst_first():
 
 def test_the_recorder_status_follows_its_state_worst_first():
     assert recorder_status({"received": {"/a": 1, "/b": 2}, "bag": "x"}) == (OK, "recording 2 topics to x")
-    assert recorder_status({"missing_topics": ["/reference"]}) == (WARN, "no publisher yet for ['/reference']")
+    assert recorder_status({"missing_topics": ["/x"], "up_s": 30.0}) == (WARN, "no publisher yet for ['/x']")
+    # a recorder started before the loop waits for its publishers: healthy, not a warning
+    assert recorder_status({"missing_topics": ["/x"], "up_s": 2.0}) == (OK, "waiting for the publishers of ['/x']")
     full = recorder_status({"failed": "No space left on device", "missing_topics": ["/x"]})
     assert full == (ERROR, "recording stopped: No space left on device")

@@ -27,7 +27,7 @@ from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.nodes.wire import JointStateCodec, encode_float64
 from flexjoint_ros.parameters import CONTROLLER_PARAMS, ControllerConfig, gain_descriptors
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime, ControlOutput
-from flexjoint_ros.runtime.status import controller_status
+from flexjoint_ros.runtime.status import controller_banner, controller_status
 
 __all__ = ["INTERNALS_LABELS", "ControllerNode", "main"]
 
@@ -69,12 +69,7 @@ class ControllerNode(Node):
         self.diag, self._next_diag = DiagnosticsPublisher(self), 0.0
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first measurement
         entry.set_realtime(self, cfg.realtime_priority)
-        self.get_logger().info(
-            f"controller ready: k={cfg.k:g} 1/s, tau={cfg.tau:g} s, Ts={cfg.sample_time:g} s, limit "
-            f"+/-{cfg.voltage_limit:g} V (anti-windup {cfg.anti_windup}), trigger="
-            f"{'measurement (lockstep)' if cfg.lockstep else cfg.trigger}, reference={cfg.reference_model}, "
-            f"velocities from {cfg.velocity_source}, executor {cfg.executor}"
-        )
+        self.get_logger().info(controller_banner(cfg))
 
     def _on_params(self, old: ControllerConfig, new: ControllerConfig) -> None:
         self.cfg = new

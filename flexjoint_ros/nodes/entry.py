@@ -75,14 +75,29 @@ def poll_step(executor: Any, nodes: Sequence[Any], idle_s: float = 0.1) -> None:
 
     A node with ``poll_timeout()`` (seconds until its next deadline) and ``poll()``
     runs its own schedule this way instead of on rclpy timers: the plant's sample
-    deadlines and the controller's supervision.
+    deadlines and the controller's supervision. A node whose ``hold_until()``
+    gives a wall time (``time.monotonic()``) has a sample that nothing can
+    precede (paced lockstep: the loop waits for it): the turn sleeps to it,
+    because a plain sleep wakes within tens of microseconds and the executor's
+    timed wait about a millisecond late, past Ts/2 (measured here: 0.99 ms for
+    a 0.8 ms wait).
     """
-    timeout = min([idle_s, *(n.poll_timeout() for n in nodes if hasattr(n, "poll_timeout"))])
-    if timeout > 0.0:
-        executor.spin_once(timeout_sec=timeout)
+    hold = [h for n in nodes if (h := getattr(n, "hold_until", _never)()) is not None]
+    if hold:
+        wait = min(hold) - time.monotonic()
+        if 0.0 < wait < idle_s:
+            time.sleep(wait)
+    else:
+        timeout = min([idle_s, *(n.poll_timeout() for n in nodes if hasattr(n, "poll_timeout"))])
+        if timeout > 0.0:
+            executor.spin_once(timeout_sec=timeout)
     for n in nodes:
         if hasattr(n, "poll"):
             n.poll()
+
+
+def _never() -> None:
+    return None
 
 
 def spin_loop(executor: Any, nodes: Node | Sequence[Node], stop: threading.Event, *, idle_s: float = 0.1) -> None:
@@ -218,3 +233,16 @@ def log_change(node: Node, on: bool, warning: str, back: str) -> None:
         node.get_logger().warn(warning)
     else:
         node.get_logger().info(back)
+
+
+class Edge:
+    """A condition that comes and goes (the watchdog, a missing peer): one line at each change.
+    The lines are callables, so that a poll at 1 kHz formats nothing while nothing changes."""
+
+    def __init__(self, node: Node) -> None:
+        self.node, self.on = node, False
+
+    def update(self, on: bool, warning: Callable[[], str], back: Callable[[], str]) -> None:
+        if on != self.on:
+            self.on = on
+            log_change(self.node, on, warning() if on else "", back() if not on else "")

@@ -21,7 +21,7 @@ from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.nodes.wire import JointStateCodec, decode_float64, encode_clock
 from flexjoint_ros.parameters import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.runtime.plant import STATE_LABELS, SUBSTEPS, PlantRuntime, PlantSample
-from flexjoint_ros.runtime.status import plant_status, plant_waiting_line
+from flexjoint_ros.runtime.status import plant_banner, plant_status, plant_waiting_line
 
 
 class PlantNode(Node):
@@ -52,21 +52,16 @@ class PlantNode(Node):
         self._joint = JointState(name=list(cfg.joint_names))
         self._codec = JointStateCodec(cfg.joint_names)
         self._next_check = self._next_diag = time.monotonic()
-        self._warned_watchdog = self._warned_missing = self._done_logged = False
+        self._watchdog, self._missing, self._done_logged = entry.Edge(self), entry.Edge(self), False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started
         entry.set_realtime(self, cfg.realtime_priority)
-        self.get_logger().info(
-            f"plant ready: {cfg.rate_hz:g} Hz, {'lockstep' if cfg.lockstep else 'free-running'}, limit "
-            f"+/-{cfg.voltage_limit:g} V, {cfg.counts_per_rev} counts/rev, disturbance {cfg.disturbance_amplitude:g} V "
-            f"at {cfg.disturbance_frequency_hz:.4g} Hz, uncertainty {cfg.uncertainty:+.0%}, executor {cfg.executor}; "
-            "holding 0 V until the first command on motor_voltage"
-        )
+        self.get_logger().info(plant_banner(cfg))
 
     def _on_params(self, old: PlantConfig, new: PlantConfig) -> None:
         self.cfg = new
         self.rt.sim.voltage_limit = self.rt.voltage_limit = new.voltage_limit
-        self.rt.command_timeout, self.source.exclusive = new.command_timeout, new.exclusive_command
-        self.rt.stall_timeout = new.stall_timeout
+        self.rt.command_timeout, self.rt.stall_timeout = new.command_timeout, new.stall_timeout
+        self.source.exclusive = new.exclusive_command
 
     def _on_command(self, data: bytes) -> None:
         refused = self.rt.counters.refused_nonfinite
@@ -87,17 +82,13 @@ class PlantNode(Node):
         )  # fmt: skip
 
     def poll_timeout(self) -> float:
-        if self.rt.pending_due() is not None:
-            return 0.0  # poll() sleeps to it: nothing of the loop moves before the sample is out
         deadline = self.rt.next_deadline()
         return 0.02 if deadline is None else deadline - time.monotonic()
 
+    def hold_until(self) -> float | None:
+        return self.rt.pending_due()  # paced lockstep: the loop waits for this sample (entry.poll_step)
+
     def poll(self) -> None:
-        due = self.rt.pending_due()
-        if due is not None and 0.0 < (wait := due - time.monotonic()) < 0.1:
-            # A plain sleep wakes within tens of microseconds; the executor's timed wait, about a
-            # millisecond late (measured: benchmarks/bench_nodes.py), which would miss Ts/2.
-            time.sleep(wait)
         now = time.monotonic()
         if not self.rt.started and now >= self._next_check:
             self._next_check = now + 0.02
@@ -108,13 +99,10 @@ class PlantNode(Node):
         if self.rt.started:
             self.rt.exclusive_hold = self.source.check(now)
             self._publish(self.rt.tick(now))
-        if self.rt.peer_missing != self._warned_missing:
-            self._warned_missing = on = self.rt.peer_missing
-            entry.log_change(self, on, plant_waiting_line(self.rt.diagnostics()),
-                             f"commands are back after {self.rt.counters.longest_wait:.2f} s")  # fmt: skip
-        if self.rt.watchdog_active != self._warned_watchdog:
-            self._warned_watchdog = on = self.rt.watchdog_active
-            entry.log_change(self, on, f"no command for {self.cfg.command_timeout:g} s: hold 0 V", "commands are back")
+        self._missing.update(self.rt.peer_missing, lambda: plant_waiting_line(self.rt.diagnostics()),
+                             lambda: f"commands are back after {self.rt.counters.longest_wait:.2f} s")  # fmt: skip
+        self._watchdog.update(self.rt.watchdog_active, lambda: f"no command for {self.cfg.command_timeout:g} s: "
+                              "hold 0 V", lambda: "commands are back")  # fmt: skip
         if now >= self._next_diag:
             self._next_diag = now + 1.0
             self._send_status()

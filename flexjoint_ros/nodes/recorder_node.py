@@ -39,6 +39,7 @@ class RecorderNode(Node):
         cfg: RecorderConfig = self.binding.config
         out = cfg.output or datetime.now().strftime("flexjoint_%Y%m%d_%H%M%S")
         self._wanted = topics.resolve_names(self, cfg.topics)  # before the bag: a bad name leaves no file
+        self._optional = set(topics.resolve_names(self, cfg.optional_topics))
         try:
             self.bag = BagWriter(
                 out, chunk_size=cfg.chunk_size, compression=cfg.compression, flush_period=cfg.flush_period
@@ -52,7 +53,7 @@ class RecorderNode(Node):
         self.activity = 0  # messages taken: the drain at shutdown watches it
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first message
         self.failed = ""  # why recording stopped, if a write failed
-        self.stop_requested = False  # read by the spin loop
+        self.stop_requested, self._up = False, time.monotonic()  # read by the spin loop; the start
         self.diag = DiagnosticsPublisher(self)
         self._last: dict[str, object] = {}  # the last status sent
         self.create_timer(0.2, self._discover)
@@ -126,15 +127,12 @@ class RecorderNode(Node):
                 self.stop_requested = True
 
     def status(self) -> dict[str, object]:
-        return {
-            "bag": str(self.path),
-            "received": dict(self.received),
-            "written": dict(self.bag.counts),
-            "missing_topics": [t for t in self._wanted if t not in self._subs],
-            "matched_publishers": self._matched(),
-            **entry.cpu_usage(self._cpu0),
-            "failed": self.failed or None,
-        }
+        absent = [t for t in self._wanted if t not in self._subs]
+        return {"bag": str(self.path), "received": dict(self.received), "written": dict(self.bag.counts),
+                "missing_topics": [t for t in absent if t not in self._optional],  # optional: not a warning
+                "waiting_for_optional": [t for t in absent if t in self._optional], "matched_publishers":
+                self._matched(), **entry.cpu_usage(self._cpu0), "failed": self.failed or None,
+                "up_s": time.monotonic() - self._up}  # fmt: skip
 
     def close(self) -> int:
         if not self.failed:

@@ -287,6 +287,7 @@ class ControllerConfig:
 class RecorderConfig:
     output: str
     topics: list[str]
+    optional_topics: list[str]
     chunk_size: int
     flush_period: float
     compression: str

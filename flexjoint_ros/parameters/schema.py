@@ -283,15 +283,22 @@ RECORDER_PARAMS: tuple[ParamSpec, ...] = (
     _p(
         "topics",
         [
+            "joint_states",
+            "motor_voltage",
             "controller/internals",
             "plant/state",
             "/diagnostics",
             "reference",
             "/parameter_events",
         ],
-        "topics to record; the batched controller/internals and plant/state hold every sample of the loop. Add "
-        "joint_states and motor_voltage for the raw 1 kHz streams (each costs the recorder about a tenth of a core "
-        "and its publisher a second reader)",
+        "topics to record: the loop's own joint_states (sensor_msgs/JointState) and motor_voltage "
+        "(std_msgs/Float64), every message, for Foxglove, PlotJuggler and ros2 bag; the batched "
+        "controller/internals and plant/state (every sample of the controller and the true plant); /diagnostics",
+    ),
+    _p(
+        "optional_topics",
+        ["reference", "/parameter_events"],
+        "of topics, those that are recorded when somebody publishes them, and whose absence is not a warning",
     ),
     _p(
         "chunk_size",

@@ -18,11 +18,44 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["ERROR", "OK", "WARN", "controller_status", "plant_status", "plant_waiting_line", "recorder_status"]
+__all__ = [
+    "ERROR",
+    "OK",
+    "WARN",
+    "controller_banner",
+    "controller_status",
+    "plant_banner",
+    "plant_status",
+    "plant_waiting_line",
+    "recorder_status",
+]
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 #: Below this fraction of samples on time the plant says real time is not held.
 ON_TIME_REQUIRED = 0.99
+#: A recorder waits this long for the publishers of its topics before it warns, s.
+MISSING_GRACE_S = 20.0
+
+
+def plant_banner(cfg: Any) -> str:
+    """The plant's first line: what it simulates, and how (a PlantConfig)."""
+    pace = f"lockstep at {cfg.real_time_factor:g}x real time" if cfg.real_time_factor else "lockstep, unpaced"
+    return (
+        f"plant ready: {cfg.rate_hz:g} Hz, {pace if cfg.lockstep else 'free-running'}, joints {cfg.joint_names}, "
+        f"limit +/-{cfg.voltage_limit:g} V, {cfg.counts_per_rev} counts/rev, disturbance "
+        f"{cfg.disturbance_amplitude:g} V at {cfg.disturbance_frequency_hz:.4g} Hz, uncertainty {cfg.uncertainty:+.0%}, "
+        f"executor {cfg.executor}; holding 0 V until the first command on motor_voltage"
+    )
+
+
+def controller_banner(cfg: Any) -> str:
+    """The controller's first line: its gains, limit, trigger and sources (a ControllerConfig)."""
+    return (
+        f"controller ready: k={cfg.k:g} 1/s, tau={cfg.tau:g} s, Ts={cfg.sample_time:g} s, limit "
+        f"+/-{cfg.voltage_limit:g} V (anti-windup {cfg.anti_windup}), trigger="
+        f"{'measurement (lockstep)' if cfg.lockstep else cfg.trigger}, reference={cfg.reference_model}, "
+        f"joints {cfg.joint_names}, velocities from {cfg.velocity_source}, executor {cfg.executor}"
+    )
 
 
 def plant_waiting_line(d: Mapping[str, Any]) -> str:
@@ -76,6 +109,8 @@ def recorder_status(d: Mapping[str, Any]) -> tuple[int, str]:
     if d.get("failed"):
         return ERROR, f"recording stopped: {d['failed']}"
     missing = d.get("missing_topics") or []
+    if missing and float(d.get("up_s") or 0.0) < MISSING_GRACE_S:
+        return OK, f"waiting for the publishers of {missing}"  # a recorder started first: not a fault
     if missing:
         return WARN, f"no publisher yet for {missing}"
     return OK, f"recording {len(d.get('received') or {})} topics to {d.get('bag')}"
