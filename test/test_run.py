@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from rosutil import cmdline, next_domain_id, nice, node_children
 
-from flexjoint_ros.app.report import I_UM, I_ZM, N_INTERNALS
+from flexjoint_ros.app.report import I_UM, N_INTERNALS
 from flexjoint_ros.core.sampled import simulate_sampled
 from flexjoint_ros.io.bag import read_bag
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig, offline_scenario

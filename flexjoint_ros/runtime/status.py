@@ -43,8 +43,9 @@ def plant_banner(cfg: Any) -> str:
     return (
         f"plant ready: {cfg.rate_hz:g} Hz, {pace if cfg.lockstep else 'free-running'}, joints {cfg.joint_names}, "
         f"limit +/-{cfg.voltage_limit:g} V, {cfg.counts_per_rev} counts/rev, disturbance "
-        f"{cfg.disturbance_amplitude:g} V at {cfg.disturbance_frequency_hz:.4g} Hz, uncertainty {cfg.uncertainty:+.0%}, "
-        f"executor {cfg.executor}; holding 0 V until the first command on motor_voltage"
+        f"{cfg.disturbance_amplitude:g} V at {cfg.disturbance_frequency_hz:.4g} Hz, "
+        f"uncertainty {cfg.uncertainty:+.0%}, executor {cfg.executor}; "
+        "holding 0 V until the first command on motor_voltage"
     )
 
 
