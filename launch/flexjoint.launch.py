@@ -1,11 +1,14 @@
-"""Plant, controller and, with ``record:=true``, the recorder.
+"""The loop (plant and controller composed in one process) and, with ``record:=true``, the recorder.
 
     ros2 launch flexjoint_ros flexjoint.launch.py [record:=true] [bag:=DIR] [k:=5.0] [tau:=0.01]
-        [lockstep:=true] [params_file:=FILE]
+        [lockstep:=true|false] [rtf:=1.0] [separate:=true] [namespace:=/bench1] [params_file:=FILE]
 
 ``params_file`` defaults to the package's ``config/flexjoint.yaml``; ``k`` and
-``tau`` override it for the controller, ``lockstep`` for both nodes, ``bag``
-is the recorder's output directory. The values are checked by the package's
+``tau`` override it for the controller, ``lockstep`` and ``rtf`` (the plant's
+``real_time_factor``) for the loop, ``bag`` is the recorder's output
+directory; ``separate:=true`` starts the plant and the controller as two
+processes; ``namespace`` puts every node and topic (``/clock`` too) of this
+bench under it, so that benches on one domain stay apart. The values are checked by the package's
 own validators before any node starts, so a bad one fails the launch with the
 rule it broke. Each node is a ``launch_ros`` Node where the package's
 executables are installed the colcon way (``lib/flexjoint_ros``), else the
@@ -30,7 +33,10 @@ ARGUMENTS = {
     "params_file": ("", "parameters file (default: the package's config/flexjoint.yaml)"),
     "k": ("", "sliding-surface pole, 1/s (overrides the file)"),
     "tau": ("", "UDE time constant, s (overrides the file)"),
-    "lockstep": ("false", "true: deterministic, the plant drives simulated time"),
+    "lockstep": ("", "true: simulated time (the shipped file's choice); false: free-running on the wall clock"),
+    "rtf": ("", "lockstep: real-time factor (1: paced to the wall clock; 0: as fast as it can)"),
+    "separate": ("false", "true: the plant and the controller as two processes (default: composed in one)"),
+    "namespace": ("", "ROS namespace of this bench's nodes and topics, e.g. /bench1"),
     "record": ("false", "true: also start the recorder"),
     "bag": ("", "the recorder's bag directory (default: flexjoint_YYYYmmdd_HHMMSS here)"),
 }
@@ -54,11 +60,17 @@ def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]]]:
             except ValueError:
                 msg = f"{key}:={get(key)!r} is not a number"
                 raise ParameterError(msg) from None
-    if _flag(get("lockstep"), "lockstep"):
-        over["plant"]["lockstep"] = over["controller"]["lockstep"] = True
+    if get("lockstep"):
+        over["plant"]["lockstep"] = over["controller"]["lockstep"] = _flag(get("lockstep"), "lockstep")
+    if get("rtf"):
+        try:
+            over["plant"]["real_time_factor"] = float(get("rtf"))
+        except ValueError:
+            msg = f"rtf:={get('rtf')!r} is not a number"
+            raise ParameterError(msg) from None
     if get("bag"):
         over["recorder"]["output"] = get("bag")
-    loaded = load_params_file(params_file)
+    loaded = load_params_file(params_file, namespace=get("namespace") or "/")
     for node, values in over.items():
         try:
             CONFIGS[node].from_params({**loaded.get(node, {}), **values})
@@ -77,22 +89,30 @@ def _colcon_executable(name: str) -> bool:
         return False
 
 
-def _node(name: str, params_file: Path, overrides: dict[str, Any]) -> Any:
+def _node(name: str, params_file: Path, overrides: dict[str, Any], namespace: str) -> Any:
+    """``name``: a process of the package (``loop`` hosts the plant and the controller)."""
+    remap = [("/clock", "clock")] if namespace else []  # a bench's simulated time stays its own
     if _colcon_executable(name):
         try:
             from launch_ros.actions import Node
         except ImportError:
             pass  # launch without launch_ros: the process below is the same node
         else:
+            # no name= for the composed loop: it would rename both of its nodes
             return Node(
                 package="flexjoint_ros",
                 executable=name,
-                name=name,
+                **({} if name == "loop" else {"name": name}),
+                namespace=namespace or None,
                 parameters=[str(params_file), overrides],
+                remappings=remap,
                 output="screen",
             )
     params = [f"{k}:={str(v).lower() if isinstance(v, bool) else v}" for k, v in overrides.items()]
-    return ExecuteProcess(cmd=node_command(name, params_file=params_file, params=params), name=name, output="screen")
+    cmd = node_command(name, params_file=params_file, params=params)
+    if namespace:
+        cmd += ["-r", f"__ns:={namespace}", "-r", "/clock:=clock"]
+    return ExecuteProcess(cmd=cmd, name=name, output="screen")
 
 
 def _nodes(context: LaunchContext) -> list[Any]:
@@ -100,8 +120,15 @@ def _nodes(context: LaunchContext) -> list[Any]:
         return LaunchConfiguration(name).perform(context).strip()
 
     params_file, over = _overrides(get)
-    names = ["plant", "controller"] + (["recorder"] if _flag(get("record"), "record") else [])
-    return [_node(n, params_file, over[n]) for n in names]
+    ns = get("namespace")
+    ns = "/" + ns.strip("/") if ns.strip("/") else ""
+    if _flag(get("separate"), "separate"):
+        procs = {"plant": over["plant"], "controller": over["controller"]}
+    else:  # composed: one process, one set of -p / dict parameters for both nodes (each takes its own)
+        procs = {"loop": {**over["plant"], **over["controller"]}}
+    if _flag(get("record"), "record"):
+        procs["recorder"] = over["recorder"]
+    return [_node(n, params_file, values, ns) for n, values in procs.items()]
 
 
 def generate_launch_description() -> LaunchDescription:
