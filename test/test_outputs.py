@@ -142,3 +142,15 @@ def test_a_run_is_done_only_when_the_plants_own_log_counts_every_sample(tmp_path
 def test_run_errors_name_the_run_command_even_with_a_command_option(tmp_path, capsys):
     assert cli(["run", "--out", str(tmp_path / "r"), "--command", "step", "--tau", "0.0001"]) == 2
     assert capsys.readouterr().err.startswith("flexjoint run: error: controller: tau=0.0001 s is outside its range")
+
+
+@pytest.mark.parametrize("command", ["run", "paper", "sweep", "plot"])
+def test_an_out_under_a_file_is_refused_in_one_line_by_every_command(tmp_path, capsys, command):
+    blocker = tmp_path / "README.md"
+    blocker.write_text("not a directory")
+    args = {"run": ["--duration", "1"], "paper": ["--no-plots"], "sweep": [], "plot": []}[command]
+    bag = [] if command != "plot" else [str(_bag(tmp_path / "bag"))]
+    assert cli([command, *bag, "--out", str(blocker / "x"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert f"cannot use --out {blocker / 'x'}: {blocker} is a file, not a directory" in err

@@ -468,3 +468,20 @@ def test_a_lockstep_plant_without_commands_reports_the_controller_missing_and_go
     assert s is not None and s.index == 1 and not p.peer_missing
     d = p.diagnostics()
     assert d["command_stalls"] == 1 and d["longest_wait_s"] == pytest.approx(1.5)
+
+
+def test_the_controller_reads_its_joints_by_name_in_any_order_and_ignores_others():
+    ref = make_controller()
+    a = feed(ref, 0.0, T0, pos=(0.1, -0.02))
+    c = make_controller()
+    b = c.on_measurement(ns(0.0), ["wrist", "arm", "servo"], [9.0, -0.02, 0.1], [], T0)
+    assert a is not None and b is not None and b.internals == a.internals  # theta 0.1, alpha -0.02 by name
+    assert c.on_measurement(ns(1e-3), ["wrist", "servo"], [9.0, 0.1], [], T0 + 1e-3) is None
+    assert c.rejected["joint_names"] == 1 and "no joint ['arm']" in c.last_reason
+
+
+def test_configured_joint_names_are_the_ones_read():
+    c = make_controller()
+    c.joint_names = ("joint1", "joint2")
+    assert c.on_measurement(ns(0.0), list(NAMES), [0.1, 0.0], [], T0) is None
+    assert c.on_measurement(ns(0.0), ["joint2", "joint1"], [0.0, 0.1], [], T0) is not None

@@ -1,0 +1,55 @@
+"""``flexjoint run``'s plan, worked out without starting anything."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from flexjoint_ros.app.cli import build_parser
+from flexjoint_ros.app.runplan import plan_run
+from flexjoint_ros.errors import ConfigError, ParameterError
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    return build_parser().parse_args(["run", *argv])
+
+
+def test_the_default_plan_is_paced_lockstep_composed_and_records_the_loops_own_topics():
+    plan = plan_run(_args())
+    assert plan.lockstep and plan.plant.real_time_factor == 1.0 and plan.controller.lockstep
+    assert plan.processes == {"recorder": ("recorder",), "loop": ("plant", "controller")}
+    assert plan.mode == "lockstep, paced at 1x real time"
+    assert {"/joint_states", "/motor_voltage", "/plant/state", "/controller/internals"} <= set(plan.needed_topics)
+    assert plan.params["plant"]["wait_for_subscribers"] == 2  # the controller and the recorder
+    assert plan.expected_steps == 10_000
+
+
+@pytest.mark.parametrize(
+    ("argv", "mode", "processes"),
+    [
+        (("--rtf", "0"), "lockstep, as fast as it can", {"recorder", "loop"}),
+        (("--free-running", "--separate"), "free-running", {"recorder", "plant", "controller"}),
+        (("--rtf", "2", "--separate"), "lockstep, paced at 2x real time", {"recorder", "plant", "controller"}),
+    ],
+)
+def test_one_switch_changes_the_mode_or_the_processes(argv, mode, processes):
+    plan = plan_run(_args(*argv))
+    assert plan.mode == mode and set(plan.processes) == processes
+
+
+def test_a_namespace_resolves_every_topic_the_run_waits_for_and_the_nodes_names():
+    plan = plan_run(_args("--namespace", "bench1"))
+    assert plan.namespace == "/bench1" and plan.fqn("controller") == "/bench1/controller"
+    assert "/bench1/joint_states" in plan.needed_topics and "/diagnostics" not in plan.needed_topics
+
+
+def test_contradicting_or_bad_options_are_refused_before_anything_starts(tmp_path):
+    with pytest.raises(ParameterError, match="--lockstep and --free-running exclude each other"):
+        plan_run(_args("--lockstep", "--free-running"))
+    with pytest.raises(ParameterError, match="--namespace"):
+        plan_run(_args("--namespace", "bad name!"))
+    f = tmp_path / "p.yaml"
+    f.write_text("plant:\n  ros__parameters:\n    rate_hz: 500.0\n")
+    with pytest.raises(ConfigError, match="plant rate_hz and controller rate_hz differ"):
+        plan_run(_args("--params-file", str(f)))
