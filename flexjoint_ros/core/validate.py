@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -43,3 +44,11 @@ def short(value: object, limit: int = 60) -> str:
         return f"[{head}, ...] ({len(value)} items)"
     r = repr(value)
     return r if len(r) <= 2 * limit else f"{r[: 2 * limit]}... ({len(r)} characters)"
+
+
+def closest(name: str, known: Iterable[str], cutoff: float = 0.6) -> str | None:
+    """The known name nearest to ``name`` (a typo's likely meaning), or None."""
+    import difflib
+
+    match = difflib.get_close_matches(name, list(known), n=1, cutoff=cutoff)
+    return match[0] if match else None

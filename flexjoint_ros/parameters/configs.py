@@ -8,7 +8,6 @@ rule they break. Nothing here imports ROS.
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from flexjoint_ros.core.filters import check_filter
 from flexjoint_ros.core.model import QuanserParams, phase_model, physical_matrices, reference_preset
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.core.sampled import SampledScenario
-from flexjoint_ros.core.validate import short
+from flexjoint_ros.core.validate import closest, short
 from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.parameters.schema import (
     CONTROLLER_PARAMS,
@@ -43,15 +42,22 @@ __all__ = [
 
 #: Parameters rclpy itself declares on every node (``ros2 param dump`` writes them).
 ROS_OWN = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def is_ros_own(name: str) -> bool:
+    """A parameter rclpy declares on every node (or ``qos_overrides``), not the package's."""
+    return name in ROS_OWN or name.startswith("qos_overrides.")
+
+
 _RATE_DEPENDENT = {"k", "tau"}
 
 
 def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str, Any]:
     known = {s.name: s for s in specs}
-    unknown = sorted(n for n in given if n not in known and n not in ROS_OWN and not n.startswith("qos_overrides."))
+    unknown = sorted(n for n in given if n not in known and not is_ros_own(n))
     if unknown:
-        near = difflib.get_close_matches(unknown[0], list(known), n=1, cutoff=0.75)
-        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        near = closest(unknown[0], known, cutoff=0.75)
+        hint = f" (did you mean {near!r}?)" if near else ""
         msg = f"unknown parameter(s) {unknown}{hint}; known: {sorted(known)}"
         raise ParameterError(msg)
     out = {s.name: s.default for s in specs}

@@ -26,15 +26,15 @@ Checks, in the package's words and naming the file and key:
 
 from __future__ import annotations
 
-import difflib
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from flexjoint_ros.core.validate import closest
 from flexjoint_ros.errors import ConfigError, ParameterError
-from flexjoint_ros.parameters.configs import CONFIGS, ROS_OWN
+from flexjoint_ros.parameters.configs import CONFIGS, is_ros_own
 from flexjoint_ros.parameters.schema import NODE_PARAMS
 
 __all__ = [
@@ -72,16 +72,6 @@ class Entry:
     def wildcard(self) -> bool:
         """Its last name is ``*`` or ``**``: it addresses nodes by pattern, not by name."""
         return self.key.rsplit("/", 1)[-1] in ("*", "**")
-
-
-def is_ros_own(name: str) -> bool:
-    """A parameter rclpy declares on every node (or ``qos_overrides``), not the package's."""
-    return name in ROS_OWN or name.startswith("qos_overrides.")
-
-
-def closest(name: str, known: Iterable[str], cutoff: float = 0.6) -> str | None:
-    match = difflib.get_close_matches(name, list(known), n=1, cutoff=cutoff)
-    return match[0] if match else None
 
 
 def _loader() -> Any:
