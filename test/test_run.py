@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from rosutil import cmdline, next_domain_id, nice, node_children
 
-from flexjoint_ros.app.report import I_UM, N_INTERNALS
+from flexjoint_ros.app.report import I_UM
 from flexjoint_ros.core.sampled import simulate_sampled
 from flexjoint_ros.io.bag import read_bag
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig, offline_scenario
@@ -64,8 +64,11 @@ def _check(tmp_path, proc, duration):
     ctrl, plant = summary["controller"], summary["plant"]
     assert summary["control_steps"] == ctrl["steps"]
     assert ctrl["steps"] + ctrl["missed"] >= 0.95 * duration / 1e-3, ctrl
-    state = read_bag(out / "bag")["/plant/state"].msgs
-    assert sum(len(m.data) // 7 for m in state) == plant["samples_published"]
+    state = read_bag(out / "bag")["/plant/state"]
+    # one stamped JointState per sample, named by its columns (plottable by Foxglove and PlotJuggler)
+    assert state.msgtype == "sensor_msgs/msg/JointState"
+    assert len(state.msgs) == plant["samples_published"]
+    assert list(state.msgs[0].name) == ["t", "theta", "alpha", "theta_dot", "alpha_dot", "voltage"]
     assert summary["max_abs_voltage"] > 0
     assert len(summary["figures"]) == 3 and all(os.path.getsize(p) > 1000 for p in summary["figures"])
     assert "RMS tracking error" in proc.stdout
@@ -73,9 +76,9 @@ def _check(tmp_path, proc, duration):
 
 
 def _tip_from_bag(bag) -> np.ndarray:
-    """The true tip angle theta + alpha per sample, from plant/state (rows stamp,t,theta,alpha,...)."""
-    rows = np.concatenate([m.data for m in read_bag(bag)["/plant/state"].msgs]).reshape(-1, 7)
-    return rows[:, 2] + rows[:, 3]
+    """The true tip angle theta + alpha per sample, from plant/state (a JointState t,theta,alpha,... each)."""
+    rows = np.array([m.position for m in read_bag(bag)["/plant/state"].msgs])
+    return rows[:, 1] + rows[:, 2]
 
 
 def _offline_tip(duration: float, **controller) -> np.ndarray:
@@ -98,8 +101,12 @@ def test_the_default_run_is_paced_lockstep_composed_equals_offline_and_is_health
     np.testing.assert_allclose(_tip_from_bag(tmp_path / "run" / "bag"), _offline_tip(3.0), rtol=0, atol=1e-9)
     # The set-point: u_m is +-0.35 rad, and the model's tip angle y_m goes to both sides.
     data = read_bag(tmp_path / "run" / "bag")
-    rows = np.concatenate([m.data for m in data["/controller/internals"].msgs]).reshape(-1, N_INTERNALS)
-    assert set(np.round(rows[:, I_UM], 9)) == {0.35, -0.35}
+    internals = data["/controller/internals"].msgs
+    u_m = np.array([m.position[I_UM - 1] for m in internals])  # the stamp is the header's
+    assert list(internals[0].name)[I_UM - 1] == "u_m" and set(np.round(u_m, 9)) == {0.35, -0.35}
+    # each step stamped with the sample it answered: Ts apart on simulated time, exactly
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in internals])
+    assert set(np.diff(stamps)) == {1_000_000}
     # the loop's own topics in their standard types, every message (Foxglove, PlotJuggler, ros2 bag)
     assert data["/joint_states"].msgtype == "sensor_msgs/msg/JointState"
     assert data["/motor_voltage"].msgtype == "std_msgs/msg/Float64"

@@ -11,6 +11,8 @@ import numpy as np
 from flexjoint_ros.errors import BagError
 from flexjoint_ros.io.bag import TopicData, read_bag
 from flexjoint_ros.io.diagnostics import status_values
+from flexjoint_ros.runtime.controller import INTERNALS_LABELS
+from flexjoint_ros.runtime.plant import STATE_LABELS
 
 __all__ = ["RunData", "format_summary", "load_run", "summarize"]
 
@@ -46,18 +48,11 @@ def load_run(path: str | Path) -> RunData:
         have = sorted(t for t, d in topics.items() if d.msgs)
         msg = f"{path}: no {INTERNALS} messages to plot (recorded topics: {have}); record the controller's internals"
         raise BagError(msg)
-    # Each message holds one or more steps (rows of N_INTERNALS values).
-    flat = [np.asarray(m.data, dtype=np.float64) for m in td.msgs]
-    internals = np.concatenate(flat) if flat else np.zeros(0)
-    if any(f.size % N_INTERNALS for f in flat) or internals.size == 0:
+    internals = _rows(td, INTERNALS_LABELS)
+    if internals is None:
         msg = f"{path}: {INTERNALS} messages do not have the {N_INTERNALS}-value rows of this package"
         raise BagError(msg)
-    internals = internals.reshape(-1, N_INTERNALS)
-    state = None
-    if STATE in topics and topics[STATE].msgs:
-        # one or more samples (rows of 7 values) per message
-        flat = [np.asarray(m.data, dtype=np.float64) for m in topics[STATE].msgs]
-        state = np.concatenate(flat).reshape(-1, 7) if not any(f.size % 7 for f in flat) else None
+    state = _rows(topics[STATE], STATE_LABELS) if STATE in topics and topics[STATE].msgs else None
     events: list[tuple[float, str, float]] = []
     for ev in topics.get("/parameter_events", TopicData("")).msgs:
         if ev.node.rstrip("/").endswith("controller"):
@@ -66,6 +61,21 @@ def load_run(path: str | Path) -> RunData:
                     events.append((ev.stamp.sec + ev.stamp.nanosec * 1e-9, p.name, float(p.value.double_value)))
     last = _last_statuses(topics)
     return RunData(path, topics, internals, state, events, last.get("plant"), last.get("controller"))
+
+
+def _rows(td: TopicData, labels: str) -> np.ndarray | None:
+    """A topic's rows of ``labels`` (stamp first, in seconds): from one JointState per row named by the
+    labels (the recorder's form), or from batched Float64MultiArray rows (the wire's form; earlier bags)."""
+    names = labels.split(",")
+    if td.msgtype == "sensor_msgs/msg/JointState":
+        if any(list(m.name) != names[1:] for m in td.msgs):
+            return None
+        stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in td.msgs]
+        return np.column_stack([stamps, np.array([m.position for m in td.msgs], dtype=np.float64)])
+    flat = [np.asarray(m.data, dtype=np.float64) for m in td.msgs]
+    if any(f.size % len(names) or not f.size for f in flat):
+        return None
+    return np.concatenate(flat).reshape(-1, len(names))
 
 
 def _last_statuses(topics: dict[str, TopicData]) -> dict[str, dict[str, Any]]:

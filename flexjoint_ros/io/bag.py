@@ -1,7 +1,9 @@
 """rosbag2 bags with MCAP storage, written and read through ``rosbags``.
 
 * :class:`BagWriter` writes serialized (CDR) messages as they arrive: a
-  rosbag2 directory with ``metadata.yaml`` and ``<name>.mcap``. Chunks close when
+  rosbag2 directory with ``metadata.yaml`` and ``<name>.mcap``; a batch of
+  rows (the package's internals and true state) as one JointState per row, which
+  Foxglove and PlotJuggler plot by name. Chunks close when
   they reach ``chunk_size`` bytes or ``flush_period`` seconds, and each closed
   chunk is flushed to the file, so after a SIGKILL all closed chunks survive.
 * :func:`read_bag` reads a bag into numpy arrays per topic for plotting.
@@ -13,6 +15,7 @@ Nothing here imports ROS.
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import time
 from collections.abc import Iterator, Sequence
@@ -26,7 +29,8 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 
-from flexjoint_ros.errors import BagError
+from flexjoint_ros.errors import BagError, MessageError
+from flexjoint_ros.io.cdr import JOINT_STATE, MULTI_ARRAY, RowsToJointStates
 
 __all__ = ["BagWriter", "TopicData", "bag_directory", "messages_on_disk", "read_bag", "recover"]
 
@@ -102,6 +106,9 @@ class BagWriter:
         self._flush_period = flush_period
         self._store = typestore()
         self._connections: dict[str, Any] = {}
+        self._rows: set[str] = set()  # topics written one JointState per row
+        self._last_row: dict[str, int] = {}  # the log time of each such topic's last row
+        self._unbatch = RowsToJointStates()
         self.counts: dict[str, int] = {}
         self._open = False
 
@@ -120,7 +127,16 @@ class BagWriter:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def add_topic(self, topic: str, msgtype: str, *, offered_qos: Sequence[Qos] = ()) -> None:
+    def add_topic(
+        self, topic: str, msgtype: str, *, offered_qos: Sequence[Qos] = (), first: bytes | memoryview | None = None
+    ) -> None:
+        """A connection for ``topic``; with ``first`` (its first message) a batch of rows
+        (:class:`~flexjoint_ros.io.cdr.RowsToJointStates`) makes it a JointState topic, a row per message."""
+        if msgtype == MULTI_ARRAY and first is not None:
+            with contextlib.suppress(MessageError):  # another publisher's array: recorded as it comes
+                self._unbatch.convert(first, 0)
+                msgtype = JOINT_STATE
+                self._rows.add(topic)
         if msgtype not in self._store.fielddefs:
             msg = f"cannot record {topic}: message type {msgtype} is not in the ROS 2 Jazzy type store"
             raise BagError(msg)
@@ -133,12 +149,23 @@ class BagWriter:
         return topic in self._connections
 
     def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
-        """Write one message; a failed write (a full disk) raises BagError and ends the bag."""
-        try:
-            self._writer.write(self._connections[topic], timestamp_ns, data)
-        except OSError as exc:
-            raise self._failed(exc) from None
-        self.counts[topic] += 1
+        """Write one message (a batch of rows: a message per row, the last at ``timestamp_ns``).
+
+        A failed write (a full disk) raises BagError and ends the bag; a batch
+        that cannot be read raises MessageError and is not written.
+        """
+        if topic in self._rows:
+            rows = self._unbatch.convert(data, timestamp_ns, after_ns=self._last_row.get(topic, -1))
+            self._last_row[topic] = rows[-1][0]
+        else:
+            rows = [(timestamp_ns, data)]
+        conn = self._connections[topic]
+        for ns, msg in rows:
+            try:
+                self._writer.write(conn, ns, msg)
+            except OSError as exc:
+                raise self._failed(exc) from None
+            self.counts[topic] += 1
 
     def flush(self) -> None:
         """Close the open chunk, if it is older than ``flush_period``, and flush it to disk."""

@@ -22,9 +22,9 @@ from std_msgs.msg import Float64
 from flexjoint_ros.core.controller import UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
 from flexjoint_ros.core.model import QuanserParams, phase_model, reference_preset
+from flexjoint_ros.io.cdr import JointStateCodec, encode_float64
 from flexjoint_ros.nodes import binding, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
-from flexjoint_ros.nodes.wire import JointStateCodec, encode_float64
 from flexjoint_ros.parameters import CONTROLLER_PARAMS, ControllerConfig, gain_descriptors
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime, ControlOutput
 from flexjoint_ros.runtime.status import controller_banner, controller_status

@@ -16,9 +16,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from flexjoint_ros.io.cdr import JointStateCodec, decode_float64, encode_clock
 from flexjoint_ros.nodes import binding, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
-from flexjoint_ros.nodes.wire import JointStateCodec, decode_float64, encode_clock
 from flexjoint_ros.parameters import PLANT_PARAMS, PlantConfig
 from flexjoint_ros.runtime.plant import STATE_LABELS, SUBSTEPS, PlantRuntime, PlantSample
 from flexjoint_ros.runtime.status import plant_banner, plant_status, plant_waiting_line

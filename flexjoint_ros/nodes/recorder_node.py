@@ -1,7 +1,7 @@
-"""``recorder``: the run's topics, raw, into a rosbag2 bag with MCAP storage, stamped on receipt.
-
-Reliable where every publisher offers reliable, best effort otherwise. SIGINT and SIGTERM close
-the bag; after SIGKILL or a full disk the closed chunks remain and ``flexjoint recover`` rebuilds it.
+"""``recorder``: the run's topics into a rosbag2 bag with MCAP storage, stamped on receipt: raw, but
+a batch of rows (controller/internals, plant/state) one JointState per row, for plotting tools. Reliable
+where every publisher offers reliable, best effort otherwise. SIGINT and SIGTERM close the bag; after
+SIGKILL or a full disk the closed chunks remain and ``flexjoint recover`` rebuilds it.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 
-from flexjoint_ros.errors import BagError, ConfigError
+from flexjoint_ros.errors import BagError, ConfigError, MessageError
 from flexjoint_ros.io.bag import BagWriter
 from flexjoint_ros.nodes import binding, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
@@ -101,12 +101,10 @@ class RecorderNode(Node):
         now = self.get_clock().now().nanoseconds
         if self._cpu0 is None:
             self._cpu0 = (time.process_time(), time.monotonic())
-        if not self.bag.has_topic(topic):
-            # The connection goes into the bag with its first message, when the
-            # publishers' offered QoS can be read from the graph.
+        if not self.bag.has_topic(topic):  # with the first message: the offered QoS is in the graph now
             offered = [topics.to_bag_qos(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
             try:
-                self.bag.add_topic(topic, self._types[topic], offered_qos=offered)
+                self.bag.add_topic(topic, self._types[topic], offered_qos=offered, first=data)
             except BagError as exc:
                 self.get_logger().warn(f"not recording {topic}: {exc}", throttle_duration_sec=5.0)
                 return
@@ -120,6 +118,8 @@ class RecorderNode(Node):
         """A write that fails (a full disk) is said in one line; the node then stops and exits 3."""
         try:
             write(*args)
+        except MessageError as exc:  # one unreadable batch of rows: the others are still written
+            self.get_logger().warn(f"not recorded on {args[0]}: {exc}", throttle_duration_sec=5.0)
         except BagError as exc:
             if not self.failed:
                 self.failed = str(exc)

@@ -1,0 +1,206 @@
+"""The loop's messages as CDR bytes: built and read without a message object.
+
+rclpy converts every Python message to its C struct before publishing and back
+after taking; on the 2-core machine this package is built for that is about
+half of a publish of a JointState. The plant's ``joint_states`` and the
+controller's ``motor_voltage`` always have the same shape, so each is built
+by writing the stamp and the values into a serialized template, and read by
+checking the fixed bytes against the template and unpacking the values.
+Anything else -- another publisher's JointState with other names, a frame id,
+velocities -- does not match the template and is read through rosbags' CDR
+deserializer, so every message is still understood.
+
+The recorder uses the same JointState template to write each row of a batched
+Float64MultiArray as a stamped message of its own (:class:`RowsToJointStates`).
+
+Nothing here imports ROS: the templates are checked against rosbags' reader when
+built, and the tests check them against rclpy's own serializer.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from typing import Any
+
+from rosbags.typesys import Stores, get_typestore
+
+from flexjoint_ros.errors import MessageError
+
+__all__ = ["JointStateCodec", "RowsToJointStates", "decode_float64", "encode_clock", "encode_float64"]
+
+_F64 = struct.Struct("<d")
+_STAMP = struct.Struct("<iI")
+# The CDR little-endian encapsulation header (representation id 0x0001, options 0).
+_F64_HEAD = b"\x00\x01\x00\x00"
+_STORE = get_typestore(Stores.ROS2_JAZZY)
+JOINT_STATE = "sensor_msgs/msg/JointState"
+MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+
+
+def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
+    """A serialized message of ``msgtype`` (``pkg/msg/Name``) decoded by rosbags.
+
+    rosbags' ``deserialize_cdr`` refuses more than 3 bytes after the message, and
+    rclpy's serializer appends up to 8 (alignment of its buffer): the message
+    definition's own decoder reads the message and leaves what follows.
+    """
+    raw = bytes(data)
+    try:
+        if raw[:2] not in (b"\x00\x00", b"\x00\x01"):
+            msg = f"cannot decode a {msgtype}: not CDR (encapsulation {raw[:4].hex() or 'missing'})"
+            raise MessageError(msg)
+        msgdef = _STORE.get_msgdef(msgtype)
+        decode = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
+        message, _end = decode(raw[4:], 0, msgdef.cls, _STORE)
+    except MessageError:
+        raise
+    except Exception as exc:  # rosbags raises struct, index and value errors alike on bad bytes
+        msg = f"cannot decode a {msgtype}: {exc}"
+        raise MessageError(msg) from None
+    return message
+
+
+def encode_float64(value: float) -> bytes:
+    """A std_msgs/Float64, serialized."""
+    return _F64_HEAD + _F64.pack(value)
+
+
+def decode_float64(data: bytes) -> float:
+    """The value of a serialized std_msgs/Float64."""
+    if len(data) == 12 and data[:4] == _F64_HEAD:
+        return _F64.unpack_from(data, 4)[0]
+    return float(deserialize(data, "std_msgs/msg/Float64").data)
+
+
+def encode_clock(stamp_ns: int) -> bytes:
+    """A rosgraph_msgs/Clock, serialized: the encapsulation header, then {sec, nanosec}."""
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    return _F64_HEAD + _STAMP.pack(sec, nsec)
+
+
+def _align(buf: bytearray, n: int, pads: list[int]) -> None:
+    """Pad ``buf`` to a multiple of ``n``, noting where the padding is (a serializer may leave it unset)."""
+    k = -len(buf) % n
+    pads.extend(range(4 + len(buf), 4 + len(buf) + k))  # offsets in the message, after the 4-byte header
+    buf += bytes(k)
+
+
+class JointStateCodec:
+    """sensor_msgs/JointState with ``names`` and one position per name, no velocity or effort."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        self.names = tuple(names)
+        n = len(self.names)
+        # The template in CDR (little endian; alignment from the start of the body,
+        # padding zeroed): header {stamp {sec, nanosec}, frame_id ""}, name[],
+        # position[], velocity[] (empty), effort[] (empty).
+        pads: list[int] = []
+        body = bytearray(_STAMP.pack(0, 0))
+        body += struct.pack("<I", 1) + b"\0"
+        _align(body, 4, pads)
+        body += struct.pack("<I", n)
+        for name in self.names:
+            b = name.encode() + b"\0"
+            body += struct.pack("<I", len(b)) + b
+            _align(body, 4, pads)
+        body += struct.pack("<I", n)
+        _align(body, 8, pads)
+        self._pos_at = 4 + len(body)
+        self._pos = struct.Struct(f"<{n}d")
+        body += bytes(self._pos.size)
+        self._end = 4 + len(body)
+        body += struct.pack("<II", 0, 0)
+        self._stamp_at = 4
+        self._template = bytearray(_F64_HEAD + body)  # the same CDR_LE encapsulation header
+        self.size = len(self._template)
+        # The bytes a message of this shape must share with the template: all but the
+        # stamp, the positions and the padding (rclpy's serializer leaves padding as
+        # it finds it in memory), as (start, bytes) runs.
+        fixed = [i for i in range(self.size) if not (4 <= i < 12 or self._pos_at <= i < self._end or i in pads)]
+        self._fixed: list[tuple[int, bytes]] = []
+        for i in fixed:
+            if self._fixed and self._fixed[-1][0] + len(self._fixed[-1][1]) == i:
+                start, run = self._fixed[-1]
+                self._fixed[-1] = (start, run + self._template[i : i + 1])
+            else:
+                self._fixed.append((i, bytes(self._template[i : i + 1])))
+        check = deserialize(self.encode(1_000_000_123, [float(i) + 0.5 for i in range(n)]), JOINT_STATE)
+        if (
+            tuple(check.name) != self.names
+            or list(check.position) != [float(i) + 0.5 for i in range(n)]
+            or (check.header.stamp.sec, check.header.stamp.nanosec) != (1, 123)
+        ):
+            msg = "the JointState template does not deserialize to itself"
+            raise MessageError(msg)
+
+    def encode(self, stamp_ns: int, positions: Sequence[float]) -> bytes:
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
+        buf = self._template
+        _STAMP.pack_into(buf, self._stamp_at, sec, nsec)
+        self._pos.pack_into(buf, self._pos_at, *positions)
+        return bytes(buf)
+
+    def decode(self, data: bytes) -> tuple[int, Sequence[str], Sequence[float], Sequence[float]]:
+        """(stamp ns, names, positions, velocities) of a serialized JointState."""
+        # The shape fixes every length, so the message ends at ``size``; rclpy's
+        # serializer may append alignment bytes after it.
+        if len(data) >= self.size and all(data[i : i + len(run)] == run for i, run in self._fixed):
+            sec, nsec = _STAMP.unpack_from(data, self._stamp_at)
+            return sec * 1_000_000_000 + nsec, self.names, self._pos.unpack_from(data, self._pos_at), ()
+        msg = deserialize(data, JOINT_STATE)
+        st = msg.header.stamp
+        return st.sec * 1_000_000_000 + st.nanosec, list(msg.name), list(msg.position), list(msg.velocity)
+
+
+class RowsToJointStates:
+    """Each row of a batched Float64MultiArray as a stamped sensor_msgs/JointState of its own.
+
+    The package batches its 1 kHz internals and true state (``BatchedRows``: the
+    layout's second dimension labels the columns, the first being ``stamp`` in
+    seconds) because a message less per sample is CPU saved. Plotting tools
+    (Foxglove, PlotJuggler) want one sample per message with a header stamp, and
+    JointState is the standard stamped record of named values they plot by name
+    (PlotJuggler: ``/controller/internals/sigma/position``). The stamp goes back
+    to integer nanoseconds from a double: exact on simulated time, within 0.2 us
+    on wall-clock time.
+    """
+
+    def __init__(self) -> None:
+        self._codecs: dict[str, JointStateCodec] = {}
+
+    def convert(self, data: bytes | memoryview, received_ns: int, *, after_ns: int = -1) -> list[tuple[int, bytes]]:
+        """(log time ns, serialized JointState) per row; MessageError if ``data`` is not such a batch.
+
+        The rows are logged at their own spacing, the last one at ``received_ns``,
+        so that a bag's log times stay on the recorder's clock -- but all after
+        ``after_ns`` (the previous batch's last), evenly spread where their own
+        spacing would reach back before it (simulated time faster than the
+        wall clock, a late batch): a reader in log-time order keeps the rows' order.
+        """
+        msg = deserialize(data, MULTI_ARRAY)
+        dims = msg.layout.dim
+        labels = dims[-1].label if dims else ""
+        if len(dims) != 2 or not labels.startswith("stamp,"):
+            err = "not a batch of rows (a 2-D layout whose column labels start with 'stamp,')"
+            raise MessageError(err)
+        codec = self._codecs.get(labels)
+        if codec is None:
+            codec = self._codecs[labels] = JointStateCodec(labels.split(",")[1:])
+        width = len(codec.names) + 1
+        values = msg.data
+        if values.size % width or not values.size:
+            err = f"{values.size} values are not rows of {width} ({labels})"
+            raise MessageError(err)
+        rows = values.reshape(-1, width)
+        stamps = rows[:, 0]
+        if not (stamps >= 0).all() or not (stamps < 2**31).all():  # also refuses NaN
+            err = f"row stamps {stamps.tolist()} are not times in seconds"
+            raise MessageError(err)
+        ns = [round(t * 1e9) for t in stamps.tolist()]
+        logged = [received_ns - (ns[-1] - t) for t in ns]
+        if logged[0] <= after_ns:
+            n = len(ns)
+            span = max(received_ns - after_ns, n)  # at least 1 ns apart, even on a clock gone back
+            logged = [after_ns + span * (j + 1) // n for j in range(n)]
+        return [(t, codec.encode(s, row[1:])) for t, s, row in zip(logged, ns, rows.tolist(), strict=True)]

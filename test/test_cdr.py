@@ -1,0 +1,163 @@
+"""The hand-built CDR messages against rclpy's own serializer, and a batch of rows in a bag
+read back by the mcap library: no DDS, no nodes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, Header, MultiArrayDimension
+
+from flexjoint_ros.errors import MessageError
+from flexjoint_ros.io import cdr
+from flexjoint_ros.io.bag import BagWriter, read_bag
+from flexjoint_ros.io.cdr import (
+    JointStateCodec,
+    RowsToJointStates,
+    decode_float64,
+    encode_clock,
+    encode_float64,
+)
+
+
+def test_a_built_joint_state_is_what_rclpy_reads():
+    codec = JointStateCodec(["servo", "arm"])
+    msg = deserialize_message(codec.encode(12_345_678_901, [0.25, -1.5]), JointState)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (12, 345_678_901, "")
+    assert list(msg.name) == ["servo", "arm"] and list(msg.position) == [0.25, -1.5]
+    assert list(msg.velocity) == [] and list(msg.effort) == []
+
+
+@pytest.mark.parametrize("names", [["servo", "arm"], ["a"], ["theta", "alpha", "x"], ["joint_with_a_long_name", "b"]])
+def test_a_joint_state_rclpy_wrote_is_read_on_the_fast_path_and_equal(names, monkeypatch):
+    codec = JointStateCodec(names)
+    positions = [float(i) * 0.1 - 0.3 for i in range(len(names))]
+    sent = JointState(header=Header(stamp=Time(sec=3, nanosec=7)), name=names, position=positions)
+    data = bytes(serialize_message(sent))
+
+    def full_decoder(*_args):
+        raise AssertionError("the template did not match")
+
+    monkeypatch.setattr(cdr, "deserialize", full_decoder)
+    assert codec.decode(data) == (3_000_000_007, tuple(names), tuple(positions), ())
+
+
+def test_the_padding_a_serializer_leaves_unset_does_not_leave_the_fast_path(monkeypatch):
+    codec = JointStateCodec(["servo", "arm"])
+    data = bytearray(codec.encode(5, [1.0, 2.0]))
+    # after the empty frame_id (length at 12, its NUL at 16) come three bytes of padding
+    data[17:20] = b"\xab\xcd\xef"
+    monkeypatch.setattr(cdr, "deserialize", None)
+    assert codec.decode(bytes(data)) == (5, ("servo", "arm"), (1.0, 2.0), ())
+    data[16] = 1  # a frame_id of one character: not the template's message
+    monkeypatch.undo()
+    with pytest.raises(MessageError):
+        codec.decode(bytes(data))
+
+
+def test_a_joint_state_off_the_template_is_still_read_in_full():
+    codec = JointStateCodec(["servo", "arm"])
+    sent = JointState(
+        header=Header(stamp=Time(sec=1, nanosec=2), frame_id="base"),
+        name=["arm", "servo", "extra"],
+        position=[1.0, 2.0, 3.0],
+        velocity=[4.0, 5.0, 6.0],
+    )
+    stamp, names, pos, vel = codec.decode(bytes(serialize_message(sent)))
+    assert (stamp, list(names)) == (1_000_000_002, ["arm", "servo", "extra"])
+    assert (list(pos), list(vel)) == ([1, 2, 3], [4, 5, 6])
+
+
+def test_garbage_is_refused_with_the_type_named():
+    with pytest.raises(MessageError, match=r"cannot decode a sensor_msgs/msg/JointState"):
+        JointStateCodec(["servo", "arm"]).decode(b"\x00\x01\x00\x00\xff")
+
+
+def test_float64_and_clock_are_what_rclpy_writes_and_reads():
+    assert encode_float64(-3.25) == bytes(serialize_message(Float64(data=-3.25)))
+    assert decode_float64(bytes(serialize_message(Float64(data=7.5)))) == 7.5
+    clock = deserialize_message(encode_clock(5_000_000_123), Clock)
+    assert (clock.clock.sec, clock.clock.nanosec) == (5, 123)
+
+
+def _batch(rows: np.ndarray, labels: str) -> bytes:
+    """A batch as the nodes' BatchedRows publishes it, serialized by rclpy."""
+    n, w = rows.shape
+    msg = Float64MultiArray(data=rows.ravel().tolist())
+    msg.layout.dim = [
+        MultiArrayDimension(label="step", size=n, stride=n * w),
+        MultiArrayDimension(label=labels, size=w, stride=w),
+    ]
+    return bytes(serialize_message(msg))
+
+
+def test_each_row_of_a_batch_becomes_a_joint_state_named_by_its_columns_at_its_own_spacing():
+    rows = np.column_stack([np.arange(10) * 1e-3 + 2.0, np.arange(10) * 0.5, -np.arange(10.0)])
+    out = RowsToJointStates().convert(_batch(rows, "stamp,u,sigma"), 9_000_000_000)
+    assert len(out) == 10
+    # the last row is logged on receipt, the others their stamps' distance before it
+    assert [t for t, _ in out] == [9_000_000_000 - (9 - i) * 1_000_000 for i in range(10)]
+    for (_, data), row in zip(out, rows, strict=True):
+        msg = deserialize_message(data, JointState)
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == round(row[0] * 1e9)
+        assert list(msg.name) == ["u", "sigma"] and list(msg.position) == list(row[1:])
+
+
+def test_rows_stay_in_order_when_batches_come_closer_than_their_own_span():
+    conv = RowsToJointStates()
+    first = conv.convert(_batch(np.column_stack([np.arange(10) * 1e-3, np.zeros(10)]), "stamp,u"), 100_000_000)
+    # simulated time three times faster than the wall clock: the next batch 3.3 ms later
+    rows = np.column_stack([np.arange(10, 20) * 1e-3, np.zeros(10)])
+    second = conv.convert(_batch(rows, "stamp,u"), 103_300_000, after_ns=first[-1][0])
+    logged = [t for t, _ in first + second]
+    assert logged == sorted(set(logged)) and second[-1][0] == 103_300_000
+    # a clock that went back still gives rows in order after the previous batch
+    third = conv.convert(_batch(rows + [1e-2, 0], "stamp,u"), 50, after_ns=second[-1][0])
+    assert [t for t, _ in third] == [103_300_000 + j + 1 for j in range(10)]
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        (bytes(serialize_message(Float64MultiArray(data=[1.0, 2.0]))), "not a batch of rows"),
+        (_batch(np.ones((2, 3)), "time,u,sigma"), "not a batch of rows"),
+        (_batch(np.ones((1, 3)), "stamp,u"), r"3 values are not rows of 2 \(stamp,u\)"),
+        (_batch(np.array([[np.nan, 1.0]]), "stamp,u"), "row stamps .* are not times in seconds"),
+        (_batch(np.array([[-1.0, 1.0]]), "stamp,u"), "row stamps .* are not times in seconds"),
+    ],
+)
+def test_what_is_not_a_batch_of_rows_is_refused_with_the_reason(data, match):
+    with pytest.raises(MessageError, match=match):
+        RowsToJointStates().convert(data, 0)
+
+
+def test_a_bag_holds_a_batch_as_one_message_per_row_for_an_independent_reader(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    rows = np.column_stack([np.arange(30) * 1e-3, np.sin(np.arange(30.0))])
+    other = bytes(serialize_message(Float64MultiArray(data=[1.0, 2.0, 3.0])))  # not this package's layout
+    with BagWriter(tmp_path / "bag") as bag:
+        bag.add_topic("/controller/internals", "std_msgs/msg/Float64MultiArray", first=_batch(rows[:10], "stamp,u"))
+        bag.add_topic("/other", "std_msgs/msg/Float64MultiArray", first=other)
+        for i in range(3):
+            bag.write("/controller/internals", (i + 1) * 10_000_000, _batch(rows[10 * i : 10 * i + 10], "stamp,u"))
+        bag.write("/other", 40_000_000, other)
+    with (tmp_path / "bag" / "bag.mcap").open("rb") as f:
+        got = [
+            (channel.topic, schema.name, message.log_time, decoded)
+            for schema, channel, message, decoded in make_reader(
+                f, decoder_factories=[DecoderFactory()]
+            ).iter_decoded_messages(log_time_order=True)
+        ]
+    internals = [g for g in got if g[0] == "/controller/internals"]
+    assert {g[1] for g in internals} == {"sensor_msgs/msg/JointState"}
+    assert [round(g[3].position[0], 12) for g in internals] == [round(v, 12) for v in rows[:, 1]]
+    assert [g[3].header.stamp.nanosec for g in internals] == [i * 1_000_000 for i in range(30)]
+    assert [g[2] for g in internals] == sorted(g[2] for g in internals)
+    (o,) = [g for g in got if g[0] == "/other"]
+    assert o[1] == "std_msgs/msg/Float64MultiArray" and list(o[3].data) == [1.0, 2.0, 3.0]
+    assert read_bag(tmp_path / "bag")["/controller/internals"].msgtype == "sensor_msgs/msg/JointState"
