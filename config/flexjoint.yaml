@@ -1,8 +1,9 @@
 # Parameters of the flexjoint_ros nodes (ros__parameters form).
 # Load with: ros2 run flexjoint_ros <node> --ros-args --params-file config/flexjoint.yaml
+# The keys /**/plant etc. match the node in any namespace (-r __ns:=/bench1, namespace:=, --namespace).
 # Units: seconds, hertz, volts, radians. Read-only parameters are fixed at start;
 # the others (marked 'live') can be changed with ros2 param set while running.
-plant:
+/**/plant:
   ros__parameters:
     # simulation and encoder sample rate, Hz
     rate_hz: 1000.0
@@ -58,7 +59,7 @@ plant:
     executor: "events"
     # SCHED_FIFO priority of the loop thread, 1-99 (0: normal scheduling; needs CAP_SYS_NICE or an rtprio limit)
     realtime_priority: 0
-controller:
+/**/controller:
   ros__parameters:
     # control rate, Hz; the sample time Ts = 1/rate_hz
     rate_hz: 1000.0
@@ -104,7 +105,7 @@ controller:
     executor: "events"
     # SCHED_FIFO priority of the loop thread, 1-99 (0: normal scheduling)
     realtime_priority: 0
-recorder:
+/**/recorder:
   ros__parameters:
     # bag directory to create (empty: flexjoint_YYYYmmdd_HHMMSS in the working directory)
     output: ""

@@ -115,7 +115,7 @@ def test_rows_stay_in_order_when_batches_come_closer_than_their_own_span():
     logged = [t for t, _ in first + second]
     assert logged == sorted(set(logged)) and second[-1][0] == 103_300_000
     # a clock that went back still gives rows in order after the previous batch
-    third = conv.convert(_batch(rows + [1e-2, 0], "stamp,u"), 50, after_ns=second[-1][0])
+    third = conv.convert(_batch(rows + np.array([1e-2, 0.0]), "stamp,u"), 50, after_ns=second[-1][0])
     assert [t for t, _ in third] == [103_300_000 + j + 1 for j in range(10)]
 
 

@@ -154,3 +154,24 @@ def test_an_out_under_a_file_is_refused_in_one_line_by_every_command(tmp_path, c
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err, err
     assert f"cannot use --out {blocker / 'x'}: {blocker} is a file, not a directory" in err
+
+
+def test_plot_of_a_bag_with_two_benches_asks_for_one_and_plots_the_one_named(tmp_path, capsys):
+    store = typestore()
+    Array = store.types[INTERNALS_TYPE]
+    Layout = store.types["std_msgs/msg/MultiArrayLayout"]
+    rows = np.zeros((100, N_INTERNALS))
+    rows[:, 0] = np.arange(100) * 1e-3
+    with BagWriter(tmp_path / "bag") as bag:
+        for ns, u in (("/bench1", 1.0), ("/bench2", 2.0)):
+            rows[:, 1] = u  # the commanded voltage tells the benches apart
+            bag.add_topic(f"{ns}/controller/internals", INTERNALS_TYPE)
+            msg = Array(layout=Layout(dim=[], data_offset=0), data=rows.ravel())
+            bag.write(f"{ns}/controller/internals", 1, store.serialize_cdr(msg, INTERNALS_TYPE))
+    assert cli(["plot", str(tmp_path / "bag")]) == 2
+    err = capsys.readouterr().err
+    assert "the bag holds 2 benches (['/bench1', '/bench2']); choose one with --namespace" in err
+    assert cli(["plot", str(tmp_path / "bag"), "--namespace", "bench3"]) == 2
+    assert "no /bench3/controller/internals messages to plot" in capsys.readouterr().err
+    assert cli(["plot", str(tmp_path / "bag"), "--namespace", "/bench2"]) == 0
+    assert re.search(r"max \|u\|\s+2 V commanded", capsys.readouterr().out)

@@ -316,3 +316,36 @@ def test_a_recorder_killed_mid_run_is_reported_as_an_incomplete_bag_with_how_to_
     truth = "the bag is incomplete (no metadata.yaml); its flushed chunks are kept: rebuild it with"
     assert f"{truth} `flexjoint recover {out / 'bag'}`" in stderr
     assert not (out / "bag" / "metadata.yaml").exists()
+
+
+def test_two_namespaced_benches_on_one_domain_each_close_their_own_loop_and_record_only_it(tmp_path):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))  # one domain for both benches
+    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--duration", "2", "--no-plots"]
+    procs = {
+        ns: subprocess.Popen(
+            [*cmd, "--namespace", f"/{ns}", "--out", str(tmp_path / ns)],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for ns in ("bench1", "bench2")
+    }
+    outs = {ns: p.communicate(timeout=300)[0] for ns, p in procs.items()}
+    offline = _offline_tip(2.0)
+    for ns, other in (("bench1", "bench2"), ("bench2", "bench1")):
+        assert procs[ns].returncode == 0, outs[ns]
+        summary = json.loads((tmp_path / ns / "summary.json").read_text())
+        assert summary["namespace"] == f"/{ns}"
+        data = read_bag(tmp_path / ns / "bag")
+        # its own bench's topics only: no cross-talk between the loops or into the bags
+        assert not [t for t in data if t.startswith(f"/{other}")], sorted(data)
+        assert {f"/{ns}/joint_states", f"/{ns}/motor_voltage", f"/{ns}/controller/internals"} <= set(data)
+        # a closed loop of its own: every sample equal to the offline simulation (lockstep on its own clock)
+        tip = np.array([m.position[1] + m.position[2] for m in data[f"/{ns}/plant/state"].msgs])
+        np.testing.assert_allclose(tip, offline, rtol=0, atol=1e-9)
+        # the single-source checks per bench: one publisher each, no hold; its own statuses all OK
+        assert summary["plant"]["steps"] == 2000
+        own = {(st.name, st.level) for m in data["/diagnostics"].msgs for st in m.status if st.name.startswith(ns)}
+        assert {name for name, _ in own} == {f"{ns}/plant", f"{ns}/controller", f"{ns}/recorder"}
+        assert {level for _, level in own} == {0}, own

@@ -81,7 +81,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     bag = bag_directory(args.bag)  # `plot bag/bag_0.mcap` is the bag bag/: figures beside it, not inside
     out = args.out if args.out is not None else bag.parent / (bag.name + "_figures")
     outdir.check(out, FIGURES, force=args.force, command="plot")
-    run = load_run(args.bag)
+    run = load_run(args.bag, namespace=args.namespace)
     outdir.claim(out, FIGURES, force=args.force, command="plot")
     paths = plot_run(run, out)
     print(format_summary(summarize(run)))
@@ -146,6 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     sl = sub.add_parser("plot", help="figures and a summary from a recorded bag")
     sl.add_argument("bag", type=Path, help="the bag directory (with metadata.yaml)")
     sl.add_argument("--out", type=Path, default=None, help="figure folder (default: BAG_figures beside the bag)")
+    sl.add_argument(
+        "--namespace", default=None, help="the bench to plot, where a bag holds several (default: the only one)"
+    )
     sl.add_argument("--force", action="store_true", help=FORCE_HELP)
     sl.set_defaults(func=_cmd_plot)
 

@@ -37,30 +37,50 @@ class RunData:
     controller: dict[str, Any] | None = None  # the controller's last status
 
 
-def load_run(path: str | Path) -> RunData:
+def _bench(path: Path, topics: dict[str, TopicData], namespace: str | None) -> str:
+    """The namespace of the bench to read ("" at the root): ``namespace``, or the one the bag holds."""
+    have = sorted(t for t, d in topics.items() if d.msgs)
+    if namespace is not None:
+        ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        if ns + INTERNALS not in have:
+            msg = f"{path}: no {ns + INTERNALS} messages to plot (recorded topics: {have})"
+            raise BagError(msg)
+        return ns
+    benches = [t[: -len(INTERNALS)] for t in have if t.endswith(INTERNALS)]
+    if not benches:
+        msg = f"{path}: no {INTERNALS} messages to plot (recorded topics: {have}); record the controller's internals"
+        raise BagError(msg)
+    if len(benches) > 1:
+        msg = (
+            f"{path}: the bag holds {len(benches)} benches ({[b or '/' for b in benches]}); choose one with --namespace"
+        )
+        raise BagError(msg)
+    return benches[0]
+
+
+def load_run(path: str | Path, *, namespace: str | None = None) -> RunData:
+    """A run's bag read back: the bench in ``namespace``, or the only one the bag holds."""
     path = Path(path)
     topics = read_bag(path)
     if not topics or all(not td.msgs for td in topics.values()):
         msg = f"{path}: the bag has no messages"
         raise BagError(msg)
-    td = topics.get(INTERNALS)
-    if td is None or not td.msgs:
-        have = sorted(t for t, d in topics.items() if d.msgs)
-        msg = f"{path}: no {INTERNALS} messages to plot (recorded topics: {have}); record the controller's internals"
-        raise BagError(msg)
-    internals = _rows(td, INTERNALS_LABELS)
+    ns = _bench(path, topics, namespace)
+    internals = _rows(topics[ns + INTERNALS], INTERNALS_LABELS)
     if internals is None:
-        msg = f"{path}: {INTERNALS} messages do not have the {N_INTERNALS}-value rows of this package"
+        msg = f"{path}: {ns + INTERNALS} messages do not have the {N_INTERNALS}-value rows of this package"
         raise BagError(msg)
-    state = _rows(topics[STATE], STATE_LABELS) if STATE in topics and topics[STATE].msgs else None
+    st = topics.get(ns + STATE)
+    state = _rows(st, STATE_LABELS) if st is not None and st.msgs else None
     events: list[tuple[float, str, float]] = []
     for ev in topics.get("/parameter_events", TopicData("")).msgs:
-        if ev.node.rstrip("/").endswith("controller"):
+        if ev.node == ns + "/controller":
             for p in ev.changed_parameters:
                 if p.name in ("k", "tau"):
                     events.append((ev.stamp.sec + ev.stamp.nanosec * 1e-9, p.name, float(p.value.double_value)))
-    last = _last_statuses(topics)
-    return RunData(path, topics, internals, state, events, last.get("plant"), last.get("controller"))
+    last = _last_statuses(topics)  # status names are the nodes' names without the leading slash
+    own = ns.lstrip("/") + "/" if ns else ""
+    return RunData(path, topics, internals, state, events, last.get(own + "plant"), last.get(own + "controller"))
 
 
 def _rows(td: TopicData, labels: str) -> np.ndarray | None:

@@ -400,7 +400,7 @@ def _report(r: _Run, args: argparse.Namespace, monitor_cpu: float, wall: float, 
     plan, say, out, bag = r.plan, r.say, r.out, r.bag
     nodes = final_counters(r.logs)
     verify_done(r.logs, plan.expected_steps, nodes)
-    data = load_run(bag)
+    data = load_run(bag, namespace=plan.namespace)
     summary = summarize(data)
     plant = summary.get("plant") or {}
     if "plant" in nodes:  # the final counters are the complete ones (the last diagnostics may be older)
@@ -411,6 +411,7 @@ def _report(r: _Run, args: argparse.Namespace, monitor_cpu: float, wall: float, 
     summary["mode"] = plan.mode
     summary["composed"] = plan.composed
     summary["namespace"] = plan.namespace
+    summary["other_benches"] = sorted(r.monitor.benches)  # seen on /diagnostics: information
     steps = int(plant.get("steps") or 0)
     summary["cpu"] = cpu = _cpu_report(nodes, steps, monitor_cpu, wall)
     summary["controller"] = nodes.get("controller")
@@ -456,6 +457,8 @@ def _report(r: _Run, args: argparse.Namespace, monitor_cpu: float, wall: float, 
             + ", ".join(f"{n} {cpu[n]['us_per_sample']:.0f} us/sample" for n in procs)
             + f", run monitor {cpu['run_monitor']['us_per_sample']:.0f}; all {cpu['total_cores']:.2f} cores"
         )
+    if r.monitor.benches:
+        say(f"  other benches      {', '.join(sorted(r.monitor.benches))} on this domain (own topics each)")
     say(f"  bag: {bag}\n  summary: {out / 'summary.json'}" + (f"\n  figures: {out / 'figures'}" if figures else ""))
     if warning is not None:
         print(warning, file=sys.stderr, flush=True)

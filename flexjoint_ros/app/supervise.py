@@ -25,6 +25,8 @@ __all__ = ["DIAGNOSTICS", "GRACE_S", "Monitor", "Processes"]
 
 GRACE_S = 5.0
 DIAGNOSTICS = "/diagnostics"
+#: the names of the nodes that publish on /diagnostics, in any namespace
+OWN_NAMES = ("plant", "controller", "recorder")
 
 
 def _tail(path: Path, n: int = 15) -> str:
@@ -100,6 +102,7 @@ class Monitor:
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.own = own_nodes
+        self.namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
         self.node = rclpy.create_node(
             "flexjoint_run", namespace=namespace, context=self.ctx, start_parameter_services=False
         )
@@ -109,6 +112,7 @@ class Monitor:
         self.ready: dict[str, dict[str, Any]] = {}  # each node's last status, for the start
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, 10)
         self.foreign: set[str] = set()  # publishers of /diagnostics other than the run's three nodes
+        self.benches: set[str] = set()  # namespaces of other benches seen on /diagnostics
         self.levels: dict[str, tuple[int, str]] = {}  # each node's last level and line
 
     def start_plant(self) -> None:
@@ -126,10 +130,11 @@ class Monitor:
         three nodes are the only publishers of /diagnostics: a forged "done" must not end a run."""
         infos = self.node.get_publishers_info_by_topic(DIAGNOSTICS)
         names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
-        # a second "/plant" is as foreign as any other name
-        strangers = {n for n in names if n not in self.own or names.count(n) > 1}
+        # a second "/plant" is as foreign as any other name; another bench's nodes are not
+        strangers = {n for n in names if (n not in self.own or names.count(n) > 1) and not self._other_bench(n)}
         trusted = not strangers
         self.foreign |= strangers
+        self.benches |= {n.rsplit("/", 1)[0] for n in names if self._other_bench(n)}
         for status in msg.status:
             # Readiness (who reads what) from anyone: a forgery could only start the loop early.
             node = "/" + status.name
@@ -140,6 +145,12 @@ class Monitor:
                                       status.message)  # fmt: skip
                 if short == "plant" and trusted:
                     self.diag = self.ready["plant"]
+
+    def _other_bench(self, fqn: str) -> bool:
+        """A node of this package's (or a run monitor) in another namespace: a second bench on the
+        domain (``--namespace``), information, not a reason to distrust the run's own statuses."""
+        ns, _, name = fqn.rpartition("/")
+        return ns != self.namespace and name in OWN_NAMES
 
     def spin_until(self, cond: Callable[[], bool], timeout: float, check: Callable[[], None]) -> bool:
         deadline = time.monotonic() + timeout

@@ -154,11 +154,10 @@ class BagWriter:
         A failed write (a full disk) raises BagError and ends the bag; a batch
         that cannot be read raises MessageError and is not written.
         """
+        rows: Sequence[tuple[int, bytes | memoryview]] = [(timestamp_ns, data)]
         if topic in self._rows:
             rows = self._unbatch.convert(data, timestamp_ns, after_ns=self._last_row.get(topic, -1))
             self._last_row[topic] = rows[-1][0]
-        else:
-            rows = [(timestamp_ns, data)]
         conn = self._connections[topic]
         for ns, msg in rows:
             try:
