@@ -121,6 +121,20 @@ def test_a_use_sim_time_for_every_node_beside_a_controller_entry_is_taken(tmp_pa
     assert load_params_file(path)["controller"] == {"use_sim_time": False, "k": 2.0}
 
 
+def test_a_whole_labs_file_leaves_other_nodes_alone_even_with_names_like_ours(tmp_path):
+    """One file for a lab: another robot's ``arm_controller`` and a ``controller_manager`` are
+    other nodes' entries, not typos of ``controller`` (found with the real ros2 run)."""
+    path = tmp_path / "lab.yaml"
+    path.write_text(
+        "/lab/controller:\n  ros__parameters:\n    k: 3.0\n"
+        "/other_robot/arm_controller:\n  ros__parameters:\n    gain: 1\n"
+        "controller_manager:\n  ros__parameters:\n    update_rate: 100\n"
+        "/**:\n  ros__parameters:\n    use_sim_time: false\n"
+    )
+    check_ros_args(["controller", "--ros-args", "-r", "__ns:=/lab", "--params-file", str(path)], ["controller"])
+    assert load_params_file(path, namespace="/lab")["controller"] == {"k": 3.0, "use_sim_time": False}
+
+
 def test_a_namespaced_entry_applies_in_its_namespace_only(tmp_path):
     path = tmp_path / "p.yaml"
     path.write_text("/lab/controller:\n  ros__parameters:\n    k: 2.0\n")

@@ -215,13 +215,14 @@ def unknown_for(node: str, names: Iterable[str], *, strict: bool) -> tuple[list[
 
 
 def _unknown_node_entries(entries: Sequence[Entry]) -> None:
-    """A key whose last name is a near miss of one of this package's nodes is a typo."""
+    """A key whose last name is a near miss of one of this package's nodes is a typo (``contoller``);
+    a longer name that holds one (``arm_controller``, ``controller_manager``) is another node's, left alone."""
     for e in entries:
         last = e.key.rsplit("/", 1)[-1]
         if e.wildcard or last in NODE_PARAMS:
             continue
         near = closest(last, NODE_PARAMS, cutoff=0.8)
-        if near is not None:
+        if near is not None and near not in last and abs(len(near) - len(last)) <= 2:
             msg = (
                 f"{e.path}: unknown node {last!r} (did you mean {near!r}?); this package's nodes are "
                 f"{sorted(NODE_PARAMS)}"
