@@ -69,7 +69,8 @@
     k: 5.0
     # UDE filter time constant, s (safe: >= 5 Ts, 5 ms at 1 kHz; the discrete UDE diverges from Ts/2) (live)
     tau: 0.01
-    # 'measurement': one control step per new joint_states (lowest latency); 'timer': a timer at rate_hz on the latest joint_states
+    # 'measurement': one control step per new joint_states (lowest latency); 'timer': a timer at rate_hz -- lockstep:
+    # on simulated time (/clock), each step on the sample of its instant (the same results); free-running: on the wall clock
     trigger: "measurement"
     # reference model preset: 'unit_dc' (y_m settles at u_m: a tip-angle set-point) or 'paper' (eq. 39, which integrates u_m: the paper's ramp)
     # The default is a set-point demo: the tip swings between +20 and -20 deg every 2.5 s (the model settles to 95 % in 2 s).

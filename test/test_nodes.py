@@ -44,7 +44,7 @@ class Collector:
         node.create_subscription(msg_type, topic, self.msgs.append, BIG_QUEUE)
 
 
-def _lockstep_nodes(ctx, ex, duration):
+def _lockstep_nodes(ctx, ex, duration, trigger="measurement"):
     plant = PlantNode(
         context=ctx,
         parameter_overrides=[
@@ -54,7 +54,9 @@ def _lockstep_nodes(ctx, ex, duration):
             Parameter("state_batch", value=1),
         ],
     )
-    ctrl = ControllerNode(context=ctx, parameter_overrides=[Parameter("lockstep", value=True)])
+    ctrl = ControllerNode(
+        context=ctx, parameter_overrides=[Parameter("lockstep", value=True), Parameter("trigger", value=trigger)]
+    )
     probe = plant.__class__.__mro__[1]("probe", context=ctx)  # a plain rclpy Node
     states = Collector(probe, "plant/state")
     for n in (plant, ctrl, probe):
@@ -69,10 +71,12 @@ def _tip(states, n):
     return data[:, 2] + data[:, 3]
 
 
-def test_lockstep_run_equals_the_offline_simulation_to_1e_9():
+@pytest.mark.parametrize("trigger", ["measurement", "timer"])
+def test_lockstep_run_equals_the_offline_simulation_to_1e_9(trigger):
+    """Either trigger: the timer runs on simulated time (/clock) and steps on the sample of its instant."""
     duration = 2.0
     with ros_context() as (ctx, ex):
-        plant, ctrl, _, states = _lockstep_nodes(ctx, ex, duration)
+        plant, ctrl, _, states = _lockstep_nodes(ctx, ex, duration, trigger)
         n = int(duration / TS)
         assert spin_until(ex, lambda: plant.rt.done and len(states.msgs) >= n, 60.0), plant.diagnostics()
     ref = offline(duration)
@@ -104,11 +108,12 @@ def test_gain_change_through_the_parameter_service_takes_effect_as_the_core_pred
     assert np.max(np.abs(unchanged[step + 200 :] - y[step + 200 :])) > 1e-4
 
 
-def test_free_running_loop_tracks_within_the_offline_bound():
+@pytest.mark.parametrize("trigger", ["measurement", "timer"])
+def test_free_running_loop_tracks_within_the_offline_bound(trigger):
     duration = 3.0
     with ros_context() as (ctx, ex):
         plant = PlantNode(context=ctx, parameter_overrides=[Parameter("duration", value=duration)])
-        ctrl = ControllerNode(context=ctx)
+        ctrl = ControllerNode(context=ctx, parameter_overrides=[Parameter("trigger", value=trigger)])
         probe = plant.__class__.__mro__[1]("probe", context=ctx)
         internals = Collector(probe, "controller/internals")
         for n in (plant, ctrl, probe):

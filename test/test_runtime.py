@@ -306,6 +306,30 @@ def test_runtimes_in_lockstep_equal_the_offline_limited_simulation_to_1e_12():
     np.testing.assert_allclose(rows[:, 1], ref.trajectories["u"], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("order", ["clock first", "sample first", "alternating"])
+def test_the_lockstep_timer_on_simulated_time_steps_every_sample_as_the_measurement_trigger_does(order):
+    """The plant publishes /clock, then the sample; the executor may hand them over in either order."""
+    reference = closed_loop(make_controller(lockstep=True), make_plant(lockstep=True), 1000)
+    c, p = make_controller(lockstep=True, timer=True), make_plant(lockstep=True)
+    s = p.start(0.0, 0)
+    rows = []
+    for i in range(1000):
+        assert s is not None
+        clock_first = order == "clock first" or (order == "alternating" and i % 2 == 0)
+        outs = []
+        if clock_first:
+            outs.append(c.on_timer(s.stamp_ns))
+        outs.append(c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], i * TS))
+        if not clock_first:
+            outs.append(c.on_timer(s.stamp_ns))
+        assert c.on_timer(s.stamp_ns) is None  # a second call for the same instant steps nothing
+        (out,) = [o for o in outs if o is not None]  # one step per sample, on whichever came second
+        rows.append(out.internals)
+        s = p.on_command(out.u, i * TS)
+    np.testing.assert_array_equal(np.array(rows), reference)
+    assert c.steps == 1000
+
+
 def test_a_lockstep_run_is_the_same_however_long_the_machine_stalls():
     # A loaded machine (CI) can hold a process for longer than measurement_timeout;
     # in lockstep the plant's time stands still meanwhile, so nothing is re-initialised.

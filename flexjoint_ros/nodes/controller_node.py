@@ -65,6 +65,10 @@ class ControllerNode(Node):
         self.source = topics.SingleSource(self, "joint_states", exclusive=cfg.exclusive_command)
         # Best effort matches a publisher of either reliability (a user's script).
         self.create_subscription(Float64, "reference", self._on_reference, topics.control_qos("best_effort"))
+        if cfg.lockstep and cfg.trigger == "timer":  # on the node's clock, /clock: a timer on simulated time
+            self.create_timer(
+                cfg.sample_time, lambda: self._publish(self.rt.on_timer(self.get_clock().now().nanoseconds))
+            )
         self._rejected = self._reported = 0
         self.diag, self._next_diag = DiagnosticsPublisher(self), 0.0
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first measurement
@@ -103,7 +107,9 @@ class ControllerNode(Node):
                 throttle_duration_sec=1.0,
             )
 
-    def _publish(self, out: ControlOutput) -> None:
+    def _publish(self, out: ControlOutput | None) -> None:
+        if out is None:
+            return
         self.pub_u.publish(encode_float64(out.u))
         if out.internals:
             self.internals.add(out.internals)
@@ -114,9 +120,7 @@ class ControllerNode(Node):
 
     def poll(self) -> None:
         timeouts = self.rt.timeouts
-        out = self.rt.tick(time.time())
-        if out is not None:
-            self._publish(out)
+        self._publish(self.rt.tick(time.time()))
         if self.rt.timeouts != timeouts:
             self.internals.flush()  # the plant stopped or stalled: no step waits in a batch
             what = "holding (lockstep)" if self.cfg.lockstep else "commanding 0 V"

@@ -221,7 +221,8 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         "trigger",
         "measurement",
         "'measurement': one control step per new joint_states (lowest latency); "
-        "'timer': a timer at rate_hz on the latest joint_states",
+        "'timer': a timer at rate_hz -- lockstep: on simulated time (/clock), each step on the sample of its "
+        "instant (the same results); free-running: on the wall clock, on the latest joint_states",
     ),
     _p(
         "reference_model",

@@ -4,7 +4,9 @@
 ``on_measurement(stamp_ns, names, positions, velocities, now)`` with ``now``
 the wall clock in seconds on the clock the plant stamps with -- and returns
 what to publish (:class:`ControlOutput`), or ``None``. ``tick(now)`` runs the
-timer trigger and the supervision.
+wall-clock timer trigger and the supervision; ``on_timer(sim_ns)`` is the
+timer trigger on simulated time (lockstep): the timer of the sample stamped
+``sim_ns`` steps on that sample's measurement, whichever of the two comes first.
 
 What it guarantees, each tested on the runtime with an injected clock:
 
@@ -101,6 +103,10 @@ class ControllerRuntime:
     _latest: tuple[np.ndarray, np.ndarray | None, int] | None = None
     _suspect: list[tuple[int, float]] = field(default_factory=list)
     _next_timer: float | None = None
+    #: lockstep timer: the simulated time (ns) of a timer whose sample has not arrived yet
+    _due_ns: int | None = None
+    #: lockstep timer: the stamp of the last sample stepped on
+    _stepped_ns: int | None = None
     _warming: int = 0
     _stalled: bool = False
 
@@ -238,9 +244,30 @@ class ControllerRuntime:
             self._initialise(pos, vel, stamp_ns)
             if self._warming:
                 return self._warm_up(pos, vel)
-        if self.timer_trigger and not self.lockstep:
-            return None
+        if self.timer_trigger:
+            if not self.lockstep:
+                return None  # the wall-clock timer steps on it (tick)
+            waited_for = self._due_ns is not None and self._due_ns <= stamp_ns
+            if self._stepped_ns is not None and not waited_for:
+                return None  # its timer steps on it (the first sample steps at once: it starts the timer)
+            self._due_ns = None
+        self._stepped_ns = stamp_ns
         return self._step(pos, vel, stamp_ns)
+
+    def on_timer(self, sim_ns: int) -> ControlOutput | None:
+        """Lockstep timer trigger, on simulated time: the timer at ``sim_ns`` steps on the sample
+        stamped then. The plant publishes ``/clock`` before the sample; if the sample is here
+        already (the executor took it first) it steps now, else when it comes. Either order
+        gives the same steps: the loop stays equal to the offline simulation."""
+        if not (self.lockstep and self.timer_trigger) or self._latest is None or self._warming:
+            return None
+        pos, vel, stamp = self._latest
+        if stamp >= sim_ns and stamp != self._stepped_ns:
+            self._stepped_ns = stamp
+            return self._step(pos, vel, stamp)
+        if stamp < sim_ns:
+            self._due_ns = sim_ns
+        return None
 
     def _catch_up(self, pos0: np.ndarray, pos1: np.ndarray, stamp0: int, stamp1: int) -> bool:
         """Advance over samples that never arrived, so that the estimator and the
