@@ -9,6 +9,7 @@ import random
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -251,6 +252,24 @@ def test_the_default_run_keeps_discovery_on_this_host_and_takes_its_own_domain(m
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
     env, notes = _isolated_env()
     assert (env["ROS_DOMAIN_ID"], env["ROS_AUTOMATIC_DISCOVERY_RANGE"], notes) == ("7", "SUBNET", [])
+
+
+def test_the_run_gives_fast_dds_a_quick_start_profile_unless_the_user_has_one(monkeypatch, tmp_path):
+    import xml.etree.ElementTree as ET
+
+    for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION"):
+        monkeypatch.delenv(var, raising=False)
+    env, _ = _isolated_env(tmp_path)
+    profile = Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    part = ET.parse(profile).getroot().find("p:participant", ns)
+    assert part is not None and part.get("is_default_profile") == "true"
+    assert part.find(".//p:initialAnnouncements/p:count", ns).text == "20"
+    monkeypatch.setenv("FASTDDS_DEFAULT_PROFILES_FILE", "/lab/own.xml")  # the user's own: kept, nothing added
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in _isolated_env(tmp_path / "x")[0]
+    monkeypatch.delenv("FASTDDS_DEFAULT_PROFILES_FILE")
+    monkeypatch.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")  # not Fast DDS: nothing to give it
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in _isolated_env(tmp_path / "y")[0]
 
 
 # -- row 7: parameter storm ---------------------------------------------------------------

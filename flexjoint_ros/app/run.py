@@ -47,11 +47,35 @@ FINAL_MARKERS = {"plant": "plant stopped: ", "controller": "controller stopped: 
 FLOOR_S = 1.0
 
 
-def _isolated_env() -> tuple[dict[str, str], list[str]]:
+#: Fast DDS's participant announcements at start: 20 at 50 ms instead of its default 5 at 100 ms.
+#: Processes that start together sometimes miss the default burst, and then see each other
+#: only at the next periodic announcement, 3 s later: measured here, 6 of 12 runs took
+#: 3.7-4.1 s to bring the nodes up, against 0.9-1.0 s in 12 of 12 runs with this profile.
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- flexjoint run: more initial discovery announcements, so that processes started together find
+     each other at once (app/run.py FASTDDS_PROFILE); the user's own profile file takes precedence. -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="flexjoint_run" is_default_profile="true">
+    <rtps><builtin><discovery_config>
+      <initialAnnouncements><count>20</count><period><nanosec>50000000</nanosec></period></initialAnnouncements>
+    </discovery_config></builtin></rtps>
+  </participant>
+</profiles>
+"""
+PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def _isolated_env(logs: Path | None = None) -> tuple[dict[str, str], list[str]]:
     """The environment for the nodes: localhost discovery and a domain of the run's own,
-    unless the user's environment chose them."""
+    unless the user's environment chose them; with ``logs``, Fast DDS's profile for a quick
+    start (written there), unless the user has a profile of their own or another middleware."""
     env = dict(os.environ)
     notes = []
+    fastdds = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") == "rmw_fastrtps_cpp"
+    if logs is not None and fastdds and not any(v in env for v in PROFILE_VARS):
+        profile = logs / "fastdds_profile.xml"
+        profile.write_text(FASTDDS_PROFILE)
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile.resolve())
     if "ROS_AUTOMATIC_DISCOVERY_RANGE" not in env and "ROS_LOCALHOST_ONLY" not in env:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         notes.append("discovery on this host only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)")
@@ -110,14 +134,13 @@ class _Run:
 
 
 def _start(r: _Run, timeout: float) -> None:
-    """The recorder, then the loop; the plant starts once the recorder reads every topic."""
+    """Every process at once (each takes a second to import and join DDS); the plant holds
+    until plant/start, sent once the recorder reads every topic: the bag misses nothing."""
     plan, monitor = r.plan, r.monitor
-    r.procs.start("recorder")
+    for proc in plan.processes:
+        r.procs.start(proc)
     if not monitor.spin_until(lambda: "recorder" in monitor.ready, timeout, r.check):
         raise r.procs.failure("recorder", f"was not discovered within {timeout:g} s")
-    for proc in plan.processes:  # both at once when separate (each takes a second or two to import)
-        if proc != "recorder":
-            r.procs.start(proc)
     for node, topic in (("plant", "joint_states"), ("controller", "motor_voltage")):
         if not monitor.spin_until(functools.partial(monitor.has_publisher, plan.fqn(topic)), timeout, r.check):
             raise r.procs.failure(plan.host(node), f"({node}) was not discovered within {timeout:g} s")
@@ -223,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
     (out / "logs").mkdir(exist_ok=True)
     run_params = out / "params.yaml"
     _write_params(run_params, plan.params, plan.namespace)
-    env, notes = _isolated_env()
+    env, notes = _isolated_env(out / "logs")
 
     def say(*a: object) -> None:
         if not args.quiet:

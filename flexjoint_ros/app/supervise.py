@@ -96,7 +96,10 @@ class Monitor:
 
         # The monitor lives in the run's isolated scope too (discovery range, domain):
         # a peer on the LAN must not see it, nor receive its latched plant/start.
-        for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS", "ROS_DOMAIN_ID"):
+        keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS", "ROS_DOMAIN_ID",
+                "FASTRTPS_DEFAULT_PROFILES_FILE")  # fmt: skip
+        self._saved_env = {k: os.environ.get(k) for k in keys}  # put back at close: a caller's process
+        for key in keys:
             if key in env:
                 os.environ[key] = env[key]
         self.ctx = Context()
@@ -173,3 +176,8 @@ class Monitor:
         self.ex.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
+        for key, value in self._saved_env.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value

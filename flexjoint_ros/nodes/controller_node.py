@@ -126,7 +126,7 @@ class ControllerNode(Node):
             what = "holding (lockstep)" if self.cfg.lockstep else "commanding 0 V"
             self.get_logger().warn(f"no good measurement for {self.cfg.measurement_timeout:g} s: {what}")
         if (now := time.monotonic()) >= self._next_diag:
-            self._next_diag, d = now + 1.0, self.diagnostics()
+            self._next_diag, d = now + (1.0 if self.rt.started else 0.2), self.diagnostics()  # 5 Hz until started
             n, self._reported = self._rejected - self._reported, self._rejected
             self.diag.publish(*controller_status(d, stale=self.rt.stale, new_rejections=n,
                                                  last_reason=self.rt.last_reason), d)  # fmt: skip

@@ -103,8 +103,8 @@ class PlantNode(Node):
                              lambda: f"commands are back after {self.rt.counters.longest_wait:.2f} s")  # fmt: skip
         self._watchdog.update(self.rt.watchdog_active, lambda: f"no command for {self.cfg.command_timeout:g} s: "
                               "hold 0 V", lambda: "commands are back")  # fmt: skip
-        if now >= self._next_diag:
-            self._next_diag = now + 1.0
+        if now >= self._next_diag:  # 5 Hz until started: a run waits for the readers it reports
+            self._next_diag = now + (1.0 if self.rt.started else 0.2)
             self._send_status()
 
     def _send_status(self) -> None:
