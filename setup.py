@@ -58,6 +58,7 @@ setup(
             "controller = flexjoint_ros.nodes.controller_node:main",
             "recorder = flexjoint_ros.nodes.recorder_node:main",
             "loop = flexjoint_ros.nodes.loop_node:main",
+            "bench = flexjoint_ros.nodes.bench_node:main",
         ],
     },
 )

@@ -1,4 +1,5 @@
-"""The loop (plant and controller composed in one process) and, with ``record:=true``, the recorder.
+"""The loop (plant and controller composed in one process) and, with ``record:=true``, the recorder
+(in lockstep composed with them: the ``bench`` process, as ``flexjoint run`` starts it).
 
     ros2 launch flexjoint_ros flexjoint.launch.py [record:=true] [bag:=DIR] [k:=5.0] [tau:=0.01]
         [lockstep:=true|false] [rtf:=1.0] [separate:=true] [namespace:=/bench1] [params_file:=FILE]
@@ -49,8 +50,8 @@ def _flag(text: str, name: str) -> bool:
     return text.lower() in ("true", "1")
 
 
-def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]]]:
-    """The parameters file and each node's overrides, validated as the nodes will."""
+def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]], bool]:
+    """The parameters file, each node's overrides, validated as the nodes will, and lockstep."""
     params_file = Path(get("params_file")) if get("params_file") else default_params_file()
     over: dict[str, dict[str, Any]] = {"plant": {}, "controller": {}, "recorder": {}}
     for key in ("k", "tau"):
@@ -71,13 +72,14 @@ def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]]]:
     if get("bag"):
         over["recorder"]["output"] = get("bag")
     loaded = load_params_file(params_file, namespace=get("namespace") or "/")
+    configs = {}
     for node, values in over.items():
         try:
-            CONFIGS[node].from_params({**loaded.get(node, {}), **values})
+            configs[node] = CONFIGS[node].from_params({**loaded.get(node, {}), **values})
         except ParameterError as exc:
             msg = f"{params_file}: {node}: {exc}"
             raise ConfigError(msg) from None
-    return params_file, over
+    return params_file, over, bool(getattr(configs["plant"], "lockstep", False))
 
 
 def _colcon_executable(name: str) -> bool:
@@ -90,7 +92,8 @@ def _colcon_executable(name: str) -> bool:
 
 
 def _node(name: str, params_file: Path, overrides: dict[str, Any], namespace: str) -> Any:
-    """``name``: a process of the package (``loop`` hosts the plant and the controller)."""
+    """``name``: a process of the package (``loop`` hosts the plant and the controller, ``bench`` the
+    recorder too)."""
     remap = [("/clock", "clock")] if namespace else []  # a bench's simulated time stays its own
     if _colcon_executable(name):
         try:
@@ -102,7 +105,7 @@ def _node(name: str, params_file: Path, overrides: dict[str, Any], namespace: st
             return Node(
                 package="flexjoint_ros",
                 executable=name,
-                **({} if name == "loop" else {"name": name}),
+                **({} if name in ("loop", "bench") else {"name": name}),
                 namespace=namespace or None,
                 parameters=[str(params_file), overrides],
                 remappings=remap,
@@ -119,14 +122,18 @@ def _nodes(context: LaunchContext) -> list[Any]:
     def get(name: str) -> str:
         return LaunchConfiguration(name).perform(context).strip()
 
-    params_file, over = _overrides(get)
+    params_file, over, lockstep = _overrides(get)
     ns = get("namespace")
     ns = "/" + ns.strip("/") if ns.strip("/") else ""
+    record = _flag(get("record"), "record")
     if _flag(get("separate"), "separate"):
         procs = {"plant": over["plant"], "controller": over["controller"]}
-    else:  # composed: one process, one set of -p / dict parameters for both nodes (each takes its own)
+    elif record and lockstep:  # composed: one set of -p / dict parameters for all (each takes its own)
+        procs = {"bench": {**over["plant"], **over["controller"], **over["recorder"]}}
+        record = False
+    else:
         procs = {"loop": {**over["plant"], **over["controller"]}}
-    if _flag(get("record"), "record"):
+    if record:
         procs["recorder"] = over["recorder"]
     return [_node(n, params_file, values, ns) for n, values in procs.items()]
 

@@ -92,8 +92,9 @@ def test_the_default_run_is_paced_lockstep_composed_equals_offline_and_is_health
     proc = _run(tmp_path, "--duration", "3")
     summary = _check(tmp_path, proc, 3.0)
     assert summary["mode"] == "lockstep, paced at 1x real time" and summary["composed"] is True
-    assert sorted(os.listdir(tmp_path / "run" / "logs")) == ["loop.log", "recorder.log"]
-    assert "plant and controller in one process" in proc.stdout and "WARNING" not in proc.stderr
+    # one process for the bench (plant, controller, recorder), and Fast DDS's quick-start profile
+    assert sorted(os.listdir(tmp_path / "run" / "logs")) == ["bench.log", "fastdds_profile.xml"]
+    assert "plant, controller and recorder in one process" in proc.stdout and "WARNING" not in proc.stderr
     # simulated time never ran ahead of the wall clock (sample k no earlier than k Ts after sample 0)
     assert 0.3 < summary["real_time"]["real_time_factor"] <= 1.01, summary["real_time"]
     assert "reference unit_dc, u_m square 0.35, period 5 s" in proc.stdout
@@ -136,7 +137,12 @@ def test_separate_processes_unpaced_run_the_papers_ramp_exactly_as_offline(tmp_p
     proc = _run(tmp_path, "--duration", "2", "--separate", "--rtf", "0", "--record-loop", *paper)
     summary = _check(tmp_path, proc, 2.0)
     assert summary["mode"] == "lockstep, as fast as it can" and summary["composed"] is False
-    assert sorted(os.listdir(tmp_path / "run" / "logs")) == ["controller.log", "plant.log", "recorder.log"]
+    assert sorted(os.listdir(tmp_path / "run" / "logs")) == [
+        "controller.log",
+        "fastdds_profile.xml",
+        "plant.log",
+        "recorder.log",
+    ]
     assert summary["max_abs_voltage"] < 10.0  # deterministic: never at the limit
     assert summary["topics"]["/clock"]["messages"] == 2000
     data = read_bag(tmp_path / "run" / "bag")
@@ -207,7 +213,11 @@ def _stepping_run(tmp_path, *args: str) -> tuple[subprocess.Popen, object]:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), *args]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    log = out / "logs" / ("plant.log" if "--separate" in args else "loop.log")
+    log = (
+        out
+        / "logs"
+        / ("plant.log" if "--separate" in args else "loop.log" if "--recorder-apart" in args else "bench.log")
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (log.exists() and "controller found: starting" in log.read_text()):
         assert proc.poll() is None, proc.communicate()
@@ -230,7 +240,7 @@ def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "3", "--no-plots"]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    log = out / "logs" / "loop.log"
+    log = out / "logs" / "bench.log"
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     try:
@@ -301,7 +311,7 @@ def test_a_full_disk_stops_the_run_truthfully_and_keeps_every_flushed_chunk(smal
 def test_a_recorder_killed_mid_run_is_reported_as_an_incomplete_bag_with_how_to_rebuild_it(tmp_path):
     import signal
 
-    proc, out = _stepping_run(tmp_path, "--duration", "20", "--no-plots")
+    proc, out = _stepping_run(tmp_path, "--duration", "20", "--no-plots", "--recorder-apart")
     nodes = node_children(proc.pid)
     # Nothing depends on how the nodes were started: none is niced below the run (issue: a
     # niced recorder stopped counting once the nodes were started with setsid).

@@ -18,7 +18,8 @@ def _args(*argv: str) -> argparse.Namespace:
 def test_the_default_plan_is_paced_lockstep_composed_and_records_the_loops_own_topics():
     plan = plan_run(_args())
     assert plan.lockstep and plan.plant.real_time_factor == 1.0 and plan.controller.lockstep
-    assert plan.processes == {"recorder": ("recorder",), "loop": ("plant", "controller")}
+    assert plan.processes == {"bench": ("plant", "controller", "recorder")}  # one process, one executor
+    assert plan.composed and plan.host("recorder") == "bench"
     assert plan.mode == "lockstep, paced at 1x real time"
     assert {"/joint_states", "/motor_voltage", "/plant/state", "/controller/internals"} <= set(plan.needed_topics)
     assert plan.params["plant"]["wait_for_subscribers"] == 2  # the controller and the recorder
@@ -28,7 +29,9 @@ def test_the_default_plan_is_paced_lockstep_composed_and_records_the_loops_own_t
 @pytest.mark.parametrize(
     ("argv", "mode", "processes"),
     [
-        (("--rtf", "0"), "lockstep, as fast as it can", {"recorder", "loop"}),
+        (("--rtf", "0"), "lockstep, as fast as it can", {"bench"}),
+        (("--rtf", "0", "--recorder-apart"), "lockstep, as fast as it can", {"recorder", "loop"}),
+        (("--free-running",), "free-running", {"recorder", "loop"}),
         (("--free-running", "--separate"), "free-running", {"recorder", "plant", "controller"}),
         (("--rtf", "2", "--separate"), "lockstep, paced at 2x real time", {"recorder", "plant", "controller"}),
     ],

@@ -1,8 +1,9 @@
 """``flexjoint run``: the loop and its recorder, end to end, as a short supervisor of named steps.
 
 1. **plan** (:func:`flexjoint_ros.app.runplan.plan_run`, pure): the configs, the processes, the mode;
-2. **start**: the recorder, then the loop (the plant and the controller composed in one process,
-   or ``--separate``), each discovered and matched before the plant may step;
+2. **start**: every process at once (lockstep: the plant, the controller and the recorder composed
+   in one; free-running: the plant and the controller in one, the recorder apart; ``--separate``),
+   each discovered and matched before the plant may step;
 3. **supervise**: until the plant has stepped its duration; a process that dies, a recording that
    fails or (lockstep) a controller missing for ``--stall-timeout`` ends the run with one line;
 4. **report**: the bag read back, the summary, the figures.
@@ -127,7 +128,8 @@ class _Run:
     def check(self) -> None:
         """A process that ended, or a recording that failed, ends the run with what it said."""
         proc = self.procs.dead()
-        if proc == "recorder" and self.running and (why := _recording_failure(self, self.monitor.diag)):
+        hosts_recorder = proc is not None and proc == self.plan.host("recorder")
+        if hosts_recorder and self.running and (why := _recording_failure(self, self.monitor.diag)):
             raise RunError(why)
         if proc is not None:
             raise self.procs.failure(proc, "exited during start-up" if not self.running else "died during the run")
@@ -254,7 +256,10 @@ def run(args: argparse.Namespace) -> int:
 
     c = plan.controller
     period = f", period {c.command_period:g} s" if c.command_shape != "step" else ""
-    where = "plant and controller in one process" if plan.composed else "plant and controller as two processes"
+    if plan.host("recorder") == plan.host("plant"):
+        where = "plant, controller and recorder in one process"
+    else:
+        where = "plant and controller in one process" if plan.composed else "plant and controller as two processes"
     ns = f", namespace {plan.namespace}" if plan.namespace != "/" else ""
     say(
         f"flexjoint run: {args.duration:g} s, {plan.mode} ({where}{ns}), k={c.k:g} 1/s, tau={c.tau:g} s, "
@@ -541,6 +546,11 @@ def add_run_parser(sub: Any) -> None:
         "--separate",
         action="store_true",
         help="the plant and the controller as two processes (default: composed in one, on one executor)",
+    )
+    sp.add_argument(
+        "--recorder-apart",
+        action="store_true",
+        help="lockstep: the recorder as a process of its own (default: composed with the plant and the controller)",
     )
     sp.add_argument("--namespace", default=None, help="ROS namespace of the run's nodes and topics (e.g. /bench1)")
     sp.add_argument(

@@ -2,8 +2,10 @@
 
 :func:`plan_run` reads the parameters file, applies the command-line options
 over it, checks every node's values with the nodes' own validators, and says
-which processes host which nodes (the plant and the controller composed in
-one ``loop`` process by default, or ``--separate``), the mode (lockstep on
+which processes host which nodes (lockstep: the plant, the controller and the
+recorder composed in one ``bench`` process; free-running: the plant and the
+controller in one ``loop`` process, the recorder apart; ``--recorder-apart``,
+``--separate``: one process each), the mode (lockstep on
 simulated time by default, ``--free-running`` on the wall clock), the pace
 (``--rtf``), the namespace, what the recorder records and what a healthy run
 must show before the plant may start.
@@ -54,7 +56,8 @@ class RunPlan:
     params: dict[str, dict[str, Any]]
     plant: PlantConfig
     controller: ControllerConfig
-    #: process name -> the nodes it hosts: {"loop": ("plant", "controller")} or one node each
+    #: process name -> the nodes it hosts: {"bench": ("plant", "controller", "recorder")},
+    #: {"loop": ("plant", "controller"), "recorder": ("recorder",)} or one node each
     processes: dict[str, tuple[str, ...]]
     namespace: str
     duration: float
@@ -67,7 +70,8 @@ class RunPlan:
 
     @property
     def composed(self) -> bool:
-        return "loop" in self.processes
+        """The plant and the controller in one process."""
+        return self.host("plant") == self.host("controller")
 
     @property
     def expected_steps(self) -> int:
@@ -159,6 +163,12 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
     processes: dict[str, tuple[str, ...]] = {"recorder": ("recorder",)}
     if args.separate:
         processes |= {"plant": ("plant",), "controller": ("controller",)}
+    elif lockstep and not getattr(args, "recorder_apart", False):
+        # One process for the bench: every 1 kHz message reaches the recorder within the
+        # process, with no wake-up of another (measured here: 0.53-0.59 cores in all
+        # against 0.78-0.80 with the recorder apart). Free-running keeps the recorder
+        # apart: its disk writes stay out of the timed loop's thread.
+        processes = {"bench": ("plant", "controller", "recorder")}
     else:
         processes["loop"] = ("plant", "controller")
     plan = RunPlan(

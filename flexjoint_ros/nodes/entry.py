@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import gc
 import os
@@ -156,6 +157,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     """
     nodes: list[Node] = []
     rc = 0
+    executor: Any = None
     argv = sys.argv if args is None else args
     stop = threading.Event()
     initialised = False
@@ -179,9 +181,6 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         for node in nodes:
             executor.add_node(node)
         spin_loop(executor, nodes, stop)
-        if drain:
-            for node in nodes:
-                _drain(executor, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except FlexjointError as exc:
@@ -197,11 +196,25 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
             raise
         print(f"[INFO] shut down during a callback ({exc})", file=sys.stderr, flush=True)
     finally:
-        for node in reversed(nodes):
-            close = getattr(node, "close", None)
-            if close is not None:
-                rc = close() or rc
+        rc = _close(nodes, executor if drain and initialised else None, rc)
         _teardown(nodes, rc)
+    return rc
+
+
+def _close(nodes: Sequence[Node], executor: Any, rc: int) -> int:
+    """Close every node, a recorder (a node with ``activity``) last: composed with the loop, it
+    takes the loop's last batched rows (sent as the plant and the controller close) before its
+    bag closes. With ``executor``, a recorder first takes what its subscriptions have queued."""
+    recorders = [n for n in nodes if hasattr(n, "activity")]
+    others = [n for n in nodes if n not in recorders]
+    for i, node in enumerate([*reversed(others), *recorders]):
+        if i == len(others) and executor is not None:
+            for rec in recorders:
+                with contextlib.suppress(Exception):  # a context already gone: nothing left to take
+                    _drain(executor, rec)
+        close = getattr(node, "close", None)
+        if close is not None:
+            rc = close() or rc
     return rc
 
 
