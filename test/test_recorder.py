@@ -210,3 +210,34 @@ def test_a_full_disk_stops_the_recording_in_one_line_and_keeps_what_is_on_disk(s
     assert kept > 1000  # the flushed chunks are there, readable
     final = json.loads(out.split("recorder stopped: ", 1)[1].splitlines()[0])
     assert final["failed"] and final["bag_state"].startswith("bag incomplete")
+
+
+def test_the_bench_process_stops_the_loop_before_its_recorder_takes_the_last_rows(tmp_path):
+    """Plant, controller and recorder in one process, unpaced lockstep until SIGINT: the loop stops
+    stepping at the signal (it leaves the executor before the recorder drains, or it would step on),
+    and the bag holds every sample the plant says it published and every controller step."""
+    bag = tmp_path / "bag"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    config = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
+    cmd = node_command("bench", params_file=config, params=(f"output:={bag}", "real_time_factor:=0.0"))
+    proc = subprocess.Popen(cmd, env={**env, "PYTHONUNBUFFERED": "1"}, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    lines: list[str] = []
+    with contextlib.suppress(Exception):
+        for line in proc.stdout:  # type: ignore[union-attr]
+            lines.append(line)
+            if "controller found: starting" in line:
+                break
+    time.sleep(1.0)  # let it step for a while: what is measured is the stop, not this second
+    proc.send_signal(signal.SIGINT)
+    out = "".join(lines) + proc.communicate(timeout=60)[0]
+    assert proc.returncode == 0, out
+    final = {m: json.loads(out.split(f"{m} stopped: ", 1)[1].splitlines()[0]) for m in ("plant", "controller")}
+    data = read_bag(bag)
+    assert final["plant"]["steps"] > 1000  # unpaced: more than a second's samples in a second
+    assert len(data["/joint_states"].msgs) == final["plant"]["samples_published"]
+    assert len(data["/plant/state"].msgs) == final["plant"]["samples_published"]
+    assert len(data["/controller/internals"].msgs) == final["controller"]["steps"]
+    # every command sent is in the bag; the last may have come after the plant stopped taking them
+    assert len(data["/motor_voltage"].msgs) == final["controller"]["steps"]
+    assert final["plant"]["commands"] in (final["controller"]["steps"], final["controller"]["steps"] - 1)

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import time
 
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
@@ -32,7 +31,7 @@ from flexjoint_ros.runtime.status import controller_banner, controller_status
 __all__ = ["INTERNALS_LABELS", "ControllerNode", "main"]
 
 
-class ControllerNode(Node):
+class ControllerNode(entry.LoopNode):
     NAME = "controller"
 
     def __init__(self, **kwargs) -> None:
@@ -63,8 +62,8 @@ class ControllerNode(Node):
         self.create_subscription(JointState, "joint_states", self._on_joint_states, newest, raw=True)
         self._codec = JointStateCodec(cfg.joint_names)
         self.source = topics.SingleSource(self, "joint_states", exclusive=cfg.exclusive_command)
-        # Best effort matches a publisher of either reliability (a user's script).
-        self.create_subscription(Float64, "reference", self._on_reference, topics.control_qos("best_effort"))
+        ref_qos = topics.control_qos("best_effort")  # matches a publisher of either reliability (a script)
+        self.create_subscription(Float64, "reference", self._on_reference, ref_qos)
         if cfg.lockstep and cfg.trigger == "timer":  # on the node's clock, /clock: a timer on simulated time
             self.create_timer(
                 cfg.sample_time, lambda: self._publish(self.rt.on_timer(self.get_clock().now().nanoseconds))
@@ -89,10 +88,11 @@ class ControllerNode(Node):
             self.get_logger().warn(f"ignored a non-finite reference ({msg.data})", throttle_duration_sec=1.0)
 
     def _on_joint_states(self, data: bytes) -> None:
+        if self.closed:
+            return  # the loop is over: what was still queued is not a step (entry.run_nodes)
         if self._cpu0 is None:
             self._cpu0 = (time.process_time(), time.monotonic())
-        # From the serialized bytes: the plant's shape directly, any other through rclpy (nodes/wire.py).
-        stamp, names, positions, velocities = self._codec.decode(data)
+        stamp, names, positions, velocities = self._codec.decode(data)  # from the bytes (io/cdr.py)
         if self.source.check(time.monotonic()):  # two plants: neither is measured; re-initialise after
             self.rt.stale = True
             self.pub_u.publish(encode_float64(0.0))

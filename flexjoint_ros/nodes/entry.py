@@ -24,6 +24,7 @@ from flexjoint_ros.parameters.files import check_ros_args
 
 __all__ = [
     "EXECUTORS",
+    "LoopNode",
     "cpu_usage",
     "final_log",
     "make_executor",
@@ -33,6 +34,14 @@ __all__ = [
     "set_realtime",
     "spin_loop",
 ]
+
+
+class LoopNode(Node):
+    """A node of the loop (the plant, the controller): ``closed`` once :func:`run_nodes` has closed
+    it, and then its callbacks take no more work. A recorder composed with it spins on to take its
+    last messages, and what was still queued for the loop must not step it on."""
+
+    closed = False
 
 
 def cpu_usage(start: tuple[float, float] | None) -> dict[str, float | int | None]:
@@ -207,8 +216,11 @@ def _close(nodes: Sequence[Node], executor: Any, rc: int) -> int:
     bag closes. With ``executor``, a recorder first takes what its subscriptions have queued."""
     recorders = [n for n in nodes if hasattr(n, "activity")]
     others = [n for n in nodes if n not in recorders]
-    for i, node in enumerate([*reversed(others), *recorders]):
-        if i == len(others) and executor is not None:
+    for node in others:
+        if isinstance(node, LoopNode):
+            node.closed = True
+    for node in [*reversed(others), *recorders]:
+        if node is (recorders[0] if recorders else None) and executor is not None:
             for rec in recorders:
                 with contextlib.suppress(Exception):  # a context already gone: nothing left to take
                     _drain(executor, rec)

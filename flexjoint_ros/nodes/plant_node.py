@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import time
 
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -24,7 +23,7 @@ from flexjoint_ros.runtime.plant import STATE_LABELS, SUBSTEPS, PlantRuntime, Pl
 from flexjoint_ros.runtime.status import plant_banner, plant_status, plant_waiting_line
 
 
-class PlantNode(Node):
+class PlantNode(entry.LoopNode):
     NAME = "plant"
 
     def __init__(self, **kwargs) -> None:
@@ -64,6 +63,8 @@ class PlantNode(Node):
         self.source.exclusive = new.exclusive_command
 
     def _on_command(self, data: bytes) -> None:
+        if self.closed:
+            return  # the loop is over: a command still queued steps nothing (entry.run_nodes)
         refused = self.rt.counters.refused_nonfinite
         volts = decode_float64(data)
         sample = self.rt.on_command(volts, time.monotonic())
