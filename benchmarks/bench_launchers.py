@@ -44,7 +44,7 @@ def _env(domain: int) -> dict[str, str]:
 
 def _params(tmp: Path, seconds: float) -> Path:
     doc = yaml.safe_load(CONFIG.read_text())
-    doc["plant"]["ros__parameters"]["duration"] = float(seconds)
+    doc["/**/plant"]["ros__parameters"]["duration"] = float(seconds)
     path = tmp / "params.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path

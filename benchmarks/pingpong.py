@@ -2,6 +2,7 @@
 
     python benchmarks/pingpong.py echo EXECUTOR            # one process
     python benchmarks/pingpong.py ping EXECUTOR SECONDS    # another: prints JSON
+    python benchmarks/pingpong.py pair EXECUTOR SECONDS    # both ends in one process (composed)
 
 The same QoS, the same spin loop (``nodes.entry.spin_loop``) and the same
 executors as the nodes, with nothing else: what any 1 kHz rclpy loop costs
@@ -66,7 +67,8 @@ def echo(kind: str) -> None:
     rclpy.try_shutdown()
 
 
-def ping(kind: str, duration: float) -> None:
+def ping(kind: str, duration: float, *, composed: bool = False) -> None:
+    """Composed: the echo's node in this process, on the same executor; its CPU is in the figure."""
     import rclpy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
@@ -76,6 +78,10 @@ def ping(kind: str, duration: float) -> None:
 
     rclpy.init()
     node = rclpy.create_node("pingpong_ping")
+    peer = rclpy.create_node("pingpong_echo") if composed else None
+    if peer is not None:
+        back = control_publisher(peer, Float64, "pp_back")
+        peer.create_subscription(JointState, "pp_out", lambda m: back.publish(Float64(data=m.position[0])), CONTROL_QOS)
     pub = control_publisher(node, JointState, "pp_out")
     sent: dict[float, float] = {}
     rtt: list[float] = []
@@ -84,6 +90,8 @@ def ping(kind: str, duration: float) -> None:
     )
     ex = make_executor(kind)
     ex.add_node(node)
+    if peer is not None:
+        ex.add_node(peer)
     while node.count_subscribers("pp_out") == 0 or node.count_publishers("pp_back") == 0:
         ex.spin_once(timeout_sec=0.05)
     end = time.monotonic() + 0.5
@@ -134,4 +142,4 @@ if __name__ == "__main__":
     elif what == "echo":
         echo(sys.argv[2])
     else:
-        ping(sys.argv[2], float(sys.argv[3]))
+        ping(sys.argv[2], float(sys.argv[3]), composed=what == "pair")

@@ -113,6 +113,8 @@ class _Run:
     monitor: Monitor
     say: Callable[..., None]
     running: bool = False
+    #: wall seconds from the start of the processes to the plant's start
+    nodes_up_s: float | None = None
 
     @property
     def logs(self) -> Path:
@@ -275,7 +277,8 @@ def run(args: argparse.Namespace) -> int:
     monitor_cpu = 0.0
     try:
         _start(r, args.startup_timeout)
-        say(f"  nodes up after {time.monotonic() - started:.1f} s; running")
+        r.nodes_up_s = time.monotonic() - started
+        say(f"  nodes up after {r.nodes_up_s:.1f} s; running")
         monitor_cpu0, wall0 = _own_cpu(), time.monotonic()
         r.running = True
         _supervise(r, quiet=args.quiet, stall_timeout=args.stall_timeout)
@@ -438,6 +441,8 @@ def _report(r: _Run, args: argparse.Namespace, monitor_cpu: float, wall: float, 
         summary[key] = plant.get(key)
     summary["mode"] = plan.mode
     summary["composed"] = plan.composed
+    summary["processes"] = plan.processes
+    summary["nodes_up_s"] = r.nodes_up_s
     summary["namespace"] = plan.namespace
     summary["other_benches"] = sorted(r.monitor.benches)  # seen on /diagnostics: information
     steps = int(plant.get("steps") or 0)
