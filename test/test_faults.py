@@ -215,6 +215,52 @@ def test_when_the_controller_dies_the_plant_watchdog_holds_zero_volts(tmp_path):
     print(f"plant watchdog: 0 V {1e3 * (zero - killed):.1f} ms after the controller was killed (timeout 50 ms)")
 
 
+def test_a_killed_and_restarted_plant_is_controlled_again_at_once_though_the_graph_still_lists_the_dead_one(
+    tmp_path,
+):
+    """SIGKILL leaves the dead plant in the DDS graph for its participant's lease (about 20 s); judged by
+    the graph, the controller held 0 V all that while. Judged by what arrives, the new plant's samples
+    are the only ones: it is stepping within 0.5 s of its first sample."""
+    from sensor_msgs.msg import JointState
+
+    domain = next_domain_id()
+    free = ("lockstep:=false", "wait_for_subscribers:=1")
+    plant = _node_process("plant", domain, *free, log_dir=tmp_path)
+    with ros_context(domain_id=domain) as (ctx, ex):
+        ctrl = ControllerNode(context=ctx)
+        probe = rclpy.create_node("probe", context=ctx)
+        first: list[float] = []  # when the new plant's first sample arrived (its stamps start after the kill)
+        killed_ns = [2**62]
+        probe.create_subscription(
+            JointState,
+            "joint_states",
+            lambda m: (
+                first.append(time.monotonic())
+                if not first and m.header.stamp.sec * 10**9 + m.header.stamp.nanosec > killed_ns[0]
+                else None
+            ),
+            CONTROL_QOS,
+        )
+        for n in (ctrl, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: ctrl.rt.steps > 500, 60.0)
+        plant.send_signal(signal.SIGKILL)
+        plant.wait(10)
+        killed_ns[0] = time.time_ns()
+        steps = ctrl.rt.steps
+        (tmp_path / "restarted").mkdir()
+        _node_process("plant", domain, *free, log_dir=tmp_path / "restarted")  # the lab restarts it
+        assert spin_until(ex, lambda: bool(first), 60.0)
+        stepping = spin_until(ex, lambda: ctrl.rt.steps > steps + 100 and not ctrl.source.holding, 5.0)
+        at = time.monotonic()
+        graph = ctrl.source.publishers()
+    assert stepping, ctrl.diagnostics()
+    assert at - first[0] <= 0.5 + 0.1 + 0.05, at - first[0]  # 100 steps take 0.1 s; one poll turn
+    print(f"restarted plant: stepping {at - first[0] - 0.1:.3f} s after its first sample; graph lists {graph}")
+    assert ctrl.source.watch.episodes == 0
+    assert graph == 2  # the premise: the dead plant is still in the graph (its lease), and changed nothing
+
+
 # -- row 6: isolation ---------------------------------------------------------------------
 
 

@@ -17,6 +17,7 @@ from flexjoint_ros.core.controller import Gains
 from flexjoint_ros.core.sampled import simulate_sampled
 from flexjoint_ros.errors import ConfigError
 from flexjoint_ros.nodes.controller_node import ControllerNode
+from flexjoint_ros.nodes.entry import poll_step
 from flexjoint_ros.nodes.plant_node import PlantNode
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig, offline_scenario
 
@@ -269,37 +270,85 @@ def test_use_sim_time_is_refused_once_running():
         assert not ctrl.get_parameter("use_sim_time").value
 
 
-def test_a_second_voltage_source_is_reported_and_the_plant_holds_zero_volts():
+def _send(ex, senders, seconds: float) -> None:
+    """Each sender (a callable of the sample index) sends once per millisecond on average, as a 1 kHz
+    node does: every grid point passed since the last turn, so a slow turn sends a burst (a rate, not a wait)."""
+    t0 = time.monotonic()
+    sent = 0
+    nodes = list(ex.get_nodes())
+    while (now := time.monotonic()) < t0 + seconds:
+        due = int((now - t0) * 1000) + 1
+        for k in range(sent, due):
+            for send in senders:  # each taken before the next: two processes' messages interleave so
+                send(k)
+                poll_step(ex, nodes, 0.0001)  # as spin_until: the nodes' polls run their deadlines
+        sent = due
+        poll_step(ex, nodes, 0.0005)
+
+
+def _answering(probe, pub, volts: float):
+    """A controller's sending: one command per sample the plant publishes."""
+    from sensor_msgs.msg import JointState
+
+    probe.create_subscription(JointState, "joint_states", lambda _m: pub.publish(Float64(data=volts)), 50)
+
+
+def test_a_silent_second_voltage_publisher_changes_nothing():
+    """An idle `ros2 topic pub`, a tool that opens a publisher: in the graph, but it sends nothing."""
     with ros_context() as (ctx, ex):
         plant, pub, states = _plant_alone(ctx, ex, command_timeout=5.0)
         intruder = plant.__class__.__mro__[1]("intruder", context=ctx)
         ex.add_node(intruder)
-        assert spin_until(ex, lambda: len(states.msgs) > 20, 10.0)
-        pub.publish(Float64(data=3.0))
-        assert spin_until(ex, lambda: states.msgs and states.msgs[-1].data[6] == 3.0, 5.0)
-        second = intruder.create_publisher(Float64, "motor_voltage", 50)
-        assert spin_until(ex, lambda: plant.rt.exclusive_hold, 5.0)
+        intruder.create_publisher(Float64, "motor_voltage", 50)
+        assert spin_until(ex, lambda: plant.source.publishers() == 2, 5.0)
+        _answering(intruder, pub, 3.0)
         seen = len(states.msgs)
-        for _ in range(50):
-            pub.publish(Float64(data=3.0))
-            second.publish(Float64(data=10.0))
-            spin_until(ex, lambda: False, 0.002)
-        assert spin_until(ex, lambda: len(states.msgs) > seen + 20, 5.0)
-        assert all(m.data[6] == 0.0 for m in states.msgs[seen + 2 :])  # neither master is obeyed
-        assert plant.diagnostics()["command_sources"] == 2
+        spin_until(ex, lambda: False, 0.3)  # the loop runs: the plant's samples, the answers
+        assert not plant.rt.exclusive_hold and plant.source.watch.episodes == 0
+        applied = [m.data[6] for m in states.msgs[seen + 5 :]]
+        assert applied and set(applied) == {3.0}  # every sample under the one sender's command
+        d = plant.diagnostics()
+        assert (d["command_sources"], d["command_publishers"], d["exclusive_hold"]) == (1, 2, False)
+
+
+def test_a_second_voltage_sender_is_held_within_50_ms_of_its_first_messages_and_released_after():
+    with ros_context() as (ctx, ex):
+        plant, pub, states = _plant_alone(ctx, ex, command_timeout=5.0)
+        intruder = plant.__class__.__mro__[1]("intruder", context=ctx)
+        ex.add_node(intruder)
+        second = intruder.create_publisher(Float64, "motor_voltage", 50)
+        assert spin_until(ex, lambda: second.get_subscription_count() > 0, 5.0)
+        _answering(intruder, pub, 3.0)
+        spin_until(ex, lambda: False, 0.1)
+        assert not plant.rt.exclusive_hold
+        first = time.monotonic()  # the fighter's first message goes out now
+        fight = [lambda _k: second.publish(Float64(data=10.0))]
+        _send(ex, fight, 0.2)
+        assert plant.rt.exclusive_hold
+        assert plant.source.watch.since - first <= 0.05, plant.source.watch.since - first
+        seen = len(states.msgs)
         diag = Collector(intruder, "/diagnostics", DiagnosticArray)
-        assert spin_until(ex, lambda: bool(statuses(diag.msgs, "plant")), 5.0)
-        assert statuses(diag.msgs, "plant")[-1][:2] == (
+        _send(ex, fight, 0.1)
+        assert {m.data[6] for m in states.msgs[seen + 1 :]} == {0.0}  # neither master is obeyed
+        plant._send_status()  # what /diagnostics says while the two send
+        assert spin_until(ex, lambda: any(st[0] == "ERROR" for st in statuses(diag.msgs, "plant")), 5.0)
+        assert [st for st in statuses(diag.msgs, "plant") if st[0] == "ERROR"][-1][:2] == (
             "ERROR",
-            "2 sources of motor_voltage: holding 0 V until one remains",
+            "two senders on motor_voltage (2 publishers in the graph): holding 0 V until one remains",
         )
-        intruder.destroy_publisher(second)
-        assert spin_until(ex, lambda: not plant.rt.exclusive_hold, 5.0)
-        pub.publish(Float64(data=2.0))
-        assert spin_until(ex, lambda: states.msgs[-1].data[6] == 2.0, 5.0)  # one master again: obeyed
+        quiet = time.monotonic()  # the fighter stops sending; its publisher stays in the graph
+        spin_until(ex, lambda: False, 0.2)
+        assert not plant.rt.exclusive_hold and plant.source.publishers() == 2
+        assert states.msgs[-1].data[6] == 3.0  # one sender again: obeyed
+        assert plant.source.watch.episodes == 1 and time.monotonic() - quiet < 1.0
 
 
-def test_a_second_plant_is_reported_and_the_controller_holds_zero_volts():
+def _plant_sample(pub, stamp_ns: int, msg):
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    pub.publish(msg)
+
+
+def test_the_controller_measures_beside_a_silent_second_plant_and_holds_while_two_send():
     from sensor_msgs.msg import JointState
 
     with ros_context() as (ctx, ex):
@@ -307,19 +356,30 @@ def test_a_second_plant_is_reported_and_the_controller_holds_zero_volts():
         probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
         volts = Collector(probe, "motor_voltage", Float64)
         a = probe.create_publisher(JointState, "joint_states", 50)
-        probe.create_publisher(JointState, "joint_states", 50)  # a second plant, left running elsewhere
+        b = probe.create_publisher(JointState, "joint_states", 50)  # a second plant, silent at first
         for n in (ctrl, probe):
             ex.add_node(n)
         assert spin_until(ex, lambda: a.get_subscription_count() > 0, 5.0)
-        m = JointState(name=["servo", "arm"], position=[0.0, 0.0])
-        m.header.stamp.sec = int(time.time())
-        a.publish(m)
-        assert spin_until(ex, lambda: bool(volts.msgs) and ctrl.source.count == 2, 5.0)
-        assert ctrl.rt.steps == 0 and all(v.data == 0.0 for v in volts.msgs)
-        assert ctrl.diagnostics()["measurement_sources"] == 2
+        ma, mb = (
+            JointState(name=["servo", "arm"], position=[0.0, 0.0]),
+            JointState(name=["servo", "arm"], position=[0.1, 0.0]),
+        )
+        t0 = time.time_ns()
+        plant_a = [lambda k: _plant_sample(a, t0 + k * 1_000_000, ma)]  # on its sample clock
+        _send(ex, plant_a, 0.3)
+        assert ctrl.rt.steps > 100 and not ctrl.source.holding  # the silent publisher changed nothing
+        assert ctrl.diagnostics()["measurement_publishers"] == 2
+        t1 = time.time_ns() + 500_000  # plant b's clock, half a sample off
+        _send(ex, [*plant_a, lambda k: _plant_sample(b, t1 + k * 1_000_000, mb)], 0.2)  # now both send
+        assert ctrl.source.holding and ctrl.diagnostics()["measurement_sources"] == 2
+        n = len(volts.msgs)
+        spin_until(ex, lambda: False, 0.01)
+        assert {v.data for v in volts.msgs[n - 5 :]} == {0.0}
         diag = Collector(probe, "/diagnostics", DiagnosticArray)
-        assert spin_until(ex, lambda: bool(statuses(diag.msgs, "controller")), 5.0)
-        assert statuses(diag.msgs, "controller")[-1][:2] == (
+        ctrl._next_diag = 0.0  # its next poll reports at once, while the two send
+        _send(ex, [*plant_a, lambda k: _plant_sample(b, t1 + (k + 200) * 1_000_000, mb)], 0.05)
+        assert spin_until(ex, lambda: any(st[0] == "ERROR" for st in statuses(diag.msgs, "controller")), 5.0)
+        assert [st for st in statuses(diag.msgs, "controller") if st[0] == "ERROR"][-1][:2] == (
             "ERROR",
-            "2 sources of joint_states: commanding 0 V until one remains",
+            "two senders on joint_states (2 publishers in the graph): commanding 0 V until one remains",
         )

@@ -509,3 +509,69 @@ def test_configured_joint_names_are_the_ones_read():
     c.joint_names = ("joint1", "joint2")
     assert c.on_measurement(ns(0.0), list(NAMES), [0.1, 0.0], [], T0) is None
     assert c.on_measurement(ns(0.0), ["joint2", "joint1"], [0.0, 0.1], [], T0) is not None
+
+
+# --------------------------------------------------------------------------- senders
+
+
+def _feed(w, times, stamps=None):
+    for i, t in enumerate(times):
+        w.arrived(t, None if stamps is None else stamps[i])
+    return w
+
+
+def test_one_sender_with_jitter_and_a_delivery_burst_is_one_sender():
+    from flexjoint_ros.runtime.senders import SenderWatch
+
+    rng = np.random.default_rng(1)
+    times = np.sort(np.arange(2000) * TS + rng.uniform(-3e-4, 3e-4, 2000))
+    times[1000:1010] = times[1009]  # ten held back by a stall, delivered at once
+    w = _feed(SenderWatch(TS), times, [ns(i * TS) for i in range(2000)])
+    assert w.episodes == 0 and not w.several
+
+
+def _answers(w, events):
+    """events: (time, 'sample' | 'command'); the plant's count of samples goes with each command."""
+    samples = 0
+    for t, what in sorted(events):
+        if what == "sample":
+            samples += 1
+            w.update(t, samples=samples)
+        else:
+            w.arrived(t, samples=samples)
+    return w
+
+
+def test_a_second_voltage_sender_at_half_the_rate_is_seen_within_10_ms_and_let_go_once_it_stops():
+    from flexjoint_ros.runtime.senders import SenderWatch
+
+    samples = [(k * TS, "sample") for k in range(3000)]
+    ours = [(k * TS + 4e-4, "command") for k in range(3000)]  # each sample answered 0.4 ms later
+    theirs = [(1.0 + k * 2e-3 + 1e-4, "command") for k in range(500)]  # t = 1 s to 2 s, 500 messages/s
+    w = _answers(SenderWatch(TS, answers=True), samples + ours + theirs)
+    assert w.episodes == 1 and 1.0 < w.since <= 1.01  # type: ignore[operator]
+    assert not w.several  # a second after it stopped: one sender again
+
+
+def test_late_commands_delivered_at_once_are_one_sender_making_up_what_it_owed():
+    from flexjoint_ros.runtime.senders import SenderWatch
+
+    samples = [(k * TS, "sample") for k in range(2000)]
+    ours = [(k * TS + 4e-4, "command") for k in range(2000)]
+    held = [(1.0305, "command") for k in range(1000, 1030)]  # 30 answers held back by the network, then at once
+    ours = [c for k, c in enumerate(ours) if not 1000 <= k < 1030] + held
+    assert _answers(SenderWatch(TS, answers=True), samples + ours).episodes == 0
+
+
+def test_sample_stamps_tell_a_restarted_plant_from_a_second_one():
+    from flexjoint_ros.runtime.senders import SenderWatch
+
+    t = list(np.arange(400) * TS)
+    restarted = [ns(5.0 + i * TS) for i in range(200)] + [ns(0.0003 + i * TS) for i in range(200)]
+    assert _feed(SenderWatch(TS), t, restarted).episodes == 0  # one step to a new clock
+    a, b = [ns(5.0 + i * TS) for i in range(200)], [ns(7.0005 + i * TS) for i in range(200)]
+    interleaved = [x for pair in zip(a, b) for x in pair]
+    w = SenderWatch(TS)  # at the rate of one: what a depth-1 reader may see of two
+    assert _feed(w, list(np.arange(400) * TS), interleaved).episodes == 1
+    lockstep_twins = [ns(i // 2 * TS) for i in range(400)]  # two lockstep plants: the same stamps twice
+    assert _feed(SenderWatch(TS), list(np.arange(400) * TS / 2), lockstep_twins).several

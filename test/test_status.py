@@ -30,8 +30,8 @@ def test_levels_read_alike_from_rclpy_bytes_and_rosbags_ints(level, name):
         ({"watchdog_active": True}, (WARN, "no command for 0.05 s: watchdog holding 0 V")),
         ({"refused_nonfinite": 3}, (WARN, "refused 3 non-finite commands (0 V instead)")),
         (
-            {"exclusive_hold": True, "command_sources": 2, "watchdog_active": True},
-            (ERROR, "2 sources of motor_voltage: holding 0 V until one remains"),
+            {"exclusive_hold": True, "command_sources": 2, "command_publishers": 3, "watchdog_active": True},
+            (ERROR, "two senders on motor_voltage (3 publishers in the graph): holding 0 V until one remains"),
         ),
     ],
     ids=["waiting", "running", "done", "late", "watchdog", "non-finite", "two masters over the watchdog"],
@@ -47,10 +47,10 @@ def test_the_controller_status_follows_its_state_worst_first():
     assert controller_status({"steps": 12}, **{**kw, "stale": True})[0] == WARN
     got = controller_status({"steps": 12}, **{**kw, "new_rejections": 4, "last_reason": "non-finite position"})
     assert got == (WARN, "ignored 4 measurements in the last second: non-finite position")
-    two = {"steps": 12, "exclusive_hold": True, "measurement_sources": 2}
+    two = {"steps": 12, "exclusive_hold": True, "measurement_sources": 2, "measurement_publishers": 2}
     assert controller_status(two, **{**kw, "stale": True}) == (
         ERROR,
-        "2 sources of joint_states: commanding 0 V until one remains",
+        "two senders on joint_states (2 publishers in the graph): commanding 0 V until one remains",
     )
 
 

@@ -61,7 +61,7 @@ class ControllerNode(entry.LoopNode):
         newest = QoSProfile(depth=1, reliability=qos.reliability, durability=qos.durability)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, newest, raw=True)
         self._codec = JointStateCodec(cfg.joint_names)
-        self.source = topics.SingleSource(self, "joint_states", exclusive=cfg.exclusive_command)
+        self.source = topics.SingleSource(self, "joint_states", cfg.sample_time, exclusive=cfg.exclusive_command)
         ref_qos = topics.control_qos("best_effort")  # matches a publisher of either reliability (a script)
         self.create_subscription(Float64, "reference", self._on_reference, ref_qos)
         if cfg.lockstep and cfg.trigger == "timer":  # on the node's clock, /clock: a timer on simulated time
@@ -93,7 +93,7 @@ class ControllerNode(entry.LoopNode):
         if self._cpu0 is None:
             self._cpu0 = (time.process_time(), time.monotonic())
         stamp, names, positions, velocities = self._codec.decode(data)  # from the bytes (io/cdr.py)
-        if self.source.check(time.monotonic()):  # two plants: neither is measured; re-initialise after
+        if self.source.arrived(time.monotonic(), stamp):  # two plants send: neither is measured; re-init after
             self.rt.stale = True
             self.pub_u.publish(encode_float64(0.0))
             return
@@ -132,8 +132,7 @@ class ControllerNode(entry.LoopNode):
                                                  last_reason=self.rt.last_reason), d)  # fmt: skip
 
     def diagnostics(self) -> dict[str, object]:
-        d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), "measurement_sources": self.source.count}
-        d["exclusive_hold"] = self.source.holding
+        d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), **self.source.diagnostics("measurement")}
         d["internals_readers"] = self.internals.pub.get_subscription_count()
         return {**d, "executor": self.cfg.executor, "reference_model": self.cfg.reference_model}
 

@@ -44,10 +44,9 @@ class PlantNode(entry.LoopNode):
         self.diag = DiagnosticsPublisher(self)
         self.pub_clock = topics.control_publisher(self, Clock, "/clock") if cfg.lockstep else None
         self.create_subscription(Float64, "motor_voltage", self._on_command, qos, raw=True)
-        self.start = topics.latched_trigger(self, "plant/start")
-        if not cfg.wait_for_start:
-            self.start.set()
-        self.source = topics.SingleSource(self, "motor_voltage", exclusive=cfg.exclusive_command)
+        self.start = topics.latched_trigger(self, "plant/start", already=not cfg.wait_for_start)
+        self.source = topics.SingleSource(self, "motor_voltage", cfg.sample_time, exclusive=cfg.exclusive_command,
+                                          answers=True)  # fmt: skip
         self._joint = JointState(name=list(cfg.joint_names))
         self._codec = JointStateCodec(cfg.joint_names)
         self._next_check = self._next_diag = time.monotonic()
@@ -65,9 +64,9 @@ class PlantNode(entry.LoopNode):
     def _on_command(self, data: bytes) -> None:
         if self.closed:
             return  # the loop is over: a command still queued steps nothing (entry.run_nodes)
-        refused = self.rt.counters.refused_nonfinite
-        volts = decode_float64(data)
-        sample = self.rt.on_command(volts, time.monotonic())
+        refused, volts, now = self.rt.counters.refused_nonfinite, decode_float64(data), time.monotonic()
+        self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.published)  # two: 0 V
+        sample = self.rt.on_command(volts, now)
         if (n := self.rt.counters.refused_nonfinite) != refused:
             self.get_logger().warn(f"refused a non-finite command ({volts}); 0 V ({n} so far)", throttle_duration_sec=1)
         if self.cfg.lockstep:
@@ -98,7 +97,7 @@ class PlantNode(entry.LoopNode):
                 self._cpu0 = (time.process_time(), now)
                 self._publish(self.rt.start(now, 0 if self.cfg.lockstep else time.time_ns()))
         if self.rt.started:
-            self.rt.exclusive_hold = self.source.check(now)
+            self.rt.exclusive_hold = self.source.check(now, samples=self.rt.counters.published)
             self._publish(self.rt.tick(now))
         self._missing.update(self.rt.peer_missing, lambda: plant_waiting_line(self.rt.diagnostics()),
                              lambda: f"commands are back after {self.rt.counters.longest_wait:.2f} s")  # fmt: skip
@@ -134,7 +133,7 @@ class PlantNode(entry.LoopNode):
             self.state.add((s.stamp_ns * 1e-9, s.t, *s.state, s.applied))
 
     def diagnostics(self) -> dict[str, object]:
-        d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), "command_sources": self.source.count}
+        d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), **self.source.diagnostics("command")}
         return {**d, "executor": self.cfg.executor, "state_readers": self.state.pub.get_subscription_count()}
 
     def close(self) -> None:

@@ -17,6 +17,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from std_msgs.msg import Empty, Float64MultiArray, MultiArrayDimension
 
 from flexjoint_ros.errors import ConfigError
+from flexjoint_ros.runtime.senders import SenderWatch
 
 __all__ = [
     "CONTROL_QOS",
@@ -102,40 +103,72 @@ class BatchedRows:
 
 
 class SingleSource:
-    """Watches that ``topic`` has one publisher, as an amplifier has one master.
+    """Watches that ``topic`` has one sender, as an amplifier has one master.
 
-    :meth:`check` (call it often; it looks at the graph every ``period_s``)
-    returns True while more than one publisher is there and ``exclusive`` is
-    set: the node then holds 0 V. It warns once at each change, naming the topic
-    and the count.
+    Judged by what arrives (:class:`~flexjoint_ros.runtime.senders.SenderWatch`):
+    :meth:`arrived` at each message returns True while two senders are sending
+    and ``exclusive`` is set -- the node then holds 0 V. A publisher that sends
+    nothing, or a killed one the graph still lists, changes nothing; the graph's
+    count is information (:meth:`publishers`). :meth:`check` between messages
+    ends a hold once the second sender has gone quiet. It logs once at each
+    change, naming the topic.
     """
 
-    def __init__(self, node: Node, topic: str, *, exclusive: bool, period_s: float = 0.1) -> None:
-        self.node, self.topic, self.exclusive, self.period_s = node, topic, exclusive, period_s
-        self.count = 0
-        self._next = 0.0
+    def __init__(self, node: Node, topic: str, sample_time: float, *, exclusive: bool, answers: bool = False) -> None:
+        self.node, self.topic, self.exclusive = node, topic, exclusive
+        self.watch = SenderWatch(sample_time, answers=answers)
 
-    def check(self, now: float) -> bool:
-        if now >= self._next:
-            self._next = now + self.period_s
-            n = self.node.count_publishers(self.topic)
-            if n > 1 and self.count <= 1:
-                hold = "; holding 0 V until one is left (exclusive_command)" if self.exclusive else ""
-                self.node.get_logger().error(f"{n} publishers on {self.topic}: the loop has one source{hold}")
-            elif n <= 1 < self.count:
-                self.node.get_logger().info(f"one publisher on {self.topic} again")
-            self.count = n
+    def arrived(self, now: float, stamp_ns: int | None = None, *, samples: int = 0) -> bool:
+        """A message at ``now`` (its sample stamp; answers: the samples published so far)."""
+        before = self.watch.several
+        if self.watch.arrived(now, stamp_ns, samples=samples) != before:
+            self._said()
         return self.holding
+
+    def check(self, now: float, *, samples: int | None = None) -> bool:
+        before = self.watch.several
+        if self.watch.update(now, samples=samples) != before:
+            self._said()
+        return self.holding
+
+    def _said(self) -> None:
+        if self.watch.several:
+            hold = "; holding 0 V until one is left (exclusive_command)" if self.exclusive else ""
+            w = self.watch
+            why = (f"{w.count} messages in {1e3 * w.window:.0f} ms, more than the samples they answer" if w.answers
+                   else f"{w.odd} sample stamps out of sequence in {1e3 * w.window:.0f} ms")  # fmt: skip
+            self.node.get_logger().error(f"two senders on {self.topic}: {why}{hold}")
+        else:
+            self.node.get_logger().info(f"one sender on {self.topic} again")
+
+    def publishers(self) -> int:
+        """Publishers of the topic in the DDS graph, the silent and the lately dead included: information."""
+        return self.node.count_publishers(self.topic)
+
+    def diagnostics(self, what: str) -> dict[str, object]:
+        """``<what>_sources`` (senders), ``<what>_publishers`` (the graph's count) and ``exclusive_hold``."""
+        return {
+            f"{what}_sources": self.senders,
+            f"{what}_publishers": self.publishers(),
+            "exclusive_hold": self.holding,
+        }
+
+    @property
+    def senders(self) -> int:
+        """2 while two are sending, else 1 (as of the last message or check)."""
+        return 2 if self.watch.several else 1
 
     @property
     def holding(self) -> bool:
-        """More than one publisher and ``exclusive``: the loop holds 0 V (as of the last look)."""
-        return self.exclusive and self.count > 1
+        """Two senders and ``exclusive``: the loop holds 0 V."""
+        return self.exclusive and self.watch.several
 
 
-def latched_trigger(node: Node, topic: str) -> threading.Event:
-    """An Event set by the first std_msgs/Empty on ``topic`` (reliable, transient local)."""
+def latched_trigger(node: Node, topic: str, *, already: bool = False) -> threading.Event:
+    """An Event set by the first std_msgs/Empty on ``topic`` (reliable, transient local), or ``already``."""
     event = threading.Event()
+    if already:
+        event.set()
     qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     node.create_subscription(Empty, topic, lambda _msg: event.set(), qos)
     return event

@@ -74,7 +74,8 @@ def plant_status(d: Mapping[str, Any], *, command_timeout: float) -> tuple[int, 
     In lockstep the pace (samples on time against the wall clock) is
     information, never a warning: a late sample changes no result there."""
     if d.get("exclusive_hold"):
-        return ERROR, f"{d.get('command_sources')} sources of motor_voltage: holding 0 V until one remains"
+        return ERROR, (f"two senders on motor_voltage ({d.get('command_publishers')} publishers in the graph): "
+                       "holding 0 V until one remains")  # fmt: skip
     if d.get("peer_missing"):
         return WARN, plant_waiting_line(d)
     if d.get("watchdog_active"):
@@ -93,9 +94,9 @@ def plant_status(d: Mapping[str, Any], *, command_timeout: float) -> tuple[int, 
 
 def controller_status(d: Mapping[str, Any], *, stale: bool, new_rejections: int, last_reason: str) -> tuple[int, str]:
     """The controller's level and line from its diagnostics (:meth:`ControllerRuntime.diagnostics`)."""
-    sources = int(d.get("measurement_sources") or 0)
     if d.get("exclusive_hold"):
-        return ERROR, f"{sources} sources of joint_states: commanding 0 V until one remains"
+        return ERROR, (f"two senders on joint_states ({d.get('measurement_publishers')} publishers in the graph): "
+                       "commanding 0 V until one remains")  # fmt: skip
     if stale and d.get("steps"):
         return WARN, "no good measurement: holding (see measurement_timeout)"
     if new_rejections:
