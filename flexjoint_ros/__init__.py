@@ -17,13 +17,16 @@ checks it):
 ``runtime/``     the plant's and the controller's loops with time and messages
                  as plain values: deadlines, watchdog, time base, catch-up,
                  accounting, lockstep pacing; each node's status level and line
-                 (``status``); the machine's own wake-up floor (``floor``).
+                 (``status``); the machine's own wake-up floor (``floor``); who
+                 sends on a topic, judged by what arrives (``senders``).
                  Imports the core; never rclpy.
 ``io/``          bags: rosbag2 with MCAP storage through rosbags, recovery; the
-                 key-values of a diagnostic status (``diagnostics``).
+                 loop's messages as CDR bytes, a batch of rows as JointStates
+                 (``cdr``); the key-values of a diagnostic status (``diagnostics``).
 ``nodes/``       the rclpy shells (``plant_node``, ``controller_node``,
                  ``recorder_node``; ``loop_node``: the plant and the controller
-                 composed in one process): parameters, publishers, subscriptions, the
+                 composed in one process; ``bench_node``: with the recorder
+                 too): parameters, publishers, subscriptions, the
                  executor, calls into their runtime; ``/diagnostics``
                  (``diagnostics``). Import the layers above.
 ``app/``         the ``flexjoint`` command line: ``run`` (a supervisor of named
