@@ -88,11 +88,16 @@ class SenderWatch:
         while self._highs and self._highs[0][0] < now - self.memory:
             self._highs.popleft()
 
-    def _answers_several(self) -> bool:
-        """Commands beyond the samples: above the most of the last second (held while they keep gaining)."""
+    def _answers_several(self, now: float) -> bool:
+        """Commands beyond the samples: above the most of the last second; held until they have
+        gained at most one per window for a full window."""
         if not self.several:
             return bool(self._highs) and self._surplus > self._highs[0][1] + self.surplus_limit
-        return self._window_start is None or self._surplus - self._window_start > 1
+        if self._window_start is None or self._surplus - self._window_start > 1:
+            self._calm_from = None
+        elif self._calm_from is None:
+            self._calm_from = now
+        return self._calm_from is None or now - self._calm_from < self.window
 
     def arrived(self, now: float, stamp_ns: int | None = None, *, samples: int = 0) -> bool:
         """A message came at ``now`` (with its sample stamp, if it has one; answers: with the
@@ -117,9 +122,9 @@ class SenderWatch:
         while odd and odd[0] <= now - self.window:
             odd.popleft()
         if self.answers:  # judged against the samples, not the nominal rate
-            several = self._answers_several()
+            several = self._answers_several(now)
             if several and not self.several:
-                self.since = now
+                self.since, self._calm_from = now, None
                 self.episodes += 1
             self.several = several
             return several
