@@ -161,3 +161,47 @@ def test_a_bag_holds_a_batch_as_one_message_per_row_for_an_independent_reader(tm
     (o,) = [g for g in got if g[0] == "/other"]
     assert o[1] == "std_msgs/msg/Float64MultiArray" and list(o[3].data) == [1.0, 2.0, 3.0]
     assert read_bag(tmp_path / "bag")["/controller/internals"].msgtype == "sensor_msgs/msg/JointState"
+
+
+def _random_state(rng, names=None):
+    n = int(rng.integers(0, 5)) if names is None else len(names)
+    names = names or [("j" * int(rng.integers(1, 12)))[: int(rng.integers(1, 12))] + str(i) for i in range(n)]
+    values = rng.normal(size=n) * 10.0 ** rng.integers(-6, 6, size=n)
+    if n and rng.random() < 0.3:
+        values[int(rng.integers(0, n))] = rng.choice([np.nan, np.inf, -np.inf])
+    return names, [float(v) for v in values]
+
+
+def test_random_joint_states_built_here_are_read_alike_by_rclpy_and_by_rosbags():
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        names, values = _random_state(rng)
+        stamp = int(rng.integers(0, 2**31)) * 10**9 + int(rng.integers(0, 10**9))
+        data = JointStateCodec(names).encode(stamp, values)
+        a = deserialize_message(data, JointState)
+        b = store.deserialize_cdr(data, "sensor_msgs/msg/JointState")
+        for msg in (a, b):
+            assert list(msg.name) == names
+            np.testing.assert_array_equal(np.asarray(msg.position, dtype=float), values)
+            assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == stamp
+            assert len(msg.velocity) == len(msg.effort) == 0
+
+
+def test_random_joint_states_rclpy_wrote_are_read_exactly_on_either_path():
+    rng = np.random.default_rng(11)
+    codec = JointStateCodec(["servo", "arm"])
+    for i in range(200):
+        same_shape = i % 2 == 0
+        names, values = _random_state(rng, ["servo", "arm"] if same_shape else None)
+        velocity = [] if same_shape else [float(v) for v in rng.normal(size=int(rng.integers(0, 3)))]
+        sent = JointState(
+            header=Header(stamp=Time(sec=int(rng.integers(0, 2**31)), nanosec=int(rng.integers(0, 10**9)))),
+            name=names, position=values, velocity=velocity,
+        )  # fmt: skip
+        stamp, got_names, pos, vel = codec.decode(bytes(serialize_message(sent)))
+        assert stamp == sent.header.stamp.sec * 10**9 + sent.header.stamp.nanosec
+        assert list(got_names) == names and list(vel) == velocity
+        np.testing.assert_array_equal(np.asarray(pos, dtype=float), values)

@@ -175,3 +175,18 @@ def test_plot_of_a_bag_with_two_benches_asks_for_one_and_plots_the_one_named(tmp
     assert "no /bench3/controller/internals messages to plot" in capsys.readouterr().err
     assert cli(["plot", str(tmp_path / "bag"), "--namespace", "/bench2"]) == 0
     assert re.search(r"max \|u\|\s+2 V commanded", capsys.readouterr().out)
+
+
+def test_real_time_is_never_reported_held_without_the_plants_count():
+    from flexjoint_ros.app.run import real_time_report
+
+    held, warning = real_time_report({"on_time_fraction": 0.995, "samples_late": 5, "samples_skipped": 0}, 1000)
+    assert held["held"] and warning is None
+    late, warning = real_time_report({"on_time_fraction": 0.9, "samples_late": 100, "samples_skipped": 0}, 1000)
+    assert not late["held"] and warning is not None and "90.0 % of 1000 samples on time" in warning
+    unknown, warning = real_time_report({}, 1000)  # a plant that died before its counters were read
+    assert not unknown["held"]
+    assert warning == (
+        "WARNING: real time not known: the plant reported no on-time count for its 1000 samples; "
+        "results are not representative"
+    )

@@ -25,13 +25,15 @@ NAMES = ("servo", "arm")
 T0 = 1000.0  # wall clock of the tests, s (the plant stamps on the same clock)
 
 
-def make_plant(*, lockstep: bool = False, substeps: int = 10, timeout: float = 0.05, max_steps=None) -> PlantRuntime:
+def make_plant(
+    *, lockstep: bool = False, substeps: int = 10, timeout: float = 0.05, max_steps=None, limit: float = 10.0
+) -> PlantRuntime:
     A, B = physical_matrices(NOMINAL, 0.4)
     sim = PlantSimulator(
-        A, B, sample_time=TS, substeps=1 if lockstep else substeps, voltage_limit=10.0,
+        A, B, sample_time=TS, substeps=1 if lockstep else substeps, voltage_limit=limit,
         disturbance=Disturbance(2.0, 1 / (2 * math.pi)), counts_per_rev=4096,
     )  # fmt: skip
-    return PlantRuntime(sim, TS, 10.0, timeout, lockstep=lockstep, max_steps=max_steps)
+    return PlantRuntime(sim, TS, limit, timeout, lockstep=lockstep, max_steps=max_steps)
 
 
 def make_controller(
@@ -328,6 +330,24 @@ def test_the_lockstep_timer_on_simulated_time_steps_every_sample_as_the_measurem
         s = p.on_command(out.u, i * TS)
     np.testing.assert_array_equal(np.array(rows), reference)
     assert c.steps == 1000
+
+
+@pytest.mark.parametrize("anti_windup", ["back_calculation", "integral", "conditional", "none"])
+def test_runtimes_in_lockstep_equal_offline_where_the_amplifier_saturates(anti_windup):
+    """A 2 V amplifier: the law is at its limit for 0.1-0.9 s of the 3 s, in every anti-wind-up mode."""
+    c = make_controller(limit=2.0, anti_windup=anti_windup)
+    rows = closed_loop(c, make_plant(lockstep=True, limit=2.0), 3000)
+    ref = simulate_sampled(
+        SampledScenario(
+            nominal=phase_model(NOMINAL), reference=reference_preset("paper"), gains=Gains(5.0, 0.01, TS),
+            duration=3.0, true_params=NOMINAL, uncertainty=0.4, disturbance=Disturbance(2.0, 1 / (2 * math.pi)),
+            voltage_limit=2.0, anti_windup=anti_windup,
+        ),
+        record=True,
+    )  # fmt: skip
+    at_limit = np.count_nonzero(np.abs(rows[:, 1]) >= 2.0 - 1e-12) * TS
+    assert at_limit > 0.1 and np.max(np.abs(rows[:, 2])) > 2.0  # really saturating: the law asked for more
+    np.testing.assert_allclose(rows[:, 1], ref.trajectories["u"], rtol=0, atol=1e-12)
 
 
 def test_a_lockstep_run_is_the_same_however_long_the_machine_stalls():

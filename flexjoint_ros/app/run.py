@@ -375,9 +375,15 @@ def real_time_report(plant: dict[str, Any], samples: int) -> tuple[dict[str, Any
         )
     }
     frac = rt["on_time_fraction"]
-    rt["held"] = frac is None or frac >= ON_TIME_REQUIRED
-    if frac is None or rt["held"]:
+    # fail closed: without the plant's count nothing says real time was held
+    rt["held"] = frac is not None and frac >= ON_TIME_REQUIRED
+    if rt["held"]:
         return rt, None
+    if frac is None:
+        return rt, (
+            f"WARNING: real time not known: the plant reported no on-time count for its {samples} samples; "
+            "results are not representative"
+        )
     return rt, (
         f"WARNING: real time not held: {100 * frac:.1f} % of {samples} samples on time "
         f"(required {100 * ON_TIME_REQUIRED:g} %; {rt['samples_late']} late by more than Ts/2, "
