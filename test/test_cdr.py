@@ -205,3 +205,21 @@ def test_random_joint_states_rclpy_wrote_are_read_exactly_on_either_path():
         assert stamp == sent.header.stamp.sec * 10**9 + sent.header.stamp.nanosec
         assert list(got_names) == names and list(vel) == velocity
         np.testing.assert_array_equal(np.asarray(pos, dtype=float), values)
+
+
+def test_a_zstd_bag_reads_back_alike_with_the_mcap_library_and_rosbags(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    rows = np.column_stack([np.arange(50) * 1e-3, np.cos(np.arange(50.0))])
+    with BagWriter(tmp_path / "bag", compression="zstd", chunk_size=4096) as bag:
+        bag.add_topic("/plant/state", "std_msgs/msg/Float64MultiArray", first=_batch(rows[:10], "stamp,theta"))
+        for i in range(5):
+            bag.write("/plant/state", (i + 1) * 10_000_000, _batch(rows[10 * i : 10 * i + 10], "stamp,theta"))
+    with (tmp_path / "bag" / "bag.mcap").open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        compressions = {c.compression for c in reader.get_summary().chunk_indexes}
+        got = [d.position[0] for _s, _c, _m, d in reader.iter_decoded_messages(log_time_order=True)]
+    assert compressions == {"zstd"}
+    np.testing.assert_array_equal(got, rows[:, 1])
+    np.testing.assert_array_equal([m.position[0] for m in read_bag(tmp_path / "bag")["/plant/state"].msgs], rows[:, 1])

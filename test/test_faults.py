@@ -382,3 +382,40 @@ def test_a_storm_of_1000_parameter_sets_keeps_the_loop_and_only_accepted_gains_a
     # (3390 stepped + 1308 caught up over of 5024 in one run; in another a single gap
     # over measurement_timeout, re-initialised), but the loop never stops.
     assert c["steps"] + c["missed"] >= 0.85 * d["steps"], (c, d)
+
+
+def test_realtime_priority_puts_the_loop_thread_on_sched_fifo_or_says_why_not():
+    import threading
+
+    from flexjoint_ros.nodes.entry import set_realtime
+
+    class _Logger:
+        def __init__(self) -> None:
+            self.lines: list[tuple[str, str]] = []
+
+        def warn(self, text: str) -> None:
+            self.lines.append(("warn", text))
+
+        def info(self, text: str) -> None:
+            self.lines.append(("info", text))
+
+    class _Node:
+        logger = _Logger()
+
+        def get_logger(self) -> _Logger:
+            return self.logger
+
+    node, seen = _Node(), {}
+
+    def loop_thread() -> None:  # a thread of its own: the scheduler of the test's threads stays as it is
+        set_realtime(node, 10)
+        seen["policy"] = os.sched_getscheduler(0)
+
+    t = threading.Thread(target=loop_thread)
+    t.start()
+    t.join()
+    ((level, line),) = node.logger.lines
+    if level == "info":  # permitted here (root, or an rtprio limit)
+        assert seen["policy"] == os.SCHED_FIFO and line == "loop thread at SCHED_FIFO priority 10"
+    else:
+        assert seen["policy"] == os.SCHED_OTHER and "could not set SCHED_FIFO priority 10" in line

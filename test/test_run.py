@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -359,3 +360,14 @@ def test_two_namespaced_benches_on_one_domain_each_close_their_own_loop_and_reco
         own = {(st.name, st.level) for m in data["/diagnostics"].msgs for st in m.status if st.name.startswith(ns)}
         assert {name for name, _ in own} == {f"{ns}/plant", f"{ns}/controller", f"{ns}/recorder"}
         assert {level for _, level in own} == {0}, own
+
+
+def test_the_single_threaded_executor_runs_the_same_loop(tmp_path):
+    config = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
+    params = tmp_path / "p.yaml"  # the shipped file, and a later entry for every node: rcl's precedence
+    params.write_text(config.read_text() + "/**:\n  ros__parameters:\n    executor: single_threaded\n")
+    proc = _run(tmp_path, "--duration", "1", "--rtf", "0", "--no-plots", "--params-file", str(params))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["plant"]["executor"] == summary["controller"]["executor"] == "single_threaded"
+    np.testing.assert_allclose(_tip_from_bag(tmp_path / "run" / "bag"), _offline_tip(1.0), rtol=0, atol=1e-9)
