@@ -338,7 +338,8 @@ def test_a_second_voltage_sender_is_held_within_50_ms_of_its_first_messages_and_
         assert spin_until(ex, lambda: any(st[0] == "ERROR" for st in statuses(diag.msgs, "plant")), 5.0)
         assert [st for st in statuses(diag.msgs, "plant") if st[0] == "ERROR"][-1][:2] == (
             "ERROR",
-            "two senders on motor_voltage (2 publishers in the graph): holding 0 V until one remains",
+            "more commands than samples on motor_voltage: a second sender, or one flooding "
+            "(2 publishers in the graph): holding 0 V until one command per sample remains",
         )
         quiet = time.monotonic()  # the fighter stops sending; its publisher stays in the graph
         spin_until(ex, lambda: False, 0.2)

@@ -31,7 +31,11 @@ def test_levels_read_alike_from_rclpy_bytes_and_rosbags_ints(level, name):
         ({"refused_nonfinite": 3}, (WARN, "refused 3 non-finite commands (0 V instead)")),
         (
             {"exclusive_hold": True, "command_sources": 2, "command_publishers": 3, "watchdog_active": True},
-            (ERROR, "two senders on motor_voltage (3 publishers in the graph): holding 0 V until one remains"),
+            (
+                ERROR,
+                "more commands than samples on motor_voltage: a second sender, or one flooding "
+                "(3 publishers in the graph): holding 0 V until one command per sample remains",
+            ),
         ),
     ],
     ids=["waiting", "running", "done", "late", "watchdog", "non-finite", "two masters over the watchdog"],

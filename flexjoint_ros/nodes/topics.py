@@ -135,9 +135,11 @@ class SingleSource:
         if self.watch.several:
             hold = "; holding 0 V until one is left (exclusive_command)" if self.exclusive else ""
             w = self.watch
-            why = (f"{w.count} messages in {1e3 * w.window:.0f} ms, more than the samples they answer" if w.answers
-                   else f"{w.odd} sample stamps out of sequence in {1e3 * w.window:.0f} ms")  # fmt: skip
-            self.node.get_logger().error(f"two senders on {self.topic}: {why}{hold}")
+            if w.answers:  # one sender flooding the topic looks the same as two
+                what = f"more commands than samples on {self.topic}: a second sender, or one flooding"
+            else:
+                what = f"two senders on {self.topic}: {w.odd} sample stamps out of sequence in {1e3 * w.window:.0f} ms"
+            self.node.get_logger().error(what + hold)
         else:
             self.node.get_logger().info(f"one sender on {self.topic} again")
 

@@ -68,14 +68,19 @@ def plant_waiting_line(d: Mapping[str, Any]) -> str:
     )
 
 
+#: What the plant says when its commands outnumber its samples (runtime/senders.py): a second
+#: sender is the likely cause, but one sender flooding the topic looks the same.
+MORE_COMMANDS = "more commands than samples on motor_voltage: a second sender, or one flooding"
+
+
 def plant_status(d: Mapping[str, Any], *, command_timeout: float) -> tuple[int, str]:
     """The plant's level and line from its diagnostics (:meth:`PlantRuntime.diagnostics`).
 
     In lockstep the pace (samples on time against the wall clock) is
     information, never a warning: a late sample changes no result there."""
     if d.get("exclusive_hold"):
-        return ERROR, (f"two senders on motor_voltage ({d.get('command_publishers')} publishers in the graph): "
-                       "holding 0 V until one remains")  # fmt: skip
+        return ERROR, (f"{MORE_COMMANDS} ({d.get('command_publishers')} publishers in the graph): "
+                       "holding 0 V until one command per sample remains")  # fmt: skip
     if d.get("peer_missing"):
         return WARN, plant_waiting_line(d)
     if d.get("watchdog_active"):
