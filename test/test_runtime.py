@@ -595,3 +595,47 @@ def test_sample_stamps_tell_a_restarted_plant_from_a_second_one():
     assert _feed(w, list(np.arange(400) * TS), interleaved).episodes == 1
     lockstep_twins = [ns(i // 2 * TS) for i in range(400)]  # two lockstep plants: the same stamps twice
     assert _feed(SenderWatch(TS), list(np.arange(400) * TS / 2), lockstep_twins).several
+
+
+# --------------------------------------------------------------------------- a lossy link
+
+
+def lossy(c: ControllerRuntime, p: PlantRuntime, steps: int, loss: float, seed: int, delay=3e-4):
+    """The free-running pair on an injected clock with a link that loses a seeded fraction of the
+    samples and of the commands, independently (what the netem test does to DDS over UDP, but here
+    everywhere and the same every time). Returns the internals rows."""
+    rng = np.random.default_rng(seed)
+    p.start(T0, ns(T0))
+    rows = []
+    for i in range(1, steps):
+        now = T0 + i * TS + 1e-5
+        s = p.tick(now)
+        if s is not None and rng.random() >= loss:
+            out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now + delay)
+            if out is not None:
+                if out.internals:
+                    rows.append(out.internals)
+                if rng.random() >= loss:
+                    p.on_command(out.u, now + delay)
+        stop = c.tick(now + delay)
+        if stop is not None:
+            p.on_command(stop.u, now + delay)
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("loss", [0.05, 0.2])
+def test_a_lossy_link_costs_the_loop_little_and_never_trips_the_watchdog(loss):
+    def run(loss: float, seed: int):
+        c, p = make_controller(reference="unit_dc", command=Command("square", 0.35, 5.0)), make_plant()
+        rows = lossy(c, p, 6000, loss, seed)
+        return rows, c, p
+
+    clean, _, _ = run(0.0, 0)
+    quiet = np.max(np.abs(clean[500:, 8]))
+    for seed in range(3):
+        rows, c, p = run(loss, seed)
+        # the controller catches up over every lost sample (none is a gap past the timeout here)
+        assert c.missed > 0.8 * loss * 6000 and c.reinitialisations == 0
+        assert p.counters.watchdog_trips == 0  # a lost command is held, never 50 ms of silence
+        assert np.max(np.abs(rows[500:, 8])) <= 1.5 * quiet, (seed, np.max(np.abs(rows[500:, 8])), quiet)
+        assert np.max(np.abs(rows[:, 2])) < 10.0  # no demand beyond the amplifier
