@@ -188,8 +188,9 @@ def test_silence_gives_zero_volts_once_and_the_next_good_measurement_reinitialis
     c = make_controller()
     for i in range(10):
         assert feed(c, T0 + i * TS, T0 + i * TS + 2e-4) is not None
-    assert c.tick(T0 + 0.030) is None  # within the timeout: nothing
-    out = c.tick(T0 + 0.0601)
+    last = T0 + 9 * TS + 2e-4  # the last good measurement's arrival
+    assert c.tick(last + 0.05 - 1e-6) is None  # within measurement_timeout: nothing
+    out = c.tick(last + 0.05 + 1e-6)  # just past it: 0 V at once, not a supervision period later
     assert out is not None and out.u == 0.0 and c.timeouts == 1
     assert c.tick(T0 + 0.07).u == 0.0 and c.timeouts == 1  # type: ignore[union-attr]
     # Good data again: the velocity filter warms up on it for warmup_samples (0 V) ...
