@@ -60,20 +60,14 @@ class SenderWatch:
     surplus_limit: int = 3
     memory: float = 1.0
     answers: bool = False
+    _messages: int = 0
     _surplus: int = 0
-    _commands: int = 0
     _recent: deque[tuple[float, int]] = field(default_factory=deque)
     _highs: deque[tuple[float, int]] = field(default_factory=deque)
     _window_start: int | None = None
-    _times: deque[float] = field(default_factory=deque)
     _odd: deque[float] = field(default_factory=deque)
     _last_stamp: int | None = None
     _calm_from: float | None = None
-
-    @property
-    def one_sender(self) -> float:
-        """Messages one sender sends in a window."""
-        return self.window / self.sample_time
 
     def _note(self, now: float) -> None:
         """The surplus (commands - samples) at ``now``: the last window's as they came, and the most
@@ -88,65 +82,46 @@ class SenderWatch:
         while self._highs and self._highs[0][0] < now - self.memory:
             self._highs.popleft()
 
-    def _answers_several(self, now: float) -> bool:
-        """Commands beyond the samples: above the most of the last second; held until they have
-        gained at most one per window for a full window."""
-        if not self.several:
-            return bool(self._highs) and self._surplus > self._highs[0][1] + self.surplus_limit
-        if self._window_start is None or self._surplus - self._window_start > 1:
-            self._calm_from = None
-        elif self._calm_from is None:
-            self._calm_from = now
-        return self._calm_from is None or now - self._calm_from < self.window
+    def _evidence(self) -> tuple[bool, bool]:
+        """(a second sender shows now, the last window was calm), by this watch's kind of evidence."""
+        if self.answers:
+            shows = bool(self._highs) and self._surplus > self._highs[0][1] + self.surplus_limit
+            calm = self._window_start is not None and self._surplus - self._window_start <= 1
+            return shows, calm
+        return len(self._odd) >= self.stamp_events, not self._odd
 
     def arrived(self, now: float, stamp_ns: int | None = None, *, samples: int = 0) -> bool:
         """A message came at ``now`` (with its sample stamp, if it has one; answers: with the
         number of samples published so far); returns :attr:`several`."""
-        self._times.append(now)
-        self._commands += 1
+        self._messages += 1
         return self.update(now, samples=samples, stamp_ns=stamp_ns)
 
     def update(self, now: float, *, samples: int | None = None, stamp_ns: int | None = None) -> bool:
         """Forget what is older than the window (call it between messages too); returns :attr:`several`."""
         if self.answers and samples is not None:
-            self._surplus = self._commands - samples
+            self._surplus = self._messages - samples
             self._note(now)
         if stamp_ns is not None:
             last, self._last_stamp = self._last_stamp, stamp_ns
             ts = round(self.sample_time * 1e9)
             if last is not None and (stamp_ns <= last or (stamp_ns - last) % ts):
                 self._odd.append(now)
-        times, odd = self._times, self._odd
-        while times and times[0] <= now - self.window:
-            times.popleft()
-        while odd and odd[0] <= now - self.window:
-            odd.popleft()
-        if self.answers:  # judged against the samples, not the nominal rate
-            several = self._answers_several(now)
-            if several and not self.several:
-                self.since, self._calm_from = now, None
-                self.episodes += 1
-            self.several = several
-            return several
+        while self._odd and self._odd[0] <= now - self.window:
+            self._odd.popleft()
+        shows, calm = self._evidence()
         if not self.several:
-            if len(odd) >= self.stamp_events:
+            if shows:
                 self.several, self.since, self._calm_from = True, now, None
                 self.episodes += 1
-        elif not odd:
-            if self._calm_from is None:
-                self._calm_from = now
-            elif now - self._calm_from >= self.window:
-                self.several = False
-        else:
+        elif not calm:
             self._calm_from = None
+        elif self._calm_from is None:
+            self._calm_from = now
+        elif now - self._calm_from >= self.window:  # a full window without evidence: one sender again
+            self.several = False
         return self.several
 
     @property
     def odd(self) -> int:
         """Stamps out of sequence in the window, as of the last call."""
         return len(self._odd)
-
-    @property
-    def count(self) -> int:
-        """Messages in the window, as of the last call."""
-        return len(self._times)
