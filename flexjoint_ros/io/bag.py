@@ -27,18 +27,13 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.rosbag2.storage_mcap import McapWriter
-from rosbags.typesys import Stores, get_typestore
 
 from flexjoint_ros.errors import BagError, MessageError
-from flexjoint_ros.io.cdr import JOINT_STATE, MULTI_ARRAY, RowsToJointStates
+from flexjoint_ros.io.cdr import JOINT_STATE, MULTI_ARRAY, RowsToJointStates, typestore
 
 __all__ = ["BagWriter", "TopicData", "bag_directory", "messages_on_disk", "read_bag", "recover"]
 
 MAX_CHUNK = 1 << 20  # rosbags closes a chunk at 1 MiB itself
-
-
-def typestore():
-    return get_typestore(Stores.ROS2_JAZZY)
 
 
 class _FlushingMcapWriter(McapWriter):

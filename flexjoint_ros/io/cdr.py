@@ -19,6 +19,7 @@ built, and the tests check them against rclpy's own serializer.
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Sequence
 from typing import Any
@@ -27,15 +28,20 @@ from rosbags.typesys import Stores, get_typestore
 
 from flexjoint_ros.errors import MessageError
 
-__all__ = ["JointStateCodec", "RowsToJointStates", "decode_float64", "encode_clock", "encode_float64"]
+__all__ = ["JointStateCodec", "RowsToJointStates", "decode_float64", "encode_clock", "encode_float64", "typestore"]
 
 _F64 = struct.Struct("<d")
 _STAMP = struct.Struct("<iI")
 # The CDR little-endian encapsulation header (representation id 0x0001, options 0).
 _F64_HEAD = b"\x00\x01\x00\x00"
-_STORE = get_typestore(Stores.ROS2_JAZZY)
 JOINT_STATE = "sensor_msgs/msg/JointState"
 MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+
+
+@functools.cache
+def typestore() -> Any:
+    """rosbags' ROS 2 Jazzy type store, one for the package: it builds each type's reader once."""
+    return get_typestore(Stores.ROS2_JAZZY)
 
 
 def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
@@ -50,9 +56,10 @@ def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
         if raw[:2] not in (b"\x00\x00", b"\x00\x01"):
             msg = f"cannot decode a {msgtype}: not CDR (encapsulation {raw[:4].hex() or 'missing'})"
             raise MessageError(msg)
-        msgdef = _STORE.get_msgdef(msgtype)
+        store = typestore()
+        msgdef = store.get_msgdef(msgtype)
         decode = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
-        message, _end = decode(raw[4:], 0, msgdef.cls, _STORE)
+        message, _end = decode(raw[4:], 0, msgdef.cls, store)
     except MessageError:
         raise
     except Exception as exc:  # rosbags raises struct, index and value errors alike on bad bytes
