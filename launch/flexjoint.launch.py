@@ -29,6 +29,7 @@ from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.app.run import default_params_file
 from flexjoint_ros.errors import ConfigError, ParameterError
 from flexjoint_ros.parameters import CONFIGS, load_params_file
+from flexjoint_ros.parameters.files import namespace_prefix
 
 ARGUMENTS = {
     "params_file": ("", "parameters file (default: the package's config/flexjoint.yaml)"),
@@ -124,7 +125,7 @@ def _nodes(context: LaunchContext) -> list[Any]:
 
     params_file, over, lockstep = _overrides(get)
     ns = get("namespace")
-    ns = "/" + ns.strip("/") if ns.strip("/") else ""
+    ns = namespace_prefix(ns)
     record = _flag(get("record"), "record")
     if _flag(get("separate"), "separate"):
         procs = {"plant": over["plant"], "controller": over["controller"]}

@@ -11,6 +11,7 @@ import numpy as np
 from flexjoint_ros.errors import BagError
 from flexjoint_ros.io.bag import TopicData, read_bag
 from flexjoint_ros.io.diagnostics import status_values
+from flexjoint_ros.parameters.files import namespace_prefix
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS
 from flexjoint_ros.runtime.plant import STATE_LABELS
 
@@ -41,7 +42,7 @@ def _bench(path: Path, topics: dict[str, TopicData], namespace: str | None) -> s
     """The namespace of the bench to read ("" at the root): ``namespace``, or the one the bag holds."""
     have = sorted(t for t, d in topics.items() if d.msgs)
     if namespace is not None:
-        ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        ns = namespace_prefix(namespace)
         if ns + INTERNALS not in have:
             msg = f"{path}: no {ns + INTERNALS} messages to plot (recorded topics: {have})"
             raise BagError(msg)

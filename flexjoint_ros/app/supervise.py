@@ -20,6 +20,7 @@ from typing import Any
 from flexjoint_ros.app.launch import node_command
 from flexjoint_ros.errors import RunError
 from flexjoint_ros.io.diagnostics import status_values
+from flexjoint_ros.parameters.files import namespace_prefix
 
 __all__ = ["DIAGNOSTICS", "GRACE_S", "Monitor", "Processes"]
 
@@ -105,7 +106,7 @@ class Monitor:
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.own = own_nodes
-        self.namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        self.namespace = namespace_prefix(namespace)
         self.node = rclpy.create_node(
             "flexjoint_run", namespace=namespace, context=self.ctx, start_parameter_services=False
         )

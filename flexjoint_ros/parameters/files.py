@@ -47,6 +47,7 @@ __all__ = [
     "join_name",
     "key_matches",
     "load_params_file",
+    "namespace_prefix",
     "node_values",
     "read_params_file",
     "resolve",
@@ -274,6 +275,11 @@ def load_params_file(
 def join_name(namespace: str, name: str) -> str:
     """``/lab`` + ``controller`` -> ``/lab/controller``."""
     return "/" + "/".join(p for p in (*namespace.strip("/").split("/"), name) if p)
+
+
+def namespace_prefix(namespace: str) -> str:
+    """What goes before a node's or topic's name: ``lab`` or ``/lab/`` -> ``/lab``, the root -> ``""``."""
+    return join_name(namespace, "").rstrip("/")
 
 
 def _ros_args(argv: Sequence[str]) -> tuple[list[str], str, dict[str, str]]:
