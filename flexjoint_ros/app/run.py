@@ -210,10 +210,10 @@ def _supervise(r: _Run, *, quiet: bool, stall_timeout: float) -> None:
 
 
 def _stop(r: _Run) -> None:
-    loop = tuple(p for p in r.plan.processes if p != "recorder")
-    r.procs.stop(loop)
+    recording = r.plan.host("recorder")  # its own process, or the bench with the loop in it
+    r.procs.stop(tuple(p for p in r.plan.processes if p != recording))
     # The recorder takes what is queued for it before it closes the bag.
-    r.procs.stop(("recorder",), grace=60.0)
+    r.procs.stop((recording,), grace=60.0)
     r.procs.close()
     r.monitor.close()
 
