@@ -219,15 +219,20 @@ def _close(nodes: Sequence[Node], executor: Any, rc: int) -> int:
     for node in others:
         if isinstance(node, LoopNode):
             node.closed = True
-    for node in [*reversed(others), *recorders]:
-        if node is (recorders[0] if recorders else None) and executor is not None:
-            for rec in recorders:
-                with contextlib.suppress(Exception):  # a context already gone: nothing left to take
-                    _drain(executor, rec)
-        close = getattr(node, "close", None)
-        if close is not None:
-            rc = close() or rc
+    for node in reversed(others):
+        rc = _close_one(node, rc)
+    if executor is not None:
+        for rec in recorders:
+            with contextlib.suppress(Exception):  # a context already gone: nothing left to take
+                _drain(executor, rec)
+    for rec in recorders:
+        rc = _close_one(rec, rc)
     return rc
+
+
+def _close_one(node: Node, rc: int) -> int:
+    close = getattr(node, "close", None)
+    return (close() or rc) if close is not None else rc
 
 
 def _teardown(nodes: Sequence[Node], rc: int, *, limit_s: float = 5.0) -> None:
