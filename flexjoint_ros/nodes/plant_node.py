@@ -121,13 +121,13 @@ class PlantNode(entry.LoopNode):
             return
         sec, nsec = divmod(s.stamp_ns, 1_000_000_000)
         if self.pub_clock is not None:
-            self.pub_clock.publish(encode_clock(s.stamp_ns))  # serialized: no conversion (nodes/wire.py)
+            self.pub_clock.publish(encode_clock(s.stamp_ns))  # serialized: no conversion (io/cdr.py)
         if self.cfg.publish_velocities:
             j = self._joint
             j.header.stamp.sec, j.header.stamp.nanosec = sec, nsec
             j.position, j.velocity = list(s.positions), [s.state[2], s.state[3]]
             self.pub_joint.publish(j)
-        else:  # serialized from a template: cheaper than rclpy's conversion (nodes/wire.py)
+        else:  # serialized from a template: cheaper than rclpy's conversion (io/cdr.py)
             self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions))
         if self.cfg.publish_true_state:
             self.state.add((s.stamp_ns * 1e-9, s.t, *s.state, s.applied))
