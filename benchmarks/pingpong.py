@@ -35,27 +35,39 @@ def sleep_loop(seconds: float) -> None:
     print(json.dumps(sleep_floor(seconds, TS)))
 
 
-def echo(kind: str) -> None:
-    import rclpy
+def _echo_node(rclpy, on_reply=lambda: None):
+    """The echo end: each JointState on pp_out answered by a Float64 of its first position on pp_back."""
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from flexjoint_ros.nodes.entry import make_executor, spin_loop
     from flexjoint_ros.nodes.topics import CONTROL_QOS, control_publisher
 
-    rclpy.init()
     node = rclpy.create_node("pingpong_echo")
     pub = control_publisher(node, Float64, "pp_back")
-    n = [0]
-    cpu0: list[float] = []
 
     def reply(m: JointState) -> None:
-        if not cpu0:
-            cpu0.append(time.process_time())
-        n[0] += 1
+        on_reply()
         pub.publish(Float64(data=m.position[0]))
 
     node.create_subscription(JointState, "pp_out", reply, CONTROL_QOS)
+    return node
+
+
+def echo(kind: str) -> None:
+    import rclpy
+
+    from flexjoint_ros.nodes.entry import make_executor, spin_loop
+
+    rclpy.init()
+    n = [0]
+    cpu0: list[float] = []
+
+    def counted() -> None:
+        if not cpu0:
+            cpu0.append(time.process_time())
+        n[0] += 1
+
+    node = _echo_node(rclpy, counted)
     ex = make_executor(kind)
     ex.add_node(node)
     stop = threading.Event()
@@ -78,10 +90,7 @@ def ping(kind: str, duration: float, *, composed: bool = False) -> None:
 
     rclpy.init()
     node = rclpy.create_node("pingpong_ping")
-    peer = rclpy.create_node("pingpong_echo") if composed else None
-    if peer is not None:
-        back = control_publisher(peer, Float64, "pp_back")
-        peer.create_subscription(JointState, "pp_out", lambda m: back.publish(Float64(data=m.position[0])), CONTROL_QOS)
+    peer = _echo_node(rclpy) if composed else None
     pub = control_publisher(node, JointState, "pp_out")
     sent: dict[float, float] = {}
     rtt: list[float] = []
