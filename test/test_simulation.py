@@ -135,3 +135,41 @@ def test_the_reference_trajectory_in_blocks_equals_the_step_by_step_recursion():
 def test_command_samples_equal_the_command_at_each_sample():
     for c in (Command("step", 2.0), Command("square", 1.5, 0.3), Command("sine", 0.7, 0.25)):
         np.testing.assert_allclose(c.samples(1000, TS), [c(i * TS) for i in range(1000)], rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize(("k", "tau"), [(1.0, 0.01), (5.0, 0.01), (1.0, 0.001), (5.0, 0.001)])
+def test_the_sampled_loop_converges_to_the_exact_continuous_solution_at_first_order(k, tau):
+    # The paper's four cases (40 % uncertainty, 2 sin t, unit step, 10 s). The sampled plant
+    # takes the disturbance through its own (perturbed) b, the paper's through the nominal b:
+    # 2 / 1.4 through 1.4 b4 is the same input. Forward Euler and the ZOH are first order.
+    from flexjoint_ros.core.continuous import simulate_exact
+    from flexjoint_ros.core.plant import Disturbance
+
+    exact_loop = paper_loop(k, tau)
+    sample_times = np.array([tau / 4, tau / 8, tau / 16])
+    traj_err, u_err, rms_err, max_u_err = [], [], [], []
+    for ts in sample_times:
+        sc = SampledScenario(
+            PAPER_PLANT,
+            PAPER_REFERENCE,
+            Gains(k, tau, ts),
+            true_phase=PAPER_PLANT,
+            uncertainty=0.4,
+            voltage_limit=None,
+            disturbance=Disturbance(2.0 / 1.4, 1.0 / (2.0 * np.pi)),
+        )
+        run = simulate_sampled(sc, record=True)
+        exact = simulate_exact(exact_loop, duration=sc.duration - ts, dt_out=ts)  # the same sample instants
+        tr, e_exact = run.trajectories, exact.tracking_error
+        assert len(tr["y"]) == len(e_exact)
+        traj_err.append(np.max(np.abs(tr["y"] - tr["y_m"] - e_exact)) / np.max(np.abs(e_exact)))
+        u_err.append(np.max(np.abs(tr["u"] - exact.u)))
+        rms = exact.metrics()
+        rms_err.append(abs(float(run.rms_tracking_error) / rms["rms_tracking_error"] - 1.0))
+        max_u_err.append(abs(float(run.max_abs_voltage) / rms["max_abs_voltage"] - 1.0))
+    for name, err in (("tracking error", traj_err), ("voltage", u_err)):
+        slope = np.polyfit(np.log(sample_times), np.log(err), 1)[0]
+        assert np.all(np.diff(err) < 0), (name, err)
+        assert 0.9 < slope < 1.8, (name, slope, err)  # first order, approached from above
+    # the paper's figures of merit: within 0.1 % of the exact ones at Ts = tau / 16
+    assert rms_err[-1] < 1e-3 and max_u_err[-1] < 1e-3, (rms_err, max_u_err)
