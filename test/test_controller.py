@@ -177,3 +177,43 @@ def test_a_reset_that_keeps_the_estimate_starts_from_the_last_disturbance_estima
     assert first.e_hat == pytest.approx(last, rel=1e-12)
     c.reset(z)  # a plain reset forgets it
     assert c.step(z, 1.0).e_hat == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_recovery_starts_the_reported_model_at_the_joint_and_brings_the_joint_to_rest_at_the_set_point():
+    # Nominal plant, full state, no disturbance: the law's only freedom is the recovery.
+    # From a joint coasting at 3 rad/s with a ringing arm, the loop must follow the
+    # recovery's prediction (e_dot = A_r e, integrated here by the plant's own exact step)
+    # and end at rest at the set-point of the unit-DC model, which the reported model reaches.
+    from flexjoint_ros.core.model import UNIT_DC_REFERENCE
+    from flexjoint_ros.core.plant import NO_DISTURBANCE, PlantSimulator
+
+    ts, r = 1e-4, -0.35
+    c = UdeSlidingModeController(PAPER_PLANT, UNIT_DC_REFERENCE, Gains(5.0, 0.01, ts))
+    plant = PlantSimulator(
+        PAPER_PLANT.A, PAPER_PLANT.B, sample_time=ts, voltage_limit=None, disturbance=NO_DISTURBANCE,
+        counts_per_rev=None, encoder_states=(0, 1, 2, 3), x0=[0.2, -3.0, -20.0, 600.0],
+    )  # fmt: skip
+    c.reset(plant.x, keep_estimate=True, recover=r)
+    gaps, tips = [], []
+    for _ in range(round(3.0 / ts)):
+        out = c.step(plant.x, r)
+        gaps.append(abs(plant.x[0] - out.z_m[0]))
+        tips.append(plant.x[0])
+        plant.step(out.u)
+    assert gaps[0] < 1e-15  # the reported model starts at the joint
+    assert max(gaps) < 1e-3  # and the joint follows it (first order in Ts)
+    assert min(tips) >= r - 0.01  # no swing past the set-point
+    assert abs(tips[-1] - r) < 1e-4 and abs(plant.x[1]) < 1e-3  # at rest there
+    assert c.recovering == 0
+
+
+def test_a_recovery_is_for_one_loop_and_outside_it_the_law_is_untouched():
+    c = UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, Gains(5.0, 0.01, TS), batch=2)
+    with pytest.raises(ParameterError, match="one loop"):
+        c.reset(np.zeros((2, 4)), recover=1.0)
+    a = UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, Gains(5.0, 0.01, TS))
+    b = UdeSlidingModeController(PAPER_PLANT, PAPER_REFERENCE, Gains(5.0, 0.01, TS))
+    b.reset(np.zeros(4), recover=1.0)
+    b.reset(np.zeros(4))  # a plain reset ends a recovery
+    z = np.array([0.1, 0.2, -3.0, 40.0])
+    assert a.step(z, 1.0).u == b.step(z, 1.0).u

@@ -433,6 +433,53 @@ def test_a_stalled_controller_resumes_on_the_newest_sample_within_the_limit(stal
     assert p.counters.watchdog_trips == 1  # the plant held 0 V meanwhile
 
 
+def tip_after_a_stall(stall: str, first: int, n: int, steps: int = 10_000):
+    """The shipped set-point (unit-DC model, a 0.35 rad square wave, here with its edge at
+    5 s), free-running; the controller (SIGSTOP: its samples queue, the plant's watchdog
+    holds 0 V) or the plant (no ticks; on resume the physics catches up under the held
+    voltage) stopped over samples [first, first + n). Returns the true tip per sample."""
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    p = make_plant()
+    p.start(T0, ns(T0))
+    queue, tip = [], []
+    for i in range(1, steps):
+        now = T0 + i * TS + 1e-5
+        stopped = first <= i < first + n
+        s = None if stall == "plant" and stopped else p.tick(now)
+        if s is not None:
+            queue.append(s)
+        if not (stall == "controller" and stopped):
+            for s in queue:
+                out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now + 3e-4)
+                if out is not None:
+                    p.on_command(out.u, now + 3e-4)
+            queue.clear()
+            if (stop := c.tick(now + 3e-4)) is not None:
+                p.on_command(stop.u, now + 3e-4)
+        tip.append(p.sim.x[0] + p.sim.x[1])
+    assert c.reinitialisations == (1 if n else 0)
+    return np.array(tip)
+
+
+@pytest.mark.parametrize(("stall", "n"), [("controller", 200), ("plant", 300)])
+@pytest.mark.parametrize("first", [5020, 5100, 5500])
+def test_after_a_stall_mid_move_the_tip_neither_swings_past_the_set_point_nor_lingers(stall, n, first):
+    # Mid-move: the set-point stepped from +0.35 to -0.35 at 5 s. Before the recovery the
+    # model restarted at the joint's full state and its slow poles carried the tip 1.3 to
+    # 2.4 steps past the set-point (126-340 % after a 0.2 s controller stall, 55-143 % after
+    # a 0.3 s plant stall, measured on this test's scenarios).
+    set_point, step = -0.35, 0.7
+    tip = tip_after_a_stall(stall, first, n)
+    resume, edge = first + n, 9990  # the next edge is at 10 s
+    overshoot = max(0.0, set_point - np.min(tip[resume:edge])) / step
+    assert overshoot <= 0.20, overshoot
+    assert abs(tip[resume + 2500] - set_point) <= 0.05 * step, tip[resume + 2500]
+    # from there on, within the loop's own envelope (the same run without a stall)
+    quiet = tip_after_a_stall(stall, 0, 0)
+    envelope = np.max(np.abs(quiet[resume + 2500 : edge] - set_point))
+    assert np.max(np.abs(tip[resume + 2500 : edge] - set_point)) <= envelope + 0.01 * step
+
+
 def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up():
     c, p = make_controller(), make_plant()
     rows, steps, _ = free_running(c, p, 3000, stall=(1000, 500), restart_at=1200)

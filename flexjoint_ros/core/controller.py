@@ -33,6 +33,25 @@ and the integrators are kept from winding up while it is clipped
 
 The paper's example keeps the unlimited law (``voltage_limit=None``).
 
+Resume after a gap (:meth:`UdeSlidingModeController.reset` with ``recover``): the law
+never reads ``z_m``; with sigma at 0 it makes the plant obey the model's dynamics *from
+its own state*. After a gap that state can be far from rest (the joint coasting at
+3 rad/s, the arm ringing), and the model's slow poles turn it into a long excursion: a
+0.2 s stall mid-move took the tip 2.5 times the step past the set-point. So the model
+restarts *at rest*: at its equilibrium for the present command where it has one (a
+unit-DC model: at the set-point), else (the paper's, a rate command) at the joint's
+angle; and for ``recovery_time`` the error to it,
+``e = z - z_m``, is made to decay with fast real poles instead of the model's own: in the
+paper's terms the surface's integrator and the equivalent control get the terms
+
+    zeta_dot += -b4 w (a_r - a_m) . e,      u_eq += w (a_r - a_m) . e / b4
+
+(``a_r`` the last row of ``(s + p)^4``, ``p = recovery_pole``), which make
+``sigma = b'e + zeta'`` with ``zeta'_dot = -b'A_r e``: at sigma = 0, ``e_dot = A_r e``. The
+weight ``w`` goes from 1 to 0 over the last third of the recovery, when e has decayed,
+so the hand-back to the paper's law is bumpless; outside a recovery the terms are not
+computed at all (the law is the paper's, bit for bit).
+
 A gain change (:meth:`UdeSlidingModeController.set_gains`) is bumpless: ``integral(sigma)`` is
 re-initialised so that the voltage of the next step, computed from the same
 sigma, is the one the old gains would have given; from there the new error
@@ -41,6 +60,7 @@ dynamics (poles ``-k``, ``-1/tau``) take over. ``zeta`` and ``z_m`` are kept.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -158,6 +178,8 @@ class UdeSlidingModeController:
         use_ude: bool = True,
         voltage_limit: float | None = None,
         anti_windup: str = "back_calculation",
+        recovery_pole: float = 30.0,
+        recovery_time: float = 2.0,
     ) -> None:
         if voltage_limit is not None:
             voltage_limit = finite_positive("voltage_limit", voltage_limit, " V")
@@ -178,6 +200,19 @@ class UdeSlidingModeController:
         self._zeta_z = -plant.b4 * np.asarray(reference.am)
         self._zeta_u = -plant.b4 * reference.bm4
         self.Ts: float = self._check(gains)[1]
+        p = finite_positive("recovery_pole", recovery_pole, " rad/s")
+        self.recovery_samples = max(3, round(finite_positive("recovery_time", recovery_time, " s") / self.Ts))
+        # (s + p)^4 = s^4 + 4p s^3 + 6p^2 s^2 + 4p^3 s + p^4, as a last row minus the model's
+        row = -np.array([p**4, 4 * p**3, 6 * p**2, 4 * p])
+        self._recovery_row = row - np.asarray(reference.am)
+        # The error the recovery makes decay, predicted (e_dot = A_r e, exactly per sample):
+        # z_m + e_pred is the trajectory the loop is made to follow, from the joint's state
+        # to the model at rest; it is what the step reports as z_m while recovering.
+        A_r = np.diag(np.ones(3), 1)
+        A_r[3] = row
+        self._recovery_step = expm(A_r * self.Ts)
+        self._e_pred = np.zeros(4)
+        self.recovering = 0  # samples of recovery left
         self.zeta: FloatArray | float = 0.0
         self.integral: FloatArray | float = 0.0
         self._last_sigma: FloatArray | float = 0.0
@@ -232,14 +267,32 @@ class UdeSlidingModeController:
             self._k = np.array([g.k for g in seq])
             self._inv_tau = 1.0 / np.array([g.tau for g in seq])
 
-    def reset(self, z0: ArrayLike, z_m0: ArrayLike | None = None, *, keep_estimate: bool = False) -> None:
+    def reset(
+        self,
+        z0: ArrayLike,
+        z_m0: ArrayLike | None = None,
+        *,
+        keep_estimate: bool = False,
+        recover: float | None = None,
+    ) -> None:
         """Start at plant state ``z0``: ``zeta = -b'z0`` (so sigma = 0), integral 0.
 
         The reference model starts at ``z_m0``, by default at ``z0`` (zero initial
         tracking error, as in the paper where both are 0). With ``keep_estimate``
         the integral is set so that the UDE's estimate of the disturbance is the
         last one it made, not 0: after a gap the loop resumes knowing what it knew.
+        ``recover`` (after a gap; one loop) is the command u_m at the resume: the model
+        starts at rest (module doc) and the error to it decays with the recovery poles.
         """
+        if recover is not None:
+            if self.batch is not None:
+                msg = "a recovery is for one loop (the nodes'), not a batch"
+                raise ParameterError(msg)
+            dc = self.reference.dc_gain
+            rest = dc * float(recover) if math.isfinite(dc) else float(np.asarray(z0)[0])
+            z_m0 = np.array([rest, 0.0, 0.0, 0.0])
+            self._e_pred = np.asarray(z0, dtype=np.float64) - z_m0
+        self.recovering = 0 if recover is None else self.recovery_samples
         last_u_n = self._last_u_n
         z0 = np.array(z0, dtype=np.float64)
         shape = (4,) if self.batch is None else (self.batch, 4)
@@ -262,6 +315,15 @@ class UdeSlidingModeController:
         z3 = z[..., 3]
         sigma = self._b4 * z3 + self.zeta
         u_eq = -(z @ self.L) + self.M * u_m - self._k * self._inv_btb * sigma
+        recovery, z_m = 0.0, self.z_m
+        if self.recovering:
+            # w = 1, then down to 0 over the last third (the module doc)
+            w = min(1.0, 3.0 * self.recovering / self.recovery_samples)
+            recovery = w * float(self._recovery_row @ (z - self.z_m))
+            u_eq = u_eq + recovery / self._b4
+            self.recovering -= 1
+            z_m = self.z_m + self._e_pred
+            self._e_pred = self._recovery_step @ self._e_pred
         if self.use_ude:
             u_n = -(sigma + self._k * self.integral) * (self._inv_tau * self._inv_btb)
         else:
@@ -270,14 +332,14 @@ class UdeSlidingModeController:
         lim = self.voltage_limit
         if lim is None:
             u = u_raw
-            zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m
+            zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m - self._b4 * recovery
             int_dot = sigma
         else:
             if self.batch is None:
                 u = min(max(u_raw, -lim), lim)
             else:
                 u = np.clip(u_raw, -lim, lim)
-            zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m
+            zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m - self._b4 * recovery
             int_dot = sigma
             if self.anti_windup == "back_calculation":
                 # sigma_dot then sees the disturbance, not the missing voltage
@@ -288,7 +350,7 @@ class UdeSlidingModeController:
                 int_dot = int_dot * free
             elif self.anti_windup == "integral":
                 int_dot = int_dot * (u == u_raw)
-        out = ControlStep(u, sigma, -u_n, u_eq, u_n, self.z_m, u_raw)
+        out = ControlStep(u, sigma, -u_n, u_eq, u_n, z_m, u_raw)
         self._last_sigma, self._last_u_n = sigma, u_n
         # Advance the states to the next sample.
         self.zeta = self.zeta + self.Ts * zeta_dot

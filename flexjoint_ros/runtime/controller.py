@@ -302,9 +302,11 @@ class ControllerRuntime:
         z = self.estimator.step(pos, vel)
         self._warming -= 1
         if not self._warming:
-            # the next step starts from here: the model at the joint's state, sigma at 0,
-            # the disturbance estimate the one from before the gap
-            self.controller.reset(z, keep_estimate=True)
+            # the next step starts from here: sigma at 0, the disturbance estimate the one
+            # from before the gap, and a recovery from the joint's state to the model at
+            # rest (core/controller.py: no swing past the set-point)
+            assert self._latest is not None  # this sample's, set before a warm-up step
+            self.controller.reset(z, keep_estimate=True, recover=self._u_m(self._latest[2]))
         return ControlOutput(0.0, [])
 
     # ------------------------------------------------------------------ control
