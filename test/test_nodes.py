@@ -318,7 +318,10 @@ def test_a_second_voltage_sender_is_held_within_50_ms_of_its_first_messages_and_
         intruder = plant.__class__.__mro__[1]("intruder", context=ctx)
         ex.add_node(intruder)
         second = intruder.create_publisher(Float64, "motor_voltage", 50)
-        assert spin_until(ex, lambda: second.get_subscription_count() > 0, 5.0)
+        diag = Collector(intruder, "/diagnostics", DiagnosticArray)
+        assert spin_until(
+            ex, lambda: second.get_subscription_count() > 0 and plant.diag.pub.get_subscription_count(), 5.0
+        )
         _answering(intruder, pub, 3.0)
         spin_until(ex, lambda: False, 0.1)
         assert not plant.rt.exclusive_hold
@@ -328,9 +331,11 @@ def test_a_second_voltage_sender_is_held_within_50_ms_of_its_first_messages_and_
         assert plant.rt.exclusive_hold
         assert plant.source.watch.since - first <= 0.05, plant.source.watch.since - first
         seen = len(states.msgs)
-        diag = Collector(intruder, "/diagnostics", DiagnosticArray)
         _send(ex, fight, 0.1)
         held = [m.data[6] == 0.0 for m in states.msgs[seen + 1 :]]
+        # the hold was said on /diagnostics at once (the controller freezes on it), not at the 1 Hz status
+        said = [m for m in diag.msgs if any(v.get("holding") is True for _, _, v in statuses([m], "plant"))]
+        assert said, [v.get("holding") for _, _, v in statuses(diag.msgs, "plant")]
         # neither master is obeyed (this test loop sends for both: a stall of it that lets go of the
         # hold for a moment lets a sample or two through before the next messages show two again)
         assert len(held) > 50 and sum(held) >= 0.9 * len(held)
@@ -346,6 +351,31 @@ def test_a_second_voltage_sender_is_held_within_50_ms_of_its_first_messages_and_
         assert not plant.rt.exclusive_hold and plant.source.publishers() == 2
         assert states.msgs[-1].data[6] == 3.0  # one sender again: obeyed
         assert plant.source.watch.episodes >= 1 and time.monotonic() - quiet < 1.0
+
+
+def test_the_controller_freezes_while_its_plant_says_it_holds_and_no_other_plant_can_say_it():
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    with ros_context() as (ctx, ex):
+        ctrl = ControllerNode(context=ctx)
+        probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
+        diag = probe.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        for n in (ctrl, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: diag.get_subscription_count() > 0, 5.0)
+
+        def say(name: str, holding: bool) -> None:
+            kv = [KeyValue(key="holding", value="true" if holding else "false")]
+            diag.publish(DiagnosticArray(status=[DiagnosticStatus(name=name, values=kv)]))
+
+        say("lab/plant", True)  # another namespace's plant
+        spin_until(ex, lambda: False, 0.2)
+        assert not ctrl.rt.plant_holding
+        say("plant", True)
+        assert spin_until(ex, lambda: ctrl.rt.plant_holding, 2.0)
+        say("plant", False)
+        assert spin_until(ex, lambda: not ctrl.rt.plant_holding, 2.0)
+        assert ctrl.diagnostics()["plant_holds"] == 1
 
 
 def _plant_sample(pub, stamp_ns: int, msg):

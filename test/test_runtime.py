@@ -480,6 +480,44 @@ def test_after_a_stall_mid_move_the_tip_neither_swings_past_the_set_point_nor_li
     assert np.max(np.abs(tip[resume + 2500 : edge] - set_point)) <= envelope + 0.01 * step
 
 
+def a_plant_hold(first: int, n: int, *, told: bool, latency: int = 5, steps: int = 9000):
+    """The plant holds 0 V over samples [first, first + n) (a second sender) while the controller
+    goes on; with ``told`` its status reaches the controller ``latency`` samples after each edge."""
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    p = make_plant()
+    p.start(T0, ns(T0))
+    e_hat, u = [], []
+    for i in range(1, steps):
+        now = T0 + i * TS + 1e-5
+        p.exclusive_hold = first <= i < first + n
+        if told and i in (first + latency, first + n + latency):
+            c.on_plant_hold(i == first + latency)
+        s = p.tick(now)
+        assert s is not None
+        out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now + 3e-4)
+        assert out is not None  # one command per sample, held or not
+        p.on_command(out.u, now + 3e-4)
+        e_hat.append(out.internals[4] if out.internals else math.nan)
+        u.append(out.u)
+    return np.array(e_hat), np.array(u), c
+
+
+@pytest.mark.parametrize(("first", "n"), [(3000, 500), (7000, 300)])
+def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(first, n):
+    quiet, _, _ = a_plant_hold(0, 0, told=False)
+    steady = np.nanmax(np.abs(quiet[1000:]))  # the 2 V disturbance, estimated: about 2.8 V
+    blind, _, _ = a_plant_hold(first, n, told=False)
+    told, u, c = a_plant_hold(first, n, told=True)
+    after = slice(first + n, first + n + 2000)
+    # not told, the UDE takes the missing voltage for a disturbance: 9-10 V (measured)
+    assert np.nanmax(np.abs(blind[after])) > 2.5 * steady
+    # told: frozen over the hold, rewound to before it, one re-initialisation after it
+    assert c.plant_holds == 1 and c.held_samples >= n - 10 and c.reinitialisations == 1
+    assert np.nanmax(np.abs(told[after])) < 1.5 * steady
+    assert np.all(u[first + 6 : first + n] == 0.0)  # 0 V while held: the law did not step
+    assert np.max(np.abs(u)) <= 10.0
+
+
 def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up():
     c, p = make_controller(), make_plant()
     rows, steps, _ = free_running(c, p, 3000, stall=(1000, 500), restart_at=1200)

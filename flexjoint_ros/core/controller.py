@@ -178,7 +178,7 @@ class UdeSlidingModeController:
         use_ude: bool = True,
         voltage_limit: float | None = None,
         anti_windup: str = "back_calculation",
-        recovery_pole: float = 30.0,
+        recovery_poles: Sequence[float] = (30.0, 30.0, 30.0, 30.0),
         recovery_time: float = 2.0,
     ) -> None:
         if voltage_limit is not None:
@@ -200,10 +200,13 @@ class UdeSlidingModeController:
         self._zeta_z = -plant.b4 * np.asarray(reference.am)
         self._zeta_u = -plant.b4 * reference.bm4
         self.Ts: float = self._check(gains)[1]
-        p = finite_positive("recovery_pole", recovery_pole, " rad/s")
+        poles = [finite_positive("recovery_poles", q, " rad/s") for q in recovery_poles]
+        if len(poles) != 4:
+            msg = f"recovery_poles needs 4 values (rad/s, as -p), got {len(poles)}"
+            raise ParameterError(msg)
         self.recovery_samples = max(3, round(finite_positive("recovery_time", recovery_time, " s") / self.Ts))
-        # (s + p)^4 = s^4 + 4p s^3 + 6p^2 s^2 + 4p^3 s + p^4, as a last row minus the model's
-        row = -np.array([p**4, 4 * p**3, 6 * p**2, 4 * p])
+        # prod (s + p_i) = s^4 + c3 s^3 + c2 s^2 + c1 s + c0, as a last row minus the model's
+        row = -np.poly(-np.array(poles))[:0:-1]
         self._recovery_row = row - np.asarray(reference.am)
         # The error the recovery makes decay, predicted (e_dot = A_r e, exactly per sample):
         # z_m + e_pred is the trajectory the loop is made to follow, from the joint's state
@@ -308,6 +311,10 @@ class UdeSlidingModeController:
             # u_n = -(sigma + k I) / (tau b'b) with sigma = 0
             self.integral = -last_u_n / (self._inv_tau * self._inv_btb) / self._k
         self._last_u_n = last_u_n if keep_estimate else 0.0 * self._last_sigma
+
+    def set_estimate(self, e_hat: float | FloatArray) -> None:
+        """The disturbance estimate a ``reset(..., keep_estimate=True)`` starts from."""
+        self._last_u_n = -np.asarray(e_hat, dtype=np.float64) if self.batch is not None else -float(e_hat)
 
     def step(self, z: ArrayLike, u_m: float | FloatArray) -> ControlStep:
         """One control step: the voltage for measured ``z`` and command ``u_m``."""

@@ -62,6 +62,7 @@ class ControllerNode(entry.LoopNode):
         self.create_subscription(JointState, "joint_states", self._on_joint_states, newest, raw=True)
         self._codec = JointStateCodec(cfg.joint_names)
         self.source = topics.SingleSource(self, "joint_states", cfg.sample_time, exclusive=cfg.exclusive_command)
+        topics.watch_plant_hold(self, self.rt.on_plant_hold)  # 0 V held against the commands: frozen
         ref_qos = topics.control_qos("best_effort")  # matches a publisher of either reliability (a script)
         self.create_subscription(Float64, "reference", self._on_reference, ref_qos)
         if cfg.lockstep and cfg.trigger == "timer":  # on the node's clock, /clock: a timer on simulated time

@@ -50,7 +50,7 @@ class PlantNode(entry.LoopNode):
         self._joint = JointState(name=list(cfg.joint_names))
         self._codec = JointStateCodec(cfg.joint_names)
         self._next_check = self._next_diag = time.monotonic()
-        self._watchdog, self._missing, self._done_logged = entry.Edge(self), entry.Edge(self), False
+        self._watchdog, self._missing, self._done_logged, self._held = entry.Edge(self), entry.Edge(self), False, False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started
         entry.set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(plant_banner(cfg))
@@ -103,8 +103,9 @@ class PlantNode(entry.LoopNode):
                              lambda: f"commands are back after {self.rt.counters.longest_wait:.2f} s")  # fmt: skip
         self._watchdog.update(self.rt.watchdog_active, lambda: f"no command for {self.cfg.command_timeout:g} s: "
                               "hold 0 V", lambda: "commands are back")  # fmt: skip
-        if now >= self._next_diag:  # 5 Hz until started: a run waits for the readers it reports
-            self._next_diag = now + (1.0 if self.rt.started else 0.2)
+        # 5 Hz until started; a hold and its end at once (the controller freezes its integrators)
+        if now >= self._next_diag or self.rt.holding != self._held:
+            self._next_diag, self._held = now + (1.0 if self.rt.started else 0.2), self.rt.holding
             self._send_status()
 
     def _send_status(self) -> None:

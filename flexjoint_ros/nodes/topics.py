@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import importlib
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
@@ -17,6 +18,8 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from std_msgs.msg import Empty, Float64MultiArray, MultiArrayDimension
 
 from flexjoint_ros.errors import ConfigError
+from flexjoint_ros.io.diagnostics import status_values
+from flexjoint_ros.parameters.files import join_name
 from flexjoint_ros.runtime.senders import SenderWatch
 
 __all__ = [
@@ -164,6 +167,23 @@ class SingleSource:
     def holding(self) -> bool:
         """Two senders and ``exclusive``: the loop holds 0 V."""
         return self.exclusive and self.watch.several
+
+
+def watch_plant_hold(node: Node, on_change: Callable[[bool], None], *, plant: str = "plant") -> None:
+    """Call ``on_change(holding)`` when the plant of the node's namespace says on ``/diagnostics``
+    that it holds 0 V against the commands, or no longer does (it says so at once)."""
+    name = join_name(node.get_namespace(), plant).lstrip("/")
+    held = [False]
+
+    def on_status(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == name:
+                holding = status_values(status).get("holding") is True
+                if holding != held[0]:
+                    held[0] = holding
+                    on_change(holding)
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_status, 50)
 
 
 def latched_trigger(node: Node, topic: str, *, already: bool = False) -> threading.Event:

@@ -32,6 +32,7 @@ What it guarantees, each tested on the runtime with an injected clock:
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -109,6 +110,14 @@ class ControllerRuntime:
     _stepped_ns: int | None = None
     _warming: int = 0
     _stalled: bool = False
+    #: the plant says it holds 0 V against the commands (on_plant_hold)
+    plant_holding: bool = False
+    plant_holds: int = 0
+    held_samples: int = 0
+    #: How far back the disturbance estimate is rewound when a hold is noticed: the
+    #: plant's detection (a second sender within 50 ms) and its status's way here.
+    hold_lookback: int = 60
+    _estimates: deque[float] = field(default_factory=deque)
 
     # ------------------------------------------------------------------ inputs
 
@@ -120,6 +129,23 @@ class ControllerRuntime:
         if command is not None:
             self.command = command
             self.override = None
+
+    def on_plant_hold(self, holding: bool) -> None:
+        """The plant holds 0 V against the commands (its watchdog, two senders), or stopped.
+
+        Meanwhile the law does not step: its integrators and the UDE would take the missing
+        voltage for a disturbance and wind up (to -6.6 V in a probe). The estimate goes
+        back to the one from ``hold_lookback`` samples before the hold was noticed, and
+        the release is a gap: a warm-up, then a recovery from the joint's state.
+        """
+        if holding == self.plant_holding:
+            return
+        self.plant_holding = holding
+        if holding:
+            self.plant_holds += 1
+            if self._estimates:
+                self.controller.set_estimate(self._estimates[0])
+        self.stale = self.started  # the release re-initialises (a hold before the start is no gap)
 
     def on_reference(self, value: float) -> bool:
         """u_m from the reference topic; False (ignored) when not finite."""
@@ -229,6 +255,9 @@ class ControllerRuntime:
         if self._offset is None and not self.lockstep:
             self._offset = now - stamp_ns * 1e-9
         self._latest = (pos, vel, stamp_ns)
+        if self.plant_holding:
+            self.held_samples += 1
+            return ControlOutput(0.0, [])  # one command per sample still: what the plant waits on
         if self._warming:
             return self._warm_up(pos, vel)
         if (
@@ -318,10 +347,15 @@ class ControllerRuntime:
         return self.command((stamp - self._t0_ns) * 1e-9)
 
     def _step(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> ControlOutput:
+        if self.plant_holding:
+            return ControlOutput(0.0, [])  # the timer triggers: frozen as on a measurement
         z = self.estimator.step(pos, vel)
         u_m = self._u_m(stamp)
         out: ControlStep = self.controller.step(z, u_m)
         self.steps += 1
+        self._estimates.append(float(out.e_hat))
+        if len(self._estimates) > self.hold_lookback:
+            self._estimates.popleft()
         zm = out.z_m
         u = float(out.u)
         return ControlOutput(
@@ -393,4 +427,6 @@ class ControllerRuntime:
             "timeouts": self.timeouts,
             "resyncs": self.resyncs,
             "reinitialisations": self.reinitialisations,
+            "plant_holds": self.plant_holds,
+            "held_samples": self.held_samples,
         }

@@ -200,6 +200,11 @@ class PlantRuntime:
             return self._paced_publish(now) if self.paced else self._publish(now)
         return None
 
+    @property
+    def holding(self) -> bool:
+        """0 V is held against the controller's commands (its watchdog, or two senders)."""
+        return self.watchdog_active or self.exclusive_hold
+
     def hold_zero(self, now: float) -> bool:
         """True when 0 V must be held: no command yet, or the watchdog has tripped."""
         if self._last_command is None or self.exclusive_hold:
@@ -317,6 +322,7 @@ class PlantRuntime:
             "watchdog_trips": c.watchdog_trips,
             "watchdog_active": self.watchdog_active,
             "exclusive_hold": self.exclusive_hold,
+            "holding": self.holding,
             "samples_published": c.published,
             "samples_on_time": c.on_time,
             "samples_late": c.late,
