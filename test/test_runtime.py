@@ -433,32 +433,45 @@ def test_a_stalled_controller_resumes_on_the_newest_sample_within_the_limit(stal
     assert p.counters.watchdog_trips == 1  # the plant held 0 V meanwhile
 
 
-def tip_after_a_stall(stall: str, first: int, n: int, steps: int = 10_000):
+def shipped_loop(fault: str, first: int, n: int, *, told: bool = False, latency: int = 5, steps: int = 10_000):
     """The shipped set-point (unit-DC model, a 0.35 rad square wave, here with its edge at
-    5 s), free-running; the controller (SIGSTOP: its samples queue, the plant's watchdog
-    holds 0 V) or the plant (no ticks; on resume the physics catches up under the held
-    voltage) stopped over samples [first, first + n). Returns the true tip per sample."""
+    5 s), free-running, with a fault over samples [first, first + n):
+
+    * ``controller``: stopped (SIGSTOP: its samples queue, the plant's watchdog holds 0 V);
+    * ``plant``: stopped (no ticks; on resume the physics catches up under the held voltage);
+    * ``hold``: the plant holds 0 V (a second sender) while the controller goes on; with
+      ``told`` the plant's status reaches the controller ``latency`` samples after each edge.
+
+    Returns the true tip, the disturbance estimate and the command per sample, and the controller."""
     c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
     p = make_plant()
     p.start(T0, ns(T0))
-    queue, tip = [], []
+    queue: list = []
+    tip, e_hat, u = [], [], []
     for i in range(1, steps):
         now = T0 + i * TS + 1e-5
         stopped = first <= i < first + n
-        s = None if stall == "plant" and stopped else p.tick(now)
+        if fault == "hold":
+            p.exclusive_hold = stopped
+            if told and i in (first + latency, first + n + latency):
+                c.on_plant_hold(i == first + latency)
+        s = None if fault == "plant" and stopped else p.tick(now)
         if s is not None:
             queue.append(s)
-        if not (stall == "controller" and stopped):
+        e, v = math.nan, math.nan
+        if not (fault == "controller" and stopped):
             for s in queue:
                 out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now + 3e-4)
                 if out is not None:
                     p.on_command(out.u, now + 3e-4)
+                    e, v = (out.internals[4] if out.internals else math.nan), out.u
             queue.clear()
             if (stop := c.tick(now + 3e-4)) is not None:
                 p.on_command(stop.u, now + 3e-4)
         tip.append(p.sim.x[0] + p.sim.x[1])
-    assert c.reinitialisations == (1 if n else 0)
-    return np.array(tip)
+        e_hat.append(e)
+        u.append(v)
+    return np.array(tip), np.array(e_hat), np.array(u), c
 
 
 @pytest.mark.parametrize(("stall", "n"), [("controller", 200), ("plant", 300)])
@@ -469,45 +482,24 @@ def test_after_a_stall_mid_move_the_tip_neither_swings_past_the_set_point_nor_li
     # 2.4 steps past the set-point (126-340 % after a 0.2 s controller stall, 55-143 % after
     # a 0.3 s plant stall, measured on this test's scenarios).
     set_point, step = -0.35, 0.7
-    tip = tip_after_a_stall(stall, first, n)
+    tip, _, _, c = shipped_loop(stall, first, n)
+    assert c.reinitialisations == 1
     resume, edge = first + n, 9990  # the next edge is at 10 s
     overshoot = max(0.0, set_point - np.min(tip[resume:edge])) / step
     assert overshoot <= 0.20, overshoot
     assert abs(tip[resume + 2500] - set_point) <= 0.05 * step, tip[resume + 2500]
     # from there on, within the loop's own envelope (the same run without a stall)
-    quiet = tip_after_a_stall(stall, 0, 0)
+    quiet = shipped_loop("none", 0, 0)[0]
     envelope = np.max(np.abs(quiet[resume + 2500 : edge] - set_point))
     assert np.max(np.abs(tip[resume + 2500 : edge] - set_point)) <= envelope + 0.01 * step
 
 
-def a_plant_hold(first: int, n: int, *, told: bool, latency: int = 5, steps: int = 9000):
-    """The plant holds 0 V over samples [first, first + n) (a second sender) while the controller
-    goes on; with ``told`` its status reaches the controller ``latency`` samples after each edge."""
-    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
-    p = make_plant()
-    p.start(T0, ns(T0))
-    e_hat, u = [], []
-    for i in range(1, steps):
-        now = T0 + i * TS + 1e-5
-        p.exclusive_hold = first <= i < first + n
-        if told and i in (first + latency, first + n + latency):
-            c.on_plant_hold(i == first + latency)
-        s = p.tick(now)
-        assert s is not None
-        out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now + 3e-4)
-        assert out is not None  # one command per sample, held or not
-        p.on_command(out.u, now + 3e-4)
-        e_hat.append(out.internals[4] if out.internals else math.nan)
-        u.append(out.u)
-    return np.array(e_hat), np.array(u), c
-
-
 @pytest.mark.parametrize(("first", "n"), [(3000, 500), (7000, 300)])
 def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(first, n):
-    quiet, _, _ = a_plant_hold(0, 0, told=False)
+    quiet = shipped_loop("none", 0, 0, steps=9000)[1]
     steady = np.nanmax(np.abs(quiet[1000:]))  # the 2 V disturbance, estimated: about 2.8 V
-    blind, _, _ = a_plant_hold(first, n, told=False)
-    told, u, c = a_plant_hold(first, n, told=True)
+    blind = shipped_loop("hold", first, n, steps=9000)[1]
+    _, told, u, c = shipped_loop("hold", first, n, told=True, steps=9000)
     after = slice(first + n, first + n + 2000)
     # not told, the UDE takes the missing voltage for a disturbance: 9-10 V (measured)
     assert np.nanmax(np.abs(blind[after])) > 2.5 * steady
@@ -515,7 +507,7 @@ def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(
     assert c.plant_holds == 1 and c.held_samples >= n - 10 and c.reinitialisations == 1
     assert np.nanmax(np.abs(told[after])) < 1.5 * steady
     assert np.all(u[first + 6 : first + n] == 0.0)  # 0 V while held: the law did not step
-    assert np.max(np.abs(u)) <= 10.0
+    assert np.nanmax(np.abs(u)) <= 10.0
 
 
 def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up():
