@@ -74,6 +74,8 @@ def link():
     if shutil.which("tc") is None and shutil.which("iptables") is None:
         pytest.skip("neither tc (netem) nor iptables is installed to drop packets")
     with built(LossyLink(str(os.getpid() % 10000))) as link:
+        link.set_loss(1.0)  # skips here, before any node starts, where no loss can be applied
+        link.set_loss(0.0)
         yield link
 
 

@@ -192,7 +192,7 @@ def test_silence_gives_zero_volts_once_and_the_next_good_measurement_reinitialis
     assert c.tick(last + 0.05 - 1e-6) is None  # within measurement_timeout: nothing
     out = c.tick(last + 0.05 + 1e-6)  # just past it: 0 V at once, not a supervision period later
     assert out is not None and out.u == 0.0 and c.timeouts == 1
-    assert c.tick(T0 + 0.07).u == 0.0 and c.timeouts == 1  # type: ignore[union-attr]
+    assert c.tick(T0 + 0.07) is None and c.timeouts == 1  # said once: the plant's watchdog holds from there
     # Good data again: the velocity filter warms up on it for warmup_samples (0 V) ...
     for i in range(c.warmup_samples):
         warm = feed(c, T0 + 0.2 + i * TS, T0 + 0.2002 + i * TS, pos=(0.3, 0.01))

@@ -62,8 +62,8 @@ class PlantNode(entry.LoopNode):
         self.source.exclusive = new.exclusive_command
 
     def _on_command(self, data: bytes) -> None:
-        if self.closed:
-            return  # the loop is over: a command still queued steps nothing (entry.run_nodes)
+        if self.closed or self.rt.done:  # the loop or the run is over (entry.run_nodes): a command
+            return  # still queued, or a stray 0 V of a controller timing out, steps nor judges anything
         refused, volts, now = self.rt.counters.refused_nonfinite, decode_float64(data), time.monotonic()
         self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.published)  # two: 0 V
         sample = self.rt.on_command(volts, now)

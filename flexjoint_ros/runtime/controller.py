@@ -401,14 +401,17 @@ class ControllerRuntime:
 
     def tick(self, now: float) -> ControlOutput | None:
         """Timer trigger and supervision. Returns a step (timer) or a 0 V command
-        (timeout, free-running; lockstep only counts)."""
+        (at the start of a timeout, free-running; lockstep only counts)."""
         if not self.started:
             return None
         if now - self._last_good > self.measurement_timeout:
+            fresh = not self.stale
             self._timed_out()
             self._next_timer = None
-            # lockstep: a 0 V would be taken as the command for the held sample
-            return None if self.lockstep else ControlOutput(0.0, [])
+            # Once: the plant's watchdog holds 0 V from there. Sent at every wake-up it was a
+            # flood (thousands a second in one process) that the plant took for a second
+            # sender. Lockstep: a 0 V would be taken as the command for the held sample.
+            return ControlOutput(0.0, []) if fresh and not self.lockstep else None
         if self.timer_trigger and not self.lockstep and self._latest is not None and not self._warming:
             if self._next_timer is None:
                 self._next_timer = now
