@@ -63,6 +63,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -74,8 +75,19 @@ from flexjoint_ros.errors import ParameterError, StabilityError
 
 FloatArray = NDArray[np.float64]
 Num = FloatArray | float  # one loop or a batch
+N = TypeVar("N", FloatArray, float)  # the same kind out as in
 
-__all__ = ["ANTI_WINDUP", "ControlStep", "Gains", "UdeSlidingModeController", "bumpless_integral", "discretize_zoh"]
+__all__ = [
+    "ANTI_WINDUP",
+    "ControlStep",
+    "Gains",
+    "LawTerms",
+    "UdeSlidingModeController",
+    "bumpless_integral",
+    "discretize_zoh",
+    "integrator_rates",
+    "ude_voltage",
+]
 
 ANTI_WINDUP = ("back_calculation", "conditional", "integral", "none")
 
@@ -139,6 +151,50 @@ def bumpless_integral(k0: Num, it0: Num, k1: Num, it1: Num, sigma: Num, integral
     # k0 s + (s + k0 I0) it0 = k1 s + (s + k1 I1) it1, solved for I1
     total = k0 * sigma + (sigma + k0 * integral) * it0
     return ((total - k1 * sigma) / it1 - sigma) / k1
+
+
+def ude_voltage(
+    Lz: N, u_m: Num, sigma: N, integral: Num, M: float, k: Num, inv_tau: Num, inv_btb: float, use_ude: bool
+) -> tuple[N, N]:
+    """``(u_eq, u_n)`` of eqs. 13 and 25 for ``Lz = L . z``: the one definition of the law,
+    for the arrays of :meth:`UdeSlidingModeController.step` and the floats of ``core/scalar.py``."""
+    u_eq = -Lz + M * u_m - k * inv_btb * sigma
+    u_n = -(sigma + k * integral) * (inv_tau * inv_btb) if use_ude else 0.0 * sigma
+    return cast(N, u_eq), cast(N, u_n)  # arrays if any term is one (a batch's sigma always is)
+
+
+def integrator_rates(anti_windup: str, zeta_dot: N, sigma: N, u_raw: N, u: N, inv_btb: float) -> tuple[N, N]:
+    """``(zeta_dot, integral_dot)`` given the clipped ``u`` (the module doc's anti-wind-up modes);
+    unclipped (``u == u_raw``) every mode gives ``(zeta_dot, sigma)`` exactly."""
+    if anti_windup == "back_calculation":
+        # sigma_dot then sees the disturbance, not the missing voltage
+        return zeta_dot + (u_raw - u) / inv_btb, sigma
+    if anti_windup == "none":
+        return zeta_dot, sigma
+    free = u == u_raw
+    if anti_windup == "conditional":
+        return zeta_dot * free, sigma * free
+    return zeta_dot, sigma * free  # integral
+
+
+@dataclass(frozen=True)
+class LawTerms:
+    """The constants of :meth:`UdeSlidingModeController.step`, for a loop written out in floats."""
+
+    b4: float
+    inv_btb: float
+    L: FloatArray
+    M: float
+    zeta_z: FloatArray
+    """``zeta_dot = zeta_z . z + zeta_u u_m``"""
+    zeta_u: float
+    k: FloatArray | float
+    inv_tau: FloatArray | float
+    use_ude: bool
+    voltage_limit: float | None
+    anti_windup: str
+    reference_step: tuple[FloatArray, FloatArray]
+    """``(Ad, Bd)``: the reference model per sample, ``z_m' = Ad z_m + Bd u_m``."""
 
 
 @dataclass(slots=True)
@@ -228,6 +284,18 @@ class UdeSlidingModeController:
     @property
     def gains(self) -> Gains | tuple[Gains, ...]:
         return self._gains
+
+    @property
+    def terms(self) -> LawTerms:
+        return LawTerms(
+            self._b4, self._inv_btb, self.L, self.M, self._zeta_z, self._zeta_u, self._k, self._inv_tau,
+            self.use_ude, self.voltage_limit, self.anti_windup, (self._Adm, self._Bdm),
+        )  # fmt: skip
+
+    @property
+    def last_sigma(self) -> FloatArray | float:
+        """sigma of the last step: what a bumpless gain change holds."""
+        return self._last_sigma
 
     def _check(self, gains: Gains | Sequence[Gains]) -> tuple[tuple[Gains, ...], float]:
         if isinstance(gains, Gains):
@@ -321,7 +389,9 @@ class UdeSlidingModeController:
         z = np.asarray(z, dtype=np.float64)
         z3 = z[..., 3]
         sigma = self._b4 * z3 + self.zeta
-        u_eq = -(z @ self.L) + self.M * u_m - self._k * self._inv_btb * sigma
+        u_eq, u_n = ude_voltage(
+            z @ self.L, u_m, sigma, self.integral, self.M, self._k, self._inv_tau, self._inv_btb, self.use_ude
+        )
         recovery, z_m = 0.0, self.z_m
         if self.recovering:
             # w = 1, then down to 0 over the last third (the module doc)
@@ -331,32 +401,16 @@ class UdeSlidingModeController:
             self.recovering -= 1
             z_m = self.z_m + self._e_pred
             self._e_pred = self._recovery_step @ self._e_pred
-        if self.use_ude:
-            u_n = -(sigma + self._k * self.integral) * (self._inv_tau * self._inv_btb)
-        else:
-            u_n = 0.0 * sigma
         u_raw = u_eq + u_n
         lim = self.voltage_limit
         if lim is None:
             u = u_raw
-            zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m - self._b4 * recovery
-            int_dot = sigma
+        elif self.batch is None:
+            u = min(max(u_raw, -lim), lim)
         else:
-            if self.batch is None:
-                u = min(max(u_raw, -lim), lim)
-            else:
-                u = np.clip(u_raw, -lim, lim)
-            zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m - self._b4 * recovery
-            int_dot = sigma
-            if self.anti_windup == "back_calculation":
-                # sigma_dot then sees the disturbance, not the missing voltage
-                zeta_dot = zeta_dot + (u_raw - u) / self._inv_btb
-            elif self.anti_windup == "conditional":
-                free = u == u_raw
-                zeta_dot = zeta_dot * free
-                int_dot = int_dot * free
-            elif self.anti_windup == "integral":
-                int_dot = int_dot * (u == u_raw)
+            u = np.clip(u_raw, -lim, lim)
+        zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m - self._b4 * recovery
+        zeta_dot, int_dot = integrator_rates(self.anti_windup, zeta_dot, sigma, u_raw, u, self._inv_btb)
         out = ControlStep(u, sigma, -u_n, u_eq, u_n, z_m, u_raw)
         self._last_sigma, self._last_u_n = sigma, u_n
         # Advance the states to the next sample.

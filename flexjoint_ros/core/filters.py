@@ -79,6 +79,17 @@ class FilteredDerivative:
         self.channels = wc.size
         self._w: FloatArray | None = None
 
+    @property
+    def coefficients(self) -> tuple[FloatArray, FloatArray]:
+        """``(b, a)`` per channel, shape (channels, 3): ``y = b0 p + w0``, ``w0' = b1 p - a1 y + w1``,
+        ``w1' = b2 p - a2 y`` (transposed direct form II, ``a0 = 1``)."""
+        return self._b, self._a
+
+    @property
+    def state(self) -> FloatArray | None:
+        """``[w0, w1]`` per channel; None before the first sample."""
+        return self._w
+
     def reset(self, position: ArrayLike) -> None:
         """Start at rest at ``position`` (no velocity transient at start-up)."""
         p = np.asarray(position, dtype=np.float64)
@@ -122,6 +133,11 @@ class PhaseEstimator:
     ) -> None:
         self._TT = np.ascontiguousarray(phase_transform(params).T)
         self.derivative = FilteredDerivative(cutoffs_hz, sample_time=sample_time, damping=damping)
+
+    @property
+    def T(self) -> FloatArray:
+        """``z = T s``, ``s = [theta, alpha, theta_dot, alpha_dot]`` (the nominal model's)."""
+        return self._TT.T
 
     def reset(self, position: ArrayLike) -> None:
         self.derivative.reset(position)

@@ -137,6 +137,11 @@ class PlantSimulator:
             raise ParameterError(msg)
         self.reset(np.zeros(n) if x0 is None else x0)
 
+    @property
+    def transition(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(Phi, Gamma, GammaW)`` of one sample: ``x' = Phi x + Gamma v + GammaW [sin wt, cos wt]``."""
+        return np.swapaxes(self._PhiT, -1, -2), self._Gamma, self._GammaW
+
     def reset(self, x0: ArrayLike, t0: float = 0.0) -> None:
         shape = (self.n,) if self.batch is None else (self.batch, self.n)
         self.x = np.broadcast_to(np.asarray(x0, dtype=np.float64), shape).copy()

@@ -5,11 +5,15 @@ costs about a microsecond whatever its size, and a step makes about thirty of
 them. Here the same step is written out in Python floats with every matrix
 unpacked into locals, the disturbance and the command evaluated for the whole
 run at once, and no allocation per step. The constants are the ones the
-objects of the batch path computed (plant, estimator, controller), so the two
-paths give the same trajectory up to rounding (tested to 1e-12).
+objects of the batch path computed, read through their public terms
+(``PlantSimulator.transition``, ``FilteredDerivative.coefficients``,
+``PhaseEstimator.T``, ``UdeSlidingModeController.terms``), and the law itself is
+the controller's own two formulas (``ude_voltage``, ``integrator_rates``), called
+with floats: one definition of the law, so the two paths give the same trajectory
+up to rounding (tested to 1e-12). The calls cost about a fifth of the run.
 
-numba would run this loop about ten times faster, but its import and cache
-load (0.9 s measured here) cost more than the whole run it would speed up.
+A JIT compiler (numba) would run this loop faster, but it is not a dependency,
+and its import and compilation would cost more than the 10 s run it speeds up.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from flexjoint_ros.core.controller import UdeSlidingModeController, bumpless_integral
+from flexjoint_ros.core.controller import UdeSlidingModeController, bumpless_integral, integrator_rates, ude_voltage
 
 if TYPE_CHECKING:
     from flexjoint_ros.core.filters import PhaseEstimator
@@ -84,10 +88,10 @@ def run_scalar(
     Ts = plant.Ts
     steps = sc.steps
     # The plant: x' = Phi x + Gamma sat(v) + GammaW [sin wt, cos wt] (plant.step).
-    p00, p10, p20, p30, p01, p11, p21, p31, p02, p12, p22, p32, p03, p13, p23, p33 = _rows(plant._PhiT)
-    g0, g1, g2, g3 = _rows(plant._Gamma)
+    Phi, Gamma, gw = plant.transition
+    p00, p10, p20, p30, p01, p11, p21, p31, p02, p12, p22, p32, p03, p13, p23, p33 = _rows(Phi.T)
+    g0, g1, g2, g3 = _rows(Gamma)
     wt = plant.disturbance.omega * (np.arange(steps) * Ts)
-    gw = plant._GammaW
     dist = np.sin(wt)[:, None] * gw[:, 0] + np.cos(wt)[:, None] * gw[:, 1]  # (steps, 4)
     d0s, d1s, d2s, d3s = (dist[:, j].tolist() for j in range(4))
     vlim = plant.voltage_limit
@@ -95,42 +99,43 @@ def run_scalar(
     physical = est is not None
     if physical:
         assert est is not None
-        fb, fa = est.derivative._b, est.derivative._a
+        fb, fa = est.derivative.coefficients
         b00, b01, b02, b10, b11, b12 = _rows(fb)
         # Tustin's biquad of wc^2 s / (...): b = g [1, 0, -1] per channel (filters.py), so
         # the b1 terms vanish and b2 = -b0: two products a channel fewer per step.
         assert b01 == b11 == 0.0 and b02 == -b00 and b12 == -b10
         a01, a02, a11, a12 = float(fa[0, 1]), float(fa[0, 2]), float(fa[1, 1]), float(fa[1, 2])
-        w = est.derivative._w
+        w = est.derivative.state
         assert w is not None
         w00, w01, w10, w11 = _rows(w)
         # z = T s with s = [theta, alpha, theta_dot, alpha_dot]
-        T = est._TT.T
+        T = est.T
         tip1 = 1.0  # the tip angle: theta + alpha
     else:
         T = np.eye(4)  # the full state z is measured
         tip1 = 0.0  # the tip angle: z1
-    # The controller (UdeSlidingModeController.step, one loop).
-    b4, ibtb = ctrl._b4, ctrl._inv_btb
+    # The controller (UdeSlidingModeController.step, one loop): its terms and its two formulas.
+    law = ctrl.terms
+    b4, ibtb = law.b4, law.inv_btb
     # The law reads z only as L.z, zeta_z.z and z4: folded with T, three dot products over s.
-    L0, L1, L2, L3 = _rows(ctrl.L @ T)
-    M = float(ctrl.M)
-    zz0, zz1, zz2, zz3 = _rows(ctrl._zeta_z @ T)
+    L0, L1, L2, L3 = _rows(law.L @ T)
+    M = float(law.M)
+    zz0, zz1, zz2, zz3 = _rows(law.zeta_z @ T)
     c0, c1, c2, c3 = _rows(T[3])
     # z4 = c3 s4 in both coordinate systems (phase_transform; the identity): sigma = b4 c3 s4 + zeta
     assert c0 == c1 == c2 == 0.0
     bc3 = b4 * c3
-    zu = float(ctrl._zeta_u)
-    use_ude = ctrl.use_ude
-    clim = ctrl.voltage_limit
-    aw = ctrl.anti_windup
-    k, it = float(ctrl._k), float(ctrl._inv_tau)
+    zu = float(law.zeta_u)
+    use_ude = law.use_ude
+    clim = law.voltage_limit
+    aw = law.anti_windup
+    k, it = float(law.k), float(law.inv_tau)
     zeta, integ = float(ctrl.zeta), float(ctrl.integral)
-    last_sigma = float(ctrl._last_sigma)
+    last_sigma = float(ctrl.last_sigma)
     x0, x1, x2, x3 = _rows(plant.x)
     u_ms = sc.command.samples(steps, Ts)
     ums = u_ms.tolist()
-    z_m = reference_response(ctrl._Adm, ctrl._Bdm, np.asarray(ctrl.z_m, dtype=np.float64), u_ms)
+    z_m = reference_response(*law.reference_step, np.asarray(ctrl.z_m, dtype=np.float64), u_ms)
     changes = {math.ceil(t / Ts - 1e-9): g for t, g in sc.gain_changes}
     delay = sc.delay_steps
     pending = [0.0] * delay
@@ -138,7 +143,7 @@ def run_scalar(
     # per step, stored in place (cheaper than comparing for the maxima each step)
     ys, sigmas, vs, u_ns = ([0.0] * steps for _ in range(4))
     ss: list[tuple[float, float, float, float]] = []
-    kb, itb = k * ibtb, it * ibtb  # as the batch path groups them: (k ibtb) sigma
+    voltage, rates = ude_voltage, integrator_rates  # locals: no global lookup per step
     next_change = min(changes, default=steps)
     for i, u_m, d0, d1, d2, d3 in zip(range(steps), ums, d0s, d1s, d2s, d3s):
         if i == next_change:
@@ -147,7 +152,6 @@ def run_scalar(
             if use_ude:
                 integ = float(bumpless_integral(k, it, g.k, 1.0 / g.tau, last_sigma, integ))
             k, it = g.k, 1.0 / g.tau
-            kb, itb = k * ibtb, it * ibtb
         # measure (PlantSimulator.measure): the encoders, quantised
         if physical:
             q0, q1 = x0, x1
@@ -173,29 +177,16 @@ def run_scalar(
                 s3 = (s3 / res + _RINT - _RINT) * res
         if record:
             ss.append((s0, s1, s2, s3))
-        # control (UdeSlidingModeController.step)
+        # control (UdeSlidingModeController.step): the same two formulas
         sigma = bc3 * s3 + zeta
-        u_raw = -(s0 * L0 + s1 * L1 + s2 * L2 + s3 * L3) + M * u_m - kb * sigma
-        if use_ude:
-            u_n = -(sigma + k * integ) * itb
-            u_raw += u_n
-            u_ns[i] = u_n
+        u_eq, u_n = voltage(s0 * L0 + s1 * L1 + s2 * L2 + s3 * L3, u_m, sigma, integ, M, k, it, ibtb, use_ude)
+        u_raw = u_eq + u_n
+        u_ns[i] = u_n
+        u = u_raw if clim is None else clim if u_raw > clim else -clim if u_raw < -clim else u_raw
         zeta_dot = (s0 * zz0 + s1 * zz1 + s2 * zz2 + s3 * zz3) + zu * u_m
-        u = u_raw
-        if clim is not None and (u_raw > clim or u_raw < -clim):
-            u = clim if u_raw > clim else -clim
-            if aw == "back_calculation":  # sigma_dot then sees the disturbance, not the missing voltage
-                zeta += Ts * (zeta_dot + (u_raw - u) / ibtb)
-                integ += Ts * sigma
-            elif aw == "integral":
-                zeta += Ts * zeta_dot
-            elif aw == "none":
-                zeta += Ts * zeta_dot
-                integ += Ts * sigma
-            # conditional: both frozen
-        else:
-            zeta += Ts * zeta_dot
-            integ += Ts * sigma
+        zeta_dot, int_dot = rates(aw, zeta_dot, sigma, u_raw, u, ibtb)
+        zeta += Ts * zeta_dot
+        integ += Ts * int_dot
         last_sigma = sigma
         ys[i] = x0 + x1 * tip1
         sigmas[i] = sigma
