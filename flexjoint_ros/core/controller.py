@@ -288,9 +288,19 @@ class UdeSlidingModeController:
     @property
     def terms(self) -> LawTerms:
         return LawTerms(
-            self._b4, self._inv_btb, self.L, self.M, self._zeta_z, self._zeta_u, self._k, self._inv_tau,
-            self.use_ude, self.voltage_limit, self.anti_windup, (self._Adm, self._Bdm),
-        )  # fmt: skip
+            b4=self._b4,
+            inv_btb=self._inv_btb,
+            L=self.L,
+            M=self.M,
+            zeta_z=self._zeta_z,
+            zeta_u=self._zeta_u,
+            k=self._k,
+            inv_tau=self._inv_tau,
+            use_ude=self.use_ude,
+            voltage_limit=self.voltage_limit,
+            anti_windup=self.anti_windup,
+            reference_step=(self._Adm, self._Bdm),
+        )
 
     @property
     def last_sigma(self) -> FloatArray | float:

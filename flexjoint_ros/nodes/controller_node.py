@@ -18,14 +18,11 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from flexjoint_ros.core.controller import UdeSlidingModeController
-from flexjoint_ros.core.filters import PhaseEstimator
-from flexjoint_ros.core.model import QuanserParams, phase_model, reference_preset
 from flexjoint_ros.io.cdr import JointStateCodec, encode_float64
-from flexjoint_ros.nodes import binding, entry, topics
+from flexjoint_ros.nodes import binding, build, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.parameters import CONTROLLER_PARAMS, ControllerConfig, gain_descriptors
-from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime, ControlOutput
+from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControlOutput
 from flexjoint_ros.runtime.status import controller_banner, controller_status
 
 __all__ = ["INTERNALS_LABELS", "ControllerNode", "main"]
@@ -43,16 +40,7 @@ class ControllerNode(entry.LoopNode):
         if cfg.lockstep:
             self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         self.binding.fix_sim_time()
-        nominal = QuanserParams()
-        est = PhaseEstimator(nominal, sample_time=cfg.sample_time, cutoffs_hz=cfg.filter_cutoffs_hz,
-                             damping=cfg.filter_damping)  # fmt: skip
-        law = UdeSlidingModeController(phase_model(nominal), reference_preset(cfg.reference_model), cfg.gains,
-                                       voltage_limit=cfg.voltage_limit, anti_windup=cfg.anti_windup)  # fmt: skip
-        self.rt = ControllerRuntime(
-            est, law, cfg.command, cfg.sample_time, cfg.measurement_timeout, lockstep=cfg.lockstep,
-            velocities_from_message=cfg.velocity_source == "message", timer_trigger=cfg.trigger == "timer",
-            joint_names=tuple(cfg.joint_names),
-        )  # fmt: skip
+        self.rt = build.controller_runtime(cfg)
         qos = topics.control_qos(cfg.qos_reliability)
         self.pub_u = topics.control_publisher(self, Float64, "motor_voltage", qos)
         self.internals = topics.BatchedRows(self, "controller/internals", "step", INTERNALS_LABELS, cfg.internals_batch)
@@ -129,8 +117,8 @@ class ControllerNode(entry.LoopNode):
         if (now := time.monotonic()) >= self._next_diag:
             self._next_diag, d = now + (1.0 if self.rt.started else 0.2), self.diagnostics()  # 5 Hz until started
             n, self._reported = self._rejected - self._reported, self._rejected
-            self.diag.publish(*controller_status(d, stale=self.rt.stale, new_rejections=n,
-                                                 last_reason=self.rt.last_reason), d)  # fmt: skip
+            status = controller_status(d, stale=self.rt.stale, new_rejections=n, last_reason=self.rt.last_reason)
+            self.diag.publish(*status, d)
 
     def diagnostics(self) -> dict[str, object]:
         d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), **self.source.diagnostics("measurement")}

@@ -16,10 +16,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from flexjoint_ros.io.cdr import JointStateCodec, decode_float64, encode_clock
-from flexjoint_ros.nodes import binding, entry, topics
+from flexjoint_ros.nodes import binding, build, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.parameters import PLANT_PARAMS, PlantConfig
-from flexjoint_ros.runtime.plant import STATE_LABELS, SUBSTEPS, PlantRuntime, PlantSample
+from flexjoint_ros.runtime.plant import STATE_LABELS, PlantSample
 from flexjoint_ros.runtime.status import plant_banner, plant_status, plant_waiting_line
 
 
@@ -33,11 +33,7 @@ class PlantNode(entry.LoopNode):
         cfg: PlantConfig = self.binding.config
         self.cfg, self.executor_kind = cfg, cfg.executor
         self.binding.fix_sim_time()
-        self.rt = PlantRuntime(
-            cfg.simulator(substeps=1 if cfg.lockstep else SUBSTEPS), cfg.sample_time, cfg.voltage_limit,
-            cfg.command_timeout, lockstep=cfg.lockstep, max_steps=round(cfg.duration * cfg.rate_hz) or None,
-            real_time_factor=cfg.real_time_factor, stall_timeout=cfg.stall_timeout,
-        )  # fmt: skip
+        self.rt = build.plant_runtime(cfg)
         qos = topics.control_qos(cfg.qos_reliability)
         self.pub_joint = topics.control_publisher(self, JointState, "joint_states", qos)
         self.state = topics.BatchedRows(self, "plant/state", "sample", STATE_LABELS, cfg.state_batch)
@@ -45,8 +41,8 @@ class PlantNode(entry.LoopNode):
         self.pub_clock = topics.control_publisher(self, Clock, "/clock") if cfg.lockstep else None
         self.create_subscription(Float64, "motor_voltage", self._on_command, qos, raw=True)
         self.start = topics.latched_trigger(self, "plant/start", already=not cfg.wait_for_start)
-        self.source = topics.SingleSource(self, "motor_voltage", cfg.sample_time, exclusive=cfg.exclusive_command,
-                                          answers=True)  # fmt: skip
+        exclusive = cfg.exclusive_command
+        self.source = topics.SingleSource(self, "motor_voltage", cfg.sample_time, exclusive=exclusive, answers=True)
         self._joint = JointState(name=list(cfg.joint_names))
         self._codec = JointStateCodec(cfg.joint_names)
         self._next_check = self._next_diag = time.monotonic()
@@ -75,11 +71,12 @@ class PlantNode(entry.LoopNode):
     def _ready(self) -> bool:
         """The start trigger, the controller and (wait_for_subscribers) every reader are there."""
         n, c = self.cfg.wait_for_subscribers, self.cfg
-        return self.start.is_set() and (
-            not (c.lockstep or c.wait_for_controller)
-            or (self.count_publishers("motor_voltage") > 0 and self.count_subscribers("motor_voltage") >= n
-                and self.pub_joint.get_subscription_count() >= max(n, 1 if c.lockstep else 0))
-        )  # fmt: skip
+        if not self.start.is_set():
+            return False
+        if not (c.lockstep or c.wait_for_controller):
+            return True
+        controller = self.count_publishers("motor_voltage") > 0 and self.count_subscribers("motor_voltage") >= n
+        return controller and self.pub_joint.get_subscription_count() >= max(n, 1 if c.lockstep else 0)
 
     def poll_timeout(self) -> float:
         deadline = self.rt.next_deadline()
@@ -99,10 +96,12 @@ class PlantNode(entry.LoopNode):
         if self.rt.started:
             self.rt.exclusive_hold = self.source.check(now, samples=self.rt.counters.published)
             self._publish(self.rt.tick(now))
-        self._missing.update(self.rt.peer_missing, lambda: plant_waiting_line(self.rt.diagnostics()),
-                             lambda: f"commands are back after {self.rt.counters.longest_wait:.2f} s")  # fmt: skip
-        self._watchdog.update(self.rt.watchdog_active, lambda: f"no command for {self.cfg.command_timeout:g} s: "
-                              "hold 0 V", lambda: "commands are back")  # fmt: skip
+        rt, timeout = self.rt, self.cfg.command_timeout  # the lines are formatted only when they are said
+        back = lambda: f"commands are back after {rt.counters.longest_wait:.2f} s"  # noqa: E731
+        self._missing.update(rt.peer_missing, lambda: plant_waiting_line(rt.diagnostics()), back)
+        self._watchdog.update(
+            rt.watchdog_active, lambda: f"no command for {timeout:g} s: hold 0 V", lambda: "commands are back"
+        )
         # 5 Hz until started; a hold and its end at once (the controller freezes its integrators)
         if now >= self._next_diag or self.rt.holding != self._held:
             self._next_diag, self._held = now + (1.0 if self.rt.started else 0.2), self.rt.holding

@@ -128,11 +128,11 @@ class RecorderNode(Node):
 
     def status(self) -> dict[str, object]:
         absent = [t for t in self._wanted if t not in self._subs]
-        return {"bag": str(self.path), "received": dict(self.received), "written": dict(self.bag.counts),
-                "missing_topics": [t for t in absent if t not in self._optional],  # optional: not a warning
-                "waiting_for_optional": [t for t in absent if t in self._optional], "matched_publishers":
-                self._matched(), **entry.cpu_usage(self._cpu0), "failed": self.failed or None,
-                "up_s": time.monotonic() - self._up}  # fmt: skip
+        waiting = [t for t in absent if t in self._optional]  # an optional topic is not a warning
+        bag = {"bag": str(self.path), "received": dict(self.received), "written": dict(self.bag.counts)}
+        graph = {"missing_topics": [t for t in absent if t not in waiting], "waiting_for_optional": waiting}
+        end = {"failed": self.failed or None, "up_s": time.monotonic() - self._up}
+        return {**bag, **graph, "matched_publishers": self._matched(), **entry.cpu_usage(self._cpu0), **end}
 
     def close(self) -> int:
         if not self.failed:

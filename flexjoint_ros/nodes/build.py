@@ -1,0 +1,54 @@
+"""The nodes' loop runtimes from their validated configurations (ROS-free objects, built here
+so that the node shells only move messages, time and parameters)."""
+
+from __future__ import annotations
+
+from flexjoint_ros.core.controller import UdeSlidingModeController
+from flexjoint_ros.core.filters import PhaseEstimator
+from flexjoint_ros.core.model import QuanserParams, phase_model, reference_preset
+from flexjoint_ros.parameters import ControllerConfig, PlantConfig
+from flexjoint_ros.runtime.controller import ControllerRuntime
+from flexjoint_ros.runtime.plant import SUBSTEPS, PlantRuntime
+
+__all__ = ["controller_runtime", "plant_runtime"]
+
+
+def plant_runtime(cfg: PlantConfig) -> PlantRuntime:
+    """Lockstep steps whole samples (a command per sample); free-running, a command acts from
+    the sub-step it arrived in."""
+    return PlantRuntime(
+        cfg.simulator(substeps=1 if cfg.lockstep else SUBSTEPS),
+        cfg.sample_time,
+        cfg.voltage_limit,
+        cfg.command_timeout,
+        lockstep=cfg.lockstep,
+        max_steps=round(cfg.duration * cfg.rate_hz) or None,
+        real_time_factor=cfg.real_time_factor,
+        stall_timeout=cfg.stall_timeout,
+    )
+
+
+def controller_runtime(cfg: ControllerConfig) -> ControllerRuntime:
+    """The law on the nominal Quanser model, with the encoders' velocity filter."""
+    nominal = QuanserParams()
+    estimator = PhaseEstimator(
+        nominal, sample_time=cfg.sample_time, cutoffs_hz=cfg.filter_cutoffs_hz, damping=cfg.filter_damping
+    )
+    law = UdeSlidingModeController(
+        phase_model(nominal),
+        reference_preset(cfg.reference_model),
+        cfg.gains,
+        voltage_limit=cfg.voltage_limit,
+        anti_windup=cfg.anti_windup,
+    )
+    return ControllerRuntime(
+        estimator,
+        law,
+        cfg.command,
+        cfg.sample_time,
+        cfg.measurement_timeout,
+        lockstep=cfg.lockstep,
+        velocities_from_message=cfg.velocity_source == "message",
+        timer_trigger=cfg.trigger == "timer",
+        joint_names=tuple(cfg.joint_names),
+    )
