@@ -18,6 +18,7 @@ from flexjoint_ros.core.model import QuanserParams, phase_model, physical_matric
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 from flexjoint_ros.runtime import ControllerRuntime, PlantRuntime
+from flexjoint_ros.runtime.inject import run_with_fault
 
 TS = 1e-3
 NOMINAL = QuanserParams()
@@ -433,45 +434,13 @@ def test_a_stalled_controller_resumes_on_the_newest_sample_within_the_limit(stal
     assert p.counters.watchdog_trips == 1  # the plant held 0 V meanwhile
 
 
-def shipped_loop(fault: str, first: int, n: int, *, told: bool = False, latency: int = 5, steps: int = 10_000):
+def shipped_loop(fault: str, first: int, n: int, *, told: bool = False, steps: int = 10_000):
     """The shipped set-point (unit-DC model, a 0.35 rad square wave, here with its edge at
-    5 s), free-running, with a fault over samples [first, first + n):
-
-    * ``controller``: stopped (SIGSTOP: its samples queue, the plant's watchdog holds 0 V);
-    * ``plant``: stopped (no ticks; on resume the physics catches up under the held voltage);
-    * ``hold``: the plant holds 0 V (a second sender) while the controller goes on; with
-      ``told`` the plant's status reaches the controller ``latency`` samples after each edge.
-
+    5 s), free-running, with ``fault`` over samples [first, first + n) (runtime/inject.py).
     Returns the true tip, the disturbance estimate and the command per sample, and the controller."""
     c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
-    p = make_plant()
-    p.start(T0, ns(T0))
-    queue: list = []
-    tip, e_hat, u = [], [], []
-    for i in range(1, steps):
-        now = T0 + i * TS + 1e-5
-        stopped = first <= i < first + n
-        if fault == "hold":
-            p.exclusive_hold = stopped
-            if told and i in (first + latency, first + n + latency):
-                c.on_plant_hold(i == first + latency)
-        s = None if fault == "plant" and stopped else p.tick(now)
-        if s is not None:
-            queue.append(s)
-        e, v = math.nan, math.nan
-        if not (fault == "controller" and stopped):
-            for s in queue:
-                out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now + 3e-4)
-                if out is not None:
-                    p.on_command(out.u, now + 3e-4)
-                    e, v = (out.internals[4] if out.internals else math.nan), out.u
-            queue.clear()
-            if (stop := c.tick(now + 3e-4)) is not None:
-                p.on_command(stop.u, now + 3e-4)
-        tip.append(p.sim.x[0] + p.sim.x[1])
-        e_hat.append(e)
-        u.append(v)
-    return np.array(tip), np.array(e_hat), np.array(u), c
+    run = run_with_fault(make_plant(), c, steps, fault=fault, first=first, samples=n, told=told)
+    return run.tip, run.e_hat, run.u, c
 
 
 @pytest.mark.parametrize(("stall", "n"), [("controller", 200), ("plant", 300)])

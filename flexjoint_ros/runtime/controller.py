@@ -110,6 +110,9 @@ class ControllerRuntime:
     _stepped_ns: int | None = None
     _warming: int = 0
     _stalled: bool = False
+    #: After a gap, resume with a recovery to the model at rest (core/controller.py); False:
+    #: the plain re-initialisation at the joint's state (for comparison: bench_faults.py).
+    recover_after_gaps: bool = True
     #: the plant says it holds 0 V against the commands (on_plant_hold)
     plant_holding: bool = False
     plant_holds: int = 0
@@ -335,7 +338,8 @@ class ControllerRuntime:
             # from before the gap, and a recovery from the joint's state to the model at
             # rest (core/controller.py: no swing past the set-point)
             assert self._latest is not None  # this sample's, set before a warm-up step
-            self.controller.reset(z, keep_estimate=True, recover=self._u_m(self._latest[2]))
+            recover = self._u_m(self._latest[2]) if self.recover_after_gaps else None
+            self.controller.reset(z, keep_estimate=True, recover=recover)
         return ControlOutput(0.0, [])
 
     # ------------------------------------------------------------------ control

@@ -1,0 +1,89 @@
+"""Faults on the loop runtimes, shipped configuration: prints figures, asserts nothing.
+
+    python benchmarks/bench_faults.py
+
+The plant and the controller built as the nodes build them (nodes/build.py) from
+config/flexjoint.yaml, free-running (where a stall is a stall), on one injected
+wall clock (runtime/inject.py): deterministic, so each figure is the same on
+every machine. The set-point is the shipped 0.35 rad square wave with its
+period stretched to 10 s, so that a fault 20-500 ms after the edge at 5 s is
+mid-move and the next edge is 5 s away.
+
+* Stalls mid-move (the controller stopped 0.2 s, the plant 0.3 s): the tip's
+  overshoot past the set-point, in % of the 0.7 rad step, and its distance to
+  the set-point 2.5 s after the resume, with the recovery (the default) and
+  with the plain re-initialisation at the joint's state it replaced.
+* A hold of the amplifier (a second sender: the plant holds 0 V while the
+  controller goes on), 0.3-0.5 s: the largest disturbance estimate and command
+  in the 2 s after the release, with the plant's status reaching the
+  controller 5 ms after each edge (the default) and without it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from flexjoint_ros.nodes.build import controller_runtime, plant_runtime
+from flexjoint_ros.parameters import ControllerConfig, PlantConfig, load_params_file
+from flexjoint_ros.runtime.inject import run_with_fault
+
+CONFIG = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
+STEPS = 10_000
+
+
+def shipped(*, recover: bool = True):
+    loaded = load_params_file(CONFIG)
+    plant = replace(PlantConfig.from_params(loaded["plant"]), lockstep=False)
+    ctrl = replace(ControllerConfig.from_params(loaded["controller"]), lockstep=False, command_period=10.0)
+    c = controller_runtime(ctrl)
+    c.recover_after_gaps = recover
+    return plant_runtime(plant), c, ctrl.command_amplitude
+
+
+def stalls() -> None:
+    print("stall mid-move (edge +0.35 -> -0.35 rad at 5 s)   overshoot % of step   |tip - set-point| 2.5 s after, %")
+    print(f"{'fault':>26} {'starts':>7}   {'recovery':>9} {'re-init':>9}   {'recovery':>9} {'re-init':>9}")
+    for fault, n in (("controller", 200), ("plant", 300)):
+        for first in (5020, 5100, 5200, 5500):
+            row = []
+            for recover in (True, False):
+                plant, c, amp = shipped(recover=recover)
+                tip = run_with_fault(plant, c, STEPS, fault=fault, first=first, samples=n).tip
+                resume, step = first + n, 2 * amp
+                row.append(
+                    (100 * max(0.0, -amp - np.min(tip[resume:9990])) / step, 100 * abs(tip[resume + 2500] + amp) / step)
+                )
+            label = f"{fault} stopped {n / 1000:.1f} s"
+            overshoot, late = f"{row[0][0]:9.1f} {row[1][0]:9.1f}", f"{row[0][1]:9.1f} {row[1][1]:9.1f}"
+            print(f"{label:>26} {first / 1000:6.2f}s   {overshoot}   {late}")
+
+
+def holds() -> None:
+    plant, c, _ = shipped()
+    quiet = run_with_fault(plant, c, 9000)
+    steady_e, steady_u = np.nanmax(np.abs(quiet.e_hat[1000:])), np.nanmax(np.abs(quiet.u[1000:]))
+    print(f"\nplant holds 0 V (second sender); no fault: max |e_hat| {steady_e:.2f} V, max |u| {steady_u:.2f} V")
+    told, blind = f"{'told: max|e_hat|':>16} {'max|u|':>7} {'at limit':>9}", f"{'blind: max|e_hat|':>17} {'max|u|':>7}"
+    print(f"{'hold':>14}   {told}   {blind}")
+    for first, n in ((3000, 500), (5100, 500), (7000, 300)):
+        out = []
+        for told in (True, False):
+            plant, c, _ = shipped()
+            run = run_with_fault(plant, c, 9000, fault="hold", first=first, samples=n, told=told)
+            after = slice(first + n, first + n + 2000)
+            u = run.u[after]
+            out.append((np.nanmax(np.abs(run.e_hat[after])), np.nanmax(np.abs(u)), int(np.sum(np.abs(u) >= 9.999))))
+        label = f"{first / 1000:.1f}+{n / 1000:.1f} s"
+        told, blind = (
+            f"{out[0][0]:14.2f} V {out[0][1]:5.2f} V {out[0][2]:6d} ms",
+            f"{out[1][0]:15.2f} V {out[1][1]:5.2f} V",
+        )
+        print(f"{label:>14}   {told}   {blind}")
+
+
+if __name__ == "__main__":
+    stalls()
+    holds()

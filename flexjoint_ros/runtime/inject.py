@@ -1,0 +1,91 @@
+"""Faults injected into the two loop runtimes on one injected wall clock: no DDS, no sleeps.
+
+What the runtimes do under a stall, a plant stopped or a hold of the amplifier is
+deterministic here, sample for sample; the tests assert on it and
+``benchmarks/bench_faults.py`` prints its figures. The nodes are not needed for
+it: they only move these runtimes' messages.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flexjoint_ros.errors import ParameterError
+from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime
+from flexjoint_ros.runtime.plant import PlantRuntime, PlantSample
+
+__all__ = ["FAULTS", "FaultRun", "run_with_fault"]
+
+FAULTS = ("none", "controller", "plant", "hold")
+_E_HAT = INTERNALS_LABELS.split(",").index("e_hat")
+
+
+@dataclass(frozen=True)
+class FaultRun:
+    """Per wall-clock sample: the true tip angle, the disturbance estimate and the command
+    (NaN where the controller sent none or its step had no internals)."""
+
+    tip: NDArray[np.float64]
+    e_hat: NDArray[np.float64]
+    u: NDArray[np.float64]
+
+
+def run_with_fault(
+    plant: PlantRuntime,
+    controller: ControllerRuntime,
+    steps: int,
+    *,
+    fault: str = "none",
+    first: int = 0,
+    samples: int = 0,
+    told: bool = False,
+    latency: int = 5,
+    delay: float = 3e-4,
+    t0: float = 1000.0,
+) -> FaultRun:
+    """Both runtimes free-running for ``steps`` samples, with ``fault`` over samples
+    ``[first, first + samples)``:
+
+    * ``controller``: stopped (SIGSTOP: its samples queue, the plant's watchdog holds 0 V);
+      on resume it gets the queue at once;
+    * ``plant``: stopped (no ticks; on resume the physics catches up under the held voltage);
+    * ``hold``: the plant holds 0 V (a second sender) while the controller goes on; with
+      ``told`` the plant's status reaches the controller ``latency`` samples after each edge.
+
+    The controller answers each sample ``delay`` seconds after its tick.
+    """
+    if fault not in FAULTS:
+        msg = f"fault={fault!r} is not one of {list(FAULTS)}"
+        raise ParameterError(msg)
+    ts = plant.sample_time
+    names = controller.joint_names
+    plant.start(t0, round(t0 * 1e9))
+    queue: list[PlantSample] = []
+    tip, e_hat, u = np.full(steps - 1, math.nan), np.full(steps - 1, math.nan), np.full(steps - 1, math.nan)
+    for i in range(1, steps):
+        now = t0 + i * ts + 1e-5
+        stopped = first <= i < first + samples
+        if fault == "hold":
+            plant.exclusive_hold = stopped
+            if told and i in (first + latency, first + samples + latency):
+                controller.on_plant_hold(i == first + latency)
+        s = None if fault == "plant" and stopped else plant.tick(now)
+        if s is not None:
+            queue.append(s)
+        if not (fault == "controller" and stopped):
+            for s in queue:
+                out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now + delay)
+                if out is not None:
+                    plant.on_command(out.u, now + delay)
+                    u[i - 1] = out.u
+                    if out.internals:
+                        e_hat[i - 1] = out.internals[_E_HAT]
+            queue.clear()
+            if (stop := controller.tick(now + delay)) is not None:
+                plant.on_command(stop.u, now + delay)
+        tip[i - 1] = plant.sim.x[..., 0] + plant.sim.x[..., 1]
+    return FaultRun(tip, e_hat, u)
