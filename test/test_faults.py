@@ -156,10 +156,10 @@ def test_a_burst_of_10000_commands_in_a_second_keeps_the_plant_rate_and_is_count
     )
     assert d["steps"] > 0
     assert 1000 <= received <= 10_000, d
-    # Of what it took, the non-finite ones were refused and the huge ones saturated
-    # (exact counting is tested command by command in test_nodes.py).
-    assert d["refused_nonfinite"] > 0 and d["saturated_commands"] > 0
-    assert d["refused_nonfinite"] + d["saturated_commands"] < received
+    # Of what it took, the non-finite ones were refused and the huge ones saturated, in about the
+    # burst's proportions (2 and 1 of every 5; 0.44 and 0.185 measured: the queue does not drop
+    # whole cycles); exact counting command by command: test_nodes.py.
+    assert 0.3 < d["refused_nonfinite"] / received < 0.5 and 0.1 < d["saturated_commands"] / received < 0.3, d
 
 
 # -- row 4: a node dies -------------------------------------------------------------------
