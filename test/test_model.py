@@ -37,7 +37,7 @@ def test_derived_b4_is_the_physical_value_not_the_papers_erratum():
     p = QuanserParams()
     f2 = p.eta_m * p.eta_g * p.Kt * p.Kg / (p.Jeq * p.Rm)
     assert phase_model(p).b4 == pytest.approx(p.Ks * f2 / p.Jarm, rel=1e-12)
-    assert phase_model(p).b4 == pytest.approx(17622, rel=1e-3)
+    assert phase_model(p).b4 == pytest.approx(17622, rel=1e-3)  # the brief's figure (section 3)
 
 
 def test_transformation_maps_physical_dynamics_onto_the_companion_form():
