@@ -17,6 +17,10 @@ mid-move and the next edge is 5 s away.
   controller goes on), 0.3-0.5 s: the largest disturbance estimate and command
   in the 2 s after the release, with the plant's status reaching the
   controller 5 ms after each edge (the default) and without it.
+* Starvation (the controller stopped 20-45 ms of every 50-85 ms from 1 s on, taking its
+  queue at once each time): the tip's largest distance to the same run unstarved, the
+  largest command and the longest run of samples at the limit (issue 19's target: within
+  3x the quiet tracking error, nothing at the limit for longer than 5 ms).
 """
 
 from __future__ import annotations
@@ -84,6 +88,25 @@ def holds() -> None:
         print(f"{label:>14}   {told}   {blind}")
 
 
+def starvation() -> None:
+    plant, c, _ = shipped()
+    quiet = run_with_fault(plant, c, STEPS)
+    print("\nstarved controller (stopped / period)   max |tip - unstarved tip|   max |u|   at the limit, longest run")
+    for stop, period in ((45, 85), (30, 60), (20, 50), (10, 20)):
+        plant, c, _ = shipped()
+        run = run_with_fault(plant, c, STEPS, fault="starve", first=1000, samples=stop, period=period)
+        u = run.u[1000:]
+        at = np.abs(u) >= 9.999
+        longest = run_length = 0
+        for a in at:
+            run_length = run_length + 1 if a else 0
+            longest = max(longest, run_length)
+        dev = np.max(np.abs(run.tip[1000:] - quiet.tip[1000:]))
+        limit = f"{int(at.sum()):4d} samples, {longest} ms"
+        print(f"{stop:>20} / {period} ms   {dev:22.3f} rad   {np.nanmax(np.abs(u)):5.2f} V   {limit}")
+
+
 if __name__ == "__main__":
     stalls()
     holds()
+    starvation()

@@ -20,7 +20,7 @@ from flexjoint_ros.runtime.plant import PlantRuntime, PlantSample
 
 __all__ = ["FAULTS", "FaultRun", "run_with_fault"]
 
-FAULTS = ("none", "controller", "plant", "hold")
+FAULTS = ("none", "controller", "plant", "hold", "starve")
 _E_HAT = INTERNALS_LABELS.split(",").index("e_hat")
 
 
@@ -44,6 +44,7 @@ def run_with_fault(
     samples: int = 0,
     told: bool = False,
     latency: int = 5,
+    period: int = 0,
     delay: float = 3e-4,
     t0: float = 1000.0,
 ) -> FaultRun:
@@ -54,7 +55,9 @@ def run_with_fault(
       on resume it gets the queue at once;
     * ``plant``: stopped (no ticks; on resume the physics catches up under the held voltage);
     * ``hold``: the plant holds 0 V (a second sender) while the controller goes on; with
-      ``told`` the plant's status reaches the controller ``latency`` samples after each edge.
+      ``told`` the plant's status reaches the controller ``latency`` samples after each edge;
+    * ``starve``: from ``first`` on, the controller stopped ``samples`` of every ``period``
+      (a machine too busy for it), each time taking the queue at once when it runs again.
 
     The controller answers each sample ``delay`` seconds after its tick.
     """
@@ -68,7 +71,10 @@ def run_with_fault(
     tip, e_hat, u = np.full(steps - 1, math.nan), np.full(steps - 1, math.nan), np.full(steps - 1, math.nan)
     for i in range(1, steps):
         now = t0 + i * ts + 1e-5
-        stopped = first <= i < first + samples
+        if fault == "starve":
+            stopped = i >= first and (i - first) % period < samples
+        else:
+            stopped = first <= i < first + samples
         if fault == "hold":
             plant.exclusive_hold = stopped
             if told and i in (first + latency, first + samples + latency):
@@ -76,7 +82,7 @@ def run_with_fault(
         s = None if fault == "plant" and stopped else plant.tick(now)
         if s is not None:
             queue.append(s)
-        if not (fault == "controller" and stopped):
+        if not (fault in ("controller", "starve") and stopped):
             for s in queue:
                 out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now + delay)
                 if out is not None:
