@@ -20,11 +20,14 @@ from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ, PhaseEstimator
 from flexjoint_ros.core.model import PhaseModel, QuanserParams, ReferenceModel, physical_matrices
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.core.scalar import run_scalar
+from flexjoint_ros.core.statefeedback import StateFeedbackController
 from flexjoint_ros.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["SampledResult", "SampledScenario", "simulate_sampled"]
+__all__ = ["LAWS", "SampledResult", "SampledScenario", "simulate_sampled"]
+
+LAWS = ("ude_smc", "smc", "state_feedback")
 
 
 # --------------------------------------------------------------------------- sampled
@@ -69,8 +72,22 @@ class SampledScenario:
     #: (False: the unlimited law of the paper, the plant still saturates).
     limited_controller: bool = True
     anti_windup: str = "back_calculation"
+    #: ``ude_smc`` (the paper's law), ``smc`` (the same without the UDE) or ``state_feedback``
+    #: (the courseware's full-state feedback, core/statefeedback.py; physical plant only)
+    law: str = "ude_smc"
+    #: state_feedback: K on [theta, alpha, theta_dot, alpha_dot]; None: the courseware's poles
+    feedback_gain: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.law not in LAWS:
+            msg = f"law={self.law!r} is not one of {list(LAWS)}"
+            raise ParameterError(msg)
+        if self.law == "state_feedback" and self.true_params is None:
+            msg = "law='state_feedback' is designed on the physical model: give true_params (the Quanser plant)"
+            raise ParameterError(msg)
+        if self.law == "state_feedback" and self.gain_changes:
+            msg = "gain_changes change k and tau: law='state_feedback' has neither"
+            raise ParameterError(msg)
         if not math.isfinite(self.duration) or self.duration < self.sample_time:
             msg = f"duration must be finite and at least one sample ({self.sample_time} s), got {self.duration!r}"
             raise ParameterError(msg)
@@ -161,15 +178,22 @@ def simulate_sampled(
         encoder_states=enc,
         x0=sc.x0,
     )
-    ctrl = UdeSlidingModeController(
-        sc.nominal,
-        sc.reference,
-        sc.gains,
-        batch=N,
-        use_ude=sc.use_ude,
-        voltage_limit=sc.voltage_limit if sc.limited_controller else None,
-        anti_windup=sc.anti_windup,
-    )
+    limit = sc.voltage_limit if sc.limited_controller else None
+    ctrl: UdeSlidingModeController | StateFeedbackController
+    if sc.law == "state_feedback":
+        ctrl = StateFeedbackController(
+            sc.nominal_params, sample_time=Ts, gain=sc.feedback_gain, voltage_limit=limit, batch=N
+        )
+    else:
+        ctrl = UdeSlidingModeController(
+            sc.nominal,
+            sc.reference,
+            sc.gains,
+            batch=N,
+            use_ude=sc.use_ude and sc.law == "ude_smc",
+            voltage_limit=limit,
+            anti_windup=sc.anti_windup,
+        )
     # The controller maps measurements with its *nominal* model's T.
     est = (
         PhaseEstimator(sc.nominal_params, sample_time=Ts, cutoffs_hz=sc.cutoffs_hz, damping=sc.filter_damping)
@@ -205,6 +229,7 @@ def simulate_sampled(
     changes = {math.ceil(t / Ts - 1e-9): g for t, g in sc.gain_changes}
     for i in range(steps):
         if i in changes:
+            assert isinstance(ctrl, UdeSlidingModeController)  # (refused with state_feedback)
             ctrl.set_gains(changes[i])
         if progress is not None and i and i % 500 == 0:
             progress(500)

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexjoint_ros.core.controller import UdeSlidingModeController, bumpless_integral, integrator_rates, ude_voltage
+from flexjoint_ros.core.statefeedback import StateFeedbackController
 
 if TYPE_CHECKING:
     from flexjoint_ros.core.filters import PhaseEstimator
@@ -78,7 +79,7 @@ def _rows(M: FloatArray) -> list[float]:
 def run_scalar(
     sc: SampledScenario,
     plant: PlantSimulator,
-    ctrl: UdeSlidingModeController,
+    ctrl: UdeSlidingModeController | StateFeedbackController,
     est: PhaseEstimator | None,
     *,
     record: bool,
@@ -114,28 +115,40 @@ def run_scalar(
     else:
         T = np.eye(4)  # the full state z is measured
         tip1 = 0.0  # the tip angle: z1
-    # The controller (UdeSlidingModeController.step, one loop): its terms and its two formulas.
-    law = ctrl.terms
-    b4, ibtb = law.b4, law.inv_btb
-    # The law reads z only as L.z, zeta_z.z and z4: folded with T, three dot products over s.
-    L0, L1, L2, L3 = _rows(law.L @ T)
-    M = float(law.M)
-    zz0, zz1, zz2, zz3 = _rows(law.zeta_z @ T)
-    c0, c1, c2, c3 = _rows(T[3])
-    # z4 = c3 s4 in both coordinate systems (phase_transform; the identity): sigma = b4 c3 s4 + zeta
-    assert c0 == c1 == c2 == 0.0
-    bc3 = b4 * c3
-    zu = float(law.zeta_u)
-    use_ude = law.use_ude
-    clim = law.voltage_limit
-    aw = law.anti_windup
-    k, it = float(law.k), float(law.inv_tau)
-    zeta, integ = float(ctrl.zeta), float(ctrl.integral)
-    last_sigma = float(ctrl.last_sigma)
+    # The law: the sliding-mode controller (UdeSlidingModeController.step: its terms and its two
+    # formulas), or full-state feedback u = K (x_d - s) (StateFeedbackController.step).
     x0, x1, x2, x3 = _rows(plant.x)
     u_ms = sc.command.samples(steps, Ts)
     ums = u_ms.tolist()
-    z_m = reference_response(*law.reference_step, np.asarray(ctrl.z_m, dtype=np.float64), u_ms)
+    sf = isinstance(ctrl, StateFeedbackController)
+    if isinstance(ctrl, StateFeedbackController):
+        assert physical  # K is on s = [theta, alpha, theta_dot, alpha_dot], what the physical loop measures
+        f0, f1, f2, f3 = _rows(ctrl.K)
+        clim, use_ude = ctrl.voltage_limit, False
+        z_m = np.multiply.outer(u_ms, ctrl.tip_to_z)  # x_d = [r, 0, 0, 0], in phase variables
+        b4 = ibtb = M = bc3 = zu = k = it = zeta = integ = last_sigma = 0.0
+        L0 = L1 = L2 = L3 = zz0 = zz1 = zz2 = zz3 = 0.0
+        aw = "none"
+    else:
+        f0 = f1 = f2 = f3 = 0.0
+        law = ctrl.terms
+        b4, ibtb = law.b4, law.inv_btb
+        # The law reads z only as L.z, zeta_z.z and z4: folded with T, three dot products over s.
+        L0, L1, L2, L3 = _rows(law.L @ T)
+        M = float(law.M)
+        zz0, zz1, zz2, zz3 = _rows(law.zeta_z @ T)
+        c0, c1, c2, c3 = _rows(T[3])
+        # z4 = c3 s4 in both coordinate systems (phase_transform; the identity): sigma = b4 c3 s4 + zeta
+        assert c0 == c1 == c2 == 0.0
+        bc3 = b4 * c3
+        zu = float(law.zeta_u)
+        use_ude = law.use_ude
+        clim = law.voltage_limit
+        aw = law.anti_windup
+        k, it = float(law.k), float(law.inv_tau)
+        zeta, integ = float(ctrl.zeta), float(ctrl.integral)
+        last_sigma = float(ctrl.last_sigma)
+        z_m = reference_response(*law.reference_step, np.asarray(ctrl.z_m, dtype=np.float64), u_ms)
     changes = {math.ceil(t / Ts - 1e-9): g for t, g in sc.gain_changes}
     delay = sc.delay_steps
     pending = [0.0] * delay
@@ -177,16 +190,21 @@ def run_scalar(
                 s3 = (s3 / res + _RINT - _RINT) * res
         if record:
             ss.append((s0, s1, s2, s3))
-        # control (UdeSlidingModeController.step): the same two formulas
-        sigma = bc3 * s3 + zeta
-        u_eq, u_n = voltage(s0 * L0 + s1 * L1 + s2 * L2 + s3 * L3, u_m, sigma, integ, M, k, it, ibtb, use_ude)
-        u_raw = u_eq + u_n
-        u_ns[i] = u_n
-        u = u_raw if clim is None else clim if u_raw > clim else -clim if u_raw < -clim else u_raw
-        zeta_dot = (s0 * zz0 + s1 * zz1 + s2 * zz2 + s3 * zz3) + zu * u_m
-        zeta_dot, int_dot = rates(aw, zeta_dot, sigma, u_raw, u, ibtb)
-        zeta += Ts * zeta_dot
-        integ += Ts * int_dot
+        if sf:  # StateFeedbackController.step: x_d = [u_m, 0, 0, 0]
+            u_raw = f0 * (u_m - s0) - f1 * s1 - f2 * s2 - f3 * s3
+            u = u_raw if clim is None else clim if u_raw > clim else -clim if u_raw < -clim else u_raw
+            sigma = 0.0
+        else:
+            # control (UdeSlidingModeController.step): the same two formulas
+            sigma = bc3 * s3 + zeta
+            u_eq, u_n = voltage(s0 * L0 + s1 * L1 + s2 * L2 + s3 * L3, u_m, sigma, integ, M, k, it, ibtb, use_ude)
+            u_raw = u_eq + u_n
+            u_ns[i] = u_n
+            u = u_raw if clim is None else clim if u_raw > clim else -clim if u_raw < -clim else u_raw
+            zeta_dot = (s0 * zz0 + s1 * zz1 + s2 * zz2 + s3 * zz3) + zu * u_m
+            zeta_dot, int_dot = rates(aw, zeta_dot, sigma, u_raw, u, ibtb)
+            zeta += Ts * zeta_dot
+            integ += Ts * int_dot
         last_sigma = sigma
         ys[i] = x0 + x1 * tip1
         sigmas[i] = sigma

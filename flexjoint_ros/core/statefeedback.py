@@ -1,0 +1,145 @@
+"""Full-state feedback on ``s = [theta, alpha, theta_dot, alpha_dot]``, as the Quanser courseware
+teaches it for this rig: the lab's own controller, to put beside the UDE sliding-mode law.
+
+    u = K (x_d - s),     x_d = [r, 0, 0, 0]
+
+with ``r`` the tip-angle set-point (the command ``u_m`` of a unit-DC reference model): at rest
+``theta = r`` and ``alpha = 0``, so the tip is at ``r`` too. The plant has an integrator in theta
+(the first column of A is zero), so a constant set-point is reached without a feed-forward term
+(without a disturbance). ``K`` comes from the nominal model, by pole placement
+(:func:`place_gain`; the courseware's dominant pair at wn = 20 rad/s, zeta = 0.6 and poles at
+-30 and -40 rad/s by default) or LQR (:func:`lqr_gain`). The velocities are the package's filtered
+derivative, the same as the sliding-mode law's; the command is clipped to the same limit. The law
+has no state, so it cannot wind up.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import solve_continuous_are
+from scipy.signal import place_poles
+
+from flexjoint_ros.core.controller import ControlStep
+from flexjoint_ros.core.model import QuanserParams, phase_transform, physical_state_space
+from flexjoint_ros.core.validate import finite_positive
+from flexjoint_ros.errors import ParameterError
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["COURSEWARE_POLES", "StateFeedbackController", "lqr_gain", "place_gain"]
+
+#: wn = 20 rad/s, zeta = 0.6: -12 +/- 16j; and -30, -40 rad/s (setup_srv02_exp05_rotflex.m)
+COURSEWARE_POLES: tuple[complex, ...] = (complex(-12.0, 16.0), complex(-12.0, -16.0), -30.0 + 0j, -40.0 + 0j)
+
+
+def place_gain(A: ArrayLike, B: ArrayLike, poles: Sequence[complex]) -> FloatArray:
+    """``K`` with ``eig(A - B K) = poles``: four poles in the left half-plane, complex ones in
+    conjugate pairs, all distinct (one input places each pole once)."""
+    p = np.asarray(poles, dtype=np.complex128)
+    if p.shape != (4,) or not np.all(np.isfinite(p)):
+        msg = f"poles: need 4 finite values, got {list(poles)!r}"
+        raise ParameterError(msg)
+    if np.any(p.real >= 0.0):
+        msg = f"poles: each must be in the left half-plane (real part < 0), got {list(poles)!r}"
+        raise ParameterError(msg)
+    if not np.allclose(np.sort_complex(p), np.sort_complex(p.conj())):
+        msg = f"poles: complex poles come in conjugate pairs, got {list(poles)!r}"
+        raise ParameterError(msg)
+    if len({complex(round(v.real, 9), round(v.imag, 9)) for v in p}) != 4:
+        msg = f"poles: one input places each pole once: they must be distinct, got {list(poles)!r}"
+        raise ParameterError(msg)
+    B2 = np.asarray(B, dtype=np.float64).reshape(-1, 1)
+    K: FloatArray = place_poles(np.asarray(A, dtype=np.float64), B2, p).gain_matrix[0]
+    return K
+
+
+def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: float) -> FloatArray:
+    """The LQR gain ``K = R^-1 B' P`` of ``J = integral(s'Q s + R u^2)``; ``Q`` (4 x 4 or its diagonal)
+    symmetric positive semi-definite, ``R > 0``."""
+    R = finite_positive("R", R)
+    Qm = np.asarray(Q, dtype=np.float64)
+    if Qm.shape == (4,):
+        Qm = np.diag(Qm)
+    if Qm.shape != (4, 4) or not np.all(np.isfinite(Qm)) or not np.allclose(Qm, Qm.T):
+        msg = f"Q: need a symmetric 4 x 4 matrix or 4 diagonal entries, got shape {Qm.shape}"
+        raise ParameterError(msg)
+    if np.min(np.linalg.eigvalsh(Qm)) < -1e-12:
+        msg = "Q: must be positive semi-definite"
+        raise ParameterError(msg)
+    A = np.asarray(A, dtype=np.float64)
+    B2 = np.asarray(B, dtype=np.float64).reshape(-1, 1)
+    P = solve_continuous_are(A, B2, Qm, np.array([[R]]))
+    K: FloatArray = (B2.T @ P)[0] / R
+    return K
+
+
+class StateFeedbackController:
+    """``u = K (x_d - s)`` at sample time ``sample_time``, for one loop or a batch (``batch``).
+
+    It takes the phase variables ``z`` the runtimes and the sampled loop give every law and
+    maps them back with the nominal model's ``T`` (exact: ``s = T^-1 z``). ``K`` is in
+    ``s``; by default the courseware's poles on the nominal model.
+    """
+
+    law = "state_feedback"
+
+    def __init__(
+        self,
+        nominal: QuanserParams,
+        *,
+        sample_time: float,
+        gain: ArrayLike | None = None,
+        voltage_limit: float | None = None,
+        batch: int | None = None,
+    ) -> None:
+        self.Ts = finite_positive("sample_time", sample_time, " s")
+        if voltage_limit is not None:
+            voltage_limit = finite_positive("voltage_limit", voltage_limit, " V")
+        self.voltage_limit = voltage_limit
+        self.batch = batch
+        A, B = physical_state_space(nominal)
+        K = place_gain(A, B, COURSEWARE_POLES) if gain is None else np.asarray(gain, dtype=np.float64)
+        if K.shape != (4,) or not np.all(np.isfinite(K)):
+            msg = f"gain: need 4 finite values (theta, alpha, theta_dot, alpha_dot), got {K!r}"
+            raise ParameterError(msg)
+        self.K = K
+        T = phase_transform(nominal)
+        self.T = T
+        # u = K x_d - K T^-1 z: one dot product over z (x_d = [r, 0, 0, 0]: K x_d = K[0] r)
+        self._Kz = np.linalg.solve(T.T, K)
+        self.tip_to_z = T[:, 0]
+        """``x_d = [r, 0, 0, 0]`` in phase variables is ``r * tip_to_z``."""
+        self.zeta: FloatArray | float = 0.0  # (no surface: the attributes the runtimes read)
+        self.integral: FloatArray | float = 0.0
+
+    def closed_loop_poles(self, A: ArrayLike, B: ArrayLike) -> NDArray[np.complex128]:
+        return np.linalg.eigvals(np.asarray(A) - np.outer(np.asarray(B), self.K))
+
+    @property
+    def last_sigma(self) -> float:
+        return 0.0
+
+    def reset(self, z0: ArrayLike, z_m0: ArrayLike | None = None, **_: object) -> None:
+        """Nothing to reset: the law has no state (the sliding-mode law's arguments are taken)."""
+
+    def set_estimate(self, e_hat: float | FloatArray) -> None:
+        """No estimator: nothing to set."""
+
+    def step(self, z: ArrayLike, u_m: float | FloatArray) -> ControlStep:
+        z = np.asarray(z, dtype=np.float64)
+        u_raw = self.K[0] * np.asarray(u_m) - z @ self._Kz
+        if self.voltage_limit is None:
+            u = u_raw
+        elif self.batch is None:
+            u_raw = float(u_raw)
+            u = min(max(u_raw, -self.voltage_limit), self.voltage_limit)
+        else:
+            u = np.clip(u_raw, -self.voltage_limit, self.voltage_limit)
+        zero = 0.0 * u_raw
+        z_d = np.multiply.outer(np.asarray(u_m, dtype=np.float64), self.tip_to_z)
+        if self.batch is not None and z_d.ndim == 1:
+            z_d = np.broadcast_to(z_d, (self.batch, 4))
+        return ControlStep(u, zero, zero, u_raw, zero, z_d, u_raw)
