@@ -72,6 +72,20 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from flexjoint_ros.app import outdir
+    from flexjoint_ros.app.compare import format_table, run_compare
+
+    files = ["compare.json", "compare_trajectories.png", "compare_rms.png"]
+    outdir.check(args.out, files, force=args.force, command="compare")  # refused before the work
+    report = run_compare(args.out, plots=not args.no_plots)
+    s = report["settings"]
+    print(f"{s['set_point']}, {s['duration_s']:g} s at 1 kHz, +/-10 V; errors: {s['errors']}")
+    print(format_table(report))
+    print(f"\nwrote {args.out / 'compare.json'}" + ("" if args.no_plots else " and two figures"))
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from flexjoint_ros.app import outdir
     from flexjoint_ros.app.figures import FIGURES, plot_run
@@ -138,6 +152,14 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--quiet", action="store_true", help="no progress bar")
     ss.add_argument("--force", action="store_true", help=FORCE_HELP)
     ss.set_defaults(func=_cmd_sweep)
+
+    sc = sub.add_parser(
+        "compare", help="the UDE sliding-mode law beside the courseware's state feedback, same plant and scenarios"
+    )
+    sc.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder (default: out/compare)")
+    sc.add_argument("--no-plots", action="store_true", help="write compare.json only")
+    sc.add_argument("--force", action="store_true", help=FORCE_HELP)
+    sc.set_defaults(func=_cmd_compare)
 
     from flexjoint_ros.app.run import add_run_parser
 

@@ -1,0 +1,189 @@
+"""``flexjoint compare``: the UDE sliding-mode law beside the same law without the UDE and the
+courseware's full-state feedback, on the same plant, uncertainty, disturbance and amplifier.
+
+Each run is the package's sampled loop (core/sampled.py: the physical Quanser model, 4096-count
+encoders, the 100/100 Hz velocity filter, the +/-10 V limit in plant and controller, 1 kHz),
+offline and exact per sample. The scenario is the courseware's: a +/-20 degree square wave on
+the tip angle, here with a 4 s period over 8 s (the sliding-mode laws track it through the unit-DC
+reference model, the state feedback takes it as its set-point), crossed with the plant's
+uncertainty (0 / 20 / 40 %), the paper's disturbance (2 sin t V, on or off) and one sample of
+transport delay (0 or 1). Every figure of merit is of the true tip angle against the set-point.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flexjoint_ros.core.command import Command
+from flexjoint_ros.core.controller import Gains
+from flexjoint_ros.core.model import UNIT_DC_REFERENCE, QuanserParams, phase_model
+from flexjoint_ros.core.plant import Disturbance
+from flexjoint_ros.core.sampled import LAWS, SampledScenario, simulate_sampled
+from flexjoint_ros.core.statefeedback import COURSEWARE_POLES
+
+__all__ = ["AMPLITUDE", "LAWS", "PERIOD", "format_table", "run_compare"]
+
+AMPLITUDE = math.radians(20.0)  # the courseware's +/-20 degrees
+PERIOD, DURATION, TS = 4.0, 8.0, 1e-3
+UNCERTAINTIES = (0.0, 0.2, 0.4)
+LAW_NAMES = {"ude_smc": "UDE sliding mode", "smc": "sliding mode, no UDE", "state_feedback": "state feedback"}
+
+
+def _scenario(law: str, uncertainty: float, disturbance: bool, delay: int) -> SampledScenario:
+    p = QuanserParams()
+    return SampledScenario(
+        phase_model(p),
+        UNIT_DC_REFERENCE,
+        Gains(5.0, 0.01, TS),  # the shipped k and tau
+        duration=DURATION,
+        true_params=p,
+        uncertainty=uncertainty,
+        disturbance=Disturbance(2.0 if disturbance else 0.0, 1.0 / (2.0 * math.pi)),
+        delay_steps=delay,
+        command=Command("square", AMPLITUDE, PERIOD),
+        law=law,
+    )
+
+
+def _metrics(t: np.ndarray, y: np.ndarray, u: np.ndarray, r: np.ndarray) -> dict[str, float | None]:
+    e = y - r
+    first = t < PERIOD / 2  # the first step, 0 -> +A: overshoot and settling
+    peak = float(np.max(y[first]))
+    outside = np.nonzero(np.abs(e[first]) > 0.02 * AMPLITUDE)[0]
+    settled = outside.size == 0 or outside[-1] + 1 < int(np.sum(first))
+    settling = 0.0 if outside.size == 0 else float(t[outside[-1] + 1]) if settled else None
+    return {
+        "rms_error_rad": float(np.sqrt(np.mean(e**2))),
+        "max_abs_error_rad": float(np.max(np.abs(e))),
+        "max_abs_voltage_v": float(np.max(np.abs(u))),
+        "time_at_limit_s": float(np.sum(np.abs(u) >= 10.0) * TS),
+        "overshoot_pct": 100.0 * max(0.0, peak - AMPLITUDE) / AMPLITUDE,
+        "settling_time_s": settling,
+        "energy_v2s": float(np.sum(u**2) * TS),
+    }
+
+
+def run_compare(out: Path, *, plots: bool = True) -> dict[str, Any]:
+    """Every law on every scenario; writes ``compare.json`` (and the figures) into ``out``."""
+    runs: list[dict[str, Any]] = []
+    traces: dict[tuple[str, float, bool, int], dict[str, np.ndarray]] = {}
+    for law, unc, dist, delay in itertools.product(LAWS, UNCERTAINTIES, (True, False), (0, 1)):
+        res = simulate_sampled(_scenario(law, unc, dist, delay), record=True)
+        tr = res.trajectories
+        r = Command("square", AMPLITUDE, PERIOD).samples(len(tr["t"]), TS)
+        runs.append(
+            {
+                "law": law,
+                "uncertainty": unc,
+                "disturbance": dist,
+                "delay_samples": delay,
+                **_metrics(tr["t"], tr["y"], tr["u"], r),
+            }
+        )
+        traces[(law, unc, dist, delay)] = {"t": tr["t"], "y": tr["y"], "u": tr["u"], "r": r}
+    report = {
+        "settings": {
+            "plant": "Quanser rotary flexible joint, physical model; 4096-count encoders; 100/100 Hz velocity filter",
+            "sample_time_s": TS,
+            "duration_s": DURATION,
+            "set_point": f"square wave +/-{math.degrees(AMPLITUDE):g} deg ({AMPLITUDE:.4f} rad), period {PERIOD:g} s",
+            "voltage_limit_v": 10.0,
+            "sliding_mode": "k = 5 1/s, tau = 10 ms, unit-DC reference model, back-calculation anti-wind-up",
+            "state_feedback_poles": [str(p) for p in COURSEWARE_POLES],
+            "disturbance": "2 sin(t) V at the input, or none",
+            "uncertainty": "true plant's phase-variable last row and b4 scaled by 1 + uncertainty",
+            "errors": "true tip angle minus the set-point",
+        },
+        "runs": runs,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "compare.json").write_text(json.dumps(report, indent=2) + "\n")
+    if plots:
+        _trajectories(traces, out / "compare_trajectories.png")
+        _bars(runs, out / "compare_rms.png")
+    return report
+
+
+def format_table(report: dict[str, Any]) -> str:
+    head = (
+        f"{'law':<22} {'unc':>4} {'dist':>4} {'delay':>5} {'RMS e':>7} {'max|e|':>7} {'max|u|':>6} "
+        f"{'at lim':>6} {'overshoot':>9} {'settling':>8} {'energy':>7}"
+    )
+    lines = [
+        head,
+        f"{'':<22} {'':>4} {'':>4} {'':>5} {'rad':>7} {'rad':>7} {'V':>6} {'s':>6} {'%':>9} {'s':>8} {'V2s':>7}",
+    ]
+    for r in report["runs"]:
+        settling = "never" if r["settling_time_s"] is None else f"{r['settling_time_s']:.3f}"
+        lines.append(
+            f"{LAW_NAMES[r['law']]:<22} {r['uncertainty']:>4.0%} {'on' if r['disturbance'] else 'off':>4} "
+            f"{r['delay_samples']:>5d} {r['rms_error_rad']:>7.4f} {r['max_abs_error_rad']:>7.4f} "
+            f"{r['max_abs_voltage_v']:>6.2f} {r['time_at_limit_s']:>6.3f} {r['overshoot_pct']:>9.1f} "
+            f"{settling:>8} {r['energy_v2s']:>7.1f}"
+        )
+    return "\n".join(lines)
+
+
+def _trajectories(traces: dict, path: Path) -> None:
+    """Per scenario at 40 % uncertainty: the tip of every law over the set-point, and its voltage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = [(d, n) for d in (True, False) for n in (0, 1)]
+    fig, axes = plt.subplots(len(cases), 2, figsize=(13, 3.0 * len(cases)), sharex=True, layout="constrained")
+    for row, (dist, delay) in zip(axes, cases):
+        for law in LAWS:
+            tr = traces[(law, 0.4, dist, delay)]
+            row[0].plot(tr["t"], np.degrees(tr["y"]), lw=1.0, label=LAW_NAMES[law])
+            row[1].plot(tr["t"], tr["u"], lw=0.8, label=LAW_NAMES[law])
+        row[0].plot(tr["t"], np.degrees(tr["r"]), "k--", lw=0.8, label="set-point")
+        what = f"disturbance {'2 sin t' if dist else 'off'}, delay {delay} sample{'s' if delay != 1 else ''}"
+        row[0].set_title(f"tip angle, 40 % uncertainty, {what}", fontsize=9)
+        row[1].set_title(f"motor voltage, {what}", fontsize=9)
+        row[0].set_ylabel("tip angle (deg)")
+        row[1].set_ylabel("voltage (V)")
+        for lim in (-10.0, 10.0):
+            row[1].axhline(lim, color="red", lw=0.6, ls=":")
+        row[0].legend(fontsize=7, loc="upper right")
+        row[1].legend(fontsize=7, loc="upper right")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _bars(runs: list[dict[str, Any]], path: Path) -> None:
+    """RMS of the tip error per law and uncertainty, the paper's disturbance on, no delay."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.2), layout="constrained")
+    width = 0.8 / len(LAWS)
+    for i, law in enumerate(LAWS):
+        vals = [
+            next(
+                r["rms_error_rad"]
+                for r in runs
+                if (r["law"], r["uncertainty"], r["disturbance"], r["delay_samples"]) == (law, u, True, 0)
+            )
+            for u in UNCERTAINTIES
+        ]
+        ax.bar(np.arange(len(UNCERTAINTIES)) + (i - 1) * width, vals, width, label=LAW_NAMES[law])
+    ax.set_xticks(range(len(UNCERTAINTIES)), [f"{u:.0%}" for u in UNCERTAINTIES])
+    ax.set_xlabel("plant uncertainty")
+    ax.set_ylabel("RMS of tip - set-point (rad)")
+    ax.set_yscale("log")
+    ax.set_title("±20° square wave, d = 2 sin t, no delay", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
