@@ -96,6 +96,8 @@
     lockstep: true
     # amplifier limit, V: the command is clipped to +/- this (the plant's voltage_limit) (live)
     voltage_limit: 10.0
+    # the law: 'ude_smc' (the paper's), 'smc' (without the UDE) or 'state_feedback' (the Quanser courseware's) (live)
+    law: "ude_smc"
     # while clipped: 'back_calculation' (no wind-up), 'integral', 'conditional' or 'none' (see the README)
     anti_windup: "back_calculation"
     # control steps per controller/internals message (rows of its layout)

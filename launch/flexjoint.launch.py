@@ -35,6 +35,7 @@ ARGUMENTS = {
     "params_file": ("", "parameters file (default: the package's config/flexjoint.yaml)"),
     "k": ("", "sliding-surface pole, 1/s (overrides the file)"),
     "tau": ("", "UDE time constant, s (overrides the file)"),
+    "law": ("", "control law: ude_smc, smc or state_feedback (overrides the file)"),
     "lockstep": ("", "true: simulated time (the shipped file's choice); false: free-running on the wall clock"),
     "rtf": ("", "lockstep: real-time factor (1: paced to the wall clock; 0: as fast as it can)"),
     "separate": ("false", "true: the plant and the controller as two processes (default: composed in one)"),
@@ -62,6 +63,8 @@ def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]], bool]:
             except ValueError:
                 msg = f"{key}:={get(key)!r} is not a number"
                 raise ParameterError(msg) from None
+    if get("law"):
+        over["controller"]["law"] = get("law")  # checked below, as the node checks it
     if get("lockstep"):
         over["plant"]["lockstep"] = over["controller"]["lockstep"] = _flag(get("lockstep"), "lockstep")
     if get("rtf"):

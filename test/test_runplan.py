@@ -56,3 +56,11 @@ def test_contradicting_or_bad_options_are_refused_before_anything_starts(tmp_pat
     f.write_text("plant:\n  ros__parameters:\n    rate_hz: 500.0\n")
     with pytest.raises(ConfigError, match="plant rate_hz and controller rate_hz differ"):
         plan_run(_args("--params-file", str(f)))
+
+
+def test_the_law_is_planned_for_the_controller_and_a_wrong_one_is_refused_by_argparse(capsys):
+    plan = plan_run(_args("--law", "state_feedback"))
+    assert plan.controller.law == "state_feedback"
+    with pytest.raises(SystemExit):
+        _args("--law", "pid")
+    assert "invalid choice: 'pid'" in capsys.readouterr().err

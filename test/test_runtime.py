@@ -686,3 +686,43 @@ def test_a_lossy_link_costs_the_loop_little_and_never_trips_the_watchdog(loss):
         assert p.counters.watchdog_trips == 0  # a lost command is held, never 50 ms of silence
         assert np.max(np.abs(rows[500:, 8])) <= 1.5 * quiet, (seed, np.max(np.abs(rows[500:, 8])), quiet)
         assert np.max(np.abs(rows[:, 2])) < 10.0  # no demand beyond the amplifier
+
+
+# --------------------------------------------------------------------------- the law, switched
+
+
+def shipped_controller(**overrides) -> ControllerRuntime:
+    """The controller runtime as the node builds it from the shipped schema's defaults, in lockstep."""
+    from flexjoint_ros.nodes.build import controller_runtime
+    from flexjoint_ros.parameters import ControllerConfig
+
+    return controller_runtime(ControllerConfig.from_params({"lockstep": True, **overrides}))
+
+
+def test_state_feedback_in_lockstep_equals_its_offline_simulation():
+    from flexjoint_ros.parameters import ControllerConfig, PlantConfig, offline_scenario
+
+    rows = closed_loop(shipped_controller(law="state_feedback"), make_plant(lockstep=True), 2000)
+    cfg = ControllerConfig.from_params({"lockstep": True, "law": "state_feedback"})
+    ref = simulate_sampled(offline_scenario(PlantConfig.from_params({}), cfg, duration=2.0), record=True)
+    np.testing.assert_allclose(rows[:, 1], ref.trajectories["u"], rtol=0, atol=1e-9)
+    assert np.all(rows[:, 3] == 0.0)  # no surface: sigma is 0 throughout
+
+
+def test_switching_the_law_while_running_is_bumpless_both_ways():
+    from flexjoint_ros.nodes.build import controller_law
+    from flexjoint_ros.parameters import ControllerConfig
+
+    def to(law: str):
+        return lambda c, _p: c.switch_law(controller_law(ControllerConfig.from_params({"lockstep": True, "law": law})))
+
+    c = shipped_controller()
+    rows = closed_loop(c, make_plant(lockstep=True), 9000, events=[(3000, to("state_feedback")), (6000, to("ude_smc"))])
+    u = rows[:, 1]
+    assert c.law_switches == 2 and c.controller.law == "ude_smc"
+    chatter = np.max(np.abs(np.diff(u[1000:3000])))  # sample to sample, the sliding-mode law alone
+    for at in (3000, 6000):
+        assert abs(u[at] - u[at - 1]) <= chatter, (at, u[at - 1 : at + 2], chatter)
+        assert np.max(np.abs(u[at : at + 500])) <= 10.0
+    # and the law switched: state feedback has no surface, the sliding-mode law has one again
+    assert np.all(rows[3000:6000, 3] == 0.0) and np.any(rows[6000:, 3] != 0.0)

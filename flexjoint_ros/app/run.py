@@ -31,6 +31,7 @@ from flexjoint_ros.app import outdir
 from flexjoint_ros.app.runplan import RunPlan, default_params_file, plan_run
 from flexjoint_ros.app.supervise import DIAGNOSTICS, Monitor, Processes
 from flexjoint_ros.core.command import COMMAND_SHAPES
+from flexjoint_ros.core.sampled import LAWS
 from flexjoint_ros.errors import ParameterError, RunError
 from flexjoint_ros.runtime.status import plant_waiting_line
 
@@ -264,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
         where = "plant and controller in one process" if plan.composed else "plant and controller as two processes"
     ns = f", namespace {plan.namespace}" if plan.namespace != "/" else ""
     say(
-        f"flexjoint run: {args.duration:g} s, {plan.mode} ({where}{ns}), k={c.k:g} 1/s, tau={c.tau:g} s, "
+        f"flexjoint run: {args.duration:g} s, {plan.mode} ({where}{ns}), law {c.law}, k={c.k:g} 1/s, tau={c.tau:g} s, "
         f"reference {c.reference_model}, u_m {c.command_shape} {c.command_amplitude:g}{period}; " + "; ".join(notes)
     )
     say(f"  parameters: {plan.params_file} -> {run_params}")
@@ -525,6 +526,13 @@ def add_run_parser(sub: Any) -> None:
         default=None,
         help="reference model (overrides the file): unit_dc, a tip-angle set-point (the default file's); "
         "paper, eq. 39, which integrates u_m (the paper's ramp: --reference paper --command step --amplitude 1)",
+    )
+    sp.add_argument(
+        "--law",
+        choices=list(LAWS),
+        default=None,
+        help="control law (overrides the file): ude_smc (the paper's), smc (without the UDE), state_feedback "
+        "(the Quanser courseware's full-state feedback)",
     )
     sp.add_argument(
         "--command",

@@ -121,9 +121,9 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
     for key in ("k", "tau"):
         if getattr(args, key) is not None:
             ctrl[key] = float(getattr(args, key))
-    for opt, key in (("reference", "reference_model"), ("command_shape", "command_shape")):
-        if getattr(args, opt) is not None:
-            ctrl[key] = getattr(args, opt)
+    for opt, key in (("reference", "reference_model"), ("command_shape", "command_shape"), ("law", "law")):
+        if getattr(args, opt, None) is not None:
+            ctrl[key] = getattr(args, opt, None)
     for opt, key in (("amplitude", "command_amplitude"), ("period", "command_period")):
         if getattr(args, opt) is not None:
             ctrl[key] = float(getattr(args, opt))

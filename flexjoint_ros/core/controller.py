@@ -286,6 +286,11 @@ class UdeSlidingModeController:
         return self._gains
 
     @property
+    def law(self) -> str:
+        """Its name as the ``law`` parameter says it."""
+        return "ude_smc" if self.use_ude else "smc"
+
+    @property
     def terms(self) -> LawTerms:
         return LawTerms(
             b4=self._b4,

@@ -6,11 +6,12 @@ from __future__ import annotations
 from flexjoint_ros.core.controller import UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
 from flexjoint_ros.core.model import QuanserParams, phase_model, reference_preset
+from flexjoint_ros.core.statefeedback import StateFeedbackController
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig
 from flexjoint_ros.runtime.controller import ControllerRuntime
 from flexjoint_ros.runtime.plant import SUBSTEPS, PlantRuntime
 
-__all__ = ["controller_runtime", "plant_runtime"]
+__all__ = ["controller_law", "controller_runtime", "plant_runtime"]
 
 
 def plant_runtime(cfg: PlantConfig) -> PlantRuntime:
@@ -28,22 +29,29 @@ def plant_runtime(cfg: PlantConfig) -> PlantRuntime:
     )
 
 
-def controller_runtime(cfg: ControllerConfig) -> ControllerRuntime:
-    """The law on the nominal Quanser model, with the encoders' velocity filter."""
+def controller_law(cfg: ControllerConfig) -> UdeSlidingModeController | StateFeedbackController:
+    """The ``law`` the configuration names, on the nominal Quanser model."""
     nominal = QuanserParams()
-    estimator = PhaseEstimator(
-        nominal, sample_time=cfg.sample_time, cutoffs_hz=cfg.filter_cutoffs_hz, damping=cfg.filter_damping
-    )
-    law = UdeSlidingModeController(
+    if cfg.law == "state_feedback":
+        return StateFeedbackController(nominal, sample_time=cfg.sample_time, voltage_limit=cfg.voltage_limit)
+    return UdeSlidingModeController(
         phase_model(nominal),
         reference_preset(cfg.reference_model),
         cfg.gains,
+        use_ude=cfg.law == "ude_smc",
         voltage_limit=cfg.voltage_limit,
         anti_windup=cfg.anti_windup,
     )
+
+
+def controller_runtime(cfg: ControllerConfig) -> ControllerRuntime:
+    """The law on the nominal Quanser model, with the encoders' velocity filter."""
+    estimator = PhaseEstimator(
+        QuanserParams(), sample_time=cfg.sample_time, cutoffs_hz=cfg.filter_cutoffs_hz, damping=cfg.filter_damping
+    )
     return ControllerRuntime(
         estimator,
-        law,
+        controller_law(cfg),
         cfg.command,
         cfg.sample_time,
         cfg.measurement_timeout,

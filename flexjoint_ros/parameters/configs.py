@@ -18,7 +18,7 @@ from flexjoint_ros.core.controller import ANTI_WINDUP, Gains
 from flexjoint_ros.core.filters import check_filter
 from flexjoint_ros.core.model import QuanserParams, phase_model, physical_matrices, reference_preset
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
-from flexjoint_ros.core.sampled import SampledScenario
+from flexjoint_ros.core.sampled import LAWS, SampledScenario
 from flexjoint_ros.core.validate import closest, short
 from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.parameters.schema import (
@@ -244,6 +244,7 @@ class ControllerConfig:
     qos_reliability: str
     lockstep: bool
     voltage_limit: float
+    law: str
     anti_windup: str
     internals_batch: int
     exclusive_command: bool
@@ -253,6 +254,7 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         _check_choice("executor", self.executor, EXECUTORS)
         _check_choice("anti_windup", self.anti_windup, ANTI_WINDUP)
+        _check_choice("law", self.law, LAWS)
         check_joint_names(self.joint_names)
         _check_safe_gains(self.k, self.tau, self.sample_time)  # within them the core's Gains holds too
         self.command  # noqa: B018
@@ -353,4 +355,5 @@ def offline_scenario(
         x0=(float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3])),
         command=controller.command,
         anti_windup=controller.anti_windup,
+        law=controller.law,
     )

@@ -262,6 +262,14 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         range=(0.1, 24.0),
     ),
     _p(
+        "law",
+        "ude_smc",
+        "the control law: 'ude_smc' (the paper's sliding mode with the UDE), 'smc' (the same without the UDE) "
+        "or 'state_feedback' (the Quanser courseware's full-state feedback, its poles); switched bumplessly "
+        "while running",
+        live=True,
+    ),
+    _p(
         "anti_windup",
         "back_calculation",
         "while the command is clipped: 'back_calculation' (zeta corrected by the clipped excess: no wind-up), "

@@ -41,6 +41,7 @@ import numpy as np
 from flexjoint_ros.core.command import Command
 from flexjoint_ros.core.controller import ControlStep, Gains, UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
+from flexjoint_ros.core.statefeedback import StateFeedbackController
 
 __all__ = ["INTERNALS_LABELS", "JOINT_NAMES", "REASONS", "ControlOutput", "ControllerRuntime"]
 
@@ -69,7 +70,7 @@ class ControlOutput:
 @dataclass
 class ControllerRuntime:
     estimator: PhaseEstimator
-    controller: UdeSlidingModeController
+    controller: UdeSlidingModeController | StateFeedbackController
     command: Command
     sample_time: float
     measurement_timeout: float
@@ -121,17 +122,44 @@ class ControllerRuntime:
     #: plant's detection (a second sender within 50 ms) and its status's way here.
     hold_lookback: int = 60
     _estimates: deque[float] = field(default_factory=deque)
+    #: A law switch fades the step in u it would make out over this many samples (bumpless).
+    transfer_samples: int = 200
+    law_switches: int = 0
+    _next_law: UdeSlidingModeController | StateFeedbackController | None = None
+    _bump: float = 0.0
+    _bump_left: int = 0
+    _last_u: float = 0.0
 
     # ------------------------------------------------------------------ inputs
 
     def set_gains_and_command(self, gains: Gains | None = None, command: Command | None = None) -> None:
         """A live parameter change, applied between two steps."""
         if gains is not None:
-            self.controller.set_gains(gains)
+            if isinstance(self.controller, UdeSlidingModeController):  # state feedback has no k, tau
+                self.controller.set_gains(gains)
             self.gain_changes.append((self.steps, gains.k, gains.tau))
         if command is not None:
             self.command = command
             self.override = None
+
+    def switch_law(self, law: UdeSlidingModeController | StateFeedbackController) -> None:
+        """Take ``law`` from the next step on, bumplessly: a sliding-mode law starts at the joint's
+        state with a recovery (and the disturbance estimate the UDE had, if it had one); the step
+        in u between the old law's last command and the new one's first is faded out over
+        ``transfer_samples``."""
+        self._next_law = law
+
+    def _take_next_law(self, z: np.ndarray, u_m: float) -> None:
+        new, old = self._next_law, self.controller
+        assert new is not None
+        self._next_law = None
+        if isinstance(new, UdeSlidingModeController):
+            carried = isinstance(old, UdeSlidingModeController) and old.use_ude and self._estimates
+            new.set_estimate(self._estimates[-1] if carried else 0.0)
+            new.reset(z, keep_estimate=True, recover=u_m)
+        self.controller = new
+        self.law_switches += 1
+        self._bump_left = -1  # measured on the first step of the new law
 
     def on_plant_hold(self, holding: bool) -> None:
         """The plant holds 0 V against the commands (its watchdog, two senders), or stopped.
@@ -355,6 +383,8 @@ class ControllerRuntime:
             return ControlOutput(0.0, [])  # the timer triggers: frozen as on a measurement
         z = self.estimator.step(pos, vel)
         u_m = self._u_m(stamp)
+        if self._next_law is not None:
+            self._take_next_law(z, float(u_m))
         out: ControlStep = self.controller.step(z, u_m)
         self.steps += 1
         self._estimates.append(float(out.e_hat))
@@ -362,6 +392,14 @@ class ControllerRuntime:
             self._estimates.popleft()
         zm = out.z_m
         u = float(out.u)
+        if self._bump_left < 0:  # the first step of a new law: the step in u it would make
+            self._bump, self._bump_left = self._last_u - u, self.transfer_samples
+        if self._bump_left > 0:
+            u += self._bump * self._bump_left / self.transfer_samples
+            lim = self.controller.voltage_limit
+            u = u if lim is None else min(max(u, -lim), lim)
+            self._bump_left -= 1
+        self._last_u = u
         return ControlOutput(
             u,
             [
@@ -434,6 +472,8 @@ class ControllerRuntime:
             "timeouts": self.timeouts,
             "resyncs": self.resyncs,
             "reinitialisations": self.reinitialisations,
+            "law": self.controller.law,
+            "law_switches": self.law_switches,
             "plant_holds": self.plant_holds,
             "held_samples": self.held_samples,
         }
