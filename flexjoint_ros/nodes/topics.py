@@ -9,7 +9,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
-from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -183,7 +183,10 @@ def watch_plant_hold(node: Node, on_change: Callable[[bool], None], *, plant: st
                     held[0] = holding
                     on_change(holding)
 
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_status, 50)
+    # No QoS event handlers (rclpy's defaults warn on incompatible QoS): with them, a SIGINT while
+    # /diagnostics was busy now and then left the process waiting in an event's __exit__ at shutdown
+    quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_status, 50, event_callbacks=quiet)
 
 
 def latched_trigger(node: Node, topic: str, *, already: bool = False) -> threading.Event:
