@@ -99,3 +99,30 @@ def test_the_tracking_figure_draws_the_set_point_only_where_u_m_is_a_tip_angle(t
     assert ("set-point $u_m$" in lines) == drawn
     if drawn:
         assert set(np.round(lines["set-point $u_m$"].get_ydata(), 6)) == {0.35, -0.35}
+
+
+def test_the_tip_excursion_past_the_set_point_follows_the_last_move_of_the_set_point():
+    from flexjoint_ros.app.report import tip_excursion
+
+    r = np.array([0.35] * 4 + [-0.35] * 4)
+    # up to 0.35 with 0.05 past it, then down to -0.35 with 0.07 past it (below it)
+    y = np.array([0.1, 0.3, 0.40, 0.36, 0.2, -0.3, -0.42, -0.36])
+    rad, frac = tip_excursion(r, y)
+    assert rad == pytest.approx(0.07) and frac == pytest.approx(0.07 / 0.7)
+    # short of the set-point is no excursion, however far
+    assert tip_excursion(r, np.array([0.1, 0.2, 0.3, 0.3, 0.3, 0.0, -0.2, -0.3])) == (0.0, 0.0)
+
+
+def test_the_summary_and_the_tracking_figure_report_the_tips_excursion(tmp_path, saved):
+    from flexjoint_ros.app.report import I_UM, summarize
+
+    run = _run()
+    run.internals[:, I_UM] = 0.35
+    run.state[:, 2] = np.linspace(0.0, 0.42, len(run.state))  # theta: the tip ends 0.07 past 0.35
+    run.controller = {"reference_model": "unit_dc"}
+    s = summarize(run)
+    assert s["tip_past_set_point_rad"] == pytest.approx(0.07) and s["tip_past_set_point_fraction"] == pytest.approx(0.2)
+    figures.plot_run(run, tmp_path)
+    assert "0.07 rad past the set-point" in saved[0].axes[0].get_title()
+    run.controller = {"reference_model": "paper"}  # a rate command has no set-point
+    assert summarize(run)["tip_past_set_point_rad"] is None

@@ -22,6 +22,7 @@ from flexjoint_ros.app.report import (
     S_V,
     RunData,
     summarize,
+    tip_excursion,
 )
 
 __all__ = ["FIGURES", "plot_run"]
@@ -61,13 +62,21 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
             label="tip angle y (true)",
         )
     ax.plot(t, it[:, I_ZM][:, 0], "--", label="reference model $y_m$")
+    past = ""
     if (run.controller or {}).get("reference_model") == "unit_dc":  # u_m is then a tip angle
         ax.step(t, it[:, I_UM], where="post", color="k", lw=0.8, ls=":", label="set-point $u_m$")
+        if run.state is not None:
+            rad, frac = tip_excursion(
+                it[:, I_UM],
+                np.interp(it[:, I_STAMP], run.state[:, S_STAMP], run.state[:, S_THETA] + run.state[:, S_ALPHA]),
+            )
+            past = f"; the true tip went {rad:.3g} rad past the set-point at most ({frac:.0%} of the step)"
+        ax.set_title(f"tip angle{past}", fontsize=9)
     ax.set_ylabel("rad")
     ax.legend(loc="best", fontsize=8)
     mark(ax)
     axes[1].plot(t, it[:, I_ERR], lw=0.8)
-    axes[1].set_ylabel("$y - y_m$ (rad)")
+    axes[1].set_ylabel("$y - y_m$ (rad), y measured")
     axes[1].set_xlabel("t (s)")
     mark(axes[1])
     for a in axes:

@@ -15,7 +15,7 @@ from flexjoint_ros.parameters.files import namespace_prefix
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS
 from flexjoint_ros.runtime.plant import STATE_LABELS
 
-__all__ = ["RunData", "format_summary", "load_run", "summarize"]
+__all__ = ["RunData", "format_summary", "load_run", "summarize", "tip_excursion"]
 
 INTERNALS = "/controller/internals"
 STATE = "/plant/state"
@@ -108,8 +108,8 @@ def _last_statuses(topics: dict[str, TopicData]) -> dict[str, dict[str, Any]]:
     return last
 
 
-def _true_error(run: RunData) -> np.ndarray | None:
-    """True tip angle minus y_m, joined on the measurement stamp."""
+def _true_tip(run: RunData) -> tuple[list[int], np.ndarray] | None:
+    """The rows of the internals that plant/state has, and the true tip angle at each, joined on the stamp."""
     if run.state is None:
         return None
     tip = dict(zip(np.round(run.state[:, S_STAMP], 6), run.state[:, S_THETA] + run.state[:, S_ALPHA]))
@@ -118,12 +118,43 @@ def _true_error(run: RunData) -> np.ndarray | None:
     idx = [i for i, v in enumerate(vals) if v is not None]
     if len(idx) < 0.5 * len(keys):
         return None
-    return np.array([vals[i] for i in idx]) - run.internals[idx, I_ZM][:, 0]
+    return idx, np.array([vals[i] for i in idx])
+
+
+def _true_error(run: RunData) -> np.ndarray | None:
+    """True tip angle minus y_m, joined on the measurement stamp."""
+    joined = _true_tip(run)
+    if joined is None:
+        return None
+    idx, tip = joined
+    return tip - run.internals[idx, I_ZM][:, 0]
+
+
+def tip_excursion(set_point: np.ndarray, tip: np.ndarray) -> tuple[float, float]:
+    """The tip's largest excursion past its set-point, in the direction the set-point last moved
+    (rad), and as a fraction of that move; (0, 0) if it never went past. The run starts at 0."""
+    worst, worst_frac = 0.0, 0.0
+    before, now = 0.0, float(set_point[0])
+    for r, y in zip(set_point.tolist(), tip.tolist()):
+        if r != now:
+            before, now = now, r
+        step = now - before
+        if step:
+            past = (y - now) * (1.0 if step > 0 else -1.0)
+            if past > worst:
+                worst, worst_frac = past, past / abs(step)
+    return worst, worst_frac
 
 
 def summarize(run: RunData) -> dict[str, Any]:
     it = run.internals
     true_e = _true_error(run)
+    # a set-point where the model has unit DC gain (u_m is the tip angle asked for): the tip's excursion
+    joined = _true_tip(run)
+    past = None
+    if joined is not None and (run.controller or {}).get("reference_model") == "unit_dc":
+        idx, tip = joined
+        past = tip_excursion(it[idx, I_UM], tip)
     e = true_e if true_e is not None else it[:, I_ERR]
     stamps = it[:, I_STAMP]
     dt = np.diff(stamps)
@@ -140,6 +171,8 @@ def summarize(run: RunData) -> dict[str, Any]:
         "duration_s": float(stamps[-1] - stamps[0]) if stamps.size > 1 else 0.0,
         "rms_tracking_error": float(np.sqrt(np.mean(e**2))),
         "max_abs_tracking_error": float(np.max(np.abs(e))),
+        "tip_past_set_point_rad": None if past is None else past[0],
+        "tip_past_set_point_fraction": None if past is None else past[1],
         "tracking_error_source": "true tip angle (plant/state)" if true_e is not None else "measured tip angle",
         "max_abs_voltage": float(np.max(np.abs(it[:, I_U]))),
         "max_abs_demand": float(np.max(np.abs(it[:, I_URAW]))),
@@ -157,6 +190,13 @@ def format_summary(s: dict[str, Any]) -> str:
         f"  control steps      {s['control_steps']} over {s['duration_s']:.3f} s",
         f"  RMS tracking error {s['rms_tracking_error']:.4g} rad ({s['tracking_error_source']})",
         f"  max |e|            {s['max_abs_tracking_error']:.4g} rad",
+    ]
+    if s.get("tip_past_set_point_rad") is not None:
+        lines.append(
+            f"  tip past set-point {s['tip_past_set_point_rad']:.4g} rad at most "
+            f"({s['tip_past_set_point_fraction']:.1%} of the step; true tip angle)"
+        )
+    lines += [
         f"  max |u|            {s['max_abs_voltage']:.4g} V commanded ({s['max_abs_demand']:.4g} V asked by the law)",
         f"  at the limit       {s['time_at_voltage_limit_s']:.3f} s (+/-{s['voltage_limit']:g} V)",
     ]
