@@ -98,6 +98,13 @@
     voltage_limit: 10.0
     # the law: 'ude_smc' (the paper's), 'smc' (without the UDE) or 'state_feedback' (the Quanser courseware's) (live)
     law: "ude_smc"
+    # law state_feedback: its gain by 'poles' or 'lqr', on the nominal model (live)
+    feedback_design: "poles"
+    # design poles [wn rad/s, zeta, p3 rad/s, p4 rad/s]: -zeta wn +/- j wn sqrt(1-zeta^2), -p3, -p4 (the courseware's) (live)
+    feedback_poles: [20.0, 0.6, 30.0, 40.0]
+    # design lqr: the diagonal of Q on [theta, alpha, theta_dot, alpha_dot], and R (an example weighting) (live)
+    lqr_q: [200.0, 300.0, 0.0, 0.0]
+    lqr_r: 1.0
     # while clipped: 'back_calculation' (no wind-up), 'integral', 'conditional' or 'none' (see the README)
     anti_windup: "back_calculation"
     # control steps per controller/internals message (rows of its layout)

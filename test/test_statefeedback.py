@@ -127,3 +127,31 @@ def test_a_batch_of_state_feedback_runs_equals_the_single_runs():
         one = simulate_sampled(SampledScenario(gains=Gains(5.0, 0.01, 1e-3), uncertainty=u, **common), record=True)
         np.testing.assert_allclose(batch.trajectories["u"][:, i], one.trajectories["u"], rtol=0, atol=1e-9)
         assert float(one.time_at_limit) > 0  # the courseware gain saturates at a 0.7 rad edge
+
+
+def test_the_courseware_form_of_the_poles_is_the_courseware_poles_and_the_defaults_design_them():
+    from flexjoint_ros.core.statefeedback import design_poles
+    from flexjoint_ros.parameters import ControllerConfig
+
+    np.testing.assert_allclose(design_poles([20.0, 0.6, 30.0, 40.0]), COURSEWARE_POLES, atol=1e-12)
+    cfg = ControllerConfig.from_params({"law": "state_feedback"})
+    np.testing.assert_allclose(cfg.feedback_gain, place_gain(A, B, COURSEWARE_POLES), rtol=1e-12)
+    lqr = ControllerConfig.from_params({"feedback_design": "lqr", "lqr_q": [100.0, 0.0, 0.0, 0.0], "lqr_r": 2.0})
+    np.testing.assert_allclose(lqr.feedback_gain, lqr_gain(A, B, [100.0, 0.0, 0.0, 0.0], 2.0), rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("values", "match"),
+    [
+        ({"feedback_poles": [20.0, 1.2, 30.0, 40.0]}, r"feedback_poles: zeta=1.2 must be in \(0, 1\)"),
+        ({"feedback_poles": [20.0, 0.6, 30.0]}, r"feedback_poles: need \[wn, zeta, p3, p4\]"),
+        ({"feedback_poles": [20.0, 0.6, 30.0, 30.0]}, r"feedback_poles: poles: .* distinct"),
+        ({"feedback_design": "lqr", "lqr_q": [1.0, -1.0, 0.0, 0.0]}, r"lqr_q, lqr_r: Q: must be positive"),
+        ({"feedback_design": "pid"}, r"feedback_design"),
+    ],
+)
+def test_a_state_feedback_design_that_cannot_be_made_is_refused_naming_the_parameter(values, match):
+    from flexjoint_ros.parameters import ControllerConfig
+
+    with pytest.raises(ParameterError, match=match):
+        ControllerConfig.from_params(values)

@@ -15,6 +15,7 @@ has no state, so it cannot wind up.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -29,10 +30,27 @@ from flexjoint_ros.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["COURSEWARE_POLES", "StateFeedbackController", "lqr_gain", "place_gain"]
+__all__ = ["COURSEWARE_POLES", "StateFeedbackController", "design_poles", "lqr_gain", "place_gain"]
 
 #: wn = 20 rad/s, zeta = 0.6: -12 +/- 16j; and -30, -40 rad/s (setup_srv02_exp05_rotflex.m)
 COURSEWARE_POLES: tuple[complex, ...] = (complex(-12.0, 16.0), complex(-12.0, -16.0), -30.0 + 0j, -40.0 + 0j)
+
+
+def design_poles(spec: Sequence[float]) -> tuple[complex, ...]:
+    """``[wn, zeta, p3, p4]`` (the courseware's way of saying them) to the four poles: the pair
+    ``-zeta wn +/- j wn sqrt(1 - zeta^2)`` (``0 < zeta < 1``) and ``-p3``, ``-p4``."""
+    if len(spec) != 4:
+        msg = f"need [wn, zeta, p3, p4], got {list(spec)!r}"
+        raise ParameterError(msg)
+    wn, zeta, p3, p4 = (float(v) for v in spec)
+    finite_positive("wn", wn, " rad/s")
+    if not 0.0 < zeta < 1.0:
+        msg = f"zeta={zeta!r} must be in (0, 1): the dominant pair is complex"
+        raise ParameterError(msg)
+    finite_positive("p3", p3, " rad/s")
+    finite_positive("p4", p4, " rad/s")
+    re, im = -zeta * wn, wn * math.sqrt(1.0 - zeta * zeta)
+    return (complex(re, im), complex(re, -im), complex(-p3), complex(-p4))
 
 
 def place_gain(A: ArrayLike, B: ArrayLike, poles: Sequence[complex]) -> FloatArray:

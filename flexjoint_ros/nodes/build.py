@@ -33,7 +33,9 @@ def controller_law(cfg: ControllerConfig) -> UdeSlidingModeController | StateFee
     """The ``law`` the configuration names, on the nominal Quanser model."""
     nominal = QuanserParams()
     if cfg.law == "state_feedback":
-        return StateFeedbackController(nominal, sample_time=cfg.sample_time, voltage_limit=cfg.voltage_limit)
+        return StateFeedbackController(
+            nominal, sample_time=cfg.sample_time, gain=cfg.feedback_gain, voltage_limit=cfg.voltage_limit
+        )
     return UdeSlidingModeController(
         phase_model(nominal),
         reference_preset(cfg.reference_model),

@@ -71,8 +71,8 @@ class ControllerNode(entry.LoopNode):
         changed = command != (old.command_shape, old.command_amplitude, old.command_period)
         gains = new.gains if (old.k, old.tau) != (new.k, new.tau) else None
         self.rt.set_gains_and_command(gains, new.command if changed else None)
-        if new.law != old.law:
-            self.rt.switch_law(build.controller_law(new))
+        if new.law != old.law or (new.law == "state_feedback" and new.feedback_gain != old.feedback_gain):
+            self.rt.switch_law(build.controller_law(new))  # bumpless (ControllerRuntime.switch_law)
 
     def _on_reference(self, msg: Float64) -> None:
         if not self.rt.on_reference(msg.data):

@@ -16,9 +16,16 @@ from typing import Any
 from flexjoint_ros.core.command import COMMAND_SHAPES, Command
 from flexjoint_ros.core.controller import ANTI_WINDUP, Gains
 from flexjoint_ros.core.filters import check_filter
-from flexjoint_ros.core.model import QuanserParams, phase_model, physical_matrices, reference_preset
+from flexjoint_ros.core.model import (
+    QuanserParams,
+    phase_model,
+    physical_matrices,
+    physical_state_space,
+    reference_preset,
+)
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.core.sampled import LAWS, SampledScenario
+from flexjoint_ros.core.statefeedback import design_poles, lqr_gain, place_gain
 from flexjoint_ros.core.validate import closest, short
 from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.parameters.schema import (
@@ -245,6 +252,10 @@ class ControllerConfig:
     lockstep: bool
     voltage_limit: float
     law: str
+    feedback_design: str
+    feedback_poles: list[float]
+    lqr_q: list[float]
+    lqr_r: float
     anti_windup: str
     internals_batch: int
     exclusive_command: bool
@@ -255,6 +266,8 @@ class ControllerConfig:
         _check_choice("executor", self.executor, EXECUTORS)
         _check_choice("anti_windup", self.anti_windup, ANTI_WINDUP)
         _check_choice("law", self.law, LAWS)
+        _check_choice("feedback_design", self.feedback_design, ("poles", "lqr"))
+        self.feedback_gain  # noqa: B018  (the design is checked whatever the law: a switch must not fail)
         check_joint_names(self.joint_names)
         _check_safe_gains(self.k, self.tau, self.sample_time)  # within them the core's Gains holds too
         self.command  # noqa: B018
@@ -284,6 +297,23 @@ class ControllerConfig:
     @property
     def gains(self) -> Gains:
         return Gains(self.k, self.tau, self.sample_time)
+
+    @property
+    def feedback_gain(self) -> tuple[float, float, float, float]:
+        """The state-feedback gain K on [theta, alpha, theta_dot, alpha_dot] these parameters design."""
+        A, B = physical_state_space(QuanserParams())
+        try:
+            if self.feedback_design == "lqr":
+                if len(self.lqr_q) != 4:
+                    msg = f"lqr_q needs 4 values (the diagonal of Q), got {self.lqr_q}"
+                    raise ParameterError(msg)
+                K = lqr_gain(A, B, self.lqr_q, self.lqr_r)
+            else:
+                K = place_gain(A, B, design_poles(self.feedback_poles))
+        except ParameterError as exc:
+            msg = f"{'lqr_q, lqr_r' if self.feedback_design == 'lqr' else 'feedback_poles'}: {exc}"
+            raise ParameterError(msg) from None
+        return (float(K[0]), float(K[1]), float(K[2]), float(K[3]))
 
     @property
     def command(self) -> Command:
@@ -356,4 +386,5 @@ def offline_scenario(
         command=controller.command,
         anti_windup=controller.anti_windup,
         law=controller.law,
+        feedback_gain=controller.feedback_gain if controller.law == "state_feedback" else None,
     )

@@ -270,6 +270,27 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         live=True,
     ),
     _p(
+        "feedback_design",
+        "poles",
+        "law state_feedback: its gain by 'poles' (feedback_poles) or 'lqr' (lqr_q, lqr_r), on the nominal model",
+        live=True,
+    ),
+    _p(
+        "feedback_poles",
+        [20.0, 0.6, 30.0, 40.0],
+        "law state_feedback, design poles: [wn rad/s, zeta, p3 rad/s, p4 rad/s]: the pair -zeta wn +/- j wn "
+        "sqrt(1 - zeta^2) and the poles -p3, -p4 (the Quanser courseware's: 20, 0.6, 30, 40)",
+        live=True,
+    ),
+    _p(
+        "lqr_q",
+        [200.0, 300.0, 0.0, 0.0],
+        "law state_feedback, design lqr: the diagonal of Q on [theta, alpha, theta_dot, alpha_dot] (an example "
+        "weighting, not the courseware's)",
+        live=True,
+    ),
+    _p("lqr_r", 1.0, "law state_feedback, design lqr: R, the weight of u^2", live=True, range=(1e-9, 1e9)),
+    _p(
         "anti_windup",
         "back_calculation",
         "while the command is clipped: 'back_calculation' (zeta corrected by the clipped excess: no wind-up), "
