@@ -67,3 +67,25 @@ def test_where_each_law_wins_is_what_the_readme_says(tmp_path):
         # without the disturbance state feedback settles; with it, it overshoots by over 15 %
         assert runs[("state_feedback", u, False, 0)]["settling_time_s"] is not None
         assert sf["overshoot_pct"] > 15.0
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_through_the_nodes_state_feedback_equals_its_offline_run(tmp_path, capsys):
+    assert main(["compare", "--out", str(tmp_path), "--laws", "state_feedback", "--ros", "--no-plots"]) == 0
+    assert "through the nodes" in capsys.readouterr().out
+    report = json.loads((tmp_path / "compare.json").read_text())
+    (ros,) = report["ros"]
+    assert ros["law"] == "state_feedback" and ros["samples"] == 8000
+    assert ros["max_abs_tip_difference_to_offline_rad"] < 1e-9  # lockstep: the offline loop, sample for sample
+    offline = next(
+        r for r in report["runs"] if (r["uncertainty"], r["disturbance"], r["delay_samples"]) == (0.4, True, 0)
+    )
+    assert ros["rms_error_rad"] == pytest.approx(offline["rms_error_rad"], rel=1e-8)
+    assert (tmp_path / "ros_state_feedback" / "bag" / "metadata.yaml").exists()
+
+
+def test_an_unknown_law_is_refused_before_anything_runs(tmp_path, capsys):
+    assert main(["compare", "--out", str(tmp_path / "c"), "--laws", "ude_smc,pid"]) == 2
+    assert "'pid' is not one of" in capsys.readouterr().err
+    assert not (tmp_path / "c" / "compare.json").exists()

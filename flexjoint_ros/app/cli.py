@@ -74,15 +74,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from flexjoint_ros.app import outdir
-    from flexjoint_ros.app.compare import format_table, run_compare
+    from flexjoint_ros.app.compare import format_ros, format_table, run_compare
 
-    files = ["compare.json", "compare_trajectories.png", "compare_rms.png"]
+    files = ["compare.json", "compare_trajectories.png", "compare_rms.png", "ros_*"]
     outdir.check(args.out, files, force=args.force, command="compare")  # refused before the work
-    report = run_compare(args.out, plots=not args.no_plots)
+    report = run_compare(args.out, plots=not args.no_plots, laws=args.laws, ros=args.ros)
     s = report["settings"]
     print(f"{s['set_point']}, {s['duration_s']:g} s at 1 kHz, +/-10 V; errors: {s['errors']}")
     print(format_table(report))
-    print(f"\nwrote {args.out / 'compare.json'}" + ("" if args.no_plots else " and two figures"))
+    if args.ros:
+        print("\n" + format_ros(report))
+    runs = f", the runs through the nodes in {args.out}/ros_<law>/" if args.ros else ""
+    print(f"\nwrote {args.out / 'compare.json'}" + ("" if args.no_plots else " and two figures") + runs)
     return 0
 
 
@@ -158,6 +161,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sc.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder (default: out/compare)")
     sc.add_argument("--no-plots", action="store_true", help="write compare.json only")
+    sc.add_argument(
+        "--laws",
+        type=lambda text: [v.strip() for v in text.split(",") if v.strip()],
+        default=["ude_smc", "smc", "state_feedback"],
+        help="the laws to compare, comma-separated (default: ude_smc,smc,state_feedback)",
+    )
+    sc.add_argument(
+        "--ros",
+        action="store_true",
+        help="also run each law once through the nodes (lockstep, as fast as it can) and set it beside offline",
+    )
     sc.add_argument("--force", action="store_true", help=FORCE_HELP)
     sc.set_defaults(func=_cmd_compare)
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +27,9 @@ from flexjoint_ros.core.model import UNIT_DC_REFERENCE, QuanserParams, phase_mod
 from flexjoint_ros.core.plant import Disturbance
 from flexjoint_ros.core.sampled import LAWS, SampledScenario, simulate_sampled
 from flexjoint_ros.core.statefeedback import COURSEWARE_POLES
+from flexjoint_ros.errors import ParameterError, RunError
 
-__all__ = ["AMPLITUDE", "LAWS", "PERIOD", "format_table", "run_compare"]
+__all__ = ["AMPLITUDE", "LAWS", "PERIOD", "format_ros", "format_table", "run_compare"]
 
 AMPLITUDE = math.radians(20.0)  # the courseware's +/-20 degrees
 PERIOD, DURATION, TS = 4.0, 8.0, 1e-3
@@ -69,11 +71,23 @@ def _metrics(t: np.ndarray, y: np.ndarray, u: np.ndarray, r: np.ndarray) -> dict
     }
 
 
-def run_compare(out: Path, *, plots: bool = True) -> dict[str, Any]:
-    """Every law on every scenario; writes ``compare.json`` (and the figures) into ``out``."""
+def run_compare(
+    out: Path, *, plots: bool = True, laws: Sequence[str] = LAWS, ros: bool = False, quiet: bool = True
+) -> dict[str, Any]:
+    """Every law on every scenario; writes ``compare.json`` (and the figures) into ``out``.
+
+    With ``ros``, each law also runs once as a closed loop through the nodes (``flexjoint run``,
+    lockstep as fast as it can, the shipped plant: 40 % uncertainty, the paper's disturbance, no
+    delay), recorded into ``out/ros_<law>/``; its figures of merit are computed from the bag and
+    set beside the offline run of the same scenario, with the largest difference of the tip."""
+    laws = list(laws)
+    for law in laws:
+        if law not in LAWS:
+            msg = f"--laws: {law!r} is not one of {list(LAWS)}"
+            raise ParameterError(msg)
     runs: list[dict[str, Any]] = []
     traces: dict[tuple[str, float, bool, int], dict[str, np.ndarray]] = {}
-    for law, unc, dist, delay in itertools.product(LAWS, UNCERTAINTIES, (True, False), (0, 1)):
+    for law, unc, dist, delay in itertools.product(laws, UNCERTAINTIES, (True, False), (0, 1)):
         res = simulate_sampled(_scenario(law, unc, dist, delay), record=True)
         tr = res.trajectories
         r = Command("square", AMPLITUDE, PERIOD).samples(len(tr["t"]), TS)
@@ -103,11 +117,52 @@ def run_compare(out: Path, *, plots: bool = True) -> dict[str, Any]:
         "runs": runs,
     }
     out.mkdir(parents=True, exist_ok=True)
+    if ros:
+        report["ros"] = [
+            _through_the_nodes(law, out / f"ros_{law}", traces[(law, 0.4, True, 0)], quiet) for law in laws
+        ]
     (out / "compare.json").write_text(json.dumps(report, indent=2) + "\n")
     if plots:
-        _trajectories(traces, out / "compare_trajectories.png")
-        _bars(runs, out / "compare_rms.png")
+        _trajectories(traces, out / "compare_trajectories.png", laws)
+        _bars(runs, out / "compare_rms.png", laws)
     return report
+
+
+def _through_the_nodes(law: str, out: Path, offline: dict[str, np.ndarray], quiet: bool) -> dict[str, Any]:
+    """One closed loop of ``law`` through the nodes, its metrics from the bag, and the offline tip beside it."""
+    from flexjoint_ros.app.cli import main
+    from flexjoint_ros.app.report import S_ALPHA, S_THETA, S_V, load_run
+
+    argv = ["run", "--law", law, "--rtf", "0", "--duration", f"{DURATION:g}", "--reference", "unit_dc"]
+    argv += ["--command", "square", "--amplitude", repr(AMPLITUDE), "--period", f"{PERIOD:g}", "--out", str(out)]
+    argv += ["--force", "--no-plots"] + (["--quiet"] if quiet else [])
+    if main(argv) != 0:
+        msg = f"the run of law {law} through the nodes failed: see {out / 'logs'}"
+        raise RunError(msg)
+    run = load_run(out / "bag")
+    assert run.state is not None  # the shipped plant publishes its true state
+    n = min(len(run.state), len(offline["y"]))
+    y, u = run.state[:n, S_THETA] + run.state[:n, S_ALPHA], run.state[:n, S_V]
+    t = np.arange(n) * TS
+    r = Command("square", AMPLITUDE, PERIOD).samples(n, TS)
+    return {
+        "law": law,
+        "samples": int(n),
+        "max_abs_tip_difference_to_offline_rad": float(np.max(np.abs(y - offline["y"][:n]))),
+        **_metrics(t, y, u, r),
+    }
+
+
+def format_ros(report: dict[str, Any]) -> str:
+    """The runs through the nodes beside their offline twins."""
+    lines = [f"{'through the nodes':<22} {'RMS e':>7} {'max|e|':>7} {'max|u|':>6} {'at lim':>6}   tip vs offline"]
+    for r in report.get("ros", []):
+        lines.append(
+            f"{LAW_NAMES[r['law']]:<22} {r['rms_error_rad']:>7.4f} {r['max_abs_error_rad']:>7.4f} "
+            f"{r['max_abs_voltage_v']:>6.2f} {r['time_at_limit_s']:>6.3f}   "
+            f"{r['max_abs_tip_difference_to_offline_rad']:.1e} rad over {r['samples']} samples"
+        )
+    return "\n".join(lines)
 
 
 def format_table(report: dict[str, Any]) -> str:
@@ -130,7 +185,7 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _trajectories(traces: dict, path: Path) -> None:
+def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
     """Per scenario at 40 % uncertainty: the tip of every law over the set-point, and its voltage."""
     import matplotlib
 
@@ -140,7 +195,7 @@ def _trajectories(traces: dict, path: Path) -> None:
     cases = [(d, n) for d in (True, False) for n in (0, 1)]
     fig, axes = plt.subplots(len(cases), 2, figsize=(13, 3.0 * len(cases)), sharex=True, layout="constrained")
     for row, (dist, delay) in zip(axes, cases):
-        for law in LAWS:
+        for law in laws:
             tr = traces[(law, 0.4, dist, delay)]
             row[0].plot(tr["t"], np.degrees(tr["y"]), lw=1.0, label=LAW_NAMES[law])
             row[1].plot(tr["t"], tr["u"], lw=0.8, label=LAW_NAMES[law])
@@ -160,7 +215,7 @@ def _trajectories(traces: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def _bars(runs: list[dict[str, Any]], path: Path) -> None:
+def _bars(runs: list[dict[str, Any]], path: Path, laws: Sequence[str]) -> None:
     """RMS of the tip error per law and uncertainty, the paper's disturbance on, no delay."""
     import matplotlib
 
@@ -168,8 +223,8 @@ def _bars(runs: list[dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7.5, 4.2), layout="constrained")
-    width = 0.8 / len(LAWS)
-    for i, law in enumerate(LAWS):
+    width = 0.8 / len(laws)
+    for i, law in enumerate(laws):
         vals = [
             next(
                 r["rms_error_rad"]
@@ -178,7 +233,7 @@ def _bars(runs: list[dict[str, Any]], path: Path) -> None:
             )
             for u in UNCERTAINTIES
         ]
-        ax.bar(np.arange(len(UNCERTAINTIES)) + (i - 1) * width, vals, width, label=LAW_NAMES[law])
+        ax.bar(np.arange(len(UNCERTAINTIES)) + (i - (len(laws) - 1) / 2) * width, vals, width, label=LAW_NAMES[law])
     ax.set_xticks(range(len(UNCERTAINTIES)), [f"{u:.0%}" for u in UNCERTAINTIES])
     ax.set_xlabel("plant uncertainty")
     ax.set_ylabel("RMS of tip - set-point (rad)")
