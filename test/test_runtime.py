@@ -465,8 +465,9 @@ def test_after_a_stall_mid_move_the_tip_neither_swings_past_the_set_point_nor_li
 
 @pytest.mark.parametrize(("first", "n"), [(3000, 500), (7000, 300)])
 def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(first, n):
-    quiet = shipped_loop("none", 0, 0, steps=9000)[1]
+    _, quiet, quiet_u, _ = shipped_loop("none", 0, 0, steps=9000)
     steady = np.nanmax(np.abs(quiet[1000:]))  # the 2 V disturbance, estimated: about 2.8 V
+    steady_u = np.nanmax(np.abs(quiet_u[1000:]))  # about 3.6 V
     blind = shipped_loop("hold", first, n, steps=9000)[1]
     _, told, u, c = shipped_loop("hold", first, n, told=True, steps=9000)
     after = slice(first + n, first + n + 2000)
@@ -476,7 +477,9 @@ def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(
     assert c.plant_holds == 1 and c.held_samples >= n - 10 and c.reinitialisations == 1
     assert np.nanmax(np.abs(told[after])) < 1.5 * steady
     assert np.all(u[first + 6 : first + n] == 0.0)  # 0 V while held: the law did not step
-    assert np.nanmax(np.abs(u)) <= 10.0
+    # the release stays in the steady range (capped at the |u| of the second before the hold;
+    # uncapped, braking the joint that drifted put it at 10 V for 7-32 ms)
+    assert c.soft_releases == 1 and np.nanmax(np.abs(u[after])) <= steady_u
 
 
 def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up():

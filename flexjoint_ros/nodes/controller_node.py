@@ -65,7 +65,7 @@ class ControllerNode(entry.LoopNode):
 
     def _on_params(self, old: ControllerConfig, new: ControllerConfig) -> None:
         self.cfg = new
-        self.rt.controller.voltage_limit = new.voltage_limit
+        self.rt.set_voltage_limit(new.voltage_limit)
         self.rt.measurement_timeout, self.source.exclusive = new.measurement_timeout, new.exclusive_command
         command = (new.command_shape, new.command_amplitude, new.command_period)
         changed = command != (old.command_shape, old.command_amplitude, old.command_period)

@@ -129,6 +129,14 @@ class ControllerRuntime:
     _bump: float = 0.0
     _bump_left: int = 0
     _last_u: float = 0.0
+    #: After a hold the joint has drifted under the disturbance; the recovery that brings it
+    #: back is capped at the largest |u| of the last ``release_window`` samples before the hold
+    #: (the steady range), so that a release never jumps to the limit (7-32 ms at 10 V before).
+    release_window: int = 1000
+    soft_releases: int = 0
+    _recent_u: deque[float] = field(default_factory=deque)
+    _soft_limit: float | None = None
+    _full_limit: float | None = None
 
     # ------------------------------------------------------------------ inputs
 
@@ -141,6 +149,14 @@ class ControllerRuntime:
         if command is not None:
             self.command = command
             self.override = None
+
+    def set_voltage_limit(self, volts: float) -> None:
+        """A live change of the limit: at once, or at the end of a soft release that is on."""
+        if self._full_limit is not None:
+            self._full_limit = volts
+            self.controller.voltage_limit = min(self.controller.voltage_limit or volts, volts)
+        else:
+            self.controller.voltage_limit = volts
 
     def switch_law(self, law: UdeSlidingModeController | StateFeedbackController) -> None:
         """Take ``law`` from the next step on, bumplessly: a sliding-mode law starts at the joint's
@@ -174,6 +190,7 @@ class ControllerRuntime:
         self.plant_holding = holding
         if holding:
             self.plant_holds += 1
+            self._soft_limit = max(self._recent_u, default=None)
             if self._estimates:
                 self.controller.set_estimate(self._estimates[0])
         self.stale = self.started  # the release re-initialises (a hold before the start is no gap)
@@ -368,6 +385,12 @@ class ControllerRuntime:
             assert self._latest is not None  # this sample's, set before a warm-up step
             recover = self._u_m(self._latest[2]) if self.recover_after_gaps else None
             self.controller.reset(z, keep_estimate=True, recover=recover)
+            if self._soft_limit is not None and recover is not None:  # a release after a hold
+                self._full_limit = self.controller.voltage_limit
+                full = math.inf if self._full_limit is None else self._full_limit
+                self.controller.voltage_limit = min(self._soft_limit, full)
+                self.soft_releases += 1
+            self._soft_limit = None
         return ControlOutput(0.0, [])
 
     # ------------------------------------------------------------------ control
@@ -388,6 +411,12 @@ class ControllerRuntime:
         out: ControlStep = self.controller.step(z, u_m)
         self.steps += 1
         self._estimates.append(float(out.e_hat))
+        if self._full_limit is not None and not getattr(self.controller, "recovering", 0):
+            self.controller.voltage_limit, self._full_limit = self._full_limit, None  # the release is over
+        if self._full_limit is None:
+            self._recent_u.append(abs(float(out.u)))
+            if len(self._recent_u) > self.release_window:
+                self._recent_u.popleft()
         if len(self._estimates) > self.hold_lookback:
             self._estimates.popleft()
         zm = out.z_m
@@ -475,5 +504,6 @@ class ControllerRuntime:
             "law": self.controller.law,
             "law_switches": self.law_switches,
             "plant_holds": self.plant_holds,
+            "soft_releases": self.soft_releases,
             "held_samples": self.held_samples,
         }
