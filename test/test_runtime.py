@@ -469,7 +469,7 @@ def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(
     steady = np.nanmax(np.abs(quiet[1000:]))  # the 2 V disturbance, estimated: about 2.8 V
     steady_u = np.nanmax(np.abs(quiet_u[1000:]))  # about 3.6 V
     blind = shipped_loop("hold", first, n, steps=9000)[1]
-    _, told, u, c = shipped_loop("hold", first, n, told=True, steps=9000)
+    tip, told, u, c = shipped_loop("hold", first, n, told=True, steps=9000)
     after = slice(first + n, first + n + 2000)
     # not told, the UDE takes the missing voltage for a disturbance: 9-10 V (measured)
     assert np.nanmax(np.abs(blind[after])) > 2.5 * steady
@@ -480,6 +480,11 @@ def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(
     # the release stays in the steady range (capped at the |u| of the second before the hold;
     # uncapped, braking the joint that drifted put it at 10 V for 7-32 ms)
     assert c.soft_releases == 1 and np.nanmax(np.abs(u[after])) <= steady_u
+    # and no swing past the set-point, beyond where the hold left the tip (until the next edge)
+    r, edge = first + n, (4999 if first + n < 5000 else 8998)
+    set_point = 0.35 if r < 5000 else -0.35
+    beyond = (tip[r:edge] - set_point) * np.sign(set_point - tip[r])
+    assert np.max(beyond) <= 0.05 * 0.7, np.max(beyond)
 
 
 def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up():
