@@ -233,12 +233,17 @@ def _bars(runs: list[dict[str, Any]], path: Path, laws: Sequence[str]) -> None:
             )
             for u in UNCERTAINTIES
         ]
-        ax.bar(np.arange(len(UNCERTAINTIES)) + (i - (len(laws) - 1) / 2) * width, vals, width, label=LAW_NAMES[law])
+        x = np.arange(len(UNCERTAINTIES)) + (i - (len(laws) - 1) / 2) * width
+        ax.bar(x, vals, width, label=LAW_NAMES[law])
+        for xi, v in zip(x, vals):
+            ax.text(xi, v * 1.08, f"{v:.3g}", ha="center", va="bottom", fontsize=7)
     ax.set_xticks(range(len(UNCERTAINTIES)), [f"{u:.0%}" for u in UNCERTAINTIES])
     ax.set_xlabel("plant uncertainty")
-    ax.set_ylabel("RMS of tip - set-point (rad)")
+    ax.set_ylabel("RMS of tip - set-point (rad), log scale")
     ax.set_yscale("log")
+    top = max(r["rms_error_rad"] for r in runs)
+    ax.set_ylim(0.01, top * 12)  # bars from 0.01 rad; room above for the values and the legend
     ax.set_title("±20° square wave, d = 2 sin t, no delay", fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", ncol=len(laws))
     fig.savefig(path, dpi=90)
     plt.close(fig)
