@@ -76,7 +76,7 @@
     # The default is a set-point demo: the tip swings between +20 and -20 deg every 2.5 s (the model settles to 95 % in 2 s).
     # The paper's ramp: reference_model "paper", command_shape "step", command_amplitude 1.0.
     reference_model: "unit_dc"
-    # u_m(t): 'step', 'square' or 'sine' (live)
+    # u_m(t): 'step', 'square', 'sine' or 'ramp' (amplitude per second) (live)
     command_shape: "square"
     # u_m amplitude (rad with unit_dc: 0.35 = 20 deg) (live)
     command_amplitude: 0.35

@@ -21,13 +21,15 @@ def test_compare_writes_every_law_on_every_scenario_and_prints_the_same_table_tw
     assert main(["compare", "--out", str(tmp_path / "a")]) == 0
     first = capsys.readouterr().out
     report = json.loads((tmp_path / "a" / "compare.json").read_text())
-    assert {(r["law"], r["uncertainty"], r["disturbance"], r["delay_samples"]) for r in report["runs"]} == {
-        (law, u, d, n)
+    keys = [(r["set_point"], r["law"], r["uncertainty"], r["disturbance"], r["delay_samples"]) for r in report["runs"]]
+    assert sorted(keys) == sorted(
+        (sp, law, u, d, n)
+        for sp in ("square", "ramp")
         for law in ("ude_smc", "smc", "state_feedback")
         for u in (0.0, 0.2, 0.4)
         for d in (True, False)
-        for n in (0, 1)
-    }
+        for n in ((0, 1) if sp == "square" else (0,))
+    )
     for name in ("compare_trajectories.png", "compare_rms.png"):
         assert (tmp_path / "a" / name).stat().st_size > 10_000
     assert main(["compare", "--out", str(tmp_path / "b"), "--no-plots"]) == 0
@@ -35,20 +37,28 @@ def test_compare_writes_every_law_on_every_scenario_and_prints_the_same_table_tw
     # each row from the scenario it names, run here on its own, and its figures of merit recomputed
     p = QuanserParams()
     for r in report["runs"][::7]:
+        square = r["set_point"] == "square"
+        command = Command("square", AMPLITUDE, PERIOD) if square else Command("ramp", 160 / 560)
         sc = SampledScenario(
             phase_model(p), UNIT_DC_REFERENCE, Gains(5.0, 0.01, 1e-3), duration=8.0, true_params=p,
             uncertainty=r["uncertainty"], disturbance=Disturbance(2.0 if r["disturbance"] else 0.0, 1 / (2 * math.pi)),
-            delay_steps=r["delay_samples"], command=Command("square", AMPLITUDE, PERIOD), law=r["law"],
+            delay_steps=r["delay_samples"], command=command, law=r["law"],
         )  # fmt: skip
         tr = simulate_sampled(sc, record=True).trajectories
         t = np.arange(len(tr["y"])) * 1e-3
-        set_point = np.where((t % PERIOD) < PERIOD / 2, AMPLITUDE, -AMPLITUDE)
+        if square:
+            set_point = np.where((t % PERIOD) < PERIOD / 2, AMPLITUDE, -AMPLITUDE)
+        else:
+            set_point = 160 / 560 * t
         e = tr["y"] - set_point
         assert r["rms_error_rad"] == pytest.approx(float(np.sqrt(np.mean(e**2))), rel=1e-12)
         assert r["max_abs_voltage_v"] == pytest.approx(float(np.max(np.abs(tr["u"]))), rel=1e-12)
         assert r["energy_v2s"] == pytest.approx(float(np.sum(tr["u"] ** 2)) * 1e-3, rel=1e-9)
-        peak = np.max(tr["y"][t < PERIOD / 2])
-        assert r["overshoot_pct"] == pytest.approx(100 * max(0.0, peak - AMPLITUDE) / AMPLITUDE, abs=1e-9)
+        if square:
+            peak = np.max(tr["y"][t < PERIOD / 2])
+            assert r["overshoot_pct"] == pytest.approx(100 * max(0.0, peak - AMPLITUDE) / AMPLITUDE, abs=1e-9)
+        else:
+            assert r["overshoot_pct"] is None and r["settling_time_s"] is None
 
 
 def test_where_each_law_wins_is_what_the_readme_says(tmp_path):
@@ -56,7 +66,12 @@ def test_where_each_law_wins_is_what_the_readme_says(tmp_path):
     from flexjoint_ros.app.compare import run_compare
 
     report = run_compare(tmp_path, plots=False)
-    runs = {(r["law"], r["uncertainty"], r["disturbance"], r["delay_samples"]): r for r in report["runs"]}
+    runs = {
+        (r["law"], r["uncertainty"], r["disturbance"], r["delay_samples"]): r
+        for r in report["runs"]
+        if r["set_point"] == "square"
+    }
+    ramp = {(r["law"], r["uncertainty"], r["disturbance"]): r for r in report["runs"] if r["set_point"] == "ramp"}
     for u in (0.0, 0.2, 0.4):
         ude, smc, sf = (runs[(law, u, True, 0)] for law in ("ude_smc", "smc", "state_feedback"))
         # the disturbance: the UDE rejects it, the same law without it is carried away
@@ -67,6 +82,9 @@ def test_where_each_law_wins_is_what_the_readme_says(tmp_path):
         # without the disturbance state feedback settles; with it, it overshoots by over 15 %
         assert runs[("state_feedback", u, False, 0)]["settling_time_s"] is not None
         assert sf["overshoot_pct"] > 15.0
+        # the ramp: state feedback follows it closely, the sliding-mode law lags it by its model's lag
+        assert ramp[("state_feedback", u, True)]["rms_error_rad"] < 0.3 * ramp[("ude_smc", u, True)]["rms_error_rad"]
+        assert ramp[("smc", u, True)]["rms_error_rad"] > 5 * ramp[("ude_smc", u, True)]["rms_error_rad"]
 
 
 @pytest.mark.ros
@@ -79,7 +97,9 @@ def test_through_the_nodes_state_feedback_equals_its_offline_run(tmp_path, capsy
     assert ros["law"] == "state_feedback" and ros["samples"] == 8000
     assert ros["max_abs_tip_difference_to_offline_rad"] < 1e-9  # lockstep: the offline loop, sample for sample
     offline = next(
-        r for r in report["runs"] if (r["uncertainty"], r["disturbance"], r["delay_samples"]) == (0.4, True, 0)
+        r
+        for r in report["runs"]
+        if (r["set_point"], r["uncertainty"], r["disturbance"], r["delay_samples"]) == ("square", 0.4, True, 0)
     )
     assert ros["rms_error_rad"] == pytest.approx(offline["rms_error_rad"], rel=1e-8)
     assert (tmp_path / "ros_state_feedback" / "bag" / "metadata.yaml").exists()

@@ -72,8 +72,11 @@ def test_command_shapes():
     sq = Command("square", 1.5, 2.0)
     assert (sq(0.1), sq(1.1), sq(2.1)) == (1.5, -1.5, 1.5)
     assert Command("sine", 1.0, 4.0)(1.0) == pytest.approx(1.0)
-    with pytest.raises(ParameterError, match=r"command shape 'ramp' is not one of \['step', 'square', 'sine'\]"):
-        Command("ramp")
+    assert (Command("ramp", 0.5)(0.0), Command("ramp", 0.5)(3.0)) == (0.0, 1.5)  # a rate: 0.5 per second
+    with pytest.raises(
+        ParameterError, match=r"command shape 'pulse' is not one of \['step', 'square', 'sine', 'ramp'\]"
+    ):
+        Command("pulse")
 
 
 # --------------------------------------------------------------------------- the single-run path
@@ -89,6 +92,7 @@ _SCENARIOS = {
     "without the UDE": {"use_ude": False},
     "unlimited controller": {"limited_controller": False, "gains": Gains(50.0, 0.002, TS)},
     "square set-point, unit-DC model": {"command": Command("square", 0.5, 0.8), "reference": "unit_dc"},
+    "ramp set-point, unit-DC model": {"command": Command("ramp", 0.3), "reference": "unit_dc"},
     "phase-variable plant": {"true_params": None, "true_phase": PAPER_PLANT, "nominal": PAPER_PLANT},
     "no quantisation": {"counts_per_rev": None},
     "from a deflected arm": {"x0": (0.1, 0.05, 0.0, 0.0)},
@@ -133,7 +137,7 @@ def test_the_reference_trajectory_in_blocks_equals_the_step_by_step_recursion():
 
 
 def test_command_samples_equal_the_command_at_each_sample():
-    for c in (Command("step", 2.0), Command("square", 1.5, 0.3), Command("sine", 0.7, 0.25)):
+    for c in (Command("step", 2.0), Command("square", 1.5, 0.3), Command("sine", 0.7, 0.25), Command("ramp", 0.4)):
         np.testing.assert_allclose(c.samples(1000, TS), [c(i * TS) for i in range(1000)], rtol=0, atol=1e-15)
 
 

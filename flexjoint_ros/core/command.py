@@ -1,4 +1,4 @@
-"""The command ``u_m(t)`` fed to the reference model: step, square or sine."""
+"""The command ``u_m(t)`` fed to the reference model: step, square, sine or ramp."""
 
 from __future__ import annotations
 
@@ -15,13 +15,14 @@ FloatArray = NDArray[np.float64]
 
 __all__ = ["COMMAND_SHAPES", "Command"]
 
-COMMAND_SHAPES = ("step", "square", "sine")
+COMMAND_SHAPES = ("step", "square", "sine", "ramp")
 
 
 @dataclass(frozen=True)
 class Command:
     """``shape`` is ``step`` (amplitude from t = 0), ``square`` (+/- amplitude,
-    starting positive) or ``sine``; ``period`` in seconds (unused by ``step``)."""
+    starting positive), ``sine`` or ``ramp`` (amplitude * t: the amplitude is a rate, per
+    second); ``period`` in seconds (unused by ``step`` and ``ramp``)."""
 
     shape: str = "step"
     amplitude: float = 1.0
@@ -39,6 +40,8 @@ class Command:
     def __call__(self, t: float) -> float:
         if self.shape == "step":
             return self.amplitude if t >= 0.0 else 0.0
+        if self.shape == "ramp":
+            return self.amplitude * t if t >= 0.0 else 0.0
         phase = (t % self.period) / self.period
         if self.shape == "square":
             return self.amplitude if phase < 0.5 else -self.amplitude
@@ -49,6 +52,9 @@ class Command:
         t = np.arange(n) * sample_time
         if self.shape == "step":
             return np.full(n, self.amplitude)
+        if self.shape == "ramp":
+            ramp: FloatArray = np.asarray(self.amplitude * t, dtype=np.float64)
+            return ramp
         phase = (t % self.period) / self.period
         if self.shape == "square":
             return np.where(phase < 0.5, self.amplitude, -self.amplitude)

@@ -230,7 +230,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         "reference model preset: 'unit_dc' (y_m settles at u_m: a tip-angle set-point) "
         "or 'paper' (eq. 39, which integrates u_m: the paper's ramp)",
     ),
-    _p("command_shape", "square", "u_m(t): 'step', 'square' or 'sine'", live=True),
+    _p("command_shape", "square", "u_m(t): 'step', 'square', 'sine' or 'ramp' (amplitude per second)", live=True),
     _p("command_amplitude", 0.35, "u_m amplitude (rad with unit_dc: 0.35 = 20 deg)", live=True, range=(-100.0, 100.0)),
     _p("command_period", 5.0, "u_m period for square and sine, s", live=True, range=(1e-3, 1e6)),
     _p(
