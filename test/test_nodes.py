@@ -161,7 +161,7 @@ def _set(ex, client, **values):
         ({"tau": float("nan")}, r"tau out of range"),
         ({"k": "5"}, r"Wrong parameter type, expected 'Type.DOUBLE' got 'Type.STRING'"),
         ({"rate_hz": 500.0}, r"read-only parameter: rate_hz"),
-        ({"command_shape": "ramp"}, r"command_shape='ramp' is not one of \['step', 'square', 'sine'\]"),
+        ({"command_shape": "pulse"}, r"command_shape='pulse' is not one of \['step', 'square', 'sine', 'ramp'\]"),
     ],
 )
 def test_invalid_controller_parameters_are_refused_with_their_reasons(values, reason):
