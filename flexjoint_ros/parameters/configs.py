@@ -8,6 +8,7 @@ rule they break. Nothing here imports ROS.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -231,6 +232,27 @@ def _check_safe_gains(k: float, tau: float, sample_time: float) -> None:
             raise ParameterError(msg)
 
 
+@functools.lru_cache(maxsize=32)
+def _feedback_gain(
+    design: str, poles: tuple[float, ...], q: tuple[float, ...], r: float
+) -> tuple[float, float, float, float]:
+    """K for a design, kept: every parameter set builds a config, which checks its design (a
+    pole placement or a Riccati solution, about 0.4 ms), and the design rarely changes."""
+    A, B = physical_state_space(QuanserParams())
+    try:
+        if design == "lqr":
+            if len(q) != 4:
+                msg = f"lqr_q needs 4 values (the diagonal of Q), got {list(q)}"
+                raise ParameterError(msg)
+            K = lqr_gain(A, B, q, r)
+        else:
+            K = place_gain(A, B, design_poles(poles))
+    except ParameterError as exc:
+        msg = f"{'lqr_q, lqr_r' if design == 'lqr' else 'feedback_poles'}: {exc}"
+        raise ParameterError(msg) from None
+    return (float(K[0]), float(K[1]), float(K[2]), float(K[3]))
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Validated controller-node parameters (``gains`` carries k, tau and Ts)."""
@@ -301,19 +323,7 @@ class ControllerConfig:
     @property
     def feedback_gain(self) -> tuple[float, float, float, float]:
         """The state-feedback gain K on [theta, alpha, theta_dot, alpha_dot] these parameters design."""
-        A, B = physical_state_space(QuanserParams())
-        try:
-            if self.feedback_design == "lqr":
-                if len(self.lqr_q) != 4:
-                    msg = f"lqr_q needs 4 values (the diagonal of Q), got {self.lqr_q}"
-                    raise ParameterError(msg)
-                K = lqr_gain(A, B, self.lqr_q, self.lqr_r)
-            else:
-                K = place_gain(A, B, design_poles(self.feedback_poles))
-        except ParameterError as exc:
-            msg = f"{'lqr_q, lqr_r' if self.feedback_design == 'lqr' else 'feedback_poles'}: {exc}"
-            raise ParameterError(msg) from None
-        return (float(K[0]), float(K[1]), float(K[2]), float(K[3]))
+        return _feedback_gain(self.feedback_design, tuple(self.feedback_poles), tuple(self.lqr_q), self.lqr_r)
 
     @property
     def command(self) -> Command:
