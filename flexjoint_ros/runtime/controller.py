@@ -121,7 +121,7 @@ class ControllerRuntime:
     #: How far back the disturbance estimate is rewound when a hold is noticed: the
     #: plant's detection (a second sender within 50 ms) and its status's way here.
     hold_lookback: int = 60
-    _estimates: deque[float] = field(default_factory=deque)
+    _estimates: deque[float] = field(init=False)
     #: A law switch fades the step in u it would make out over this many samples (bumpless).
     transfer_samples: int = 200
     law_switches: int = 0
@@ -134,9 +134,14 @@ class ControllerRuntime:
     #: (the steady range), so that a release never jumps to the limit (7-32 ms at 10 V before).
     release_window: int = 1000
     soft_releases: int = 0
-    _recent_u: deque[float] = field(default_factory=deque)
+    _recent_u: deque[float] = field(init=False)
     _soft_limit: float | None = None
     _full_limit: float | None = None
+
+    def __post_init__(self) -> None:
+        # the last estimates (a hold rewinds to the oldest) and |u| (a release's cap), bounded
+        self._estimates = deque(maxlen=self.hold_lookback)
+        self._recent_u = deque(maxlen=self.release_window)
 
     # ------------------------------------------------------------------ inputs
 
@@ -415,10 +420,6 @@ class ControllerRuntime:
             self.controller.voltage_limit, self._full_limit = self._full_limit, None  # the release is over
         if self._full_limit is None:
             self._recent_u.append(abs(float(out.u)))
-            if len(self._recent_u) > self.release_window:
-                self._recent_u.popleft()
-        if len(self._estimates) > self.hold_lookback:
-            self._estimates.popleft()
         zm = out.z_m
         u = float(out.u)
         if self._bump_left < 0:  # the first step of a new law: the step in u it would make
