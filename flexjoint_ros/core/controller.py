@@ -46,7 +46,7 @@ paper's terms the surface's integrator and the equivalent control get the terms
 
     zeta_dot += -b4 w (a_r - a_m) . e,      u_eq += w (a_r - a_m) . e / b4
 
-(``a_r`` the last row of ``(s + p)^4``, ``p = recovery_pole``), which make
+(``a_r`` the last row of ``prod(s + p_i)`` over ``recovery_poles``, by default ``(s + 30)^4``), which make
 ``sigma = b'e + zeta'`` with ``zeta'_dot = -b'A_r e``: at sigma = 0, ``e_dot = A_r e``. The
 weight ``w`` goes from 1 to 0 over the last third of the recovery, when e has decayed,
 so the hand-back to the paper's law is bumpless; outside a recovery the terms are not
