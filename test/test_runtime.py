@@ -380,39 +380,21 @@ def test_gain_changes_to_the_extremes_and_back_stay_within_the_limit_and_recover
 
 
 def free_running(c: ControllerRuntime, p: PlantRuntime, steps: int, *, stall=(0, 0), restart_at=None, delay=3e-4):
-    """Both runtimes on one injected wall clock, free-running: the plant ticks at its
-    deadlines, the controller answers each sample ``delay`` later, except during
-    ``stall`` = (first step, steps), when its samples queue up; on resume it gets the
-    queue at once. ``restart_at``: the plant is replaced by a new one (restarted)."""
-    p.start(T0, ns(T0))
-    queue: list = []
-    rows, t_of_row = [], []
-    first, n_stall = stall
-    for i in range(1, steps):
-        now = T0 + i * TS + 1e-5
-        if restart_at is not None and i == restart_at:
-            p = make_plant()
-            p.sim.reset([0.2, 0.0, 0.0, 0.0])
-            p.start(now - 5e-6, ns(now - 5e-6))  # its own sample clock, on the same wall clock
-            s = None
-        else:
-            s = p.tick(now)
-        if s is not None:
-            queue.append(s)
-        if first <= i < first + n_stall:
-            continue  # the controller process is stopped
-        for s in queue:  # one sample, or the whole backlog after a stall
-            out = c.on_measurement(s.stamp_ns, NAMES, list(s.positions), [], now + delay)
-            if out is not None:
-                if out.internals:  # (a warm-up after a gap commands 0 V and has none)
-                    rows.append(out.internals)
-                    t_of_row.append(i)
-                p.on_command(out.u, now + delay)
-        queue.clear()
-        stop = c.tick(now + delay)
-        if stop is not None:
-            p.on_command(stop.u, now + delay)
-    return np.array(rows), np.array(t_of_row), p
+    """Both runtimes on one injected wall clock, free-running (runtime/inject.py): the plant
+    ticks at its deadlines, the controller answers each sample ``delay`` later, except during
+    ``stall`` = (first step, steps), when its samples queue up; on resume it gets the queue at
+    once. ``restart_at``: the plant is replaced by a new one, from a deflected state."""
+
+    def restarted() -> PlantRuntime:
+        q = make_plant()
+        q.sim.reset([0.2, 0.0, 0.0, 0.0])
+        return q
+
+    first, n = stall
+    run = run_with_fault(
+        p, c, steps, fault="controller", first=first, samples=n, restart_at=restart_at, restarted=restarted, delay=delay
+    )
+    return np.array(run.rows), np.array(run.row_samples), run.plant
 
 
 @pytest.mark.parametrize("stall_s", [0.2, 1.0])

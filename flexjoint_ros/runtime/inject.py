@@ -9,6 +9,7 @@ it: they only move these runtimes' messages.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,11 +28,15 @@ _E_HAT = INTERNALS_LABELS.split(",").index("e_hat")
 @dataclass(frozen=True)
 class FaultRun:
     """Per wall-clock sample: the true tip angle, the disturbance estimate and the command
-    (NaN where the controller sent none or its step had no internals)."""
+    (NaN where the controller sent none or its step had no internals); every internals row
+    with the sample it was sent at; and the plant at the end (a new one after a restart)."""
 
     tip: NDArray[np.float64]
     e_hat: NDArray[np.float64]
     u: NDArray[np.float64]
+    rows: list[list[float]]
+    row_samples: list[int]
+    plant: PlantRuntime
 
 
 def run_with_fault(
@@ -45,6 +50,8 @@ def run_with_fault(
     told: bool = False,
     latency: int = 5,
     period: int = 0,
+    restart_at: int | None = None,
+    restarted: Callable[[], PlantRuntime] | None = None,
     delay: float = 3e-4,
     t0: float = 1000.0,
 ) -> FaultRun:
@@ -59,7 +66,9 @@ def run_with_fault(
     * ``starve``: from ``first`` on, the controller stopped ``samples`` of every ``period``
       (a machine too busy for it), each time taking the queue at once when it runs again.
 
-    The controller answers each sample ``delay`` seconds after its tick.
+    At sample ``restart_at`` the plant is replaced by ``restarted()``, started on its own
+    sample clock on the same wall clock (a plant restarted), whatever the fault. The
+    controller answers each sample ``delay`` seconds after its tick.
     """
     if fault not in FAULTS:
         msg = f"fault={fault!r} is not one of {list(FAULTS)}"
@@ -68,6 +77,8 @@ def run_with_fault(
     names = controller.joint_names
     plant.start(t0, round(t0 * 1e9))
     queue: list[PlantSample] = []
+    rows: list[list[float]] = []
+    row_samples: list[int] = []
     tip, e_hat, u = np.full(steps - 1, math.nan), np.full(steps - 1, math.nan), np.full(steps - 1, math.nan)
     for i in range(1, steps):
         now = t0 + i * ts + 1e-5
@@ -79,7 +90,13 @@ def run_with_fault(
             plant.exclusive_hold = stopped
             if told and i in (first + latency, first + samples + latency):
                 controller.on_plant_hold(i == first + latency)
-        s = None if fault == "plant" and stopped else plant.tick(now)
+        if restart_at is not None and i == restart_at:
+            assert restarted is not None
+            plant = restarted()
+            plant.start(now - 5e-6, round((now - 5e-6) * 1e9))
+            s = None
+        else:
+            s = None if fault == "plant" and stopped else plant.tick(now)
         if s is not None:
             queue.append(s)
         if not (fault in ("controller", "starve") and stopped):
@@ -88,10 +105,12 @@ def run_with_fault(
                 if out is not None:
                     plant.on_command(out.u, now + delay)
                     u[i - 1] = out.u
-                    if out.internals:
+                    if out.internals:  # (a warm-up after a gap commands 0 V and has none)
                         e_hat[i - 1] = out.internals[_E_HAT]
+                        rows.append(out.internals)
+                        row_samples.append(i)
             queue.clear()
             if (stop := controller.tick(now + delay)) is not None:
                 plant.on_command(stop.u, now + delay)
         tip[i - 1] = plant.sim.x[..., 0] + plant.sim.x[..., 1]
-    return FaultRun(tip, e_hat, u)
+    return FaultRun(tip, e_hat, u, rows, row_samples, plant)
