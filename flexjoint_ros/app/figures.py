@@ -22,7 +22,6 @@ from flexjoint_ros.app.report import (
     S_V,
     RunData,
     summarize,
-    tip_excursion,
 )
 
 __all__ = ["FIGURES", "plot_run"]
@@ -38,6 +37,7 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
+    summary = summarize(run)
     it = run.internals
     t0 = it[0, I_STAMP]
     t = it[:, I_STAMP] - t0
@@ -65,11 +65,8 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     past = ""
     if (run.controller or {}).get("reference_model") == "unit_dc":  # u_m is then a tip angle
         ax.step(t, it[:, I_UM], where="post", color="k", lw=0.8, ls=":", label="set-point $u_m$")
-        if run.state is not None:
-            rad, frac = tip_excursion(
-                it[:, I_UM],
-                np.interp(it[:, I_STAMP], run.state[:, S_STAMP], run.state[:, S_THETA] + run.state[:, S_ALPHA]),
-            )
+        rad, frac = summary["tip_past_set_point_rad"], summary["tip_past_set_point_fraction"]
+        if rad is not None:  # the summary's figure (a true state joined on the stamps)
             past = f"; the true tip went {rad:.3g} rad past the set-point at most ({frac:.0%} of the step)"
         ax.set_title(f"tip angle{past}", fontsize=9)
     ax.set_ylabel("rad")
@@ -106,7 +103,6 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
 
     from flexjoint_ros.core.model import QuanserParams, phase_model
 
-    summary = summarize(run)
     limit = summary["voltage_limit"]
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     if np.any(it[:, I_URAW] != it[:, I_U]):
