@@ -125,20 +125,10 @@ class StateFeedbackController:
             raise ParameterError(msg)
         self.K = K
         T = phase_transform(nominal)
-        self.T = T
         # u = K x_d - K T^-1 z: one dot product over z (x_d = [r, 0, 0, 0]: K x_d = K[0] r)
         self._Kz = np.linalg.solve(T.T, K)
         self.tip_to_z = T[:, 0]
         """``x_d = [r, 0, 0, 0]`` in phase variables is ``r * tip_to_z``."""
-        self.zeta: FloatArray | float = 0.0  # (no surface: the attributes the runtimes read)
-        self.integral: FloatArray | float = 0.0
-
-    def closed_loop_poles(self, A: ArrayLike, B: ArrayLike) -> NDArray[np.complex128]:
-        return np.linalg.eigvals(np.asarray(A) - np.outer(np.asarray(B), self.K))
-
-    @property
-    def last_sigma(self) -> float:
-        return 0.0
 
     def reset(self, z0: ArrayLike, z_m0: ArrayLike | None = None, **_: object) -> None:
         """Nothing to reset: the law has no state (the sliding-mode law's arguments are taken)."""
