@@ -121,15 +121,6 @@ def _true_tip(run: RunData) -> tuple[list[int], np.ndarray] | None:
     return idx, np.array([vals[i] for i in idx])
 
 
-def _true_error(run: RunData) -> np.ndarray | None:
-    """True tip angle minus y_m, joined on the measurement stamp."""
-    joined = _true_tip(run)
-    if joined is None:
-        return None
-    idx, tip = joined
-    return tip - run.internals[idx, I_ZM][:, 0]
-
-
 def tip_excursion(set_point: np.ndarray, tip: np.ndarray) -> tuple[float, float]:
     """The tip's largest excursion past its set-point, in the direction the set-point last moved
     (rad), and as a fraction of that move; (0, 0) if it never went past. The run starts at 0."""
@@ -148,13 +139,14 @@ def tip_excursion(set_point: np.ndarray, tip: np.ndarray) -> tuple[float, float]
 
 def summarize(run: RunData) -> dict[str, Any]:
     it = run.internals
-    true_e = _true_error(run)
-    # a set-point where the model has unit DC gain (u_m is the tip angle asked for): the tip's excursion
     joined = _true_tip(run)
-    past = None
-    if joined is not None and (run.controller or {}).get("reference_model") == "unit_dc":
+    true_e, past = None, None
+    if joined is not None:
         idx, tip = joined
-        past = tip_excursion(it[idx, I_UM], tip)
+        true_e = tip - it[idx, I_ZM][:, 0]  # the true tip angle minus y_m
+        # a set-point where the model has unit DC gain (u_m is the tip angle asked for): its excursion
+        if (run.controller or {}).get("reference_model") == "unit_dc":
+            past = tip_excursion(it[idx, I_UM], tip)
     e = true_e if true_e is not None else it[:, I_ERR]
     stamps = it[:, I_STAMP]
     dt = np.diff(stamps)
