@@ -68,7 +68,7 @@ from typing import TypeVar, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flexjoint_ros.core.linalg import expm
+from flexjoint_ros.core.linalg import expm, rows_times
 from flexjoint_ros.core.model import PhaseModel, ReferenceModel
 from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError, StabilityError
@@ -404,9 +404,9 @@ class UdeSlidingModeController:
         z = np.asarray(z, dtype=np.float64)
         z3 = z[..., 3]
         sigma = self._b4 * z3 + self.zeta
-        u_eq, u_n = ude_voltage(
-            z @ self.L, u_m, sigma, self.integral, self.M, self._k, self._inv_tau, self._inv_btb, self.use_ude
-        )
+        Lz = rows_times(z, self.L)
+        k, inv_tau = self._k, self._inv_tau
+        u_eq, u_n = ude_voltage(Lz, u_m, sigma, self.integral, self.M, k, inv_tau, self._inv_btb, self.use_ude)
         recovery, z_m = 0.0, self.z_m
         if self.recovering:
             # w = 1, then down to 0 over the last third (the module doc)
@@ -424,12 +424,12 @@ class UdeSlidingModeController:
             u = min(max(u_raw, -lim), lim)
         else:
             u = np.clip(u_raw, -lim, lim)
-        zeta_dot = (z @ self._zeta_z) + self._zeta_u * u_m - self._b4 * recovery
+        zeta_dot = rows_times(z, self._zeta_z) + self._zeta_u * u_m - self._b4 * recovery
         zeta_dot, int_dot = integrator_rates(self.anti_windup, zeta_dot, sigma, u_raw, u, self._inv_btb)
         out = ControlStep(u, sigma, -u_n, u_eq, u_n, z_m, u_raw)
         self._last_sigma, self._last_u_n = sigma, u_n
         # Advance the states to the next sample.
         self.zeta = self.zeta + self.Ts * zeta_dot
         self.integral = self.integral + self.Ts * int_dot
-        self.z_m = self.z_m @ self._AdmT + np.multiply.outer(u_m, self._Bdm)
+        self.z_m = rows_times(self.z_m, self._AdmT) + np.multiply.outer(u_m, self._Bdm)
         return out

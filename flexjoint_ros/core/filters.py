@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flexjoint_ros.core.linalg import rows_times
 from flexjoint_ros.core.model import QuanserParams, phase_transform
 from flexjoint_ros.errors import ParameterError
 
@@ -145,4 +146,4 @@ class PhaseEstimator:
     def step(self, position: ArrayLike, velocity: ArrayLike | None = None) -> FloatArray:
         p = np.asarray(position, dtype=np.float64)
         v = self.derivative.step(p) if velocity is None else np.asarray(velocity, dtype=np.float64)
-        return np.concatenate([p, v], axis=-1) @ self._TT
+        return rows_times(np.concatenate([p, v], axis=-1), self._TT)

@@ -18,7 +18,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 from threadpoolctl import ThreadpoolController
 
-__all__ = ["expm", "one_blas_thread"]
+__all__ = ["expm", "one_blas_thread", "rows_times"]
 
 
 @lru_cache(maxsize=1)
@@ -36,3 +36,22 @@ def expm(M: ArrayLike) -> NDArray[np.float64]:
     """``scipy.linalg.expm(M)`` (stacks of matrices too) with BLAS on one thread."""
     with one_blas_thread():
         return np.asarray(scipy.linalg.expm(np.asarray(M, dtype=np.float64)), dtype=np.float64)
+
+
+def rows_times(x: NDArray[np.float64], M: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``x @ M`` for a batch of rows ``x`` (``(..., n)``), each row's result independent of the batch.
+
+    BLAS picks its kernel by the number of rows: a batch of one or two runs
+    differed from the same runs in a batch of five in the last bit (measured:
+    1.3e-15 rad of RMS). A study split into chunks must give a run the same
+    result whatever its chunk, so a batch goes through einsum's own loop
+    (checked for 1 to 20, 31, 64, 100 and 257 rows; ``test_montecarlo.py``
+    checks it on the whole loop). ``M`` is ``(n, k)``, ``(n,)``, or one per row
+    ``(..., n, k)``. One row (1-D ``x``, the nodes' case) is the plain product.
+    """
+    if x.ndim < 2 and M.ndim < 3:
+        out: NDArray[np.float64] = x @ M
+        return out
+    if M.ndim == 1:
+        return np.einsum("...j,j->...", x, M)
+    return np.einsum("...j,...jk->...k", x, M)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flexjoint_ros.core.linalg import expm
+from flexjoint_ros.core.linalg import expm, rows_times
 from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError
 
@@ -170,17 +170,14 @@ class PlantSimulator:
         piecewise = (
             self.substeps > 1 and v_app.shape[-1:] == (self.substeps,) and v_app.ndim == (self.batch is not None) + 1
         )
-        if self._per_plant:
-            x = np.einsum("...j,...jk->...k", self.x, self._PhiT)
-        else:
-            x = self.x @ self._PhiT
+        x = rows_times(self.x, self._PhiT)
         if piecewise:
             self.saturated = self.saturated + np.any(v_app != v_raw, axis=-1)
             x += np.einsum("...m,...mk->...k", v_app, self._GsT) if self._per_plant else v_app @ self._GsT
         else:
             self.saturated = self.saturated + (v_app != v_raw)
             x += v_app[..., None] * self._Gamma
-        self.x = x + self._GammaW @ sc
+        self.x = x + (rows_times(sc, np.swapaxes(self._GammaW, -1, -2)) if self._per_plant else self._GammaW @ sc)
         self.steps += 1
         self.t = self._t0 + self.steps * self.Ts  # no drift from summing Ts
         return v_app

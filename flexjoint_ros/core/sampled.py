@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from flexjoint_ros.core.command import Command
 from flexjoint_ros.core.controller import Gains, UdeSlidingModeController
 from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ, PhaseEstimator
+from flexjoint_ros.core.linalg import rows_times
 from flexjoint_ros.core.model import PhaseModel, QuanserParams, ReferenceModel, physical_matrices
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.core.scalar import run_scalar
@@ -237,7 +238,7 @@ def simulate_sampled(
         meas = plant.measure()
         z = est.step(meas) if est is not None else meas
         out = ctrl.step(z, sc.command(t))
-        e = plant.x @ tip - out.z_m[..., 0]
+        e = rows_times(plant.x, tip) - out.z_m[..., 0]
         if pending:
             pending.append(out.u)
             v = plant.step(pending.pop(0))

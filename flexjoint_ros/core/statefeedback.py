@@ -24,6 +24,7 @@ from scipy.linalg import solve_continuous_are
 from scipy.signal import place_poles
 
 from flexjoint_ros.core.controller import ControlStep
+from flexjoint_ros.core.linalg import rows_times
 from flexjoint_ros.core.model import QuanserParams, phase_transform, physical_state_space
 from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError
@@ -138,7 +139,7 @@ class StateFeedbackController:
 
     def step(self, z: ArrayLike, u_m: float | FloatArray) -> ControlStep:
         z = np.asarray(z, dtype=np.float64)
-        u_raw = self.K[0] * np.asarray(u_m) - z @ self._Kz
+        u_raw = self.K[0] * np.asarray(u_m) - rows_times(z, self._Kz)
         if self.voltage_limit is None:
             u = u_raw
         elif self.batch is None:
