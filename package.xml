@@ -31,6 +31,8 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-threadpoolctl</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-mcap-ros2-support-pip</test_depend>

@@ -38,6 +38,9 @@ setup(
         "rosbags>=0.11,<0.12",
         "mcap>=1.1",
         "threadpoolctl>=3.1",
+        # sweep and montecarlo run on dask.distributed: a local cluster or a scheduler's workers
+        "dask>=2024.1",
+        "distributed>=2024.1",
     ],
     extras_require={
         "ros": ROS_WHEELS,

@@ -42,3 +42,7 @@ class RunError(FlexjointError):
 
 class OutputError(FlexjointError):
     """An output directory that a command will not write into as asked."""
+
+
+class ClusterError(FlexjointError):
+    """A study that could not run on its Dask cluster (no scheduler, no workers, a chunk that kept failing)."""

@@ -82,7 +82,25 @@ def test_paper_refuses_a_non_empty_out_unless_forced(tmp_path, capsys):
 
 def test_sweep_refuses_a_non_empty_out_before_it_computes(tmp_path, capsys):
     (tmp_path / "sweep.json").write_text("{}")
-    assert cli(["sweep", "--out", str(tmp_path), "--k", "5", "--tau", "0.01", "--uncertainty", "0", "--quiet"]) == 2
+    assert (
+        cli(
+            [
+                "sweep",
+                "--out",
+                str(tmp_path),
+                "--k",
+                "5",
+                "--tau",
+                "0.01",
+                "--uncertainty",
+                "0",
+                "--quiet",
+                "--workers",
+                "0",
+            ]
+        )
+        == 2
+    )
     assert "flexjoint sweep never overwrites a directory" in capsys.readouterr().err
     assert (tmp_path / "sweep.json").read_text() == "{}"
 
@@ -101,7 +119,7 @@ def test_an_out_that_is_a_file_is_refused_by_name(tmp_path):
 
 def test_sweep_prints_best_and_worst_formatted_with_time_at_the_limit(tmp_path, capsys):
     args = ["sweep", "--out", str(tmp_path), "--k", "5,100", "--tau", "0.005", "--uncertainty", "0", "--quiet"]
-    args += ["--duration", "2"]
+    args += ["--duration", "2", "--workers", "0"]
     assert cli(args) == 0
     line = capsys.readouterr().out.splitlines()[0]
     assert line.startswith("2 runs; best RMS ")

@@ -41,11 +41,13 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from flexjoint_ros.app import outdir
-    from flexjoint_ros.app.sweep import run_sweep
+    from flexjoint_ros.app.cluster import execution_from_args
+    from flexjoint_ros.app.sweep import FILES, run_sweep
 
-    outdir.check(args.out, ["sweep.json", "sweep.png"], force=args.force, command="sweep")  # refused before the work
+    outdir.check(args.out, FILES, force=args.force, command="sweep")  # refused before the work
     report = run_sweep(
         args.out,
+        execution=execution_from_args(args),
         k=args.k,
         tau=args.tau,
         uncertainty=args.uncertainty,
@@ -68,7 +70,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     best, worst = min(report["runs"], key=rms), max(report["runs"], key=rms)
     print(f"{len(report['runs'])} runs; best RMS {at(best)}; worst {at(worst)}")
-    print(f"wrote {args.out / 'sweep.json'} and {args.out / 'sweep.png'}")
+    print(f"wrote {args.out / 'sweep.json'}, {args.out / 'sweep.csv'} and {args.out / 'sweep.png'}")
     return 0
 
 
@@ -117,6 +119,7 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from flexjoint_ros.app.cluster import add_cluster_options
     from flexjoint_ros.app.sweep import DEFAULT_K, DEFAULT_TAU, DEFAULT_UNCERTAINTY
 
     p = argparse.ArgumentParser(
@@ -154,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--counts-per-rev", type=int, default=4096, help="encoder resolution; 0 turns quantisation off")
     ss.add_argument("--quiet", action="store_true", help="no progress bar")
     ss.add_argument("--force", action="store_true", help=FORCE_HELP)
+    add_cluster_options(ss)
     ss.set_defaults(func=_cmd_sweep)
 
     sc = sub.add_parser(
@@ -178,6 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     from flexjoint_ros.app.run import add_run_parser
 
     add_run_parser(sub)
+
+    from flexjoint_ros.app.montecarlo import add_montecarlo_parser
+
+    add_montecarlo_parser(sub)
 
     sl = sub.add_parser("plot", help="figures and a summary from a recorded bag")
     sl.add_argument("bag", type=Path, help="the bag directory (with metadata.yaml)")

@@ -23,7 +23,7 @@ from flexjoint_ros.errors import ConfigError, ParameterError
 from flexjoint_ros.parameters import CONFIGS, RECORDER_PARAMS, ControllerConfig, PlantConfig, load_params_file
 from flexjoint_ros.parameters.files import join_name
 
-__all__ = ["LOOP_TOPICS", "RunPlan", "default_params_file", "plan_run"]
+__all__ = ["LOOP_TOPICS", "RunPlan", "default_params_file", "plan_run", "shipped_file"]
 
 NODES = ("recorder", "plant", "controller")
 RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "topics")
@@ -31,22 +31,27 @@ RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "
 LOOP_TOPICS = ("joint_states", "motor_voltage")
 
 
-def default_params_file() -> Path:
-    """The package's ``config/flexjoint.yaml``: installed share/ first, else the source tree."""
+def shipped_file(name: str, *, hint: str) -> Path:
+    """The package's ``config/<name>``: installed share/ first, else the source tree."""
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        p = Path(get_package_share_directory("flexjoint_ros")) / "config" / "flexjoint.yaml"
+        p = Path(get_package_share_directory("flexjoint_ros")) / "config" / name
         if p.exists():
             return p
     except (ImportError, LookupError, OSError):  # no package, not in the index, no AMENT_PREFIX_PATH
         pass  # no ament index here (a pip venv): the installed share/ or the source tree
     for base in (Path(sys.prefix) / "share" / "flexjoint_ros", Path(__file__).resolve().parents[2]):
-        p = base / "config" / "flexjoint.yaml"
+        p = base / "config" / name
         if p.exists():
             return p
-    msg = "cannot find the package's config/flexjoint.yaml; pass --params-file"
+    msg = f"cannot find the package's config/{name}; pass {hint}"
     raise ConfigError(msg)
+
+
+def default_params_file() -> Path:
+    """The package's ``config/flexjoint.yaml``."""
+    return shipped_file("flexjoint.yaml", hint="--params-file")
 
 
 @dataclass

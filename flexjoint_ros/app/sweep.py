@@ -1,12 +1,13 @@
 """A robustness map: ``flexjoint sweep --out DIR``.
 
-RMS tracking error over a grid of k, tau and plant uncertainty, all runs in
-one vectorised batch of the sampled loop (the loop the nodes run).
+RMS tracking error over a grid of k, tau and plant uncertainty: the grid's
+runs go out in chunks of vectorised batches of the sampled loop (the loop the
+nodes run), to local Dask workers by default, a scheduler's, or this process
+(``--workers 0``), with the same result to the bit whichever.
 """
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 from collections.abc import Sequence
@@ -15,16 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from flexjoint_ros.core.command import Command
-from flexjoint_ros.core.controller import Gains
+from flexjoint_ros.app.cluster import Execution, run_study
+from flexjoint_ros.app.montecarlo import write_table
 from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ
-from flexjoint_ros.core.model import PAPER_PLANT, QuanserParams, phase_model, reference_preset
-from flexjoint_ros.core.plant import Disturbance
-from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
-from flexjoint_ros.errors import ParameterError
+from flexjoint_ros.core.montecarlo import SweepStudy
 
-__all__ = ["run_sweep"]
+__all__ = ["FILES", "run_sweep"]
 
+FILES = ("sweep.json", "sweep.csv", "sweep.png")
 DEFAULT_K = (1.0, 2.0, 5.0, 10.0, 20.0)
 DEFAULT_TAU = (0.001, 0.002, 0.005, 0.01, 0.02)
 DEFAULT_UNCERTAINTY = (0.0, 0.2, 0.4, 0.6)
@@ -44,52 +43,37 @@ def run_sweep(
     counts_per_rev: int | None = 4096,
     cutoffs_hz: tuple[float, float] = DEFAULT_CUTOFFS_HZ,
     show_progress: bool = True,
+    execution: Execution | None = None,
 ) -> dict[str, Any]:
-    """Run the grid, write ``sweep.json`` and ``sweep.png`` into ``out``."""
-    grid = list(itertools.product(k, tau, uncertainty))
-    gains = [Gains(kk, tt, sample_time) for kk, tt, _ in grid]  # refuses bad k, tau first
-    ref = reference_preset(reference)
-    if plant == "quanser":
-        params = QuanserParams()
-        kw: dict[str, Any] = {"nominal": phase_model(params), "true_params": params}
-    elif plant == "paper":
-        kw = {"nominal": PAPER_PLANT, "true_phase": PAPER_PLANT}
-    else:
-        msg = f"unknown plant {plant!r}; choose 'quanser' or 'paper'"
-        raise ParameterError(msg)
-    scenario = SampledScenario(
-        reference=ref,
-        gains=gains,
-        uncertainty=[u for _, _, u in grid],
+    """Run the grid, write ``sweep.json``, ``sweep.csv`` and ``sweep.png`` into ``out``.
+
+    ``execution`` says where (default: in this process)."""
+    study = SweepStudy(
+        k=tuple(k),
+        tau=tuple(tau),
+        uncertainty=tuple(uncertainty),
+        plant=plant,
+        reference=reference,
+        sample_time=sample_time,
         duration=duration,
         voltage_limit=voltage_limit,
         counts_per_rev=counts_per_rev,
         cutoffs_hz=cutoffs_hz,
-        disturbance=Disturbance(2.0, 1.0 / (2.0 * math.pi)),
-        command=Command(),
-        **kw,
+    )  # refuses bad k, tau, plant, reference before any work
+    table = run_study(
+        study, execution or Execution(workers=0), progress=show_progress, desc=f"sweep ({study.runs} runs)"
     )
-    bar = None
-    if show_progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=scenario.steps, unit="step", desc=f"sweep ({len(grid)} runs)")
-    try:
-        res = simulate_sampled(scenario, progress=None if bar is None else bar.update)
-    finally:
-        if bar is not None:
-            bar.close()
     runs = [
         {
             "k": kk,
             "tau": tt,
             "uncertainty": uu,
-            "rms_tracking_error": _num(res.rms_tracking_error[i]),
-            "max_abs_tracking_error": _num(res.max_abs_tracking_error[i]),
-            "max_abs_voltage": _num(res.max_abs_voltage[i]),
-            "time_at_limit_s": _num(res.time_at_limit[i]),
+            "rms_tracking_error": _num(table["rms_tracking_error"][i]),
+            "max_abs_tracking_error": _num(table["max_abs_tracking_error"][i]),
+            "max_abs_voltage": _num(table["max_abs_voltage"][i]),
+            "time_at_limit_s": _num(table["time_at_limit_s"][i]),
         }
-        for i, (kk, tt, uu) in enumerate(grid)
+        for i, (kk, tt, uu) in enumerate(study.grid)
     ]
     report = {
         "settings": {
@@ -108,6 +92,7 @@ def run_sweep(
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_table(out / "sweep.csv", table)
     _heatmap(report, list(k), list(tau), list(uncertainty), out / "sweep.png")
     return report
 

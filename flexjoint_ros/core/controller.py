@@ -63,7 +63,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TypeVar, cast
+from typing import Any, TypeVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -404,7 +404,7 @@ class UdeSlidingModeController:
         z = np.asarray(z, dtype=np.float64)
         z3 = z[..., 3]
         sigma = self._b4 * z3 + self.zeta
-        Lz = rows_times(z, self.L)
+        Lz: Any = rows_times(z, self.L)  # a number for one loop, an array for a batch
         k, inv_tau = self._k, self._inv_tau
         u_eq, u_n = ude_voltage(Lz, u_m, sigma, self.integral, self.M, k, inv_tau, self._inv_btb, self.use_ude)
         recovery, z_m = 0.0, self.z_m

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from contextlib import AbstractContextManager
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -38,7 +39,7 @@ def expm(M: ArrayLike) -> NDArray[np.float64]:
         return np.asarray(scipy.linalg.expm(np.asarray(M, dtype=np.float64)), dtype=np.float64)
 
 
-def rows_times(x: NDArray[np.float64], M: NDArray[np.float64]) -> NDArray[np.float64]:
+def rows_times(x: NDArray[Any], M: NDArray[Any]) -> NDArray[np.float64]:
     """``x @ M`` for a batch of rows ``x`` (``(..., n)``), each row's result independent of the batch.
 
     BLAS picks its kernel by the number of rows: a batch of one or two runs
@@ -52,6 +53,5 @@ def rows_times(x: NDArray[np.float64], M: NDArray[np.float64]) -> NDArray[np.flo
     if x.ndim < 2 and M.ndim < 3:
         out: NDArray[np.float64] = x @ M
         return out
-    if M.ndim == 1:
-        return np.einsum("...j,j->...", x, M)
-    return np.einsum("...j,...jk->...k", x, M)
+    spec = "...j,j->..." if M.ndim == 1 else "...j,...jk->...k"
+    return np.asarray(np.einsum(spec, x, M), dtype=np.float64)

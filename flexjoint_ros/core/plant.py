@@ -32,21 +32,28 @@ __all__ = ["Disturbance", "PlantSimulator", "quantize"]
 class Disturbance:
     """A matched input disturbance ``amplitude * sin(2 pi frequency_hz t)``, volts.
 
-    The paper's ``d(t) = 2 sin t`` is ``Disturbance(2.0, 1 / (2 pi))``.
+    The paper's ``d(t) = 2 sin t`` is ``Disturbance(2.0, 1 / (2 pi))``. Arrays
+    of shape ``(N,)`` give each plant of a batch its own (a Monte Carlo's draws).
     """
 
-    amplitude: float = 2.0
-    frequency_hz: float = 1.0 / (2.0 * math.pi)
+    amplitude: float | FloatArray = 2.0
+    frequency_hz: float | FloatArray = 1.0 / (2.0 * math.pi)
 
     def __post_init__(self) -> None:
         for name in ("amplitude", "frequency_hz"):
             v = getattr(self, name)
-            if not math.isfinite(v) or v < 0.0:
-                msg = f"disturbance {name} must be finite and >= 0, got {v!r}"
+            a = np.asarray(v, dtype=np.float64)
+            if a.ndim > 1 or not np.all(np.isfinite(a)) or np.any(a < 0.0):
+                msg = f"disturbance {name} must be finite and >= 0 (a number, or one per run), got {v!r}"
                 raise ParameterError(msg)
 
     @property
-    def omega(self) -> float:
+    def per_run(self) -> bool:
+        """True when amplitude or frequency is given per plant of a batch."""
+        return bool(np.ndim(self.amplitude) or np.ndim(self.frequency_hz))
+
+    @property
+    def omega(self) -> float | FloatArray:
         return 2.0 * math.pi * self.frequency_hz
 
     def __call__(self, t: ArrayLike) -> FloatArray:
@@ -107,11 +114,11 @@ class PlantSimulator:
         # Augmented generator over [x, V, sin(wt), cos(wt)]: one expm gives the
         # exact response to a held V and to the sinusoid over the sample.
         w = disturbance.omega
-        lead = np.broadcast_shapes(A.shape[:-2], B.shape[:-1])
+        lead = np.broadcast_shapes(A.shape[:-2], B.shape[:-1], np.shape(disturbance.amplitude), np.shape(w))
         G = np.zeros((*lead, n + 3, n + 3))
         G[..., :n, :n] = A
         G[..., :n, n] = B
-        G[..., :n, n + 1] = B * disturbance.amplitude
+        G[..., :n, n + 1] = B * np.asarray(disturbance.amplitude, dtype=np.float64)[..., None]
         G[..., n + 1, n + 2] = w
         G[..., n + 2, n + 1] = -w
         E = expm(G * self.Ts)
@@ -132,6 +139,7 @@ class PlantSimulator:
                 cols.append(np.einsum("...ij,...j->...i", Phi_s, cols[-1]))
             self._GsT = np.ascontiguousarray(np.stack(cols[::-1], axis=-2))  # (..., M, n)
         self._per_plant = len(lead) > 0
+        self._sines_per_plant = disturbance.per_run
         if self._per_plant and (batch is None or lead != (batch,)):
             msg = f"per-plant A/B of leading shape {lead} need batch={lead[0]}, got batch={batch}"
             raise ParameterError(msg)
@@ -165,8 +173,12 @@ class PlantSimulator:
         """
         v_raw = np.asarray(v, dtype=np.float64)
         v_app = self.saturate(v_raw)
-        wt = self.disturbance.omega * self.t
-        sc = np.array([math.sin(wt), math.cos(wt)])
+        if self._sines_per_plant:
+            wt_n = self.disturbance.omega * self.t
+            sc = np.stack([np.sin(wt_n), np.cos(wt_n)], axis=-1)
+        else:
+            wt = float(self.disturbance.omega) * self.t
+            sc = np.array([math.sin(wt), math.cos(wt)])
         piecewise = (
             self.substeps > 1 and v_app.shape[-1:] == (self.substeps,) and v_app.ndim == (self.batch is not None) + 1
         )

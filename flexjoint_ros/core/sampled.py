@@ -26,12 +26,59 @@ from flexjoint_ros.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["LAWS", "SampledResult", "SampledScenario", "simulate_sampled"]
+__all__ = ["LAWS", "RigVariations", "SampledResult", "SampledScenario", "simulate_sampled"]
 
 LAWS = ("ude_smc", "smc", "state_feedback")
 
 
 # --------------------------------------------------------------------------- sampled
+
+
+@dataclass(frozen=True)
+class RigVariations:
+    """How each run's true rig differs, one value per run of a batch (a Monte Carlo's draws).
+
+    ``params`` are the true physical parameters (the controller keeps its
+    nominal model); the disturbance may carry one amplitude and frequency per
+    run; ``delay_steps`` are whole samples between a measurement and its
+    command reaching the plant; ``encoder_offset`` (rad, shape ``(N, 2)``) is
+    added to the theta and alpha readings (a homing error); the amplifier
+    multiplies the command by ``amplifier_gain`` before its limit.
+    """
+
+    params: tuple[QuanserParams, ...]
+    disturbance: Disturbance
+    delay_steps: NDArray[np.int64]
+    encoder_offset: FloatArray
+    amplifier_gain: FloatArray
+
+    def __post_init__(self) -> None:
+        n = len(self.params)
+        sizes = {
+            "disturbance amplitude": np.size(self.disturbance.amplitude),
+            "disturbance frequency": np.size(self.disturbance.frequency_hz),
+            "delay_steps": len(self.delay_steps),
+            "encoder_offset": len(self.encoder_offset),
+            "amplifier_gain": len(self.amplifier_gain),
+        }
+        wrong = {k: v for k, v in sizes.items() if v not in (1, n)}
+        if wrong or n == 0:
+            msg = f"rig variations need one value per run ({n} params sets), got {wrong or 'none'}"
+            raise ParameterError(msg)
+        if np.shape(self.encoder_offset)[-1:] != (2,):
+            msg = f"encoder_offset is (N, 2) rad (theta, alpha), got shape {np.shape(self.encoder_offset)}"
+            raise ParameterError(msg)
+        delays = np.asarray(self.delay_steps)
+        if delays.dtype.kind not in "iu" or np.any(delays < 0):
+            msg = f"delay_steps must be whole samples >= 0, got {self.delay_steps!r}"
+            raise ParameterError(msg)
+        gain = np.asarray(self.amplifier_gain, dtype=np.float64)
+        if not np.all(np.isfinite(gain)) or np.any(gain <= 0.0):
+            msg = f"amplifier_gain must be finite and > 0, got {self.amplifier_gain!r}"
+            raise ParameterError(msg)
+
+    def __len__(self) -> int:
+        return len(self.params)
 
 
 @dataclass(frozen=True)
@@ -78,6 +125,9 @@ class SampledScenario:
     law: str = "ude_smc"
     #: state_feedback: K on [theta, alpha, theta_dot, alpha_dot]; None: the courseware's poles
     feedback_gain: tuple[float, float, float, float] | None = None
+    #: Per-run differences of the true rig (a batch only; physical plant). They
+    #: replace ``true_params``, ``disturbance`` and ``delay_steps`` run by run.
+    variations: RigVariations | None = None
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -88,6 +138,9 @@ class SampledScenario:
             raise ParameterError(msg)
         if self.law == "state_feedback" and self.gain_changes:
             msg = "gain_changes change k and tau: law='state_feedback' has neither"
+            raise ParameterError(msg)
+        if self.variations is not None and self.true_params is None:
+            msg = "variations are of the physical rig: give true_params (the Quanser plant)"
             raise ParameterError(msg)
         if not math.isfinite(self.duration) or self.duration < self.sample_time:
             msg = f"duration must be finite and at least one sample ({self.sample_time} s), got {self.duration!r}"
@@ -110,6 +163,8 @@ class SampledScenario:
             sizes.add(len(self.gains))
         if not isinstance(self.uncertainty, (int, float)):
             sizes.add(len(self.uncertainty))
+        if self.variations is not None:
+            sizes.add(len(self.variations))
         if len(sizes) > 1:
             msg = f"gains and uncertainty lists differ in length: {sorted(sizes)}"
             raise ParameterError(msg)
@@ -127,6 +182,8 @@ class SampledResult:
     max_abs_sigma: FloatArray
     max_abs_voltage: FloatArray
     time_at_limit: FloatArray
+    #: max |e| over the run's last second (all of it when shorter): a run that settles has it small
+    final_max_abs_tracking_error: FloatArray
     trajectories: dict[str, FloatArray] = field(default_factory=dict)
 
 
@@ -145,12 +202,18 @@ def simulate_sampled(
     N = sc.batch
     unc = np.asarray(sc.uncertainty, dtype=np.float64)
     physical = sc.true_params is not None
+    var = sc.variations
     if physical == (sc.true_phase is not None):
         msg = "give exactly one of true_params (physical plant) or true_phase (phase-variable plant)"
         raise ParameterError(msg)
     if physical:
         assert sc.true_params is not None
-        A, B = physical_matrices(sc.true_params, unc)
+        if var is not None:
+            uncs = np.broadcast_to(unc, (len(var),))
+            pairs = [physical_matrices(p, float(d)) for p, d in zip(var.params, uncs)]
+            A, B = np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
+        else:
+            A, B = physical_matrices(sc.true_params, unc)
         tip = np.array([1.0, 1.0, 0.0, 0.0])
         enc: tuple[int, ...] = (0, 1)
         counts = sc.counts_per_rev
@@ -174,7 +237,7 @@ def simulate_sampled(
         sample_time=Ts,
         batch=N,
         voltage_limit=sc.voltage_limit,
-        disturbance=sc.disturbance,
+        disturbance=sc.disturbance if var is None else var.disturbance,
         counts_per_rev=counts,
         encoder_states=enc,
         x0=sc.x0,
@@ -202,23 +265,33 @@ def simulate_sampled(
         else None
     )
     shape = () if N is None else (N,)
-    first = plant.measure()
+    offset: FloatArray | float = 0.0 if var is None else np.asarray(var.encoder_offset, dtype=np.float64)
+    first = plant.measure() + offset
     if est is not None:
         est.reset(first)
         ctrl.reset(est.step(first, np.zeros_like(first)))
     else:
         ctrl.reset(first)
+    tail = min(sc.steps, round(1.0 / Ts))  # samples of the final window
     if N is None:
         # one loop: plain floats (core/scalar.py), ten times the speed of the arrays below
-        (sq1, e1, s1, u1, lim1, n1), rec1 = run_scalar(sc, plant, ctrl, est, record=record)
+        (sq1, e1, s1, u1, lim1, n1, f1), rec1 = run_scalar(sc, plant, ctrl, est, record=record, tail=tail)
         if progress is not None:
             progress(sc.steps)
-        rms, max_e, max_s, max_u, at_lim = (np.asarray(v) for v in (math.sqrt(sq1 / n1), e1, s1, u1, lim1 * Ts))
-        res = SampledResult(Ts, rms, max_e, max_s, max_u, at_lim)
+        vals = (math.sqrt(sq1 / n1), e1, s1, u1, lim1 * Ts, f1)
+        rms, max_e, max_s, max_u, at_lim, fin = (np.asarray(v) for v in vals)
+        res = SampledResult(Ts, rms, max_e, max_s, max_u, at_lim, fin)
         if record:
             res.trajectories = {k: np.array(v, dtype=np.float64) for k, v in rec1.items()}
         return _finite(res)
-    pending: list[FloatArray | float] = [np.zeros(shape)] * sc.delay_steps  # commands in flight
+    pending: list[FloatArray | float] = [np.zeros(shape)] * (sc.delay_steps if var is None else 0)  # in flight
+    if var is not None:
+        # each run's commands in flight: a ring of the last max(delay) + 1, run i reads delay_i back
+        delays = np.broadcast_to(np.asarray(var.delay_steps, dtype=np.int64), shape)
+        ring = np.zeros((int(delays.max()) + 1, *shape))
+        runs = np.arange(N)
+        gain = np.broadcast_to(np.asarray(var.amplifier_gain, dtype=np.float64), shape)
+    final_e = np.zeros(shape)
 
     sq = np.zeros(shape)
     max_e = np.zeros(shape)
@@ -235,17 +308,22 @@ def simulate_sampled(
         if progress is not None and i and i % 500 == 0:
             progress(500)
         t = i * Ts
-        meas = plant.measure()
+        meas = plant.measure() + offset
         z = est.step(meas) if est is not None else meas
         out = ctrl.step(z, sc.command(t))
         e = rows_times(plant.x, tip) - out.z_m[..., 0]
-        if pending:
+        if var is not None:
+            ring[i % len(ring)] = out.u
+            v = plant.step(gain * ring[(i - delays) % len(ring), runs])
+        elif pending:
             pending.append(out.u)
             v = plant.step(pending.pop(0))
         else:
             v = plant.step(out.u)
         sq += e * e
         np.maximum(max_e, np.abs(e), out=max_e)
+        if i >= steps - tail:
+            np.maximum(final_e, np.abs(e), out=final_e)
         np.maximum(max_s, np.abs(out.sigma), out=max_s)
         np.maximum(max_u, np.abs(v), out=max_u)
         if sc.voltage_limit is not None:
@@ -271,6 +349,7 @@ def simulate_sampled(
         max_s,
         max_u,
         at_limit * Ts,
+        final_e,
     )
     if record:
         res.trajectories = {k: np.array(v) for k, v in rec.items()}

@@ -83,9 +83,10 @@ def run_scalar(
     est: PhaseEstimator | None,
     *,
     record: bool,
-) -> tuple[tuple[float, float, float, float, float, float], dict[str, list[Any]]]:
-    """Run ``sc`` from the objects' present state; returns
-    ``(sum e^2, max|e|, max|sigma|, max|v|, samples at the limit, steps)`` and the records."""
+    tail: int,
+) -> tuple[tuple[float, float, float, float, float, float, float], dict[str, list[Any]]]:
+    """Run ``sc`` from the objects' present state; returns ``(sum e^2, max|e|, max|sigma|,
+    max|v|, samples at the limit, steps, max|e| over the last tail samples)`` and the records."""
     Ts = plant.Ts
     steps = sc.steps
     # The plant: x' = Phi x + Gamma sat(v) + GammaW [sin wt, cos wt] (plant.step).
@@ -229,6 +230,7 @@ def run_scalar(
         float(np.max(np.abs(vv))),
     )
     at_limit = 0 if vlim is None else int(np.count_nonzero(np.abs(vv) >= vlim))
+    final_e = float(np.max(np.abs(e[steps - tail :])))
     rec: dict[str, list[Any]] = {}
     if record:
         rec = {
@@ -241,4 +243,4 @@ def run_scalar(
             "z": (np.array(ss, dtype=np.float64) @ T.T).tolist(),
             "z_m": z_m.tolist(),
         }
-    return (sq, max_e, max_s, max_u, float(at_limit), float(steps)), rec
+    return (sq, max_e, max_s, max_u, float(at_limit), float(steps), final_e), rec

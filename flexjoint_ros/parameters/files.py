@@ -50,6 +50,7 @@ __all__ = [
     "namespace_prefix",
     "node_values",
     "read_params_file",
+    "read_yaml_file",
     "resolve",
     "unknown_for",
 ]
@@ -135,30 +136,37 @@ def _entries(path: Path, doc: Mapping[Any, Any], prefix: str = "") -> list[Entry
     return out
 
 
-def read_params_file(path: str | Path) -> list[Entry]:
-    """Every entry of a ``ros__parameters`` file, in file order. ConfigError names the file and the fault."""
+def read_yaml_file(path: str | Path, *, what: str = "parameters file") -> Any:
+    """A small YAML file parsed safely (no aliases, at most MAX_DEPTH levels, at most
+    MAX_PARAMS_FILE_BYTES); ConfigError names the file and the fault."""
     import yaml
 
     path = Path(path)
     try:
         size = path.stat().st_size
         if size > MAX_PARAMS_FILE_BYTES:
-            msg = f"{path}: {size} bytes is too large for a parameters file (at most {MAX_PARAMS_FILE_BYTES})"
+            msg = f"{path}: {size} bytes is too large for a {what} (at most {MAX_PARAMS_FILE_BYTES})"
             raise ConfigError(msg)
         text = path.read_text()
     except FileNotFoundError:
-        msg = f"{path}: no such parameters file"
+        msg = f"{path}: no such {what}"
         raise ConfigError(msg) from None
     except (OSError, UnicodeDecodeError) as exc:
         msg = f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}"
         raise ConfigError(msg) from None
     try:
-        doc = yaml.load(text, Loader=_loader())
+        return yaml.load(text, Loader=_loader())
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         msg = f"{path}: not valid YAML{where}: {getattr(exc, 'problem', exc)}"
         raise ConfigError(msg) from None
+
+
+def read_params_file(path: str | Path) -> list[Entry]:
+    """Every entry of a ``ros__parameters`` file, in file order. ConfigError names the file and the fault."""
+    path = Path(path)
+    doc = read_yaml_file(path)
     if not isinstance(doc, dict):
         msg = f"{path}: expected a mapping of node names to {{ros__parameters: ...}}, got {type(doc).__name__}"
         raise ConfigError(msg)
