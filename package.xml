@@ -33,9 +33,11 @@
   <exec_depend>python3-threadpoolctl</exec_depend>
   <exec_depend>python3-dask</exec_depend>
   <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-mcap-ros2-support-pip</test_depend>
+  <test_depend>python3-websockets</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -25,6 +25,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config/foxglove", glob("config/foxglove/*.json")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
     python_requires=">=3.10",
@@ -41,10 +42,12 @@ setup(
         # sweep and montecarlo run on dask.distributed: a local cluster or a scheduler's workers
         "dask>=2024.1",
         "distributed>=2024.1",
+        # the live view: the Foxglove WebSocket protocol (a Rust core; MIT)
+        "foxglove-sdk>=0.30,<0.31",
     ],
     extras_require={
         "ros": ROS_WHEELS,
-        "test": [*ROS_WHEELS, "pytest>=7", "mcap-ros2-support>=0.5", "ruff", "mypy"],
+        "test": [*ROS_WHEELS, "pytest>=7", "mcap-ros2-support>=0.5", "ruff", "mypy", "websockets>=12"],
         # benchmarks/bench_core.py compares with python-control when it is installed
         "bench": ["control>=0.10"],
     },
@@ -62,6 +65,7 @@ setup(
             "recorder = flexjoint_ros.nodes.recorder_node:main",
             "loop = flexjoint_ros.nodes.loop_node:main",
             "bench = flexjoint_ros.nodes.bench_node:main",
+            "live = flexjoint_ros.nodes.live_node:main",
         ],
     },
 )

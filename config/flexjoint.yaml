@@ -28,7 +28,7 @@
     # publish the true state and the applied voltage on plant/state (ground truth), state_batch samples per message
     publish_true_state: true
     # samples per plant/state message (rows of its layout)
-    state_batch: 10
+    state_batch: 20
     # also publish encoder-free true velocities (the real encoders give none)
     publish_velocities: false
     # amplifier limit, V (commands beyond it are saturated and counted) (live)
@@ -108,7 +108,7 @@
     # while clipped: 'back_calculation' (no wind-up), 'integral', 'conditional' or 'none' (see the README)
     anti_windup: "back_calculation"
     # control steps per controller/internals message (rows of its layout)
-    internals_batch: 10
+    internals_batch: 20
     # more than one publisher on joint_states: report it and hold 0 V until one is left (false: only report) (live)
     exclusive_command: true
     # rclpy executor: 'events' or 'single_threaded'
@@ -131,3 +131,13 @@
     flush_period: 1.0
     # MCAP chunk compression: 'none' or 'zstd'
     compression: "none"
+/**/live:
+  ros__parameters:
+    # address the Foxglove WebSocket server listens on (127.0.0.1: this machine only)
+    host: "127.0.0.1"
+    # its port (0: any free port, said in the log and on /diagnostics)
+    port: 8765
+    # samples per second streamed of the 1 kHz loop (a browser plots this)
+    rate_hz: 50.0
+    # messages queued per client; a slow or vanished client loses the oldest, never slows the node
+    backlog: 1024

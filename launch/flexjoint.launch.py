@@ -3,13 +3,15 @@
 
     ros2 launch flexjoint_ros flexjoint.launch.py [record:=true] [bag:=DIR] [k:=5.0] [tau:=0.01]
         [lockstep:=true|false] [rtf:=1.0] [separate:=true] [namespace:=/bench1] [params_file:=FILE]
+        [live:=true] [live_port:=8765]
 
 ``params_file`` defaults to the package's ``config/flexjoint.yaml``; ``k`` and
 ``tau`` override it for the controller, ``lockstep`` and ``rtf`` (the plant's
 ``real_time_factor``) for the loop, ``bag`` is the recorder's output
 directory; ``separate:=true`` starts the plant and the controller as two
 processes; ``namespace`` puts every node and topic (``/clock`` too) of this
-bench under it, so that benches on one domain stay apart. The values are checked by the package's
+bench under it, so that benches on one domain stay apart; ``live:=true`` adds the live node, which
+serves the loop to Foxglove (Open connection, ws://127.0.0.1:8765). The values are checked by the package's
 own validators before any node starts, so a bad one fails the launch with the
 rule it broke. Each node is a ``launch_ros`` Node where the package's
 executables are installed the colcon way (``lib/flexjoint_ros``), else the
@@ -42,6 +44,8 @@ ARGUMENTS = {
     "namespace": ("", "ROS namespace of this bench's nodes and topics, e.g. /bench1"),
     "record": ("false", "true: also start the recorder"),
     "bag": ("", "the recorder's bag directory (default: flexjoint_YYYYmmdd_HHMMSS here)"),
+    "live": ("false", "true: also serve the loop to Foxglove (the live node: ws://127.0.0.1:8765)"),
+    "live_port": ("", "the live view's port (default: the parameters file's, 8765; 0: any free one)"),
 }
 
 
@@ -52,27 +56,30 @@ def _flag(text: str, name: str) -> bool:
     return text.lower() in ("true", "1")
 
 
+def _number(text: str, name: str, kind: type[float] | type[int]) -> float:
+    try:
+        return kind(text)
+    except ValueError:
+        msg = f"{name}:={text!r} is not {'a number' if kind is float else 'a whole number'}"
+        raise ParameterError(msg) from None
+
+
 def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]], bool]:
     """The parameters file, each node's overrides, validated as the nodes will, and lockstep."""
     params_file = Path(get("params_file")) if get("params_file") else default_params_file()
-    over: dict[str, dict[str, Any]] = {"plant": {}, "controller": {}, "recorder": {}}
-    for key in ("k", "tau"):
-        if get(key):
-            try:
-                over["controller"][key] = float(get(key))
-            except ValueError:
-                msg = f"{key}:={get(key)!r} is not a number"
-                raise ParameterError(msg) from None
+    over: dict[str, dict[str, Any]] = {"plant": {}, "controller": {}, "recorder": {}, "live": {}}
+    for node, key, arg, kind in (
+        ("controller", "k", "k", float),
+        ("controller", "tau", "tau", float),
+        ("plant", "real_time_factor", "rtf", float),
+        ("live", "port", "live_port", int),
+    ):
+        if get(arg):
+            over[node][key] = _number(get(arg), arg, kind)
     if get("law"):
         over["controller"]["law"] = get("law")  # checked below, as the node checks it
     if get("lockstep"):
         over["plant"]["lockstep"] = over["controller"]["lockstep"] = _flag(get("lockstep"), "lockstep")
-    if get("rtf"):
-        try:
-            over["plant"]["real_time_factor"] = float(get("rtf"))
-        except ValueError:
-            msg = f"rtf:={get('rtf')!r} is not a number"
-            raise ParameterError(msg) from None
     if get("bag"):
         over["recorder"]["output"] = get("bag")
     loaded = load_params_file(params_file, namespace=get("namespace") or "/")
@@ -139,6 +146,8 @@ def _nodes(context: LaunchContext) -> list[Any]:
         procs = {"loop": {**over["plant"], **over["controller"]}}
     if record:
         procs["recorder"] = over["recorder"]
+    if _flag(get("live"), "live"):
+        procs["live"] = over["live"]  # a process of its own, never the loop's
     return [_node(n, params_file, values, ns) for n, values in procs.items()]
 
 

@@ -45,7 +45,7 @@ def test_the_control_figure_draws_commanded_applied_demand_and_the_limit_lines(t
     assert all(p.stat().st_size > 1000 for p in paths)
     ax = saved[-1].axes[0]
     labels = [line.get_label() for line in ax.get_lines()]
-    assert "commanded" in labels and "applied (plant)" in labels
+    assert "commanded" in labels and any(lab.startswith("applied (plant)") for lab in labels)
     assert any("asked by the law" in lab for lab in labels)
     flat = [line for line in ax.get_lines() if np.ptp(line.get_ydata()) == 0]
     assert sorted(float(line.get_ydata()[0]) for line in flat) == [-10.0, 10.0]
@@ -126,3 +126,85 @@ def test_the_summary_and_the_tracking_figure_report_the_tips_excursion(tmp_path,
     assert "0.07 rad past the set-point" in saved[0].axes[0].get_title()
     run.controller = {"reference_model": "paper"}  # a rate command has no set-point
     assert summarize(run)["tip_past_set_point_rad"] is None
+
+
+@pytest.fixture
+def reviewed(monkeypatch):
+    """Every figure saved while the test runs, with what a reviewer would flag in it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from figreview import review
+    from matplotlib.figure import Figure
+
+    found: dict[str, list[str]] = {}
+    save = Figure.savefig
+
+    def savefig(self, fname, *args, **kwargs):
+        save(self, fname, *args, **kwargs)
+        found[Path(fname).name] = review(self)
+
+    monkeypatch.setattr(Figure, "savefig", savefig)
+    return found
+
+
+def test_a_runs_figures_read_with_units_legends_and_every_text_on_the_canvas(tmp_path, reviewed):
+    from dataclasses import replace
+
+    from flexjoint_ros.app.report import I_UM
+
+    run = _run()
+    run.internals[:, I_UM] = np.where(np.arange(len(run.internals)) < 1000, 0.35, -0.35)
+    run.state[:, 2] = np.linspace(0.0, 0.42, len(run.state))
+    figures.plot_run(replace(run, controller={"reference_model": "unit_dc"}), tmp_path)
+    assert set(reviewed) == {"tracking.png", "states.png", "control.png"}
+    assert reviewed == {name: [] for name in reviewed}
+
+
+def test_the_paper_and_sweep_figures_read_too_even_a_one_panel_sweep(tmp_path, reviewed):
+    from flexjoint_ros.app.sweep import _heatmap
+
+    report = _sweep_report()
+    report["settings"]["reference"] = "unit_dc"
+    _heatmap(report, [1.0, 5.0], [0.002, 0.01], [0.4], tmp_path / "sweep.png")
+    from flexjoint_ros.app.paper import CASES, K_WITHOUT_UDE, _plot_case, _plot_without_ude, _simulate
+
+    runs = {(k, tau): _simulate(k, tau, True) for k, tau in CASES if k in K_WITHOUT_UDE}
+    runs.update({(k, None): _simulate(k, CASES[0][1], False) for k in K_WITHOUT_UDE})
+    _plot_case(runs[CASES[0]], *CASES[0], tmp_path / "paper_case.png")
+    _plot_without_ude(runs, tmp_path / "paper_without_ude.png")
+    assert reviewed == {"sweep.png": [], "paper_case.png": [], "paper_without_ude.png": []}
+
+
+def test_the_control_figure_shows_commanded_inside_applied_and_chatter_as_mean_and_band(tmp_path, saved):
+    run = _run()
+    run.internals[:, 3] = 5e3 * np.sign(np.sin(np.arange(len(run.internals)) * 2.0))  # sigma chatters at 1 kHz
+    figures.plot_run(run, tmp_path)
+    top, sig = saved[-1].axes[0], saved[-1].axes[1]
+    lines = {ln.get_label(): ln for ln in top.get_lines()}
+    applied = next(ln for label, ln in lines.items() if label.startswith("applied (plant)"))
+    assert applied.get_linewidth() > 2 * lines["commanded"].get_linewidth()  # wider, drawn under it
+    assert top.get_lines().index(applied) < top.get_lines().index(lines["commanded"])
+    assert "at most 0 V from commanded" in applied.get_label()
+    mean = next(ln for ln in sig.get_lines() if "mean over 50 ms" in ln.get_label())
+    assert np.max(np.abs(mean.get_ydata())) < 0.1 * np.max(np.abs(run.internals[:, 3]))  # the chatter averages out
+    assert any("band over 50 ms" in c.get_label() for c in sig.collections)
+
+
+def test_the_states_figure_marks_what_one_encoder_count_is_worth(tmp_path, saved):
+    import math
+
+    from flexjoint_ros.app.figures import moving
+    from flexjoint_ros.core.model import QuanserParams, phase_transform
+
+    figures.plot_run(_run(), tmp_path)
+    states = saved[1]
+    q = 2 * math.pi / 4096
+    T = phase_transform(QuanserParams())
+    assert states.axes[0].get_title() == f"one encoder count moves $z_1$ by {q:.2g} rad"
+    assert states.axes[2].get_title() == f"one encoder count moves $z_3$ by {q * abs(T[2, 1]):.2g} rad/s$^2$"
+    assert "filtered derivative" in states.axes[1].get_title()
+    y = np.array([0.0, 1.0, 0.0, 1.0, 0.0, 1.0])
+    mean, lo, hi = moving(y, 3)  # centred, three samples
+    assert list(lo) == [0.0] * 6 and list(hi) == [1.0] * 6
+    assert mean[1] == pytest.approx(1 / 3) and mean[2] == pytest.approx(2 / 3)

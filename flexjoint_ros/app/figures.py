@@ -21,7 +21,9 @@ from flexjoint_ros.app.report import (
     S_THETA,
     S_V,
     RunData,
+    join_on_stamps,
     summarize,
+    true_tip,
 )
 
 __all__ = ["FIGURES", "plot_run"]
@@ -30,11 +32,38 @@ __all__ = ["FIGURES", "plot_run"]
 FIGURES = ("tracking.png", "states.png", "control.png")
 
 
+#: Moving windows (samples at 1 kHz): chatter's mean and band, and the states' mean.
+CHATTER_WINDOW = 50
+STATE_WINDOW = 20
+
+
+def moving(y: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centred moving mean, minimum and maximum over ``n`` samples (shorter at the ends)."""
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
+
+    y = np.asarray(y, dtype=np.float64)
+    n = max(1, min(n, y.size))
+    return (
+        uniform_filter1d(y, n, mode="nearest"),
+        minimum_filter1d(y, n, mode="nearest"),
+        maximum_filter1d(y, n, mode="nearest"),
+    )
+
+
+def _chatter(ax, t: np.ndarray, y: np.ndarray, n: int, what: str) -> None:
+    """A 1 kHz chattering signal as its moving mean inside its moving min-max band."""
+    mean, lo, hi = moving(y, n)
+    ax.fill_between(t, lo, hi, color="tab:blue", alpha=0.25, lw=0, label=f"{what}: band over {n} ms")
+    ax.plot(t, mean, lw=1.0, color="tab:blue", label=f"{what}: mean over {n} ms")
+
+
 def plot_run(run: RunData, out: Path) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from flexjoint_ros.core.model import QuanserParams, phase_model, phase_transform
 
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(run)
@@ -42,6 +71,7 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     t0 = it[0, I_STAMP]
     t = it[:, I_STAMP] - t0
     events = [(s - t0, n, v) for s, n, v in run.gain_events]
+    name = run.path.parent.name if run.path.name == "bag" else run.path.name
 
     def mark(ax):
         for s, n, v in events:
@@ -51,65 +81,89 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
             )
 
     paths = []
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.4), sharex=True, layout="constrained")
     ax = axes[0]
     ax.plot(t, it[:, I_Z][:, 0], label="tip angle y (encoders)")
+    true_t = tip_now = None
     if run.state is not None:
-        ax.plot(
-            run.state[:, S_STAMP] - t0,
-            run.state[:, S_THETA] + run.state[:, S_ALPHA],
-            lw=0.8,
-            label="tip angle y (true)",
-        )
+        true_t, tip_now = run.state[:, S_STAMP] - t0, run.state[:, S_THETA] + run.state[:, S_ALPHA]
+        ax.plot(true_t, tip_now, lw=0.8, label="tip angle y (true)")
     ax.plot(t, it[:, I_ZM][:, 0], "--", label="reference model $y_m$")
-    past = ""
+    title = "tip angle"
     if (run.controller or {}).get("reference_model") == "unit_dc":  # u_m is then a tip angle
         ax.step(t, it[:, I_UM], where="post", color="k", lw=0.8, ls=":", label="set-point $u_m$")
-        rad, frac = summary["tip_past_set_point_rad"], summary["tip_past_set_point_fraction"]
+        rad, frac, at = (summary[k] for k in ("tip_past_set_point_rad", "tip_past_set_point_fraction",
+                                               "tip_past_set_point_at_s"))  # fmt: skip
         if rad is not None:  # the summary's figure (a true state joined on the stamps)
-            past = f"; the true tip went {rad:.3g} rad past the set-point at most ({frac:.0%} of the step)"
-        ax.set_title(f"tip angle{past}", fontsize=9)
-    ax.set_ylabel("rad")
+            title += f": the true tip went {rad:.3g} rad past the set-point at most ({frac:.0%} of the step)"
+        if at is not None and true_t is not None and tip_now is not None:
+            j = int(np.argmin(np.abs(true_t - at)))
+            ax.plot([true_t[j]], [tip_now[j]], "v", color="tab:red", ms=8, label=f"largest excursion, t = {at:.2f} s")
+    ax.set_title(title, fontsize=9)
+    ax.set_ylabel("tip angle (rad)")
     ax.legend(loc="best", fontsize=8)
     mark(ax)
-    axes[1].plot(t, it[:, I_ERR], lw=0.8)
-    axes[1].set_ylabel("$y - y_m$ (rad), y measured")
+    axes[1].plot(t, it[:, I_ERR], lw=0.8, label="y from the encoders (what the controller sees)")
+    joined_tip = true_tip(run)
+    if joined_tip is not None:  # the summary's RMS is of this one
+        rows, tip = joined_tip
+        axes[1].plot(t[rows], tip - it[rows, I_ZM][:, 0], lw=0.8, label="y true (plant/state)")
+    axes[1].set_ylabel("$y - y_m$ (rad)")
     axes[1].set_xlabel("t (s)")
+    rms, source = summary["rms_tracking_error"], summary["tracking_error_source"]
+    axes[1].set_title(f"tracking error: RMS {rms:.4g} rad ({source})", fontsize=9)
+    axes[1].legend(loc="best", fontsize=8)
     mark(axes[1])
     for a in axes:
         a.grid(True, alpha=0.3)
-    fig.suptitle(f"Tracking: {run.path.parent.name if run.path.name == 'bag' else run.path.name}")
-    fig.tight_layout()
+    fig.suptitle(f"Tracking: {name}")
     paths.append(out / "tracking.png")
     fig.savefig(paths[-1], dpi=90)
     plt.close(fig)
 
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
-    labels = ["$z_1 = y$ (rad)", "$z_2$ (rad/s)", "$z_3$ (rad/s$^2$)", "$z_4$ (rad/s$^3$)"]
+    # z3, z4 come from encoder counts through T and the filtered derivative: at 1 kHz
+    # their quantisation swamps the comparison, so each panel shows the moving mean
+    # against the model, the raw estimate as a band, and what one encoder count is worth.
+    T = phase_transform(QuanserParams())
+    counts = int((run.diagnostics or {}).get("counts_per_rev", 4096) or 4096)
+    q = 2 * np.pi / counts
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.4), sharex=True, layout="constrained")
+    units = ["rad", "rad/s", "rad/s$^2$", "rad/s$^3$"]
     for i, ax in enumerate(axes.flat):
-        ax.plot(t, it[:, I_Z][:, i], lw=0.8, label="plant (estimated)")
-        ax.plot(t, it[:, I_ZM][:, i], "--", label="model")
-        ax.set_ylabel(labels[i])
+        z = it[:, I_Z][:, i]
+        mean, lo, hi = moving(z, STATE_WINDOW)
+        ax.fill_between(t, lo, hi, color="tab:blue", alpha=0.2, lw=0, label=f"estimate: band over {STATE_WINDOW} ms")
+        ax.plot(t, mean, lw=0.9, color="tab:blue", label=f"estimate: mean over {STATE_WINDOW} ms")
+        ax.plot(t, it[:, I_ZM][:, i], "--", color="tab:orange", label="reference model")
+        ax.set_ylabel(f"$z_{i + 1}$ ({units[i]})")
+        step = q * max(abs(T[i, 0]), abs(T[i, 1]))
+        where = (f"one encoder count moves $z_{i + 1}$ by {step:.2g} {units[i]}" if step > 0
+                 else f"$z_{i + 1}$ from the filtered derivative of the encoders")  # fmt: skip
+        ax.set_title(where, fontsize=8)
+        ax.legend(fontsize=7, loc="best")
         ax.grid(True, alpha=0.3)
         mark(ax)
-    axes[0, 0].legend(fontsize=8)
     for ax in axes[1]:
         ax.set_xlabel("t (s)")
-    fig.suptitle("Phase-variable states")
-    fig.tight_layout()
+    fig.suptitle(f"Phase-variable states against the reference model: {name}")
     paths.append(out / "states.png")
     fig.savefig(paths[-1], dpi=90)
     plt.close(fig)
 
-    from flexjoint_ros.core.model import QuanserParams, phase_model
-
     limit = summary["voltage_limit"]
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8.4), sharex=True, layout="constrained")
     if np.any(it[:, I_URAW] != it[:, I_U]):
         axes[0].plot(t, it[:, I_URAW], lw=0.6, color="0.6", label="asked by the law (before the limit)")
-    axes[0].plot(t, it[:, I_U], lw=0.8, label="commanded")
     if run.state is not None:
-        axes[0].plot(run.state[:, S_STAMP] - t0, run.state[:, S_V], lw=0.8, label="applied (plant)")
+        # drawn first, wide and pale: the commanded line on top stays visible inside it
+        applied = run.state[:, S_V]
+        label = "applied (plant)"
+        joined = join_on_stamps(run.state[:, S_STAMP], applied, it[:, I_STAMP])
+        if joined is not None:
+            rows, on = joined
+            label += f": at most {np.max(np.abs(on - it[rows, I_U])):.2g} V from commanded"
+        axes[0].plot(run.state[:, S_STAMP] - t0, applied, lw=3.0, alpha=0.35, color="tab:orange", label=label)
+    axes[0].plot(t, it[:, I_U], lw=0.8, color="tab:blue", label="commanded")
     for sgn in (1, -1):
         axes[0].axhline(sgn * limit, color="r", ls=":", lw=1, label="limit" if sgn > 0 else None)
     axes[0].set_ylabel("u (V)")
@@ -121,16 +175,17 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     axes[0].legend(fontsize=8, loc="upper right")
     # sigma = b'z + zeta carries a factor b4: sigma/b4 is in rad/s^3, a phase-variable rate
     b4 = phase_model(QuanserParams()).b4
-    axes[1].plot(t, it[:, I_SIGMA] / b4, lw=0.8)
+    _chatter(axes[1], t, it[:, I_SIGMA] / b4, CHATTER_WINDOW, r"$\sigma / b_4$")
     axes[1].set_ylabel(r"$\sigma / b_4$ (rad/s$^3$)")
-    axes[2].plot(t, it[:, I_EHAT], lw=0.8)
+    axes[1].legend(fontsize=8, loc="upper right")
+    _chatter(axes[2], t, it[:, I_EHAT], CHATTER_WINDOW, r"$\hat e$")
     axes[2].set_ylabel(r"$\hat e$ (V)")
     axes[2].set_xlabel("t (s)")
+    axes[2].legend(fontsize=8, loc="upper right")
     for ax in axes:
         ax.grid(True, alpha=0.3)
         mark(ax)
-    fig.suptitle("Control voltage, sliding variable and UDE estimate")
-    fig.tight_layout()
+    fig.suptitle(f"Control voltage, sliding variable and UDE estimate: {name}")
     paths.append(out / "control.png")
     fig.savefig(paths[-1], dpi=90)
     plt.close(fig)

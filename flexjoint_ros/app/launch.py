@@ -15,7 +15,7 @@ from flexjoint_ros.errors import ParameterError
 
 __all__ = ["NODES", "node_command"]
 
-NODES = ("plant", "controller", "recorder", "loop", "bench")
+NODES = ("plant", "controller", "recorder", "loop", "bench", "live")
 
 
 def node_command(node: str, *, params_file: str | Path | None = None, params: Sequence[str] = ()) -> list[str]:

@@ -62,17 +62,18 @@ def _plot_case(res: ContinuousResult, k: float, tau: float, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(4, 2, figsize=(11, 11), sharex=True)
+    fig, axes = plt.subplots(4, 2, figsize=(11, 11), sharex=True, layout="constrained")
     labels = ["$z_1 = y$ (rad)", "$z_2$ (rad/s)", "$z_3$ (rad/s$^2$)", "$z_4$ (rad/s$^3$)"]
     for i, ax in enumerate(axes.flat[:4]):
         ax.plot(res.t, res.z[:, i], label="plant")
         ax.plot(res.t, res.z_m[:, i], "--", label="model")
         ax.set_ylabel(labels[i])
         ax.set_title(f"({'abcd'[i]})")
-    axes.flat[0].legend()
+        ax.legend(fontsize=8)
     panels = [
         (axes[2, 0], res.u, "u (V)", "(e) control"),
-        (axes[2, 1], res.sigma, r"$\sigma$", "(f) sliding variable"),
+        # sigma = b'z + zeta carries b4: sigma / b4 is a phase-variable rate, as in the run's figure
+        (axes[2, 1], res.sigma / PAPER_PLANT.b4, r"$\sigma / b_4$ (rad/s$^3$)", "(f) sliding variable"),
         (axes[3, 0], res.tracking_error * 1e3, "$y - y_m$ (mrad)", "(g) tracking error"),
         (axes[3, 1], res.e_hat, r"$\hat e$ (V)", "(h) UDE estimate of the lumped uncertainty"),
     ]
@@ -85,7 +86,6 @@ def _plot_case(res: ContinuousResult, k: float, tau: float, path: Path) -> None:
     for ax in axes[3]:
         ax.set_xlabel("t (s)")
     fig.suptitle(f"Paper example, 40 % uncertainty, d = 2 sin t, unit-step $u_m$: k = {k:g}, tau = {tau * 1e3:g} ms")
-    fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -97,7 +97,7 @@ def _plot_without_ude(runs: dict[tuple[float, float | None], ContinuousResult], 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, len(K_WITHOUT_UDE), figsize=(11, 7), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(2, len(K_WITHOUT_UDE), figsize=(11, 7), sharex=True, squeeze=False, layout="constrained")
     for col, k in enumerate(K_WITHOUT_UDE):
         curves = [(f"UDE, tau = {tau * 1e3:g} ms", runs[(k, tau)]) for kk, tau in CASES if kk == k]
         curves.append(("without UDE", runs[(k, None)]))
@@ -114,10 +114,10 @@ def _plot_without_ude(runs: dict[tuple[float, float | None], ContinuousResult], 
         axes[1, col].set_xlabel("t (s)")
         for ax in axes[:, col]:
             ax.grid(True, which="both", alpha=0.3)
-    axes[0, 0].legend(loc="lower right", fontsize="small")
-    axes[1, 0].legend(loc="lower left", fontsize="small")
+    for col in range(len(K_WITHOUT_UDE)):
+        axes[0, col].legend(loc="lower right", fontsize="small")
+        axes[1, col].legend(loc="lower left", fontsize="small")
     fig.suptitle("What the UDE buys: tracking error and control with and without it (paper example)")
-    fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
 

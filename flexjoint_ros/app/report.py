@@ -15,7 +15,16 @@ from flexjoint_ros.parameters.files import namespace_prefix
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS
 from flexjoint_ros.runtime.plant import STATE_LABELS
 
-__all__ = ["RunData", "format_summary", "load_run", "summarize", "tip_excursion"]
+__all__ = [
+    "RunData",
+    "format_summary",
+    "join_on_stamps",
+    "load_run",
+    "summarize",
+    "tip_excursion",
+    "tip_excursion_at",
+    "true_tip",
+]
 
 INTERNALS = "/controller/internals"
 STATE = "/plant/state"
@@ -108,45 +117,58 @@ def _last_statuses(topics: dict[str, TopicData]) -> dict[str, dict[str, Any]]:
     return last
 
 
-def _true_tip(run: RunData) -> tuple[list[int], np.ndarray] | None:
+def join_on_stamps(stamps: np.ndarray, values: np.ndarray, at: np.ndarray) -> tuple[list[int], np.ndarray] | None:
+    """The indices of ``at`` that ``stamps`` has (to the microsecond) and ``values`` there;
+    None when fewer than half match (the two were not recorded together)."""
+    table = dict(zip(np.round(stamps, 6), values))
+    vals = [table.get(k) for k in np.round(at, 6)]
+    idx = [i for i, v in enumerate(vals) if v is not None]
+    if len(idx) < 0.5 * len(at):
+        return None
+    return idx, np.array([vals[i] for i in idx])
+
+
+def true_tip(run: RunData) -> tuple[list[int], np.ndarray] | None:
     """The rows of the internals that plant/state has, and the true tip angle at each, joined on the stamp."""
     if run.state is None:
         return None
-    tip = dict(zip(np.round(run.state[:, S_STAMP], 6), run.state[:, S_THETA] + run.state[:, S_ALPHA]))
-    keys = np.round(run.internals[:, I_STAMP], 6)
-    vals = [tip.get(k) for k in keys]
-    idx = [i for i, v in enumerate(vals) if v is not None]
-    if len(idx) < 0.5 * len(keys):
-        return None
-    return idx, np.array([vals[i] for i in idx])
+    return join_on_stamps(
+        run.state[:, S_STAMP], run.state[:, S_THETA] + run.state[:, S_ALPHA], run.internals[:, I_STAMP]
+    )
 
 
 def tip_excursion(set_point: np.ndarray, tip: np.ndarray) -> tuple[float, float]:
     """The tip's largest excursion past its set-point, in the direction the set-point last moved
     (rad), and as a fraction of that move; (0, 0) if it never went past. The run starts at 0."""
-    worst, worst_frac = 0.0, 0.0
+    worst, frac, _ = tip_excursion_at(set_point, tip)
+    return worst, frac
+
+
+def tip_excursion_at(set_point: np.ndarray, tip: np.ndarray) -> tuple[float, float, int | None]:
+    """:func:`tip_excursion` and the sample where it happened (None if never past)."""
+    worst, worst_frac, at = 0.0, 0.0, None
     before, now = 0.0, float(set_point[0])
-    for r, y in zip(set_point.tolist(), tip.tolist()):
+    for i, (r, y) in enumerate(zip(set_point.tolist(), tip.tolist())):
         if r != now:
             before, now = now, r
         step = now - before
         if step:
             past = (y - now) * (1.0 if step > 0 else -1.0)
             if past > worst:
-                worst, worst_frac = past, past / abs(step)
-    return worst, worst_frac
+                worst, worst_frac, at = past, past / abs(step), i
+    return worst, worst_frac, at
 
 
 def summarize(run: RunData) -> dict[str, Any]:
     it = run.internals
-    joined = _true_tip(run)
+    joined = true_tip(run)
     true_e, past = None, None
     if joined is not None:
         idx, tip = joined
         true_e = tip - it[idx, I_ZM][:, 0]  # the true tip angle minus y_m
         # a set-point where the model has unit DC gain (u_m is the tip angle asked for): its excursion
         if (run.controller or {}).get("reference_model") == "unit_dc":
-            past = tip_excursion(it[idx, I_UM], tip)
+            past = tip_excursion_at(it[idx, I_UM], tip)
     e = true_e if true_e is not None else it[:, I_ERR]
     stamps = it[:, I_STAMP]
     dt = np.diff(stamps)
@@ -165,6 +187,10 @@ def summarize(run: RunData) -> dict[str, Any]:
         "max_abs_tracking_error": float(np.max(np.abs(e))),
         "tip_past_set_point_rad": None if past is None else past[0],
         "tip_past_set_point_fraction": None if past is None else past[1],
+        # seconds from the first control step (None: never past, or no true state)
+        "tip_past_set_point_at_s": None
+        if past is None or past[2] is None
+        else float(it[idx[past[2]], I_STAMP] - it[0, I_STAMP]),
         "tracking_error_source": "true tip angle (plant/state)" if true_e is not None else "measured tip angle",
         "max_abs_voltage": float(np.max(np.abs(it[:, I_U]))),
         "max_abs_demand": float(np.max(np.abs(it[:, I_URAW]))),

@@ -44,9 +44,16 @@ DONE_MARKER = "]: duration reached: "
 #: Below this fraction of samples on time a free-running run says that real time was not held.
 ON_TIME_REQUIRED = 0.99
 #: The final line each node logs, with its counters as JSON.
-FINAL_MARKERS = {"plant": "plant stopped: ", "controller": "controller stopped: ", "recorder": "recorder stopped: "}
+FINAL_MARKERS = {
+    "plant": "plant stopped: ",
+    "controller": "controller stopped: ",
+    "recorder": "recorder stopped: ",
+    "live": "live stopped: ",
+}
 #: Free-running: the machine's own floor (a sleeping loop) is measured this long before the nodes start.
 FLOOR_S = 1.0
+#: the Foxglove layout of the live view (and of a recorded bag), in the package's share/ and the source tree
+LAYOUT = "config/foxglove/flexjoint_layout.json"
 
 
 #: Fast DDS's participant announcements at start: 20 at 50 ms instead of its default 5 at 100 ms.
@@ -161,6 +168,8 @@ def _start(r: _Run, timeout: float) -> None:
 
     if not monitor.spin_until(matched, timeout, r.check):
         raise r.procs.failure("recorder", f"did not match {plan.needed_topics} within {timeout:g} s")
+    if plan.live and not monitor.spin_until(lambda: "live" in monitor.ready, timeout, r.check):
+        raise r.procs.failure("live", f"was not discovered within {timeout:g} s")
     monitor.start_plant()
 
 
@@ -269,7 +278,7 @@ def run(args: argparse.Namespace) -> int:
         f"reference {c.reference_model}, u_m {c.command_shape} {c.command_amplitude:g}{period}; " + "; ".join(notes)
     )
     say(f"  parameters: {plan.params_file} -> {run_params}")
-    own = {plan.fqn(n) for n in ("plant", "controller", "recorder")}
+    own = {plan.fqn(n) for n in ("plant", "controller", "recorder", *(("live",) if plan.live else ()))}
     r = _Run(
         plan, out, Processes(out / "logs", env, run_params, _ros_args(plan)), Monitor(env, own, plan.namespace), say
     )
@@ -280,6 +289,8 @@ def run(args: argparse.Namespace) -> int:
         _start(r, args.startup_timeout)
         r.nodes_up_s = time.monotonic() - started
         say(f"  nodes up after {r.nodes_up_s:.1f} s; running")
+        if plan.live:
+            say(f"  live view: {r.monitor.ready['live'].get('url')} (Foxglove: Open connection; layout {LAYOUT})")
         monitor_cpu0, wall0 = _own_cpu(), time.monotonic()
         r.running = True
         _supervise(r, quiet=args.quiet, stall_timeout=args.stall_timeout)
@@ -413,7 +424,7 @@ def _cpu_report(nodes: dict[str, dict[str, Any]], steps: int, monitor_cpu: float
     """CPU per process and per sample; composed nodes share a process, counted once under both names."""
     cpu: dict[str, Any] = {}
     by_pid: dict[Any, list[str]] = {}
-    for node in ("plant", "controller", "recorder"):
+    for node in ("plant", "controller", "recorder", "live"):
         if nodes.get(node, {}).get("cpu_s") is not None:
             by_pid.setdefault(nodes[node].get("pid", node), []).append(node)
     for names in by_pid.values():
@@ -592,6 +603,12 @@ def add_run_parser(sub: Any) -> None:
         help=f"free-running: exit 3 when fewer than {100 * ON_TIME_REQUIRED:g} %% of the samples were on time",
     )
     sp.add_argument("--quiet", action="store_true", help="no progress bar or summary on stdout")
+    sp.add_argument(
+        "--live",
+        action="store_true",
+        help="serve the running loop to Foxglove (WebSocket on 127.0.0.1, the live node's port: 8765)",
+    )
+    sp.add_argument("--live-port", type=int, default=None, help="--live: the port (0: any free one; default 8765)")
     sp.set_defaults(func=_cmd_run)
 
 

@@ -25,7 +25,7 @@ from flexjoint_ros.parameters.files import join_name
 
 __all__ = ["LOOP_TOPICS", "RunPlan", "default_params_file", "plan_run", "shipped_file"]
 
-NODES = ("recorder", "plant", "controller")
+NODES = ("recorder", "plant", "controller", "live")
 RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "topics")
 #: The loop's own 1 kHz topics, which the default recording holds in their standard types.
 LOOP_TOPICS = ("joint_states", "motor_voltage")
@@ -93,6 +93,10 @@ class RunPlan:
         """The process that hosts ``node``."""
         return next(p for p, nodes in self.processes.items() if node in nodes)
 
+    @property
+    def live(self) -> bool:
+        return "live" in self.processes
+
     def fqn(self, node: str) -> str:
         return join_name(self.namespace, node)
 
@@ -157,6 +161,8 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
         msg = f"{params_file}: plant rate_hz and controller rate_hz differ; the loop needs one rate"
         raise ConfigError(msg)
     rec["output"] = "bag"  # the run directory's, once it exists
+    if getattr(args, "live_port", None) is not None:
+        params["live"]["port"] = int(args.live_port)  # checked below, as the node will
     configs = {}
     for node, values in params.items():
         try:
@@ -166,6 +172,7 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
             raise ConfigError(msg) from None
     assert isinstance(configs["plant"], PlantConfig) and isinstance(configs["controller"], ControllerConfig)
     processes: dict[str, tuple[str, ...]] = {"recorder": ("recorder",)}
+    live = bool(getattr(args, "live", False))
     if args.separate:
         processes |= {"plant": ("plant",), "controller": ("controller",)}
     elif lockstep and not getattr(args, "recorder_apart", False):
@@ -176,6 +183,8 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
         processes = {"bench": ("plant", "controller", "recorder")}
     else:
         processes["loop"] = ("plant", "controller")
+    if live:  # its own process, never the loop's: a browser's cost is the view's, not the loop's
+        processes["live"] = ("live",)
     plan = RunPlan(
         params_file, params, configs["plant"], configs["controller"], processes, namespace, float(args.duration)
     )

@@ -27,7 +27,7 @@ __all__ = ["DIAGNOSTICS", "GRACE_S", "Monitor", "Processes"]
 GRACE_S = 5.0
 DIAGNOSTICS = "/diagnostics"
 #: the names of the nodes that publish on /diagnostics, in any namespace
-OWN_NAMES = ("plant", "controller", "recorder")
+OWN_NAMES = ("plant", "controller", "recorder", "live")
 
 
 def _tail(path: Path, n: int = 15) -> str:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -145,10 +146,13 @@ def _heatmap(report: dict[str, Any], ks: list[float], taus: list[float], uncs: l
         fig.colorbar(im, ax=axes[0].tolist(), label="RMS tracking error (rad)")
     s = report["settings"]
     limit = f"+/-{s['voltage_limit_v']:g} V" if s["voltage_limit_v"] else "no"
-    fig.suptitle(
-        f"RMS of y - y_m: {s['plant']} plant, Ts = {s['sample_time_s'] * 1e3:g} ms, {s['duration_s']:g} s, "
-        f"{limit} limit. Red frame: the command reached the limit (seconds at it in the cell)",
-        fontsize=10,
+    title = (
+        f"RMS of y - y_m: {s['plant']} plant, {s.get('reference', 'paper')} reference model, "
+        f"Ts = {s['sample_time_s'] * 1e3:g} ms, {s['duration_s']:g} s, {limit} limit. "
+        "Red frame: the command reached the limit (seconds at it in the cell)"
     )
+    # wrapped to the canvas (about 12 characters an inch at this size): a one-panel map is narrow
+    width = fig.get_size_inches()[0]
+    fig.suptitle(textwrap.fill(title, width=max(30, int(width * 12))), fontsize=10)
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -28,7 +28,15 @@ from rosbags.typesys import Stores, get_typestore
 
 from flexjoint_ros.errors import MessageError
 
-__all__ = ["JointStateCodec", "RowsToJointStates", "decode_float64", "encode_clock", "encode_float64", "typestore"]
+__all__ = [
+    "JointStateCodec",
+    "RowsToJointStates",
+    "decode_float64",
+    "decode_rows",
+    "encode_clock",
+    "encode_float64",
+    "typestore",
+]
 
 _F64 = struct.Struct("<d")
 _STAMP = struct.Struct("<iI")
@@ -160,6 +168,28 @@ class JointStateCodec:
         return st.sec * 1_000_000_000 + st.nanosec, list(msg.name), list(msg.position), list(msg.velocity)
 
 
+def decode_rows(data: bytes | memoryview) -> tuple[str, Any]:
+    """(column labels, rows as an ``(n, width)`` array) of a batched Float64MultiArray
+    (``BatchedRows``); MessageError names what is wrong with anything else."""
+    msg = deserialize(data, MULTI_ARRAY)
+    dims = msg.layout.dim
+    labels = dims[-1].label if dims else ""
+    if len(dims) != 2 or not labels.startswith("stamp,"):
+        err = "not a batch of rows (a 2-D layout whose column labels start with 'stamp,')"
+        raise MessageError(err)
+    width = len(labels.split(","))
+    values = msg.data
+    if values.size % width or not values.size:
+        err = f"{values.size} values are not rows of {width} ({labels})"
+        raise MessageError(err)
+    rows = values.reshape(-1, width)
+    stamps = rows[:, 0]
+    if not (stamps >= 0).all() or not (stamps < 2**31).all():  # also refuses NaN
+        err = f"row stamps {stamps.tolist()} are not times in seconds"
+        raise MessageError(err)
+    return labels, rows
+
+
 class RowsToJointStates:
     """Each row of a batched Float64MultiArray as a stamped sensor_msgs/JointState of its own.
 
@@ -185,25 +215,11 @@ class RowsToJointStates:
         spacing would reach back before it (simulated time faster than the
         wall clock, a late batch): a reader in log-time order keeps the rows' order.
         """
-        msg = deserialize(data, MULTI_ARRAY)
-        dims = msg.layout.dim
-        labels = dims[-1].label if dims else ""
-        if len(dims) != 2 or not labels.startswith("stamp,"):
-            err = "not a batch of rows (a 2-D layout whose column labels start with 'stamp,')"
-            raise MessageError(err)
+        labels, rows = decode_rows(data)
         codec = self._codecs.get(labels)
         if codec is None:
             codec = self._codecs[labels] = JointStateCodec(labels.split(",")[1:])
-        width = len(codec.names) + 1
-        values = msg.data
-        if values.size % width or not values.size:
-            err = f"{values.size} values are not rows of {width} ({labels})"
-            raise MessageError(err)
-        rows = values.reshape(-1, width)
         stamps = rows[:, 0]
-        if not (stamps >= 0).all() or not (stamps < 2**31).all():  # also refuses NaN
-            err = f"row stamps {stamps.tolist()} are not times in seconds"
-            raise MessageError(err)
         ns = [round(t * 1e9) for t in stamps.tolist()]
         logged = [received_ns - (ns[-1] - t) for t in ns]
         if logged[0] <= after_ns:

@@ -64,7 +64,7 @@ class ControllerNode(entry.LoopNode):
         self.get_logger().info(controller_banner(cfg))
 
     def _on_params(self, old: ControllerConfig, new: ControllerConfig) -> None:
-        self.cfg = new
+        self.cfg, self._next_diag = new, 0.0  # the new values on /diagnostics at the next poll
         self.rt.set_voltage_limit(new.voltage_limit)
         self.rt.measurement_timeout, self.source.exclusive = new.measurement_timeout, new.exclusive_command
         command = (new.command_shape, new.command_amplitude, new.command_period)
@@ -125,7 +125,8 @@ class ControllerNode(entry.LoopNode):
     def diagnostics(self) -> dict[str, object]:
         d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), **self.source.diagnostics("measurement")}
         d["internals_readers"] = self.internals.pub.get_subscription_count()
-        return {**d, "executor": self.cfg.executor, "reference_model": self.cfg.reference_model}
+        c = self.cfg  # the gains as set now: the live view shows them
+        return {**d, "executor": c.executor, "reference_model": c.reference_model, "k": c.k, "tau": c.tau}
 
     def close(self) -> None:
         self.internals.flush(wait_s=2.0)

@@ -8,6 +8,7 @@
 from flexjoint_ros.parameters.configs import (
     CONFIGS,
     ControllerConfig,
+    LiveConfig,
     PlantConfig,
     RecorderConfig,
     gain_descriptors,
@@ -18,6 +19,7 @@ from flexjoint_ros.parameters.files import load_params_file
 from flexjoint_ros.parameters.schema import (
     CONTROLLER_PARAMS,
     EXECUTORS,
+    LIVE_PARAMS,
     NODE_PARAMS,
     PLANT_PARAMS,
     RECORDER_PARAMS,
@@ -28,10 +30,12 @@ __all__ = [
     "CONFIGS",
     "CONTROLLER_PARAMS",
     "EXECUTORS",
+    "LIVE_PARAMS",
     "NODE_PARAMS",
     "PLANT_PARAMS",
     "RECORDER_PARAMS",
     "ControllerConfig",
+    "LiveConfig",
     "ParamSpec",
     "PlantConfig",
     "RecorderConfig",

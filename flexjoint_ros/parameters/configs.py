@@ -32,6 +32,7 @@ from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.parameters.schema import (
     CONTROLLER_PARAMS,
     EXECUTORS,
+    LIVE_PARAMS,
     PLANT_PARAMS,
     RECORDER_PARAMS,
     ParamSpec,
@@ -41,6 +42,7 @@ __all__ = [
     "CONFIGS",
     "ROS_OWN",
     "ControllerConfig",
+    "LiveConfig",
     "PlantConfig",
     "RecorderConfig",
     "gain_descriptors",
@@ -351,7 +353,34 @@ class RecorderConfig:
         return cls(**_values(RECORDER_PARAMS, given))
 
 
-CONFIGS: dict[str, Any] = {"plant": PlantConfig, "controller": ControllerConfig, "recorder": RecorderConfig}
+@dataclass(frozen=True)
+class LiveConfig:
+    host: str
+    port: int
+    rate_hz: float
+    backlog: int
+
+    def __post_init__(self) -> None:
+        import ipaddress
+
+        if self.host != "localhost":
+            try:
+                ipaddress.ip_address(self.host)
+            except ValueError:
+                msg = f"host must be an IP address (127.0.0.1: this machine only), got {short(self.host)}"
+                raise ParameterError(msg) from None
+
+    @classmethod
+    def from_params(cls, given: Mapping[str, Any]) -> LiveConfig:
+        return cls(**_values(LIVE_PARAMS, given))
+
+
+CONFIGS: dict[str, Any] = {
+    "plant": PlantConfig,
+    "controller": ControllerConfig,
+    "recorder": RecorderConfig,
+    "live": LiveConfig,
+}
 
 
 def offline_scenario(

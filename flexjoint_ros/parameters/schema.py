@@ -17,6 +17,7 @@ from flexjoint_ros.errors import ParameterError
 __all__ = [
     "CONTROLLER_PARAMS",
     "EXECUTORS",
+    "LIVE_PARAMS",
     "NODE_PARAMS",
     "PLANT_PARAMS",
     "RECORDER_PARAMS",
@@ -161,9 +162,9 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     ),
     _p(
         "state_batch",
-        10,
-        "plant/state carries this many samples per message (rows of its layout): at 1 kHz, 10 saves the plant and "
-        "a recorder a message send and receive per sample",
+        20,
+        "plant/state carries this many samples per message (rows of its layout): at 1 kHz, 20 saves the plant, "
+        "a recorder and a live view a message send and receive per sample",
         range=(1, 1000),
     ),
     _p(
@@ -298,9 +299,9 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     ),
     _p(
         "internals_batch",
-        10,
-        "controller/internals carries this many control steps per message (rows of the layout): at 1 kHz, 10 "
-        "saves the controller and the recorder a message send and receive per step",
+        20,
+        "controller/internals carries this many control steps per message (rows of the layout): at 1 kHz, 20 "
+        "saves the controller, the recorder and a live view a message send and receive per step",
         range=(1, 1000),
     ),
     _EXCLUSIVE_SPEC,
@@ -341,8 +342,26 @@ RECORDER_PARAMS: tuple[ParamSpec, ...] = (
     _p("compression", "none", "MCAP chunk compression: 'none' or 'zstd'"),
 )
 
+LIVE_PARAMS: tuple[ParamSpec, ...] = (
+    _p("host", "127.0.0.1", "address the Foxglove WebSocket server listens on (127.0.0.1: this machine only)"),
+    _p("port", 8765, "its port (0: any free port, said in the log and on /diagnostics)", range=(0, 65535)),
+    _p(
+        "rate_hz",
+        50.0,
+        "samples per second streamed of the 1 kHz loop (a browser plots this)",
+        range=(1.0, 1000.0),
+    ),
+    _p(
+        "backlog",
+        1024,
+        "messages queued per client; a slow or vanished client loses the oldest, never slows the node",
+        range=(16, 1_000_000),
+    ),
+)
+
 NODE_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
     "plant": PLANT_PARAMS,
     "controller": CONTROLLER_PARAMS,
     "recorder": RECORDER_PARAMS,
+    "live": LIVE_PARAMS,
 }

@@ -24,6 +24,7 @@ __all__ = [
     "WARN",
     "controller_banner",
     "controller_status",
+    "live_status",
     "plant_banner",
     "plant_status",
     "plant_waiting_line",
@@ -121,3 +122,9 @@ def recorder_status(d: Mapping[str, Any]) -> tuple[int, str]:
     if missing:
         return WARN, f"no publisher yet for {missing}"
     return OK, f"recording {len(d.get('received') or {})} topics to {d.get('bag')}"
+
+
+def live_status(d: Mapping[str, Any]) -> tuple[int, str]:
+    """The live view's level and line (:meth:`LiveNode.status`): serving is OK, with or without a client."""
+    clients = int(d.get("clients") or 0)
+    return OK, f"serving {d.get('url')}: {clients} client{'s' if clients != 1 else ''}"
