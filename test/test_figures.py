@@ -34,7 +34,7 @@ def _run(n: int = 2000) -> RunData:
     it[:, I_URAW] = demand
     it[:, I_U] = np.clip(demand, -10.0, 10.0)
     state = np.zeros((n, 7))
-    state[:, 0] = it[:, I_STAMP]
+    state[:, 0] = it[:, I_STAMP] + 1e-3  # a plant/state row holds the voltage applied over the sample before it
     state[:, 6] = it[:, I_U]
     return RunData(Path("run/bag"), {}, it, state, [], {"voltage_limit": 10.0})
 
@@ -118,6 +118,7 @@ def test_the_summary_and_the_tracking_figure_report_the_tips_excursion(tmp_path,
 
     run = _run()
     run.internals[:, I_UM] = 0.35
+    run.state[:, 0] = run.internals[:, 0]  # the true state at the control steps' stamps
     run.state[:, 2] = np.linspace(0.0, 0.42, len(run.state))  # theta: the tip ends 0.07 past 0.35
     run.controller = {"reference_model": "unit_dc"}
     s = summarize(run)

@@ -155,14 +155,19 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     if np.any(it[:, I_URAW] != it[:, I_U]):
         axes[0].plot(t, it[:, I_URAW], lw=0.6, color="0.6", label="asked by the law (before the limit)")
     if run.state is not None:
-        # drawn first, wide and pale: the commanded line on top stays visible inside it
+        # drawn first, wide and pale: the commanded line on top stays visible inside it. A
+        # plant/state row holds the voltage applied over the sample that led to it: drawn
+        # over that sample, one period before the row's stamp, beside the command it applied.
         applied = run.state[:, S_V]
+        over = (
+            run.state[:, S_STAMP] - float(np.median(np.diff(it[:, I_STAMP]))) if len(it) > 1 else run.state[:, S_STAMP]
+        )
         label = "applied (plant)"
-        joined = join_on_stamps(run.state[:, S_STAMP], applied, it[:, I_STAMP])
+        joined = join_on_stamps(over, applied, it[:, I_STAMP])
         if joined is not None:
             rows, on = joined
             label += f": at most {np.max(np.abs(on - it[rows, I_U])):.2g} V from commanded"
-        axes[0].plot(run.state[:, S_STAMP] - t0, applied, lw=3.0, alpha=0.35, color="tab:orange", label=label)
+        axes[0].plot(over - t0, applied, lw=3.0, alpha=0.35, color="tab:orange", label=label)
     axes[0].plot(t, it[:, I_U], lw=0.8, color="tab:blue", label="commanded")
     for sgn in (1, -1):
         axes[0].axhline(sgn * limit, color="r", ls=":", lw=1, label="limit" if sgn > 0 else None)
