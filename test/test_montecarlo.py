@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -304,13 +306,12 @@ def scheduler(tmp_path):
             c.wait_for_workers(2, timeout=60)
         yield address
     finally:
+        # each in a session of its own: the group goes at once, a worker's nanny with its worker
         for p in procs[::-1]:
-            p.terminate()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
         for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            p.wait(timeout=20)
 
 
 @pytest.mark.dask
