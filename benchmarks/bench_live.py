@@ -9,13 +9,15 @@ Foxglove WebSocket client (the ``websockets`` library) subscribed to every
 channel for the whole run, alternated. Per run: the share of samples within
 Ts/2 of their wall-clock time and the longest lag (the plant's), the CPU of the
 bench process and of the live node (cores: CPU s per wall s), all processes
-together, the messages the client decoded per second, and the RMS (the same
-in every run: simulated time).
+together, the messages the client decoded per second it was connected (from
+the run's "live view" line to its end, start-up and shutdown included), and
+the RMS (the same in every run: simulated time).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -28,6 +30,13 @@ from pathlib import Path
 
 
 def _client(url: str, stop: threading.Event, counts: dict[str, int]) -> None:
+    from websockets.exceptions import ConnectionClosed
+
+    with contextlib.suppress(ConnectionClosed, OSError):  # the run ended, and its server with it
+        _watch(url, stop, counts)
+
+
+def _watch(url: str, stop: threading.Event, counts: dict[str, int]) -> None:
     from websockets.sync.client import connect
 
     with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:

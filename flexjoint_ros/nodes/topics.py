@@ -70,7 +70,7 @@ def control_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile = C
 class BatchedRows:
     """A Float64MultiArray topic carrying ``batch`` rows of ``labels`` per message.
 
-    At 1 kHz, ten rows a message save a message send (and a subscriber a
+    At 1 kHz, twenty rows a message (the default) save a message send (and a subscriber a
     receive) per sample; the layout's first dimension gives the rows of each
     message, the second the column labels, so a reader reshapes it.
     """
