@@ -33,6 +33,9 @@ __all__ = ["Execution", "add_cluster_options", "chunk_bounds", "estimate", "exec
 
 #: The largest chunk by default: past about a thousand runs a batch is no faster per run.
 CHUNK_MAX = 1000
+#: The smallest by default: a batch costs about 0.55 s of fixed work for a 10 s run (its
+#: 10 000 steps of numpy calls) and 2 ms a run, so a chunk of fewer runs is mostly overhead.
+CHUNK_MIN = 250
 #: Chunks in flight per worker: one running, one queued behind it.
 IN_FLIGHT = 2
 
@@ -70,10 +73,12 @@ class Execution:
         return self.workers if self.workers else max(1, os.cpu_count() or 1)
 
     def chunk_for(self, runs: int, workers: int) -> int:
-        """The chunk size asked for, or enough chunks for every worker to have several."""
+        """The chunk size asked for; else four chunks a worker, each of CHUNK_MIN to CHUNK_MAX
+        runs, but never more than one worker's share (a small study: one chunk each)."""
         if self.chunk_size is not None:
             return self.chunk_size
-        return max(1, min(CHUNK_MAX, math.ceil(runs / (4 * max(1, workers)))))
+        w = max(1, workers)
+        return max(1, min(CHUNK_MAX, max(CHUNK_MIN, math.ceil(runs / (4 * w))), math.ceil(runs / w)))
 
     def describe(self, workers: int) -> str:
         if self.in_process:

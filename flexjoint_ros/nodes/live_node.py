@@ -92,8 +92,7 @@ class LiveNode(Node):
                 if "k" in v and "tau" in v:
                     gains = {"k": float(v["k"]), "tau": float(v["tau"]), "law": str(v.get("law", ""))}
                     self._log("/live/gains", gains, stamp_ns)
-        if not msg.status or msg.status[0].name != self.diag.name:  # its own status is not streamed back
-            self._log("/diagnostics", diagnostics_json(msg), stamp_ns)
+        self._log("/diagnostics", diagnostics_json(msg), stamp_ns)  # every node's, its own too
 
     def _log(self, channel: str, message: dict, stamp_ns: int) -> None:
         if self.server.wants(channel):
