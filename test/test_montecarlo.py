@@ -107,6 +107,24 @@ def test_a_bad_spec_is_refused_with_the_parameter_and_the_rule_named(parameters,
         MonteCarloStudy.from_spec({"parameters": parameters})
 
 
+@pytest.mark.parametrize(
+    ("loop", "match"),
+    [
+        ({"command": {"shap": "step"}}, r"loop: command: unknown key\(s\) \['shap'\]"),
+        ({"command": "step"}, r"loop: command must be a mapping such as"),
+        ({"duration": -1}, r"loop: duration must be finite and at least one sample"),
+        ({"cutoffs_hz": [100.0]}, r"loop: cutoffs_hz must be two positive frequencies"),
+        ({"voltage_limit": -1.0}, r"voltage_limit must be > 0 V, got -1.0"),
+        ({"counts_per_rev": 3}, r"counts_per_rev must be an integer >= 4, got 3"),
+        ({"law": "pid"}, r"law='pid' is not one of"),
+        ({"kk": 5.0}, r"unknown loop key\(s\) \['kk'\]"),
+    ],
+)
+def test_a_bad_loop_in_the_spec_is_refused_before_any_run(loop, match):
+    with pytest.raises(ParameterError, match=match):
+        MonteCarloStudy.from_spec({"loop": loop}, runs=2)
+
+
 def test_a_hostile_spec_file_is_refused_in_one_line_with_exit_code_2(tmp_path, capsys):
     deep = tmp_path / "deep.yaml"
     deep.write_text("parameters: " + "[" * 100_000 + "]" * 100_000 + "\n")

@@ -240,6 +240,20 @@ class _Loop:
             raise ParameterError(msg)
         Gains(self.k, self.tau, self.sample_time)  # refuses bad k, tau, Ts
         reference_preset(self.reference)
+        if not isinstance(self.command, Command):
+            example = "{shape: square, amplitude: 0.35, period: 5.0}"
+            msg = f"loop: command must be a mapping such as {example}, got {self.command!r}"
+            raise ParameterError(msg)
+        if isinstance(self.duration, bool) or not isinstance(self.duration, (int, float)):
+            msg = f"loop: duration must be a number of seconds, got {self.duration!r}"
+            raise ParameterError(msg)
+        if not math.isfinite(self.duration) or self.duration < self.sample_time:
+            msg = f"loop: duration must be finite and at least one sample ({self.sample_time} s), got {self.duration!r}"
+            raise ParameterError(msg)
+        cut = self.cutoffs_hz
+        if len(cut) != 2 or not all(isinstance(c, (int, float)) and math.isfinite(c) and c > 0 for c in cut):
+            msg = f"loop: cutoffs_hz must be two positive frequencies [theta, alpha] in Hz, got {list(cut)!r}"
+            raise ParameterError(msg)
         if not math.isfinite(self.stable_tolerance) or self.stable_tolerance <= 0.0:
             msg = f"stable_tolerance must be finite and > 0 rad, got {self.stable_tolerance!r}"
             raise ParameterError(msg)
@@ -278,6 +292,11 @@ class MonteCarloStudy:
         if len(set(names)) != len(names):
             msg = f"a parameter is given twice: {sorted(n for n in names if names.count(n) > 1)}"
             raise ParameterError(msg)
+        # one sample of the first run, here: a loop option the plant or the controller refuses
+        # (a limit, the encoders) is said before any chunk goes to a worker
+        one = replace(self.scenario(self.draw(0, 1), 1), duration=self.loop.sample_time)
+        with one_blas_thread():
+            simulate_sampled(one)
 
     @classmethod
     def from_spec(cls, spec: Mapping[str, Any], **overrides: Any) -> MonteCarloStudy:
@@ -306,6 +325,10 @@ class MonteCarloStudy:
             raise ParameterError(msg)
         command = loop_spec.get("command")
         if isinstance(command, Mapping):
+            known = {f.name for f in fields(Command)}
+            if set(map(str, command)) - known:
+                msg = f"loop: command: unknown key(s) {sorted(set(map(str, command)) - known)}; known: {sorted(known)}"
+                raise ParameterError(msg)
             loop_spec["command"] = Command(**command)
         if isinstance(loop_spec.get("cutoffs_hz"), list):
             loop_spec["cutoffs_hz"] = tuple(loop_spec["cutoffs_hz"])
