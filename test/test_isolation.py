@@ -25,16 +25,18 @@ pytestmark = [pytest.mark.ros, pytest.mark.root, pytest.mark.slow]
 
 FORGER = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys, time
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     rclpy.init()
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))  # after rclpy's own: the test is over, say what was seen
     node = rclpy.create_node("plant")  # even its name is the plant's
     pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
     done = [KeyValue(key="done", value="true"), KeyValue(key="t", value="3.0")]
     msg = DiagnosticArray(status=[DiagnosticStatus(name="plant", values=done)])
     most, end = 0, time.monotonic() + float(sys.argv[1])
-    while time.monotonic() < end:
+    while time.monotonic() < end and not stop:
         pub.publish(msg)
         most = max(most, pub.get_subscription_count())
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -95,6 +97,8 @@ def test_a_forger_in_another_namespace_can_neither_see_nor_end_the_run(link, tmp
     out = tmp_path / "run"
     run = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "3", "--no-plots"]
     proc = subprocess.run(_in(a, *run), env=_env(domain, subnet=False), capture_output=True, text=True, timeout=240)
+    assert forger.poll() is None, "the forger ended before the run did: it did not forge all along"
+    forger.terminate()  # it forged for the whole run; now its count of readers
     most = forger.communicate(timeout=60)[0]
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "discovery on this host only" in proc.stdout  # the run isolated itself
