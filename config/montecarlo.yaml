@@ -29,4 +29,4 @@ parameters:
   delay_steps: {dist: integers, low: 0, high: 1}   # the command at this sample or the next
 loop:
   duration: 10.0
-  stable_tolerance: 0.2    # rad: max |e| over the last second of a run that settled
+  stable_tolerance: 0.5    # rad: max |e| over the last second of a stable run (a diverging or limit-cycling one is far past it)

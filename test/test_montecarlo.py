@@ -424,3 +424,17 @@ def test_a_sweep_study_is_the_grid_in_order():
     sw = SweepStudy(k=(2.0, 5.0), tau=(0.01,), uncertainty=(0.0, 0.4), duration=0.2)
     out = sw.run_chunk(1, 4)
     assert list(zip(out["k"], out["uncertainty"])) == [(2.0, 0.4), (5.0, 0.0), (5.0, 0.4)]
+
+
+def test_a_run_that_rings_up_is_unstable_and_one_with_a_steady_offset_is_not():
+    """tau = 1 ms on the physical plant rings up from encoder noise into the limit; tau = 10 ms tracks."""
+    sw = SweepStudy(k=(5.0,), tau=(0.001, 0.01), uncertainty=(0.6,), duration=2.0)
+    out = sw.run_chunk(0, 2)
+    assert list(out["stable"]) == [0.0, 1.0]
+    assert out["final_max_abs_tracking_error"][0] > 2.0 and out["time_at_limit_s"][0] > 0.5
+    # an alpha encoder offset of half a count leaves a steady error, bounded: stable
+    st = MonteCarloStudy.from_spec(
+        {"parameters": {"encoder_offset_alpha": {"nominal": 0.00077, "abs": 0.0}}, "loop": {"duration": 3.0}}, runs=1
+    )
+    one = st.run_chunk(0, 1)
+    assert one["stable"][0] == 1.0 and 0.05 < one["final_max_abs_tracking_error"][0] < 0.5

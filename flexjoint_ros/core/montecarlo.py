@@ -231,8 +231,9 @@ class _Loop:
     voltage_limit: float | None = 10.0
     counts_per_rev: int | None = 4096
     cutoffs_hz: tuple[float, float] = DEFAULT_CUTOFFS_HZ
-    #: a run is stable when max |e| over its last second stays within this (rad)
-    stable_tolerance: float = 0.2
+    #: a run is stable when max |e| over its last second stays within this (rad): a run that diverges or
+    #: rings at the limit is far past it (the sweep's worst: 3.5 rad RMS), a steady offset is not
+    stable_tolerance: float = 0.5
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -418,7 +419,7 @@ class SweepStudy:
     voltage_limit: float | None = 10.0
     counts_per_rev: int | None = 4096
     cutoffs_hz: tuple[float, float] = DEFAULT_CUTOFFS_HZ
-    stable_tolerance: float = 0.2
+    stable_tolerance: float = 0.5
 
     def __post_init__(self) -> None:
         for kk, tt in itertools.product(self.k, self.tau):
