@@ -8,7 +8,7 @@ controller (:mod:`.controller`) with its voltage limit at the same sample time.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -191,12 +191,8 @@ def simulate_sampled(
     scenario: SampledScenario,
     *,
     record: bool = False,
-    progress: Callable[[int], None] | None = None,
 ) -> SampledResult:
-    """Run the sampled loop; the tracking error is the true tip angle minus y_m.
-
-    ``progress(n)`` is called with the number of steps done since its last call.
-    """
+    """Run the sampled loop; the tracking error is the true tip angle minus y_m."""
     sc = scenario
     Ts = sc.sample_time
     N = sc.batch
@@ -276,21 +272,18 @@ def simulate_sampled(
     if N is None:
         # one loop: plain floats (core/scalar.py), ten times the speed of the arrays below
         (sq1, e1, s1, u1, lim1, n1, f1), rec1 = run_scalar(sc, plant, ctrl, est, record=record, tail=tail)
-        if progress is not None:
-            progress(sc.steps)
         vals = (math.sqrt(sq1 / n1), e1, s1, u1, lim1 * Ts, f1)
         rms, max_e, max_s, max_u, at_lim, fin = (np.asarray(v) for v in vals)
         res = SampledResult(Ts, rms, max_e, max_s, max_u, at_lim, fin)
         if record:
             res.trajectories = {k: np.array(v, dtype=np.float64) for k, v in rec1.items()}
         return _finite(res)
-    pending: list[FloatArray | float] = [np.zeros(shape)] * (sc.delay_steps if var is None else 0)  # in flight
-    if var is not None:
-        # each run's commands in flight: a ring of the last max(delay) + 1, run i reads delay_i back
-        delays = np.broadcast_to(np.asarray(var.delay_steps, dtype=np.int64), shape)
-        ring = np.zeros((int(delays.max()) + 1, *shape))
-        runs = np.arange(N)
-        gain = np.broadcast_to(np.asarray(var.amplifier_gain, dtype=np.float64), shape)
+    # each run's commands in flight: a ring of the last max(delay) + 1, run i reads its delay back
+    # (zeros before the first command arrives); the amplifier's gain is 1 unless varied
+    delays = np.broadcast_to(np.asarray(sc.delay_steps if var is None else var.delay_steps, dtype=np.int64), shape)
+    ring = np.zeros((int(delays.max()) + 1, *shape))
+    runs = np.arange(N)
+    gain = 1.0 if var is None else np.broadcast_to(np.asarray(var.amplifier_gain, dtype=np.float64), shape)
     final_e = np.zeros(shape)
 
     sq = np.zeros(shape)
@@ -305,21 +298,13 @@ def simulate_sampled(
         if i in changes:
             assert isinstance(ctrl, UdeSlidingModeController)  # (refused with state_feedback)
             ctrl.set_gains(changes[i])
-        if progress is not None and i and i % 500 == 0:
-            progress(500)
         t = i * Ts
         meas = plant.measure() + offset
         z = est.step(meas) if est is not None else meas
         out = ctrl.step(z, sc.command(t))
         e = rows_times(plant.x, tip) - out.z_m[..., 0]
-        if var is not None:
-            ring[i % len(ring)] = out.u
-            v = plant.step(gain * ring[(i - delays) % len(ring), runs])
-        elif pending:
-            pending.append(out.u)
-            v = plant.step(pending.pop(0))
-        else:
-            v = plant.step(out.u)
+        ring[i % len(ring)] = out.u
+        v = plant.step(gain * ring[(i - delays) % len(ring), runs])
         sq += e * e
         np.maximum(max_e, np.abs(e), out=max_e)
         if i >= steps - tail:
@@ -340,8 +325,6 @@ def simulate_sampled(
                 ("z_m", out.z_m),
             ):
                 rec[key].append(np.array(val, dtype=np.float64))
-    if progress is not None:
-        progress(steps - 500 * ((steps - 1) // 500))
     res = SampledResult(
         Ts,
         np.sqrt(sq / steps),
