@@ -185,7 +185,7 @@ class PlantSimulator:
         x = rows_times(self.x, self._PhiT)
         if piecewise:
             self.saturated = self.saturated + np.any(v_app != v_raw, axis=-1)
-            x += np.einsum("...m,...mk->...k", v_app, self._GsT) if self._per_plant else v_app @ self._GsT
+            x += rows_times(v_app, self._GsT)
         else:
             self.saturated = self.saturated + (v_app != v_raw)
             x += v_app[..., None] * self._Gamma
