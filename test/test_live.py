@@ -75,6 +75,19 @@ def test_the_live_rows_are_those_of_the_loop_at_the_stated_rate():
     assert d.take(np.array([[0.0, 1.0]]))[:, 0].tolist() == [0.0]  # time went back: starts again
 
 
+def test_a_row_is_streamed_as_the_joint_state_the_bag_holds():
+    from flexjoint_ros.io.live import JointStateJson
+
+    text = JointStateJson(["u", "sigma"]).encode(12_345_678_901, [0.1, -3.25e-17])
+    assert json.loads(text) == {
+        "header": {"stamp": {"sec": 12, "nsec": 345_678_901}, "frame_id": ""},
+        "name": ["u", "sigma"],
+        "position": [0.1, -3.25e-17],
+        "velocity": [],
+        "effort": [],
+    }
+
+
 def test_the_shipped_layout_plots_the_columns_it_names():
     """Each plotted path's index is the column its label names, in the rows the nodes publish."""
     layout = json.loads(LAYOUT.read_text())

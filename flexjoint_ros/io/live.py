@@ -31,7 +31,6 @@ __all__ = [
     "JointStateJson",
     "LiveServer",
     "diagnostics_json",
-    "joint_state_json",
 ]
 
 _TIME = {
@@ -94,24 +93,11 @@ SCHEMAS = {
 }
 
 
-def _stamp(ns: int) -> dict[str, int]:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def joint_state_json(stamp_ns: int, names: Sequence[str], values: Sequence[float]) -> dict[str, Any]:
-    """One row as the recorder writes it in the bag (io/cdr.RowsToJointStates), in JSON."""
-    return {
-        "header": {"stamp": _stamp(stamp_ns), "frame_id": ""},
-        "name": list(names),
-        "position": [float(v) for v in values],
-        "velocity": [],
-        "effort": [],
-    }
-
-
 class JointStateJson:
-    """:func:`joint_state_json` as text, for one set of ``names``: the names encoded once, the
-    numbers by json's C encoder (a tenth of ``json.dumps`` of the whole dict: 2 against 21 us)."""
+    """One row as the recorder writes it in the bag (io/cdr.RowsToJointStates), as JSON text of a
+    ``sensor_msgs/msg/JointState`` (``name`` the columns, ``position`` the values), for one set
+    of ``names``: the names encoded once, the numbers by json's C encoder (a tenth of the cost of
+    ``json.dumps`` of the whole dict: 2 against 21 us)."""
 
     def __init__(self, names: Sequence[str]) -> None:
         self.names = list(names)

@@ -81,23 +81,24 @@ class LiveNode(Node):
             enc = self._encoders[(channel, labels)] = JointStateJson(labels.split(",")[1:])
         for row in self._samplers[channel].take(rows).tolist():
             stamp_ns = round(row[0] * 1e9)
-            self.server.log(channel, enc.encode(stamp_ns, row[1:]), stamp_ns)
-            self.sent[channel] = self.sent.get(channel, 0) + 1
+            self._log(channel, enc.encode(stamp_ns, row[1:]), stamp_ns)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """Every node's status, its own too, and the controller's gains: built only when watched."""
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        for status in msg.status:
-            if status.name.rsplit("/", 1)[-1] == "controller":
-                v = status_values(status)
-                if "k" in v and "tau" in v:
-                    gains = {"k": float(v["k"]), "tau": float(v["tau"]), "law": str(v.get("law", ""))}
-                    self._log("/live/gains", gains, stamp_ns)
-        self._log("/diagnostics", diagnostics_json(msg), stamp_ns)  # every node's, its own too
+        if self.server.wants("/live/gains"):
+            for status in msg.status:
+                if status.name.rsplit("/", 1)[-1] == "controller":
+                    v = status_values(status)
+                    if "k" in v and "tau" in v:
+                        gains = {"k": float(v["k"]), "tau": float(v["tau"]), "law": str(v.get("law", ""))}
+                        self._log("/live/gains", gains, stamp_ns)
+        if self.server.wants("/diagnostics"):
+            self._log("/diagnostics", diagnostics_json(msg), stamp_ns)
 
-    def _log(self, channel: str, message: dict, stamp_ns: int) -> None:
-        if self.server.wants(channel):
-            self.server.log(channel, message, stamp_ns)
-            self.sent[channel] = self.sent.get(channel, 0) + 1
+    def _log(self, channel: str, message: dict | str, stamp_ns: int) -> None:
+        self.server.log(channel, message, stamp_ns)
+        self.sent[channel] = self.sent.get(channel, 0) + 1
 
     def status(self) -> dict[str, object]:
         return {
