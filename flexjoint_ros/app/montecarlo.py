@@ -36,7 +36,7 @@ from flexjoint_ros.parameters.files import read_yaml_file
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["FILES", "add_montecarlo_parser", "default_spec_file", "load_spec", "read_table", "run_montecarlo"]
+__all__ = ["FILES", "add_montecarlo_parser", "default_spec_file", "json_number", "load_spec", "run_montecarlo"]
 
 FILES = ("runs.csv", "summary.json", "montecarlo_histograms.png", "montecarlo_worst.png")
 QUANTILES = (0.0, 0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99, 1.0)
@@ -76,15 +76,10 @@ def write_table(path: Path, table: dict[str, FloatArray]) -> None:
             )
 
 
-def read_table(path: Path) -> dict[str, FloatArray]:
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    names, body = rows[0], rows[1:]
-    return {n: np.array([float(r[j]) for r in body]) for j, n in enumerate(names)}
-
-
-def _finite(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
+def json_number(x: float) -> float | None:
+    """JSON has no inf/NaN: a diverged run's figure is null."""
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 def summarize(
@@ -97,13 +92,13 @@ def summarize(
         {
             "run": int(i),
             "parameters": {n: float(table[n][i]) for n in names},
-            "metrics": {m: _finite(float(table[m][i])) for m in METRICS},
+            "metrics": {m: json_number(table[m][i]) for m in METRICS},
         }
         for i in order[:worst]
     ]
     quantiles = {
         m: {
-            f"{q:g}": _finite(float(np.quantile(np.where(np.isfinite(table[m]), table[m], np.inf), q)))
+            f"{q:g}": json_number(float(np.quantile(np.where(np.isfinite(table[m]), table[m], np.inf), q)))
             for q in QUANTILES
         }
         for m in METRICS

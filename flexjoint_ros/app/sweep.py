@@ -9,7 +9,6 @@ nodes run), to local Dask workers by default, a scheduler's, or this process
 from __future__ import annotations
 
 import json
-import math
 import textwrap
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from flexjoint_ros.app.cluster import Execution, run_study
-from flexjoint_ros.app.montecarlo import write_table
+from flexjoint_ros.app.montecarlo import json_number, write_table
 from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ
 from flexjoint_ros.core.montecarlo import SweepStudy
 
@@ -69,10 +68,10 @@ def run_sweep(
             "k": kk,
             "tau": tt,
             "uncertainty": uu,
-            "rms_tracking_error": _num(table["rms_tracking_error"][i]),
-            "max_abs_tracking_error": _num(table["max_abs_tracking_error"][i]),
-            "max_abs_voltage": _num(table["max_abs_voltage"][i]),
-            "time_at_limit_s": _num(table["time_at_limit_s"][i]),
+            "rms_tracking_error": json_number(table["rms_tracking_error"][i]),
+            "max_abs_tracking_error": json_number(table["max_abs_tracking_error"][i]),
+            "max_abs_voltage": json_number(table["max_abs_voltage"][i]),
+            "time_at_limit_s": json_number(table["time_at_limit_s"][i]),
         }
         for i, (kk, tt, uu) in enumerate(study.grid)
     ]
@@ -96,12 +95,6 @@ def run_sweep(
     write_table(out / "sweep.csv", table)
     _heatmap(report, list(k), list(tau), list(uncertainty), out / "sweep.png")
     return report
-
-
-def _num(x: float) -> float | None:
-    """JSON has no inf/NaN: a diverged run is null."""
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def _heatmap(report: dict[str, Any], ks: list[float], taus: list[float], uncs: list[float], path: Path) -> None:
