@@ -278,7 +278,7 @@ def run(args: argparse.Namespace) -> int:
         f"reference {c.reference_model}, u_m {c.command_shape} {c.command_amplitude:g}{period}; " + "; ".join(notes)
     )
     say(f"  parameters: {plan.params_file} -> {run_params}")
-    own = {plan.fqn(n) for n in ("plant", "controller", "recorder", *(("live",) if plan.live else ()))}
+    own = {plan.fqn(n) for nodes in plan.processes.values() for n in nodes}  # the nodes this run starts
     r = _Run(
         plan, out, Processes(out / "logs", env, run_params, _ros_args(plan)), Monitor(env, own, plan.namespace), say
     )
@@ -424,7 +424,7 @@ def _cpu_report(nodes: dict[str, dict[str, Any]], steps: int, monitor_cpu: float
     """CPU per process and per sample; composed nodes share a process, counted once under both names."""
     cpu: dict[str, Any] = {}
     by_pid: dict[Any, list[str]] = {}
-    for node in ("plant", "controller", "recorder", "live"):
+    for node in FINAL_MARKERS:
         if nodes.get(node, {}).get("cpu_s") is not None:
             by_pid.setdefault(nodes[node].get("pid", node), []).append(node)
     for names in by_pid.values():

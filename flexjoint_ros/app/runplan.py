@@ -172,7 +172,6 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
             raise ConfigError(msg) from None
     assert isinstance(configs["plant"], PlantConfig) and isinstance(configs["controller"], ControllerConfig)
     processes: dict[str, tuple[str, ...]] = {"recorder": ("recorder",)}
-    live = bool(getattr(args, "live", False))
     if args.separate:
         processes |= {"plant": ("plant",), "controller": ("controller",)}
     elif lockstep and not getattr(args, "recorder_apart", False):
@@ -183,7 +182,9 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
         processes = {"bench": ("plant", "controller", "recorder")}
     else:
         processes["loop"] = ("plant", "controller")
-    if live:  # its own process, never the loop's: a browser's cost is the view's, not the loop's
+    if getattr(
+        args, "live", False
+    ):  # its own process, never the loop's: a browser's cost is the view's, not the loop's
         processes["live"] = ("live",)
     plan = RunPlan(
         params_file, params, configs["plant"], configs["controller"], processes, namespace, float(args.duration)
