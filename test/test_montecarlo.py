@@ -143,18 +143,10 @@ def test_a_hostile_spec_file_is_refused_in_one_line_with_exit_code_2(tmp_path, c
 def test_a_varied_run_equals_the_same_rig_simulated_alone():
     """Each run of a batch with its own rig, disturbance and delay equals that run
     as a single scenario, which goes through the single-run path (core/scalar.py)."""
-    spec = {
-        "seed": 3,
-        "parameters": {
-            "Ks": {"dist": "uniform", "rel": 0.2},
-            "Jarm": {"dist": "normal", "rel": 0.1},
-            "Beq": {"dist": "uniform", "rel": 0.5},
-            "disturbance_amplitude": {"dist": "uniform", "rel": 0.5},
-            "disturbance_frequency_hz": {"dist": "uniform", "rel": 0.5},
-            "delay_steps": {"dist": "integers", "low": 0, "high": 2},
-            "uncertainty": {"dist": "uniform", "abs": 0.3},
-        },
-    }
+    # SPEC's rig, disturbance and delay (the single-run path has no amplifier gain or encoder
+    # offset: those have tests of their own below), and the paper's uncertainty
+    alone_has = {k: v for k, v in SPEC["parameters"].items() if not k.startswith(("amplifier", "encoder"))}
+    spec = {"seed": 3, "parameters": {**alone_has, "uncertainty": {"dist": "uniform", "abs": 0.3}}}
     st = MonteCarloStudy.from_spec(spec, runs=6, duration=1.0)
     out = st.run_chunk(0, 6)
     assert set(out["delay_steps"]) == {0.0, 1.0, 2.0}
