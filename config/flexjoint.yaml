@@ -128,7 +128,7 @@
     # MCAP chunk size, bytes (at most 1 MiB, rosbags' own): a chunk is flushed to disk, and survives a kill, once full or flush_period old
     chunk_size: 1048576
     # close and flush the open chunk at least this often, s
-    flush_period: 1.0
+    flush_period: 0.25
     # MCAP chunk compression: 'none' or 'zstd'
     compression: "none"
 /**/live:

@@ -3,6 +3,8 @@ read back by the mcap library: no DDS, no nodes."""
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
@@ -223,3 +225,92 @@ def test_a_zstd_bag_reads_back_alike_with_the_mcap_library_and_rosbags(tmp_path)
     assert compressions == {"zstd"}
     np.testing.assert_array_equal(got, rows[:, 1])
     np.testing.assert_array_equal([m.position[0] for m in read_bag(tmp_path / "bag")["/plant/state"].msgs], rows[:, 1])
+
+
+def _three_topic_bag(path, compression: str) -> bytes:
+    """A bag of three interleaved topics over many small chunks; the .mcap file's bytes."""
+    with BagWriter(path, compression=compression, chunk_size=2048, flush_period=1e9) as bag:
+        for topic in ("/joint_states", "/motor_voltage", "/diagnostics"):
+            bag.add_topic(topic, "std_msgs/msg/Float64")
+        for i in range(900):
+            bag.write(("/joint_states", "/motor_voltage", "/diagnostics")[i % 3], 1_000_000 * i, encode_float64(i / 7))
+    return (path / f"{path.name}.mcap").read_bytes()
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_the_fast_chunk_close_writes_the_same_bytes_as_rosbags_own(tmp_path, monkeypatch, compression):
+    from rosbags.rosbag2.storage_mcap import McapWriter
+
+    from flexjoint_ros.io import bag as bagmodule
+
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    ours = _three_topic_bag(tmp_path / "a" / "bag", compression)  # one name: the metadata holds it
+
+    def rosbags_close(self):
+        McapWriter.close_chunk(self)
+        self.bio.flush()
+
+    monkeypatch.setattr(bagmodule._FlushingMcapWriter, "close_chunk", rosbags_close)
+    theirs = _three_topic_bag(tmp_path / "b" / "bag", compression)
+    assert ours == theirs and len(ours) > 20_000  # many chunks, each with its three message indexes
+
+
+def test_each_chunks_message_index_points_at_its_messages_for_the_mcap_library(tmp_path):
+    from mcap.data_stream import ReadDataStream
+    from mcap.reader import SeekingReader
+    from mcap.records import Message
+
+    _three_topic_bag(tmp_path / "bag", "none")
+    with (tmp_path / "bag" / "bag.mcap").open("rb") as f:
+        reader = SeekingReader(f)
+        summary = reader.get_summary()
+        seen = []
+        for index in summary.chunk_indexes:  # the indexes, read by the mcap library and followed by hand
+            f.seek(index.chunk_start_offset)
+            chunk = f.read(index.chunk_length)
+            records = chunk[9 + 8 * 3 + 4 + 4 + len(index.compression) + 8 :]
+            for channel, offset in index.message_index_offsets.items():
+                f.seek(offset)
+                op, length = f.read(1)[0], int.from_bytes(f.read(8), "little")
+                body = f.read(length)
+                assert op == 0x07 and int.from_bytes(body[:2], "little") == channel
+                pairs = np.frombuffer(body[6:], dtype="<u8").reshape(-1, 2)
+                for log_time, at in pairs:
+                    assert records[at] == 0x05
+                    length = int.from_bytes(records[at + 1 : at + 9], "little")
+                    message = Message.read(ReadDataStream(io.BytesIO(records[at + 9 :])), length)
+                    assert message.channel_id == channel and message.log_time == log_time
+                    seen.append(int(log_time))
+    assert sorted(seen) == [1_000_000 * i for i in range(900)]
+
+
+@pytest.mark.parametrize(
+    "values",
+    [[], [("steps", "1000"), ("law", "ude_smc"), ("", ""), ("ü", "naïve ±10 V"), ("abc", "x" * 7)]],
+)
+def test_a_built_diagnostic_array_is_what_rclpy_serializes_and_reads(values):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    status = DiagnosticStatus(level=bytes([2]), name="bench/plant", message="holding 0 V", hardware_id="hw")
+    status.values = [KeyValue(key=k, value=v) for k, v in values]
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = Time(sec=12, nanosec=345)
+    ours = cdr.encode_diagnostics(12_000_000_345, 2, "bench/plant", "holding 0 V", "hw", values)
+    store = cdr.typestore()  # rosbags zeroes the padding; rclpy leaves it as it finds it in memory
+    R = store.types
+    rs = R["diagnostic_msgs/msg/DiagnosticStatus"](
+        level=2,
+        name="bench/plant",
+        message="holding 0 V",
+        hardware_id="hw",
+        values=[R["diagnostic_msgs/msg/KeyValue"](key=k, value=v) for k, v in values],
+    )
+    header = R["std_msgs/msg/Header"](stamp=R["builtin_interfaces/msg/Time"](sec=12, nanosec=345), frame_id="")
+    rosbags = store.serialize_cdr(
+        R["diagnostic_msgs/msg/DiagnosticArray"](header=header, status=[rs]), "diagnostic_msgs/msg/DiagnosticArray"
+    )
+    assert ours == bytes(rosbags)
+    assert len(serialize_message(msg)) in range(len(ours), len(ours) + 8)  # rclpy's buffer is padded to 8
+    back = deserialize_message(ours, DiagnosticArray)
+    assert [(kv.key, kv.value) for kv in back.status[0].values] == values
+    assert (back.status[0].level, back.status[0].message) == (bytes([2]), "holding 0 V")

@@ -19,6 +19,7 @@ from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 from flexjoint_ros.runtime import ControllerRuntime, PlantRuntime
 from flexjoint_ros.runtime.inject import run_with_fault
+from flexjoint_ros.runtime.stats import Percentiles
 
 TS = 1e-3
 NOMINAL = QuanserParams()
@@ -146,6 +147,29 @@ def test_latency_is_measured_from_the_sample_to_the_first_command_after_it():
     (pmax,) = p.latency.percentiles(100)
     assert len(p.latency) == 2
     assert pmax == pytest.approx(0.0004)
+
+
+def test_percentiles_agree_with_numpy_nearest_rank_within_the_resolution_and_keep_the_extremes_exact():
+    rng = np.random.default_rng(7)
+    values = np.concatenate([rng.lognormal(-8.0, 1.5, 50_000), [0.0, 3e-8, 2.5]])  # below the floor, a stall
+    p = Percentiles(resolution=0.005)
+    for v in values.tolist():
+        p.add(v)
+    q = (1.0, 50.0, 90.0, 99.0, 99.9)
+    ours = p.percentiles(0.0, *q, 100.0)
+    exact = np.percentile(values, q, method="inverted_cdf")  # nearest rank, numpy's own
+    assert ours[0] == 0.0 and ours[-1] == 2.5
+    assert ours[1:-1] == pytest.approx(exact, rel=0.0051)
+    assert len(p) == values.size
+
+
+def test_percentiles_of_nothing_are_none_and_an_impossible_percentile_is_refused():
+    p = Percentiles()
+    assert p.percentiles(50, 100) == [None, None]
+    p.add(1e-3)
+    assert p.percentiles(50) == [1e-3]  # one value: every percentile is that value (clipped to it)
+    with pytest.raises(ValueError, match="percentile 101 is outside 0-100"):
+        p.percentiles(101)
 
 
 def test_lockstep_advances_one_sample_per_command_and_ends_at_max_steps():

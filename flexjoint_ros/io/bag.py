@@ -16,17 +16,21 @@ Nothing here imports ROS.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import shutil
+import struct
 import time
+from collections import defaultdict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
-from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk
 
 from flexjoint_ros.errors import BagError, MessageError
 from flexjoint_ros.io.cdr import JOINT_STATE, MULTI_ARRAY, RowsToJointStates, typestore
@@ -34,6 +38,17 @@ from flexjoint_ros.io.cdr import JOINT_STATE, MULTI_ARRAY, RowsToJointStates, ty
 __all__ = ["BagWriter", "TopicData", "bag_directory", "messages_on_disk", "read_bag", "recover"]
 
 MAX_CHUNK = 1 << 20  # rosbags closes a chunk at 1 MiB itself
+
+
+def _string(data: bytes) -> bytes:
+    return struct.pack("<I", len(data)) + data
+
+
+def _record(bio: Any, opcode: int, *parts: bytes) -> None:
+    """An MCAP record: opcode, length, body (the parts, written as they are)."""
+    bio.write(struct.pack("<BQ", opcode, sum(len(p) for p in parts)))
+    for part in parts:
+        bio.write(part)
 
 
 class _FlushingMcapWriter(McapWriter):
@@ -47,8 +62,37 @@ class _FlushingMcapWriter(McapWriter):
         self._last_close = time.monotonic()
 
     def close_chunk(self) -> None:
-        super().close_chunk()
-        self.bio.flush()  # a closed chunk is on disk even if the process is killed
+        """rosbags' ``close_chunk``, byte for byte, with each message index packed at once.
+
+        rosbags writes a message index entry by entry (two ``write_uint64`` per
+        message: 2.2-4 ms for the loop's 4000 messages a second, on the loop's
+        own thread when the recorder is composed with it, enough to make the
+        next samples late); ``struct.pack`` of the whole index takes a tenth of it.
+        ``test_bag`` checks the file against rosbags' own ``close_chunk``.
+        """
+        chunk, bio = self.chunk, self.bio
+        size = chunk.bio.tell()
+        # no copy of the chunk when uncompressed (the identity); zstd takes any buffer too
+        compressed = self.compressor(chunk.bio.getbuffer())  # type: ignore[arg-type]
+        codec = self.compression.encode()
+        times = struct.pack("<QQ", chunk.message_start_time, chunk.message_end_time)
+        body = b"".join((times, struct.pack("<QI", size, 0), _string(codec), struct.pack("<Q", len(compressed))))
+        chunk_start = bio.tell()
+        _record(bio, 0x06, body, compressed)
+        chunk_end = bio.tell()
+        offsets: list[tuple[int, int]] = []
+        for cid, msgs in chunk.msgs.items():
+            offsets.append((cid, bio.tell()))
+            flat = struct.pack(f"<{2 * len(msgs)}Q", *itertools.chain.from_iterable(msgs))
+            _record(bio, 0x07, struct.pack("<HI", cid, len(msgs) * 16), flat)
+        index = b"".join(struct.pack("<HQ", cid, offset) for cid, offset in offsets)
+        rec = BytesIO()
+        rec.write(times + struct.pack("<QQI", chunk_start, chunk_end - chunk_start, len(offsets) * 10) + index)
+        rec.write(struct.pack("<Q", bio.tell() - chunk_end) + _string(codec))
+        rec.write(struct.pack("<QQ", len(compressed), size))
+        self.chunks.append(rec)
+        self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+        bio.flush()  # a closed chunk is on disk even if the process is killed
         self._last_close = time.monotonic()
 
     def close_chunk_if_due(self) -> None:

@@ -34,6 +34,7 @@ __all__ = [
     "decode_float64",
     "decode_rows",
     "encode_clock",
+    "encode_diagnostics",
     "encode_float64",
     "typestore",
 ]
@@ -92,6 +93,45 @@ def encode_clock(stamp_ns: int) -> bytes:
     """A rosgraph_msgs/Clock, serialized: the encapsulation header, then {sec, nanosec}."""
     sec, nsec = divmod(stamp_ns, 1_000_000_000)
     return _F64_HEAD + _STAMP.pack(sec, nsec)
+
+
+def _cdr_u32(buf: bytearray, n: int) -> None:
+    """A uint32 (a length, a count) at the next 4-aligned offset of the body."""
+    buf += bytes(-len(buf) % 4)
+    buf += struct.pack("<I", n)
+
+
+def _cdr_string(buf: bytearray, text: str) -> None:
+    """A CDR string: its length with the NUL (4-aligned), the bytes, the NUL."""
+    b = text.encode()
+    _cdr_u32(buf, len(b) + 1)
+    buf += b
+    buf += b"\0"
+
+
+def encode_diagnostics(
+    stamp_ns: int, level: int, name: str, message: str, hardware_id: str, values: Sequence[tuple[str, str]]
+) -> bytes:
+    """A diagnostic_msgs/DiagnosticArray of one status, serialized.
+
+    rclpy builds a message of 40 KeyValues and converts each to its C struct:
+    0.3-0.7 ms on the loop's own thread, three times a second when the nodes are
+    composed. Every field after the stamp is a string, a byte or a sequence of
+    strings, so the bytes follow from the alignment rule alone (the tests check
+    them against rclpy's serializer).
+    """
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    buf = bytearray(_STAMP.pack(sec, nsec))
+    _cdr_string(buf, "")  # frame_id
+    _cdr_u32(buf, 1)  # one status
+    buf.append(level)
+    for text in (name, message, hardware_id):
+        _cdr_string(buf, text)
+    _cdr_u32(buf, len(values))
+    for key, value in values:
+        _cdr_string(buf, key)
+        _cdr_string(buf, value)
+    return _F64_HEAD + bytes(buf)
 
 
 def _align(buf: bytearray, n: int, pads: list[int]) -> None:
@@ -205,6 +245,10 @@ class RowsToJointStates:
 
     def __init__(self) -> None:
         self._codecs: dict[str, JointStateCodec] = {}
+        # rosbags builds a type's reader at its first use (12 ms for these two here):
+        # build them now, before the loop runs, not at the first batch it sends.
+        for msgtype in (MULTI_ARRAY, JOINT_STATE):
+            typestore().get_msgdef(msgtype)
 
     def convert(self, data: bytes | memoryview, received_ns: int, *, after_ns: int = -1) -> list[tuple[int, bytes]]:
         """(log time ns, serialized JointState) per row; MessageError if ``data`` is not such a batch.

@@ -58,7 +58,7 @@ class ControllerNode(entry.LoopNode):
                 cfg.sample_time, lambda: self._publish(self.rt.on_timer(self.get_clock().now().nanoseconds))
             )
         self._rejected = self._reported = 0
-        self.diag, self._next_diag = DiagnosticsPublisher(self), 0.0
+        self.diag, self._next_diag, self._sent = DiagnosticsPublisher(self), 0.0, False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first measurement
         entry.set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(controller_banner(cfg))
@@ -102,6 +102,7 @@ class ControllerNode(entry.LoopNode):
         if out is None:
             return
         self.pub_u.publish(encode_float64(out.u))
+        self._sent = True
         if out.internals:
             self.internals.add(out.internals)
 
@@ -116,7 +117,9 @@ class ControllerNode(entry.LoopNode):
             self.internals.flush()  # the plant stopped or stalled: no step waits in a batch
             what = "holding (lockstep)" if self.cfg.lockstep else "commanding 0 V"
             self.get_logger().warn(f"no good measurement for {self.cfg.measurement_timeout:g} s: {what}")
-        if (now := time.monotonic()) >= self._next_diag:
+        # lockstep: the status goes in the slack after a command (0.1 s late at most), not before one
+        now, sent, self._sent = time.monotonic(), self._sent, False
+        if now >= self._next_diag and (sent or not self.cfg.lockstep or now >= self._next_diag + 0.1):
             self._next_diag, d = now + (1.0 if self.rt.started else 0.2), self.diagnostics()  # 5 Hz until started
             n, self._reported = self._rejected - self._reported, self._rejected
             status = controller_status(d, stale=self.rt.stale, new_rejections=n, last_reason=self.rt.last_reason)

@@ -7,9 +7,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
+from flexjoint_ros.io.cdr import encode_diagnostics
 from flexjoint_ros.io.diagnostics import encode_values
 
 __all__ = ["HARDWARE_ID", "TOPIC", "DiagnosticsPublisher"]
@@ -27,13 +28,6 @@ class DiagnosticsPublisher:
         self.pub = node.create_publisher(DiagnosticArray, TOPIC, 10)
 
     def publish(self, level: int, message: str, values: Mapping[str, object]) -> None:
-        status = DiagnosticStatus(
-            level=bytes([level]),
-            name=self.name,
-            message=message,
-            hardware_id=HARDWARE_ID,
-            values=[KeyValue(key=k, value=v) for k, v in encode_values(values)],
-        )
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        self.pub.publish(msg)
+        stamp = self.node.get_clock().now().nanoseconds
+        # serialized here: rclpy's conversion of 40 KeyValues is a stall of the loop (io/cdr.py)
+        self.pub.publish(encode_diagnostics(stamp, level, self.name, message, HARDWARE_ID, encode_values(values)))
