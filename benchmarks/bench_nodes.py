@@ -10,9 +10,11 @@ in the same run, and each target of issue 17 is printed with its verdict:
    (the machine's own wake-ups), and the bare rclpy JointState -> Float64 pair
    on the same deadlines, as two processes and composed in one;
 2. the default run, paced lockstep, ``--seconds`` long: the share of samples
-   within Ts/2 of their wall-clock time against a sleeping loop measured just
-   before it, the trajectory against the offline simulation, CPU of every
-   process together, how long the nodes took to come up;
+   within Ts/2 of their wall-clock time against a sleeping loop measured in
+   the same seconds, as a process beside the run (the verdict: this machine's
+   on-time share moves by points from minute to minute), and against one
+   measured just before it; the trajectory against the offline simulation,
+   CPU of every process together, how long the nodes took to come up;
 3. the same with one busy process beside it (and a floor beside it too);
 4. unpaced lockstep (``--rtf 0``): the real-time factor composed (one process),
    with the recorder apart, and as separate processes;
@@ -91,8 +93,11 @@ def pair_floor(seconds: float, domain: int, *, composed: bool) -> dict[str, Any]
     return res
 
 
-def flexjoint_run(seconds: float, tmp: Path, name: str, *args: str, busy=False, changes=None) -> dict[str, Any]:
-    """``flexjoint run`` as a user runs it (shipped YAML, recording on); ``changes`` {node: {param: value}}."""
+def flexjoint_run(
+    seconds: float, tmp: Path, name: str, *args: str, busy=False, changes=None, beside=False
+) -> dict[str, Any]:
+    """``flexjoint run`` as a user runs it (shipped YAML, recording on); ``changes`` {node: {param: value}};
+    ``beside``: a sleeping loop runs beside it for ``seconds`` (its figures in ``summary["_beside"]``)."""
     params = CONFIG
     if changes:
         doc = yaml.safe_load(CONFIG.read_text())
@@ -101,7 +106,9 @@ def flexjoint_run(seconds: float, tmp: Path, name: str, *args: str, busy=False, 
         params = tmp / f"{name}.yaml"
         params.write_text(yaml.safe_dump(doc))
     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--duration", str(seconds), "--quiet", "--no-plots"]
+    probe = [sys.executable, str(HERE / "pingpong.py"), "sleep", str(seconds)]
     with Busy(busy):
+        floor = subprocess.Popen(probe, stdout=subprocess.PIPE, text=True) if beside else None
         proc = subprocess.run(
             [*cmd, "--out", str(tmp / name), "--params-file", str(params), *args],
             capture_output=True,
@@ -109,9 +116,11 @@ def flexjoint_run(seconds: float, tmp: Path, name: str, *args: str, busy=False, 
             timeout=seconds * 25 + 120,
             env={k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"},  # a domain of the run's own
         )
+        beside_floor = _json_line(floor.communicate(timeout=seconds + 60)[0]) if floor is not None else None
     if proc.returncode != 0:
         raise SystemExit(f"flexjoint run ({name}) failed:\n{proc.stderr[-3000:]}")
     summary = json.loads((tmp / name / "summary.json").read_text())
+    summary["_beside"] = beside_floor
     summary["_bag"] = tmp / name / "bag"
     return summary
 
@@ -147,14 +156,17 @@ def _cpu_line(s: dict[str, Any]) -> str:
     return f"{per}, run monitor {cpu['run_monitor']['us_per_sample']:.0f} us/sample; all {cpu['total_cores']:.2f} cores"
 
 
-def paced(label: str, s: dict[str, Any], floor: dict[str, Any], seconds: float, max_gap: float) -> None:
+def paced(label: str, s: dict[str, Any], before: dict[str, Any], seconds: float, max_gap: float) -> None:
     rt = s["real_time"]
-    share, fl = 100 * rt["on_time_fraction"], 100 * floor["on_time_fraction"]
+    share, bf = 100 * rt["on_time_fraction"], 100 * before["on_time_fraction"]
+    fl = 100 * s["_beside"]["on_time_fraction"]
     diff = offline_difference(s, seconds)
     print(f"{label}:")
-    print(f"  pace: {share:.2f} % of samples within Ts/2 of their wall-clock time; the sleeping loop {fl:.2f} % "
-          f"-> {fl - share:.2f} points below it (target <= {max_gap:g}: {_verdict(fl - share <= max_gap)}); "
-          f"longest lag {1e3 * rt['longest_lag_s']:.1f} ms, real-time factor {rt['real_time_factor']:.3f}")  # fmt: skip
+    print(f"  pace: {share:.2f} % of samples within Ts/2 of their wall-clock time; the sleeping loop beside it, in "
+          f"the same seconds, {fl:.2f} % -> {fl - share:.2f} points below it (target <= {max_gap:g}: "
+          f"{_verdict(fl - share <= max_gap)}); the one just before it {bf:.2f} % -> {bf - share:.2f} points "
+          f"({_verdict(bf - share <= max_gap)}); longest lag {1e3 * rt['longest_lag_s']:.1f} ms, "
+          f"real-time factor {rt['real_time_factor']:.3f}")  # fmt: skip
     print(
         f"  results: max |tip - offline| = {diff:.2e} rad (target <= 1e-9: {_verdict(diff <= 1e-9)}); "
         f"RMS e {s['rms_tracking_error']:.5f} rad"
@@ -183,10 +195,10 @@ def main() -> None:
                   "on time")  # fmt: skip
         # 2-3. the default run, paced, quiet and beside a busy process
         floor = sleep_floor(a.short)
-        paced(f"default run (paced lockstep), {a.seconds:g} s", flexjoint_run(a.seconds, tmp, "paced"), floor,
-              a.seconds, 0.3)  # fmt: skip
+        s = flexjoint_run(a.seconds, tmp, "paced", beside=True)
+        paced(f"default run (paced lockstep), {a.seconds:g} s", s, floor, a.seconds, 0.3)
         floor = sleep_floor(a.short, busy=True)
-        s = flexjoint_run(a.seconds, tmp, "paced_busy", busy=True)
+        s = flexjoint_run(a.seconds, tmp, "paced_busy", busy=True, beside=True)
         paced(f"default run beside one busy process, {a.seconds:g} s", s, floor, a.seconds, 1.0)
         # 4. unpaced
         for label, args, target in (
