@@ -89,21 +89,31 @@ def holds() -> None:
 
 
 def starvation() -> None:
+    """The controller stopped ``stop`` of every ``period`` ms (a machine too busy for it), with the
+    starved gains (2 x tau, 2 x k while backlogs come) and without them (the loop before them)."""
+    from flexjoint_ros.runtime.controller import INTERNALS_LABELS
+
     plant, c, _ = shipped()
     quiet = run_with_fault(plant, c, STEPS)
-    print("\nstarved controller (stopped / period)   max |tip - unstarved tip|   max |u|   at the limit, longest run")
+    y_m = np.full(quiet.tip.shape, np.nan)  # the reference model's tip angle, the same in every run
+    y_m[np.array(quiet.row_samples) - 1] = np.array(quiet.rows)[:, INTERNALS_LABELS.split(",").index("zm1")]
+    quiet_e = np.nanmax(np.abs(quiet.tip - y_m)[1000:])
+    print(f"\nstarved controller: max |true tip - reference| against the quiet run's {quiet_e:.4f} rad")
+    print("(stopped / period)       starved gains: max |e|   at the limit    without them: max |e|   at the limit")
     for stop, period in ((45, 85), (30, 60), (20, 50), (10, 20)):
-        plant, c, _ = shipped()
-        run = run_with_fault(plant, c, STEPS, fault="starve", first=1000, samples=stop, period=period)
-        u = run.u[1000:]
-        at = np.abs(u) >= 9.999
-        longest = run_length = 0
-        for a in at:
-            run_length = run_length + 1 if a else 0
-            longest = max(longest, run_length)
-        dev = np.max(np.abs(run.tip[1000:] - quiet.tip[1000:]))
-        limit = f"{int(at.sum()):4d} samples, {longest} ms"
-        print(f"{stop:>20} / {period} ms   {dev:22.3f} rad   {np.nanmax(np.abs(u)):5.2f} V   {limit}")
+        cells = []
+        for factor in (2.0, 1.0):
+            plant, c, _ = shipped()
+            c.starved_k_factor = c.starved_tau_factor = factor
+            run = run_with_fault(plant, c, STEPS, fault="starve", first=1000, samples=stop, period=period)
+            e = np.nanmax(np.abs(run.tip - y_m)[1000:])
+            at = np.abs(run.u[1000:]) >= 9.999
+            longest = run_length = 0
+            for a in at:
+                run_length = run_length + 1 if a else 0
+                longest = max(longest, run_length)
+            cells.append(f"{e:7.3f} rad = {e / quiet_e:4.2f} x   {int(at.sum()):3d} samples, {longest} ms")
+        print(f"{stop:>8} / {period} ms        {cells[0]}        {cells[1]}")
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from flexjoint_ros.core.model import QuanserParams, phase_model, physical_matric
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 from flexjoint_ros.runtime import ControllerRuntime, PlantRuntime
+from flexjoint_ros.runtime.controller import INTERNALS_LABELS
 from flexjoint_ros.runtime.inject import run_with_fault
 from flexjoint_ros.runtime.stats import Percentiles
 
@@ -447,6 +448,55 @@ def shipped_loop(fault: str, first: int, n: int, *, told: bool = False, steps: i
     c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
     run = run_with_fault(make_plant(), c, steps, fault=fault, first=first, samples=n, told=told)
     return run.tip, run.e_hat, run.u, c
+
+
+def _starved_loop(stop: int, period: int, *, factors: float = 2.0, steps: int = 10_000):
+    """The shipped set-point free-running, its controller stopped ``stop`` of every ``period``
+    samples from 1 s on (runtime/inject.py ``starve``): the true tip, the command, the controller."""
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    c.starved_k_factor = c.starved_tau_factor = factors
+    run = run_with_fault(make_plant(), c, steps, fault="starve", first=1000, samples=stop, period=period)
+    return run.tip, run.u, c
+
+
+def _longest_run(flags: np.ndarray) -> int:
+    longest = run = 0
+    for f in flags:
+        run = run + 1 if f else 0
+        longest = max(longest, run)
+    return longest
+
+
+@pytest.mark.parametrize(("stop", "period"), [(45, 85), (30, 60), (10, 20)])
+def test_a_starved_controller_stays_within_three_times_its_quiet_error_and_off_the_limit(stop, period):
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    quiet = run_with_fault(make_plant(), c, 10_000)
+    y_m = np.full(quiet.tip.shape, np.nan)  # the reference model's tip angle, the same in every run
+    y_m[np.array(quiet.row_samples) - 1] = np.array(quiet.rows)[:, INTERNALS_LABELS.split(",").index("zm1")]
+    quiet_e = np.nanmax(np.abs(quiet.tip - y_m)[1000:])
+    tip, u, c = _starved_loop(stop, period)
+    assert c.starved_episodes >= 1 and c.backlogs > 10
+    assert np.nanmax(np.abs(tip - y_m)[1000:]) <= 3 * quiet_e
+    assert _longest_run(np.abs(u[1000:]) >= 10.0 - 1e-9) <= 5  # samples (ms) at the limit in a row
+    if stop == 45:  # without the slowed UDE and the stiffer surface: 5 times, and 5 ms at the limit
+        tip, u, _ = _starved_loop(stop, period, factors=1.0)
+        assert np.nanmax(np.abs(tip - y_m)[1000:]) > 4 * quiet_e
+
+
+def test_the_starved_gains_go_back_to_the_gains_as_set_and_keep_a_change_made_meanwhile():
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    run_with_fault(make_plant(), c, 1500, fault="starve", first=200, samples=30, period=60)
+    assert c.diagnostics()["starved"] and c.controller.gains == Gains(10.0, 0.02, TS)
+    c.set_gains_and_command(Gains(4.0, 0.015, TS))  # a live change while starved: slowed too, and kept
+    assert c.controller.gains == Gains(8.0, 0.03, TS)
+    run_with_fault(make_plant(), c, 1500, t0=1002.0)  # on time again, from 0.5 s after the last backlog
+    assert not c.diagnostics()["starved"] and c.controller.gains == Gains(4.0, 0.015, TS)
+
+
+def test_one_stall_is_a_gap_and_does_not_change_the_gains():
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    run_with_fault(make_plant(), c, 3000, fault="controller", first=1000, samples=40)
+    assert c.backlogs == 1 and c.starved_episodes == 0 and c.controller.gains == Gains(5.0, 0.01, TS)
 
 
 @pytest.mark.parametrize(("stall", "n"), [("controller", 200), ("plant", 300)])

@@ -65,3 +65,16 @@ def test_the_recorder_status_follows_its_state_worst_first():
     assert recorder_status({"missing_topics": ["/x"], "up_s": 2.0}) == (OK, "waiting for the publishers of ['/x']")
     full = recorder_status({"failed": "No space left on device", "missing_topics": ["/x"]})
     assert full == (ERROR, "recording stopped: No space left on device")
+
+
+def test_a_starved_controller_says_so_with_what_it_changed_until_when():
+    from test_runtime import make_controller, make_plant
+
+    from flexjoint_ros.core.command import Command
+    from flexjoint_ros.runtime.inject import run_with_fault
+
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    run_with_fault(make_plant(), c, 1500, fault="starve", first=200, samples=30, period=60)
+    level, line = controller_status(c.diagnostics(), stale=False, new_rejections=0, last_reason="")
+    assert level == WARN and line.startswith("starved: measurements came late in a burst (")
+    assert "2.0 x tau and 2.0 x k until none has come for 1.0 s" in line

@@ -31,6 +31,7 @@ What it guarantees, each tested on the runtime with an injected clock:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -114,6 +115,22 @@ class ControllerRuntime:
     #: After a gap, resume with a recovery to the model at rest (core/controller.py); False:
     #: the plain re-initialisation at the joint's state (for comparison: bench_faults.py).
     recover_after_gaps: bool = True
+    #: Free-running: a measurement taken more than this many samples after its time is
+    #: a backlog's (a starved loop takes its queue at once): too late for its command.
+    backlog_after: int = 5
+    backlogs: int = 0
+    backlog_samples: int = 0
+    #: Starved (a backlog came): until no backlog has come for ``starved_release`` s, the UDE's
+    #: time constant times ``starved_tau_factor`` (an estimator slower than the gaps it sees) and
+    #: the surface pole k times ``starved_k_factor`` (the surface holds the loop instead).
+    starved_tau_factor: float = 2.0
+    starved_k_factor: float = 2.0
+    starved_release: float = 1.0
+    starved_episodes: int = 0
+    _backlog: bool = False
+    _nominal: Gains | None = None  # the gains as set, while starved
+    _last_late: float | None = None  # when the last backlog's samples came
+    _starved_until: float = 0.0
     #: the plant says it holds 0 V against the commands (on_plant_hold)
     plant_holding: bool = False
     plant_holds: int = 0
@@ -148,6 +165,8 @@ class ControllerRuntime:
     def set_gains_and_command(self, gains: Gains | None = None, command: Command | None = None) -> None:
         """A live parameter change, applied between two steps."""
         if gains is not None:
+            if self._nominal is not None:  # starved: the new gains, slowed down until it is over
+                self._nominal, gains = gains, self._starved(gains)
             if isinstance(self.controller, UdeSlidingModeController):  # state feedback has no k, tau
                 self.controller.set_gains(gains)
             self.gain_changes.append((self.steps, gains.k, gains.tau))
@@ -326,6 +345,15 @@ class ControllerRuntime:
             self._initialise(pos, vel, stamp_ns)
             if self._warming:
                 return self._warm_up(pos, vel)
+        if not (self.lockstep or self.timer_trigger) and self._offset is not None:
+            behind = now - stamp_ns * 1e-9 - self._offset
+            if behind > self.backlog_after * self.sample_time:
+                self._take_late(pos, vel, now)
+                return None
+            if self._nominal is not None and now >= self._starved_until:
+                if isinstance(self.controller, UdeSlidingModeController):  # (a law switched meanwhile: no UDE)
+                    self.controller.set_gains(self._nominal)  # bumplessly back to the gains as set
+                self._nominal = None
         if self.timer_trigger:
             if not self.lockstep:
                 return None  # the wall-clock timer steps on it (tick)
@@ -350,6 +378,42 @@ class ControllerRuntime:
         if stamp < sim_ns:
             self._due_ns = sim_ns
         return None
+
+    def _take_late(self, pos: np.ndarray, vel: np.ndarray | None, now: float) -> None:
+        """A sample of a backlog (a starved loop takes its queue at once): too late for its command.
+
+        The estimator and the law step on it, so that the state, the surface and the reference
+        model stay in time, but no command goes out (the plant held the last one while this
+        sample's time passed). A backlog again within ``starved_release`` s of the last one is a
+        starved loop: a UDE as fast as the gaps it sees takes the voltage held through them for a
+        disturbance and rings (a 7 V kick after each 45 ms stop); until no backlog has come for
+        ``starved_release`` s its time constant is doubled and the surface pole k doubled,
+        bumplessly, so that the surface holds the loop (one stall is a gap: ``_initialise``). With
+        45 ms stops every 85 ms the tip strayed 5.0 times the quiet run's largest error from
+        the reference, 5 ms at the limit; now 2.2 times and never at it (``bench_faults.py``).
+        """
+        # starved: a backlog again within starved_release of the last one (one stall is a gap, not that)
+        again = not self._backlog and self._last_late is not None and now - self._last_late <= self.starved_release
+        if not self._backlog:
+            self._backlog, self.backlogs = True, self.backlogs + 1
+        self.backlog_samples += 1
+        self._last_late = now
+        z = self.estimator.step(pos, vel)
+        law = self.controller
+        if not isinstance(law, UdeSlidingModeController):
+            return
+        if again and self._nominal is None and isinstance(law.gains, Gains):
+            self._nominal, self.starved_episodes = law.gains, self.starved_episodes + 1
+            law.set_gains(self._starved(law.gains))
+        if self._nominal is not None:
+            self._starved_until = now + self.starved_release
+        assert self._latest is not None  # this sample's, set before
+        law.step(z, self._u_m(self._latest[2]))
+
+    def _starved(self, gains: Gains) -> Gains:
+        """The gains while starved (k at most half of 1/Ts, well inside what Gains accepts)."""
+        k = min(gains.k * self.starved_k_factor, 0.5 / self.sample_time)
+        return dataclasses.replace(gains, k=k, tau=gains.tau * self.starved_tau_factor)
 
     def _catch_up(self, pos0: np.ndarray, pos1: np.ndarray, stamp0: int, stamp1: int) -> bool:
         """Advance over samples that never arrived, so that the estimator and the
@@ -411,6 +475,7 @@ class ControllerRuntime:
             return ControlOutput(0.0, [])  # the timer triggers: frozen as on a measurement
         z = self.estimator.step(pos, vel)
         u_m = self._u_m(stamp)
+        self._backlog = False
         if self._next_law is not None:
             self._take_next_law(z, float(u_m))
         out: ControlStep = self.controller.step(z, u_m)
@@ -501,6 +566,13 @@ class ControllerRuntime:
             "rejected": {k: v for k, v in self.rejected.items() if v},
             "timeouts": self.timeouts,
             "resyncs": self.resyncs,
+            "backlogs": self.backlogs,
+            "backlog_samples": self.backlog_samples,
+            "starved_episodes": self.starved_episodes,
+            "starved": self._nominal is not None,
+            "starved_tau_factor": self.starved_tau_factor,
+            "starved_k_factor": self.starved_k_factor,
+            "starved_release_s": self.starved_release,
             "reinitialisations": self.reinitialisations,
             "law": self.controller.law,
             "law_switches": self.law_switches,

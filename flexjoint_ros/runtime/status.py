@@ -109,6 +109,11 @@ def controller_status(d: Mapping[str, Any], *, stale: bool, new_rejections: int,
         return WARN, f"ignored {new_rejections} measurements in the last second: {last_reason}"
     if not d.get("steps"):
         return OK, "waiting for joint_states"
+    if d.get("starved"):
+        return WARN, (f"starved: measurements came late in a burst ({d.get('backlogs')} backlogs, "
+                      f"{d.get('backlog_samples')} samples too late for a command); "
+                      f"{d.get('starved_tau_factor')} x tau and {d.get('starved_k_factor')} x k until none has "
+                      f"come for {d.get('starved_release_s')} s")  # fmt: skip
     return OK, f"controlling, {d['steps']} steps"
 
 
