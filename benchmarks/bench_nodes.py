@@ -20,7 +20,8 @@ in the same run, and each target of issue 17 is printed with its verdict:
    with the recorder apart, and as separate processes;
 5. free-running (``--free-running``, the plant and the controller composed):
    CPU per sample of the loop against the composed bare pair's per cycle,
-   on-time share against the run's own sleeping-loop floor, latency p99;
+   on-time share against a sleeping loop beside it in the same seconds (the
+   verdict) and the run's own 1 s floor before its start, latency p99;
 6. the controller's timer trigger in paced lockstep (a timer on /clock).
 """
 
@@ -211,19 +212,23 @@ def main() -> None:
             goal = f" (target >= {target:g}: {_verdict(rtf >= target)})" if target else ""
             print(f"unpaced lockstep, {label}, {a.short:g} s: real-time factor {rtf:.2f}{goal}; {_cpu_line(s)}")
         # 5. free-running, composed
-        s = flexjoint_run(a.short, tmp, "free", "--free-running")
+        s = flexjoint_run(a.short, tmp, "free", "--free-running", beside=True)
         rt, cpu = s["real_time"], s["cpu"]
         loop = cpu["plant+controller"]["us_per_sample"]
         ratio = loop / pairs[1]["cpu_us_per_cycle"]
         own = rt.get("floor") or {}
-        gap = 100 * (own.get("on_time_fraction", float("nan")) - rt["on_time_fraction"])
+        beside = 100 * s["_beside"]["on_time_fraction"]
+        gap = beside - 100 * rt["on_time_fraction"]
+        own_gap = 100 * (own.get("on_time_fraction", float("nan")) - rt["on_time_fraction"])
         p99 = s["latency_p99_s"]
         print(f"free-running, composed, {a.short:g} s:")
         print(f"  CPU of the loop {loop:.0f} us/sample = {ratio:.2f} x the composed bare pair's per cycle "
               f"(target <= 1.3: {_verdict(ratio <= 1.3)}); {_cpu_line(s)}")  # fmt: skip
-        print(f"  on time {100 * rt['on_time_fraction']:.2f} % against the run's own sleeping-loop floor "
-              f"{100 * own.get('on_time_fraction', float('nan')):.2f} %: {gap:.2f} points below "
-              f"(target <= 0.5: {_verdict(gap <= 0.5)})")  # fmt: skip
+        print(f"  on time {100 * rt['on_time_fraction']:.2f} % (skipped samples count as late) against the "
+              f"sleeping loop beside it, in the same seconds, {beside:.2f} %: {gap:.2f} points below (target <= "
+              f"0.5: {_verdict(gap <= 0.5)}); against the run's own 1 s floor before its start "
+              f"{100 * own.get('on_time_fraction', float('nan')):.2f} %: {own_gap:.2f} points "
+              f"({_verdict(own_gap <= 0.5)})")  # fmt: skip
         print(f"  latency p50 {_ms(s['latency_p50_s'])}, p99 {_ms(p99)} (target <= 1 ms: {_verdict(p99 <= 1e-3)})")
         # 6. the timer trigger on simulated time
         s = flexjoint_run(a.short, tmp, "timer", changes={"controller": {"trigger": "timer"}})
