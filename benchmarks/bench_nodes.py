@@ -18,7 +18,7 @@ in the same run, and each target of issue 17 is printed with its verdict:
 3. the same with one busy process beside it (and a floor beside it too);
 4. unpaced lockstep (``--rtf 0``): the real-time factor composed (one process),
    with the recorder apart, and as separate processes;
-5. free-running (``--free-running``, the plant and the controller composed):
+5. free-running (``--free-running``, the plant, the controller and the recorder composed):
    CPU per sample of the loop against the composed bare pair's per cycle,
    on-time share against a sleeping loop beside it in the same seconds (the
    verdict) and the run's own 1 s floor before its start, latency p99;
@@ -211,10 +211,11 @@ def main() -> None:
             rtf = s["real_time"]["real_time_factor"]
             goal = f" (target >= {target:g}: {_verdict(rtf >= target)})" if target else ""
             print(f"unpaced lockstep, {label}, {a.short:g} s: real-time factor {rtf:.2f}{goal}; {_cpu_line(s)}")
-        # 5. free-running, composed
+        # 5. free-running, composed (with the recorder, as flexjoint run starts it)
         s = flexjoint_run(a.short, tmp, "free", "--free-running", beside=True)
         rt, cpu = s["real_time"], s["cpu"]
-        loop = cpu["plant+controller"]["us_per_sample"]
+        host = next(k for k in cpu if "plant" in k)  # "plant+controller+recorder": composed, as run starts it
+        loop = cpu[host]["us_per_sample"]
         ratio = loop / pairs[1]["cpu_us_per_cycle"]
         own = rt.get("floor") or {}
         beside = 100 * s["_beside"]["on_time_fraction"]
@@ -222,8 +223,8 @@ def main() -> None:
         own_gap = 100 * (own.get("on_time_fraction", float("nan")) - rt["on_time_fraction"])
         p99 = s["latency_p99_s"]
         print(f"free-running, composed, {a.short:g} s:")
-        print(f"  CPU of the loop {loop:.0f} us/sample = {ratio:.2f} x the composed bare pair's per cycle "
-              f"(target <= 1.3: {_verdict(ratio <= 1.3)}); {_cpu_line(s)}")  # fmt: skip
+        print(f"  CPU of the loop's process ({host}) {loop:.0f} us/sample = {ratio:.2f} x the composed bare "
+              f"pair's per cycle (target <= 1.3: {_verdict(ratio <= 1.3)}); {_cpu_line(s)}")  # fmt: skip
         print(f"  on time {100 * rt['on_time_fraction']:.2f} % (skipped samples count as late) against the "
               f"sleeping loop beside it, in the same seconds, {beside:.2f} %: {gap:.2f} points below (target <= "
               f"0.5: {_verdict(gap <= 0.5)}); against the run's own 1 s floor before its start "

@@ -1,5 +1,5 @@
 """The loop (plant and controller composed in one process) and, with ``record:=true``, the recorder
-(in lockstep composed with them: the ``bench`` process, as ``flexjoint run`` starts it).
+(composed with them: the ``bench`` process, as ``flexjoint run`` starts it).
 
     ros2 launch flexjoint_ros flexjoint.launch.py [record:=true] [bag:=DIR] [k:=5.0] [tau:=0.01]
         [lockstep:=true|false] [rtf:=1.0] [separate:=true] [namespace:=/bench1] [params_file:=FILE]
@@ -64,8 +64,8 @@ def _number(text: str, name: str, kind: type[float] | type[int]) -> float:
         raise ParameterError(msg) from None
 
 
-def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]], bool]:
-    """The parameters file, each node's overrides, validated as the nodes will, and lockstep."""
+def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]]]:
+    """The parameters file and each node's overrides, validated as the nodes will."""
     params_file = Path(get("params_file")) if get("params_file") else default_params_file()
     over: dict[str, dict[str, Any]] = {"plant": {}, "controller": {}, "recorder": {}, "live": {}}
     for node, key, arg, kind in (
@@ -83,14 +83,13 @@ def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]], bool]:
     if get("bag"):
         over["recorder"]["output"] = get("bag")
     loaded = load_params_file(params_file, namespace=get("namespace") or "/")
-    configs = {}
     for node, values in over.items():
-        try:
-            configs[node] = CONFIGS[node].from_params({**loaded.get(node, {}), **values})
+        try:  # each node's validator, as the node will run it: a bad value stops the launch here
+            CONFIGS[node].from_params({**loaded.get(node, {}), **values})
         except ParameterError as exc:
             msg = f"{params_file}: {node}: {exc}"
             raise ConfigError(msg) from None
-    return params_file, over, bool(getattr(configs["plant"], "lockstep", False))
+    return params_file, over
 
 
 def _colcon_executable(name: str) -> bool:
@@ -133,13 +132,13 @@ def _nodes(context: LaunchContext) -> list[Any]:
     def get(name: str) -> str:
         return LaunchConfiguration(name).perform(context).strip()
 
-    params_file, over, lockstep = _overrides(get)
+    params_file, over = _overrides(get)
     ns = get("namespace")
     ns = namespace_prefix(ns)
     record = _flag(get("record"), "record")
     if _flag(get("separate"), "separate"):
         procs = {"plant": over["plant"], "controller": over["controller"]}
-    elif record and lockstep:  # composed: one set of -p / dict parameters for all (each takes its own)
+    elif record:  # composed: one set of -p / dict parameters for all (each takes its own)
         procs = {"bench": {**over["plant"], **over["controller"], **over["recorder"]}}
         record = False
     else:

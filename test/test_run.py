@@ -159,8 +159,16 @@ def test_a_node_that_cannot_start_fails_the_run_with_its_name_and_log(tmp_path):
     params.write_text('recorder:\n  ros__parameters:\n    topics: ["bad topic name!"]\n')
     proc = _run(tmp_path, "--duration", "1", "--params-file", str(params))
     assert proc.returncode != 0
-    assert "recorder exited during start-up" in proc.stderr
+    assert "bench (plant, controller, recorder) exited during start-up" in proc.stderr  # the nodes it hosts
     assert "invalid topic" in proc.stderr
+
+
+def test_a_composed_node_not_discovered_in_time_is_named_in_its_process_without_a_traceback(tmp_path):
+    # (it was a KeyError: the recorder has no process of its own when composed)
+    proc = _run(tmp_path, "--duration", "1", "--startup-timeout", "0.3", "--no-plots")
+    assert proc.returncode == 2
+    assert "flexjoint run: error: bench (recorder) was not discovered within 0.3 s" in proc.stderr
+    assert "Traceback" not in proc.stderr
 
 
 def test_a_bad_params_file_stops_the_run_before_anything_starts(tmp_path):
@@ -269,7 +277,8 @@ def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
 
 
 @pytest.mark.root
-def test_a_full_disk_stops_the_run_truthfully_and_keeps_every_flushed_chunk(small_disk, tmp_path):
+@pytest.mark.parametrize("mode", ["--lockstep", "--free-running"])
+def test_a_full_disk_stops_the_run_truthfully_and_keeps_every_flushed_chunk(small_disk, tmp_path, mode):
     import struct
 
     from mcap.exceptions import McapError
@@ -281,7 +290,7 @@ def test_a_full_disk_stops_the_run_truthfully_and_keeps_every_flushed_chunk(smal
     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "60"]
     params = tmp_path / "p.yaml"  # small chunks, flushed often: what a full disk costs is small
     params.write_text("recorder:\n  ros__parameters:\n    chunk_size: 4096\n    flush_period: 0.05\n")
-    cmd += ["--record-loop", "--no-plots", "--params-file", str(params)]
+    cmd += ["--record-loop", "--no-plots", "--params-file", str(params), mode]  # the recorder composed in either
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr

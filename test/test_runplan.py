@@ -31,7 +31,8 @@ def test_the_default_plan_is_paced_lockstep_composed_and_records_the_loops_own_t
     [
         (("--rtf", "0"), "lockstep, as fast as it can", {"bench"}),
         (("--rtf", "0", "--recorder-apart"), "lockstep, as fast as it can", {"recorder", "loop"}),
-        (("--free-running",), "free-running", {"recorder", "loop"}),
+        (("--free-running",), "free-running", {"bench"}),
+        (("--free-running", "--recorder-apart"), "free-running", {"recorder", "loop"}),
         (("--free-running", "--separate"), "free-running", {"recorder", "plant", "controller"}),
         (("--rtf", "2", "--separate"), "lockstep, paced at 2x real time", {"recorder", "plant", "controller"}),
     ],

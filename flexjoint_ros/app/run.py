@@ -1,8 +1,8 @@
 """``flexjoint run``: the loop and its recorder, end to end, as a short supervisor of named steps.
 
 1. **plan** (:func:`flexjoint_ros.app.runplan.plan_run`, pure): the configs, the processes, the mode;
-2. **start**: every process at once (lockstep: the plant, the controller and the recorder composed
-   in one; free-running: the plant and the controller in one, the recorder apart; ``--separate``),
+2. **start**: every process at once (the plant, the controller and the recorder composed in one;
+   ``--recorder-apart``, ``--separate``),
    each discovered and matched before the plant may step;
 3. **supervise**: until the plant has stepped its duration; a process that dies, a recording that
    fails or (lockstep) a controller missing for ``--stall-timeout`` ends the run with one line;
@@ -142,7 +142,14 @@ class _Run:
         if hosts_recorder and self.running and (why := _recording_failure(self, self.monitor.diag)):
             raise RunError(why)
         if proc is not None:
-            raise self.procs.failure(proc, "exited during start-up" if not self.running else "died during the run")
+            what = "exited during start-up" if not self.running else "died during the run"
+            raise self.procs.failure(proc, what, self.plan.processes.get(proc, ()))
+
+
+def _node_failure(r: _Run, node: str, what: str) -> RunError:
+    """``node`` failed to come up: named in its process (composed: ``bench (recorder) ...``)."""
+    host = r.plan.host(node)
+    return r.procs.failure(host, what if host == node else f"({node}) {what}")
 
 
 def _start(r: _Run, timeout: float) -> None:
@@ -152,10 +159,10 @@ def _start(r: _Run, timeout: float) -> None:
     for proc in plan.processes:
         r.procs.start(proc)
     if not monitor.spin_until(lambda: "recorder" in monitor.ready, timeout, r.check):
-        raise r.procs.failure("recorder", f"was not discovered within {timeout:g} s")
+        raise _node_failure(r, "recorder", f"was not discovered within {timeout:g} s")
     for node, topic in (("plant", "joint_states"), ("controller", "motor_voltage")):
         if not monitor.spin_until(functools.partial(monitor.has_publisher, plan.fqn(topic)), timeout, r.check):
-            raise r.procs.failure(plan.host(node), f"({node}) was not discovered within {timeout:g} s")
+            raise _node_failure(r, node, f"was not discovered within {timeout:g} s")
 
     def matched() -> bool:
         """The recorder reads every topic, and the writers see it (no first batch lost)."""
@@ -167,7 +174,7 @@ def _start(r: _Run, timeout: float) -> None:
         return recorder and writers
 
     if not monitor.spin_until(matched, timeout, r.check):
-        raise r.procs.failure("recorder", f"did not match {plan.needed_topics} within {timeout:g} s")
+        raise _node_failure(r, "recorder", f"did not match {plan.needed_topics} within {timeout:g} s")
     if plan.live and not monitor.spin_until(lambda: "live" in monitor.ready, timeout, r.check):
         raise r.procs.failure("live", f"was not discovered within {timeout:g} s")
     monitor.start_plant()
@@ -314,14 +321,31 @@ def _recording_failure(r: _Run, plant: dict[str, Any]) -> str | None:
 
     bag = r.bag
     rec = final_counters(r.logs).get("recorder") or {}
-    if not rec.get("failed"):
+    # The recorder's last line may be cut short: its log is on the disk that filled (--out) and,
+    # composed, shares it with the loop's lines. The error line it wrote when the write failed is
+    # earlier and short.
+    failed = rec.get("failed") or _logged(r.log_of("recorder"), RECORDING_STOPPED)
+    if not failed:
         return None
-    reason = str(rec["failed"]).split(": cannot write: ", 1)[-1].split(";", 1)[0]
+    reason = str(failed).split(": cannot write: ", 1)[-1].split(";", 1)[0]
     kept = messages_on_disk(bag)
     return (
         f"recording stopped at t = {float(plant.get('t', 0.0)):.2f} s: {reason}; {kept} messages are safely on "
         f"disk in {bag}; the loop was stopped (0 V); rebuild the bag with `flexjoint recover {bag}`"
     )
+
+
+#: what the recorder logs when a write fails (nodes/recorder_node.py), followed by the reason
+RECORDING_STOPPED = "[recorder]: recording stopped: "
+
+
+def _logged(log: Path, marker: str) -> str | None:
+    """What follows ``marker`` on the last line of ``log`` that has it."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    return next((line.split(marker, 1)[1] for line in reversed(lines) if marker in line), None)
 
 
 def _plant_done(log: Path) -> bool:
@@ -580,7 +604,7 @@ def add_run_parser(sub: Any) -> None:
     sp.add_argument(
         "--recorder-apart",
         action="store_true",
-        help="lockstep: the recorder as a process of its own (default: composed with the plant and the controller)",
+        help="the recorder as a process of its own (default: composed with the plant and the controller)",
     )
     sp.add_argument("--namespace", default=None, help="ROS namespace of the run's nodes and topics (e.g. /bench1)")
     sp.add_argument(

@@ -2,10 +2,9 @@
 
 :func:`plan_run` reads the parameters file, applies the command-line options
 over it, checks every node's values with the nodes' own validators, and says
-which processes host which nodes (lockstep: the plant, the controller and the
-recorder composed in one ``bench`` process; free-running: the plant and the
-controller in one ``loop`` process, the recorder apart; ``--recorder-apart``,
-``--separate``: one process each), the mode (lockstep on
+which processes host which nodes (the plant, the controller and the recorder
+composed in one ``bench`` process, in either mode; ``--recorder-apart``: the
+recorder apart from a ``loop`` process; ``--separate``: one process each), the mode (lockstep on
 simulated time by default, ``--free-running`` on the wall clock), the pace
 (``--rtf``), the namespace, what the recorder records and what a healthy run
 must show before the plant may start.
@@ -174,11 +173,12 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
     processes: dict[str, tuple[str, ...]] = {"recorder": ("recorder",)}
     if args.separate:
         processes |= {"plant": ("plant",), "controller": ("controller",)}
-    elif lockstep and not getattr(args, "recorder_apart", False):
+    elif not getattr(args, "recorder_apart", False):
         # One process for the bench: every 1 kHz message reaches the recorder within the
         # process, with no wake-up of another (measured here: 0.53-0.59 cores in all
-        # against 0.78-0.80 with the recorder apart). Free-running keeps the recorder
-        # apart: its disk writes stay out of the timed loop's thread.
+        # against 0.78-0.80 with the recorder apart, lockstep). Free-running too, since a
+        # chunk closes in 0.3-0.8 ms (io/bag.py): 0.41-0.46 cores against 0.72, on time as
+        # the sleeping loop beside it or better, latency p99 0.63-0.67 ms against 0.79-0.83.
         processes = {"bench": ("plant", "controller", "recorder")}
     else:
         processes["loop"] = ("plant", "controller")

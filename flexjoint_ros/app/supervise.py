@@ -58,11 +58,13 @@ class Processes:
                 return node
         return None
 
-    def failure(self, node: str, what: str) -> RunError:
+    def failure(self, node: str, what: str, hosts: Sequence[str] = ()) -> RunError:
+        """``node`` (a process) ended; ``hosts``: the nodes composed in it, named too."""
         rc = self.procs[node].poll()
         status = f" (exit code {rc})" if rc is not None else ""
+        name = f"{node} ({', '.join(hosts)})" if hosts and tuple(hosts) != (node,) else node
         return RunError(
-            f"{node} {what}{status}; its last log lines ({self.logs / (node + '.log')}):\n"
+            f"{name} {what}{status}; its last log lines ({self.logs / (node + '.log')}):\n"
             + _tail(self.logs / f"{node}.log")
         )
 

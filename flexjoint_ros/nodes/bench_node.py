@@ -1,9 +1,10 @@
 """``bench``: the plant, the controller and the recorder composed in one process, on one executor.
 
-What ``flexjoint run`` starts in lockstep: as ``loop`` (the plant and the
-controller), with the recorder beside them, so that every 1 kHz message reaches
-it within the process, without waking another (measured here: 0.53-0.59 cores
-for the whole default run against 0.78-0.80 with the recorder apart). Each
+What ``flexjoint run`` starts, in lockstep and free-running alike: as ``loop``
+(the plant and the controller), with the recorder beside them, so that every
+1 kHz message reaches it within the process, without waking another (measured
+here: 0.53-0.59 cores for the whole default run against 0.78-0.80 with the
+recorder apart; free-running 0.41-0.46 against 0.72). Each
 node keeps its names, topics, parameters and ``/diagnostics`` status; the
 recorder takes what is queued for it before the bag closes, as alone.
 
