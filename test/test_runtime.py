@@ -488,7 +488,7 @@ def test_the_starved_gains_go_back_to_the_gains_as_set_and_keep_a_change_made_me
     run_with_fault(make_plant(), c, 1500, fault="starve", first=200, samples=30, period=60)
     assert c.diagnostics()["starved"] and c.controller.gains == Gains(10.0, 0.02, TS)
     c.set_gains_and_command(Gains(4.0, 0.015, TS))  # a live change while starved: slowed too, and kept
-    assert c.controller.gains == Gains(8.0, 0.03, TS)
+    assert c.controller.gains == Gains(8.0, 0.03, TS) and c.gain_changes[-1][1:] == (4.0, 0.015)  # as accepted
     run_with_fault(make_plant(), c, 1500, t0=1002.0)  # on time again, from 0.5 s after the last backlog
     assert not c.diagnostics()["starved"] and c.controller.gains == Gains(4.0, 0.015, TS)
 

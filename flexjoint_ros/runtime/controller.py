@@ -165,11 +165,11 @@ class ControllerRuntime:
     def set_gains_and_command(self, gains: Gains | None = None, command: Command | None = None) -> None:
         """A live parameter change, applied between two steps."""
         if gains is not None:
+            self.gain_changes.append((self.steps, gains.k, gains.tau))  # as accepted, starved or not
             if self._nominal is not None:  # starved: the new gains, slowed down until it is over
                 self._nominal, gains = gains, self._starved(gains)
             if isinstance(self.controller, UdeSlidingModeController):  # state feedback has no k, tau
                 self.controller.set_gains(gains)
-            self.gain_changes.append((self.steps, gains.k, gains.tau))
         if command is not None:
             self.command = command
             self.override = None
