@@ -380,8 +380,9 @@ def test_a_storm_of_1000_parameter_sets_keeps_the_loop_and_only_accepted_gains_a
     # and caught up over the ones a newer sample had overtaken (its reader keeps the
     # newest); under a storm of service calls on two cores that is not every sample
     # (3390 stepped + 1308 caught up over of 5024 in one run; in another a single gap
-    # over measurement_timeout, re-initialised), but the loop never stops.
-    assert c["steps"] + c["missed"] >= 0.85 * d["steps"], (c, d)
+    # over measurement_timeout, re-initialised), but the loop never stops. Samples that came
+    # late in a burst are stepped too, without a command (backlog_samples: runtime/controller.py).
+    assert c["steps"] + c["missed"] + c["backlog_samples"] >= 0.85 * d["steps"], (c, d)
 
 
 def test_realtime_priority_puts_the_loop_thread_on_sched_fifo_or_says_why_not():

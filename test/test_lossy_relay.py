@@ -91,7 +91,7 @@ def test_a_lossy_link_between_the_nodes_is_caught_up_over_without_a_trip_or_a_re
     # the controller stepped over every lost sample (interpolated, not sent) and never restarted
     assert ctrl["reinitialisations"] == 0 and ctrl["timeouts"] == 0
     assert ctrl["missed"] >= lost_samples, (ctrl["missed"], lost_samples)
-    assert ctrl["steps"] + ctrl["missed"] >= samples
+    assert ctrl["steps"] + ctrl["missed"] + ctrl["backlog_samples"] >= samples  # (a late burst: stepped, no command)
     # tracking: within the free-running bound of the clean loop (test_nodes.py), loss or not
     bound = float(
         simulate_sampled(

@@ -61,10 +61,11 @@ def _check(tmp_path, proc, duration):
     assert set(summary) >= FIELDS
     # Every step the controller made and every sample the plant published is in the
     # bag (the batched topics, read back by an independent reader), and together
-    # with the samples it caught up over, the controller accounted for every sample.
+    # with the samples it caught up over and those it took late in a burst (stepped, no
+    # command: a backlog's), the controller accounted for every sample.
     ctrl, plant = summary["controller"], summary["plant"]
     assert summary["control_steps"] == ctrl["steps"]
-    assert ctrl["steps"] + ctrl["missed"] >= 0.95 * duration / 1e-3, ctrl
+    assert ctrl["steps"] + ctrl["missed"] + ctrl["backlog_samples"] >= 0.95 * duration / 1e-3, ctrl
     state = read_bag(out / "bag")["/plant/state"]
     # one stamped JointState per sample, named by its columns (plottable by Foxglove and PlotJuggler)
     assert state.msgtype == "sensor_msgs/msg/JointState"
