@@ -91,12 +91,9 @@ def holds() -> None:
 def starvation() -> None:
     """The controller stopped ``stop`` of every ``period`` ms (a machine too busy for it), with the
     starved gains (2 x tau, 2 x k while backlogs come) and without them (the loop before them)."""
-    from flexjoint_ros.runtime.controller import INTERNALS_LABELS
-
     plant, c, _ = shipped()
     quiet = run_with_fault(plant, c, STEPS)
-    y_m = np.full(quiet.tip.shape, np.nan)  # the reference model's tip angle, the same in every run
-    y_m[np.array(quiet.row_samples) - 1] = np.array(quiet.rows)[:, INTERNALS_LABELS.split(",").index("zm1")]
+    y_m = quiet.model_tip  # the reference model's tip angle, the same in every run
     quiet_e = np.nanmax(np.abs(quiet.tip - y_m)[1000:])
     print(f"\nstarved controller: max |true tip - reference| against the quiet run's {quiet_e:.4f} rad")
     print("(stopped / period)       starved gains: max |e|   at the limit    without them: max |e|   at the limit")
@@ -107,12 +104,8 @@ def starvation() -> None:
             c.starved_k_factor = c.starved_tau_factor = factor
             run = run_with_fault(plant, c, STEPS, fault="starve", first=1000, samples=stop, period=period)
             e = np.nanmax(np.abs(run.tip - y_m)[1000:])
-            at = np.abs(run.u[1000:]) >= 9.999
-            longest = run_length = 0
-            for a in at:
-                run_length = run_length + 1 if a else 0
-                longest = max(longest, run_length)
-            cells.append(f"{e:7.3f} rad = {e / quiet_e:4.2f} x   {int(at.sum()):3d} samples, {longest} ms")
+            at, longest = int((np.abs(run.u[1000:]) >= 9.999).sum()), run.longest_at_limit(9.999, 1000)
+            cells.append(f"{e:7.3f} rad = {e / quiet_e:4.2f} x   {at:3d} samples, {longest} ms")
         print(f"{stop:>8} / {period} ms        {cells[0]}        {cells[1]}")
 
 

@@ -18,7 +18,6 @@ from flexjoint_ros.core.model import QuanserParams, phase_model, physical_matric
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 from flexjoint_ros.runtime import ControllerRuntime, PlantRuntime
-from flexjoint_ros.runtime.controller import INTERNALS_LABELS
 from flexjoint_ros.runtime.inject import run_with_fault
 from flexjoint_ros.runtime.stats import Percentiles
 
@@ -452,35 +451,25 @@ def shipped_loop(fault: str, first: int, n: int, *, told: bool = False, steps: i
 
 def _starved_loop(stop: int, period: int, *, factors: float = 2.0, steps: int = 10_000):
     """The shipped set-point free-running, its controller stopped ``stop`` of every ``period``
-    samples from 1 s on (runtime/inject.py ``starve``): the true tip, the command, the controller."""
+    samples from 1 s on (runtime/inject.py ``starve``): the run and the controller."""
     c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
     c.starved_k_factor = c.starved_tau_factor = factors
-    run = run_with_fault(make_plant(), c, steps, fault="starve", first=1000, samples=stop, period=period)
-    return run.tip, run.u, c
-
-
-def _longest_run(flags: np.ndarray) -> int:
-    longest = run = 0
-    for f in flags:
-        run = run + 1 if f else 0
-        longest = max(longest, run)
-    return longest
+    return run_with_fault(make_plant(), c, steps, fault="starve", first=1000, samples=stop, period=period), c
 
 
 @pytest.mark.parametrize(("stop", "period"), [(45, 85), (30, 60), (10, 20)])
 def test_a_starved_controller_stays_within_three_times_its_quiet_error_and_off_the_limit(stop, period):
     c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
     quiet = run_with_fault(make_plant(), c, 10_000)
-    y_m = np.full(quiet.tip.shape, np.nan)  # the reference model's tip angle, the same in every run
-    y_m[np.array(quiet.row_samples) - 1] = np.array(quiet.rows)[:, INTERNALS_LABELS.split(",").index("zm1")]
+    y_m = quiet.model_tip  # the reference model's tip angle, the same in every run
     quiet_e = np.nanmax(np.abs(quiet.tip - y_m)[1000:])
-    tip, u, c = _starved_loop(stop, period)
+    run, c = _starved_loop(stop, period)
     assert c.starved_episodes >= 1 and c.backlogs > 10
-    assert np.nanmax(np.abs(tip - y_m)[1000:]) <= 3 * quiet_e
-    assert _longest_run(np.abs(u[1000:]) >= 10.0 - 1e-9) <= 5  # samples (ms) at the limit in a row
+    assert np.nanmax(np.abs(run.tip - y_m)[1000:]) <= 3 * quiet_e
+    assert run.longest_at_limit(10.0 - 1e-9, 1000) <= 5  # samples (ms) at the limit in a row
     if stop == 45:  # without the slowed UDE and the stiffer surface: 5 times, and 5 ms at the limit
-        tip, u, _ = _starved_loop(stop, period, factors=1.0)
-        assert np.nanmax(np.abs(tip - y_m)[1000:]) > 4 * quiet_e
+        run, _ = _starved_loop(stop, period, factors=1.0)
+        assert np.nanmax(np.abs(run.tip - y_m)[1000:]) > 4 * quiet_e
 
 
 def test_the_starved_gains_go_back_to_the_gains_as_set_and_keep_a_change_made_meanwhile():

@@ -22,7 +22,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,6 +50,8 @@ FINAL_MARKERS = {
     "recorder": "recorder stopped: ",
     "live": "live stopped: ",
 }
+#: What the recorder logs when a write fails (nodes/recorder_node.py), followed by the reason.
+RECORDING_STOPPED = "[recorder]: recording stopped: "
 #: Free-running: the machine's own floor (a sleeping loop) is measured this long before the nodes start.
 FLOOR_S = 1.0
 #: the Foxglove layout of the live view (and of a recorded bag), in the package's share/ and the source tree
@@ -324,7 +326,7 @@ def _recording_failure(r: _Run, plant: dict[str, Any]) -> str | None:
     # The recorder's last line may be cut short: its log is on the disk that filled (--out) and,
     # composed, shares it with the loop's lines. The error line it wrote when the write failed is
     # earlier and short.
-    failed = rec.get("failed") or _logged(r.log_of("recorder"), RECORDING_STOPPED)
+    failed = rec.get("failed") or _after_last(_log_lines(r.log_of("recorder")), RECORDING_STOPPED)
     if not failed:
         return None
     reason = str(failed).split(": cannot write: ", 1)[-1].split(";", 1)[0]
@@ -335,16 +337,15 @@ def _recording_failure(r: _Run, plant: dict[str, Any]) -> str | None:
     )
 
 
-#: what the recorder logs when a write fails (nodes/recorder_node.py), followed by the reason
-RECORDING_STOPPED = "[recorder]: recording stopped: "
-
-
-def _logged(log: Path, marker: str) -> str | None:
-    """What follows ``marker`` on the last line of ``log`` that has it."""
+def _log_lines(log: Path) -> list[str]:
     try:
-        lines = log.read_text(errors="replace").splitlines()
+        return log.read_text(errors="replace").splitlines()
     except OSError:
-        return None
+        return []
+
+
+def _after_last(lines: Sequence[str], marker: str) -> str | None:
+    """What follows ``marker`` on the last of ``lines`` that has it, else None."""
     return next((line.split(marker, 1)[1] for line in reversed(lines) if marker in line), None)
 
 
@@ -379,18 +380,13 @@ def _own_cpu() -> float:
 def final_counters(logs: Path) -> dict[str, dict[str, Any]]:
     """Each node's last counters, from the JSON of its final log line (in whichever process's log:
     composed, the plant and the controller share one)."""
-    texts = []
-    for log in sorted(logs.glob("*.log")):
-        with contextlib.suppress(OSError):
-            texts.append(log.read_text(errors="replace").splitlines())
+    texts = [_log_lines(log) for log in sorted(logs.glob("*.log"))]
     out: dict[str, dict[str, Any]] = {}
     for node, marker in FINAL_MARKERS.items():
         for lines in texts:
-            for line in reversed(lines):
-                if marker in line:
-                    with contextlib.suppress(ValueError):
-                        out[node] = json.loads(line.split(marker, 1)[1])
-                    break
+            if (text := _after_last(lines, marker)) is not None:
+                with contextlib.suppress(ValueError):
+                    out[node] = json.loads(text)
             if node in out:
                 break
     return out

@@ -68,7 +68,7 @@ class _FlushingMcapWriter(McapWriter):
         message: 2.2-4 ms for the loop's 4000 messages a second, on the loop's
         own thread when the recorder is composed with it, enough to make the
         next samples late); ``struct.pack`` of the whole index takes a tenth of it.
-        ``test_bag`` checks the file against rosbags' own ``close_chunk``.
+        ``test_cdr.py`` checks the file against rosbags' own ``close_chunk``.
         """
         chunk, bio = self.chunk, self.bio
         size = chunk.bio.tell()

@@ -118,7 +118,7 @@ def encode_diagnostics(
     0.3-0.7 ms on the loop's own thread, three times a second when the nodes are
     composed. Every field after the stamp is a string, a byte or a sequence of
     strings, so the bytes follow from the alignment rule alone (the tests check
-    them against rclpy's serializer).
+    them against rosbags' serializer, and rclpy reads them back).
     """
     sec, nsec = divmod(stamp_ns, 1_000_000_000)
     buf = bytearray(_STAMP.pack(sec, nsec))

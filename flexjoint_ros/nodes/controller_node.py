@@ -117,9 +117,9 @@ class ControllerNode(entry.LoopNode):
             self.internals.flush()  # the plant stopped or stalled: no step waits in a batch
             what = "holding (lockstep)" if self.cfg.lockstep else "commanding 0 V"
             self.get_logger().warn(f"no good measurement for {self.cfg.measurement_timeout:g} s: {what}")
-        # lockstep: the status goes in the slack after a command (0.1 s late at most), not before one
+        # lockstep: the status goes in the slack after a command, not before one
         now, sent, self._sent = time.monotonic(), self._sent, False
-        if now >= self._next_diag and (sent or not self.cfg.lockstep or now >= self._next_diag + 0.1):
+        if entry.status_due(now, self._next_diag, sent or not self.cfg.lockstep):
             self._next_diag, d = now + (1.0 if self.rt.started else 0.2), self.diagnostics()  # 5 Hz until started
             n, self._reported = self._rejected - self._reported, self._rejected
             status = controller_status(d, stale=self.rt.stale, new_rejections=n, last_reason=self.rt.last_reason)

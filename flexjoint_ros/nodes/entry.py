@@ -256,6 +256,16 @@ def _teardown(nodes: Sequence[Node], rc: int, *, limit_s: float = 5.0) -> None:
         os._exit(rc)
 
 
+#: A status due while the loop is busy waits this long at most for its slack (nodes' ``poll``).
+STATUS_GRACE_S = 0.1
+
+
+def status_due(now: float, due: float, slack: bool) -> bool:
+    """Send the periodic status now? Once ``due``, in the loop's slack (paced lockstep: after a
+    round trip, so that its 0.3-1 ms delays no sample), or ``STATUS_GRACE_S`` later regardless."""
+    return now >= due and (slack or now >= due + STATUS_GRACE_S)
+
+
 def log_change(node: Node, on: bool, warning: str, back: str) -> None:
     """A condition that came (a warning) or went (info). Two call sites: rclpy refuses a
     change of severity at one."""

@@ -103,8 +103,8 @@ class PlantNode(entry.LoopNode):
             rt.watchdog_active, lambda: f"no command for {timeout:g} s: hold 0 V", lambda: "commands are back"
         )
         # 5 Hz until started; a hold at once (for the controller). Paced: in the slack before a due sample
-        slack = not self.rt.paced or self.rt.pending_due() is not None or now >= self._next_diag + 0.1
-        if (now >= self._next_diag and slack) or self.rt.holding != self._held:
+        slack = not self.rt.paced or self.rt.pending_due() is not None
+        if entry.status_due(now, self._next_diag, slack) or self.rt.holding != self._held:
             self._next_diag, self._held = now + (1.0 if self.rt.started else 0.2), self.rt.holding
             self._send_status()
 

@@ -338,7 +338,7 @@ RECORDER_PARAMS: tuple[ParamSpec, ...] = (
         "once full or flush_period old",
         range=(1024, 1 << 20),
     ),
-    # 0.25 s: composed with the loop, a chunk of its 4000 messages a second closes in 0.3-0.5 ms, within a
+    # 0.25 s: composed with the loop, a chunk of its 4000 messages a second closes in 0.3-0.8 ms, within a
     # sample's slack (1 s chunks took 1.1-1.9 ms on the loop's thread and made the next samples late)
     _p("flush_period", 0.25, "close and flush the open chunk at least this often, s", range=(0.01, 3600.0)),
     _p("compression", "none", "MCAP chunk compression: 'none' or 'zstd'"),

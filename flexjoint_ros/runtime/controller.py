@@ -350,6 +350,7 @@ class ControllerRuntime:
             if behind > self.backlog_after * self.sample_time:
                 self._take_late(pos, vel, now)
                 return None
+            self._backlog = False  # on time: the next late sample starts another backlog
             if self._nominal is not None and now >= self._starved_until:
                 if isinstance(self.controller, UdeSlidingModeController):  # (a law switched meanwhile: no UDE)
                     self.controller.set_gains(self._nominal)  # bumplessly back to the gains as set
@@ -475,7 +476,6 @@ class ControllerRuntime:
             return ControlOutput(0.0, [])  # the timer triggers: frozen as on a measurement
         z = self.estimator.step(pos, vel)
         u_m = self._u_m(stamp)
-        self._backlog = False
         if self._next_law is not None:
             self._take_next_law(z, float(u_m))
         out: ControlStep = self.controller.step(z, u_m)

@@ -23,6 +23,7 @@ __all__ = ["FAULTS", "FaultRun", "run_with_fault"]
 
 FAULTS = ("none", "controller", "plant", "hold", "starve")
 _E_HAT = INTERNALS_LABELS.split(",").index("e_hat")
+_ZM1 = INTERNALS_LABELS.split(",").index("zm1")
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,22 @@ class FaultRun:
     rows: list[list[float]]
     row_samples: list[int]
     plant: PlantRuntime
+
+    @property
+    def model_tip(self) -> NDArray[np.float64]:
+        """The reference model's tip angle per sample (``zm1`` of the row sent at it), NaN where none."""
+        out = np.full(self.tip.shape, math.nan)
+        if self.rows:
+            out[np.asarray(self.row_samples) - 1] = np.asarray(self.rows)[:, _ZM1]
+        return out
+
+    def longest_at_limit(self, volts: float, first: int = 0) -> int:
+        """The longest run of samples, from sample ``first`` on, whose command was at least ``volts`` in size."""
+        longest = run = 0
+        for at in np.abs(self.u[first:]) >= volts:
+            run = run + 1 if at else 0
+            longest = max(longest, run)
+        return longest
 
 
 def run_with_fault(
