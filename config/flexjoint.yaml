@@ -49,6 +49,9 @@
     arm_inertia_scale: 1.0
     # true viscous damping Beq / nominal
     damping_scale: 1.0
+    # the link's own viscous damping B_arm between hub and arm, N*m*s/rad (0: none, as the paper and Quanser's
+    # config_rotflex.m; the controller's model has none); the arm's damping ratio is B_arm / (2 sqrt(Ks Jarm))
+    link_damping: 0.0
     # [theta, alpha, theta_dot, alpha_dot] at start, rad and rad/s
     initial_state: [0.0, 0.0, 0.0, 0.0]
     # stop stepping after this much simulated time, s (0: run until stopped)
@@ -72,10 +75,16 @@
     # 'measurement': one control step per new joint_states (lowest latency); 'timer': a timer at rate_hz -- lockstep:
     # on simulated time (/clock), each step on the sample of its instant (the same results); free-running: on the wall clock
     trigger: "measurement"
-    # reference model preset: 'unit_dc' (y_m settles at u_m: a tip-angle set-point) or 'paper' (eq. 39, which integrates u_m: the paper's ramp)
-    # The default is a set-point demo: the tip swings between +20 and -20 deg every 2.5 s (the model settles to 95 % in 2 s).
+    # the closed loop the law makes the plant follow: 'unit_dc' (y_m settles at u_m, a tip-angle set-point, in
+    # about 2.3 s), 'paper' (eq. 39, which integrates u_m: the paper's ramp), 'courseware' (unit DC, the state
+    # feedback's default poles 20, 0.6, 30, 40) or 'poles' (unit DC, reference_poles); changed bumplessly while
+    # running (live)
+    # The default is a set-point demo: the tip swings between +20 and -20 deg every 2.5 s.
     # The paper's ramp: reference_model "paper", command_shape "step", command_amplitude 1.0.
     reference_model: "unit_dc"
+    # reference_model 'poles': [wn rad/s, zeta, p3 rad/s, p4 rad/s], the pair -zeta wn +/- j wn sqrt(1 - zeta^2)
+    # (zeta in (0, 1]) and -p3, -p4, as feedback_poles; a unit-DC model that the sampled loop can follow (live)
+    reference_poles: [20.0, 0.6, 30.0, 40.0]
     # u_m(t): 'step', 'square', 'sine' or 'ramp' (amplitude per second) (live)
     command_shape: "square"
     # u_m amplitude (rad with unit_dc: 0.35 = 20 deg) (live)

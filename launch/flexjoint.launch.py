@@ -38,6 +38,8 @@ ARGUMENTS = {
     "k": ("", "sliding-surface pole, 1/s (overrides the file)"),
     "tau": ("", "UDE time constant, s (overrides the file)"),
     "law": ("", "control law: ude_smc, smc or state_feedback (overrides the file)"),
+    "reference": ("", "reference model: unit_dc, paper, courseware or poles (overrides the file)"),
+    "reference_poles": ("", "the reference model by its poles, [wn, zeta, p3, p4], e.g. [20.0, 0.6, 30.0, 40.0]"),
     "lockstep": ("", "true: simulated time (the shipped file's choice); false: free-running on the wall clock"),
     "rtf": ("", "lockstep: real-time factor (1: paced to the wall clock; 0: as fast as it can)"),
     "separate": ("false", "true: the plant and the controller as two processes (default: composed in one)"),
@@ -64,6 +66,18 @@ def _number(text: str, name: str, kind: type[float] | type[int]) -> float:
         raise ParameterError(msg) from None
 
 
+def _poles(text: str) -> list[float]:
+    """``reference_poles:=[20.0, 0.6, 30.0, 40.0]`` (or ``20,0.6,30,40``): four numbers."""
+    try:
+        vals = [float(v) for v in text.strip("[] ").replace(" ", "").split(",") if v]
+    except ValueError:
+        vals = []
+    if len(vals) != 4:
+        msg = f"reference_poles:={text!r} must be four numbers [wn, zeta, p3, p4]"
+        raise ParameterError(msg)
+    return vals
+
+
 def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]]]:
     """The parameters file and each node's overrides, validated as the nodes will."""
     params_file = Path(get("params_file")) if get("params_file") else default_params_file()
@@ -78,6 +92,11 @@ def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]]]:
             over[node][key] = _number(get(arg), arg, kind)
     if get("law"):
         over["controller"]["law"] = get("law")  # checked below, as the node checks it
+    if get("reference"):
+        over["controller"]["reference_model"] = get("reference")
+    if get("reference_poles"):
+        over["controller"]["reference_model"] = get("reference") or "poles"
+        over["controller"]["reference_poles"] = _poles(get("reference_poles"))
     if get("lockstep"):
         over["plant"]["lockstep"] = over["controller"]["lockstep"] = _flag(get("lockstep"), "lockstep")
     if get("bag"):

@@ -113,5 +113,5 @@ def test_paper_reference_integrates_and_unit_dc_reference_has_unit_gain():
 
 
 def test_unknown_reference_preset_is_refused_with_the_choices():
-    with pytest.raises(ParameterError, match=r"unknown reference model 'fast'.*\['paper', 'unit_dc'\]"):
+    with pytest.raises(ParameterError, match=r"unknown reference model 'fast'.*\['courseware', 'paper', 'unit_dc'\]"):
         reference_preset("fast")

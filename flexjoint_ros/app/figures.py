@@ -90,7 +90,7 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
         ax.plot(true_t, tip_now, lw=0.8, label="tip angle y (true)")
     ax.plot(t, it[:, I_ZM][:, 0], "--", label="reference model $y_m$")
     title = "tip angle"
-    if (run.controller or {}).get("reference_model") == "unit_dc":  # u_m is then a tip angle
+    if (run.controller or {}).get("reference_model") in ("unit_dc", "courseware", "poles"):  # u_m: a tip angle
         ax.step(t, it[:, I_UM], where="post", color="k", lw=0.8, ls=":", label="set-point $u_m$")
         rad, frac, at = (summary[k] for k in ("tip_past_set_point_rad", "tip_past_set_point_fraction",
                                                "tip_past_set_point_at_s"))  # fmt: skip

@@ -167,7 +167,7 @@ def summarize(run: RunData) -> dict[str, Any]:
         idx, tip = joined
         true_e = tip - it[idx, I_ZM][:, 0]  # the true tip angle minus y_m
         # a set-point where the model has unit DC gain (u_m is the tip angle asked for): its excursion
-        if (run.controller or {}).get("reference_model") == "unit_dc":
+        if (run.controller or {}).get("reference_model") in ("unit_dc", "courseware", "poles"):  # unit DC
             past = tip_excursion_at(it[idx, I_UM], tip)
     e = true_e if true_e is not None else it[:, I_ERR]
     stamps = it[:, I_STAMP]

@@ -544,6 +544,18 @@ def _json_default(x: Any) -> Any:
     return str(x)
 
 
+def _four_floats(text: str) -> list[float]:
+    """``--reference-poles``: four comma-separated numbers."""
+    try:
+        vals = [float(v) for v in text.replace(" ", ",").split(",") if v]
+    except ValueError:
+        vals = []
+    if len(vals) != 4:
+        msg = f"need four numbers WN,ZETA,P3,P4 (e.g. 20,0.6,30,40), got {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return vals
+
+
 def add_run_parser(sub: Any) -> None:
     sp = sub.add_parser("run", help="the loop and its recorder, end to end: a recorded closed-loop run")
     sp.add_argument("--out", type=Path, default=None, help="run directory (default: a new out/run_YYYYmmdd_HHMMSS)")
@@ -553,10 +565,19 @@ def add_run_parser(sub: Any) -> None:
     sp.add_argument("--tau", type=float, default=None, help="UDE time constant, s (overrides the file)")
     sp.add_argument(
         "--reference",
-        choices=["unit_dc", "paper"],
+        choices=["unit_dc", "paper", "courseware", "poles"],
         default=None,
         help="reference model (overrides the file): unit_dc, a tip-angle set-point (the default file's); "
-        "paper, eq. 39, which integrates u_m (the paper's ramp: --reference paper --command step --amplitude 1)",
+        "paper, eq. 39, which integrates u_m (the paper's ramp: --reference paper --command step --amplitude 1); "
+        "courseware, unit DC with the state feedback's poles; poles: --reference-poles",
+    )
+    sp.add_argument(
+        "--reference-poles",
+        type=_four_floats,
+        default=None,
+        metavar="WN,ZETA,P3,P4",
+        help="the reference model by its poles (sets --reference poles): the pair -zeta wn +/- j wn sqrt(1-zeta^2) "
+        "and -p3, -p4, unit DC gain; e.g. 20,0.6,30,40 (the state feedback's)",
     )
     sp.add_argument(
         "--law",

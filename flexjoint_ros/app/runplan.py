@@ -132,6 +132,11 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
     for opt, key in (("reference", "reference_model"), ("command_shape", "command_shape"), ("law", "law")):
         if getattr(args, opt, None) is not None:
             ctrl[key] = getattr(args, opt, None)
+    if getattr(args, "reference_poles", None) is not None:
+        if getattr(args, "reference", None) not in (None, "poles"):
+            msg = f"--reference-poles builds the reference model: it excludes --reference {args.reference}"
+            raise ParameterError(msg)
+        ctrl["reference_model"], ctrl["reference_poles"] = "poles", [float(v) for v in args.reference_poles]
     for opt, key in (("amplitude", "command_amplitude"), ("period", "command_period")):
         if getattr(args, opt) is not None:
             ctrl[key] = float(getattr(args, opt))

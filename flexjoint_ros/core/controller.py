@@ -245,25 +245,19 @@ class UdeSlidingModeController:
         self.voltage_limit = voltage_limit
         self.anti_windup = anti_windup
         self.plant = plant
-        self.reference = reference
         self.use_ude = use_ude
         self.batch = batch
         self._b4 = plant.b4
         self._inv_btb = 1.0 / plant.b4**2
-        self.L = (np.asarray(plant.a) - np.asarray(reference.am)) / plant.b4
-        self.M = reference.bm4 / plant.b4
-        # zeta_dot = -b'A_m z - b'B_m u_m = -b4 (am . z) - b4 bm4 u_m
-        self._zeta_z = -plant.b4 * np.asarray(reference.am)
-        self._zeta_u = -plant.b4 * reference.bm4
         self.Ts: float = self._check(gains)[1]
         poles = [finite_positive("recovery_poles", q, " rad/s") for q in recovery_poles]
         if len(poles) != 4:
             msg = f"recovery_poles needs 4 values (rad/s, as -p), got {len(poles)}"
             raise ParameterError(msg)
         self.recovery_samples = max(3, round(finite_positive("recovery_time", recovery_time, " s") / self.Ts))
-        # prod (s + p_i) = s^4 + c3 s^3 + c2 s^2 + c1 s + c0, as a last row minus the model's
+        # prod (s + p_i) = s^4 + c3 s^3 + c2 s^2 + c1 s + c0, as a last row (minus the model's: _use)
         row = -np.poly(-np.array(poles))[:0:-1]
-        self._recovery_row = row - np.asarray(reference.am)
+        self._recovery_last_row = row
         # The error the recovery makes decay, predicted (e_dot = A_r e, exactly per sample):
         # z_m + e_pred is the trajectory the loop is made to follow, from the joint's state
         # to the model at rest; it is what the step reports as z_m while recovering.
@@ -277,9 +271,28 @@ class UdeSlidingModeController:
         self._last_sigma: FloatArray | float = 0.0
         self._last_u_n: FloatArray | float = 0.0
         self.set_gains(gains)
+        self._use(reference)
+        self.reset(np.zeros(4) if batch is None else np.zeros((batch, 4)))
+
+    def _use(self, reference: ReferenceModel) -> None:
+        """The terms that depend on the reference model."""
+        plant = self.plant
+        self.reference = reference
+        self.L = (np.asarray(plant.a) - np.asarray(reference.am)) / plant.b4
+        self.M = reference.bm4 / plant.b4
+        # zeta_dot = -b'A_m z - b'B_m u_m = -b4 (am . z) - b4 bm4 u_m
+        self._zeta_z = -plant.b4 * np.asarray(reference.am)
+        self._zeta_u = -plant.b4 * reference.bm4
+        self._recovery_row = self._recovery_last_row - np.asarray(reference.am)
         self._Adm, self._Bdm = discretize_zoh(reference.A, reference.B, self.Ts)
         self._AdmT = np.ascontiguousarray(self._Adm.T)
-        self.reset(np.zeros(4) if batch is None else np.zeros((batch, 4)))
+
+    def set_reference(self, reference: ReferenceModel) -> None:
+        """Follow ``reference`` from the next step on. The model's state z_m, zeta and the integral
+        of sigma are carried over: y_m and its derivatives go on from where they are (no jump),
+        sigma is unchanged, and from there the new model's dynamics take over. The step this makes
+        in u (L and M change) is the caller's to fade (``ControllerRuntime``)."""
+        self._use(reference)
 
     @property
     def gains(self) -> Gains | tuple[Gains, ...]:

@@ -18,7 +18,7 @@ from flexjoint_ros.core.command import Command
 from flexjoint_ros.core.controller import Gains, UdeSlidingModeController
 from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ, PhaseEstimator
 from flexjoint_ros.core.linalg import rows_times
-from flexjoint_ros.core.model import PhaseModel, QuanserParams, ReferenceModel, physical_matrices
+from flexjoint_ros.core.model import PhaseModel, QuanserParams, ReferenceModel, phase_model, physical_matrices
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
 from flexjoint_ros.core.scalar import run_scalar
 from flexjoint_ros.core.statefeedback import StateFeedbackController
@@ -26,7 +26,16 @@ from flexjoint_ros.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["LAWS", "RigVariations", "SampledResult", "SampledScenario", "simulate_sampled"]
+__all__ = [
+    "FOLLOW_MAX_VOLTS",
+    "FOLLOW_STEP_RAD",
+    "LAWS",
+    "RigVariations",
+    "SampledResult",
+    "SampledScenario",
+    "check_followable",
+    "simulate_sampled",
+]
 
 LAWS = ("ude_smc", "smc", "state_feedback")
 
@@ -344,3 +353,50 @@ def _finite(res: SampledResult) -> SampledResult:
     if not np.all(np.isfinite(res.rms_tracking_error)):
         res.rms_tracking_error = np.where(np.isfinite(res.rms_tracking_error), res.rms_tracking_error, math.inf)
     return res
+
+
+#: The check of a reference model against the sampled loop: a step this large (rad) ...
+FOLLOW_STEP_RAD = 0.02
+#: ... on the nominal plant must never ask the amplifier for more than this (V, Quanser's DAC limit).
+FOLLOW_MAX_VOLTS = 10.0
+
+
+def check_followable(
+    reference: ReferenceModel,
+    gains: Gains,
+    *,
+    cutoffs_hz: tuple[float, float] = DEFAULT_CUTOFFS_HZ,
+    filter_damping: float = 0.9,
+    counts_per_rev: int = 4096,
+) -> float:
+    """The largest |u| the sampled loop asks for to follow ``reference`` on a small step; raises
+    ParameterError where that reaches the amplifier's limit: the model is faster than this loop
+    (its sample time, its quantised encoders, its filtered velocities) can follow.
+
+    A fast model has large gains L = (a - a_m)/b4 on the estimated state, whose quantisation
+    noise then fills the amplifier's range: with the state feedback's poles scaled up, 1.75 x
+    (poles to 70 rad/s) asks 8.7 V on a 0.02 rad step, 2 x (80 rad/s) 10 V. The run: 1 s of the
+    nominal Quanser plant, 4096-count encoders, no disturbance, no limit, the step at t = 0.
+    """
+    p = QuanserParams()
+    sc = SampledScenario(
+        phase_model(p),
+        reference,
+        gains,
+        duration=1.0,
+        true_params=p,
+        voltage_limit=None,
+        counts_per_rev=counts_per_rev,
+        cutoffs_hz=cutoffs_hz,
+        filter_damping=filter_damping,
+        command=Command("step", FOLLOW_STEP_RAD),
+    )
+    peak = float(simulate_sampled(sc).max_abs_voltage)
+    if not peak < FOLLOW_MAX_VOLTS:
+        msg = (
+            f"reference model {reference.name!r} is faster than the loop can follow at Ts={gains.sample_time:g} s: "
+            f"on a {FOLLOW_STEP_RAD:g} rad step the law asks {peak:.3g} V (the amplifier gives "
+            f"{FOLLOW_MAX_VOLTS:g}), mostly the encoders' quantisation times the model's gains; slow its poles"
+        )
+        raise ParameterError(msg)
+    return peak

@@ -25,7 +25,7 @@ from scipy.signal import place_poles
 
 from flexjoint_ros.core.controller import ControlStep
 from flexjoint_ros.core.linalg import rows_times
-from flexjoint_ros.core.model import QuanserParams, phase_transform, physical_state_space
+from flexjoint_ros.core.model import QuanserParams, phase_transform, physical_state_space, pole_spec
 from flexjoint_ros.core.validate import finite_positive
 from flexjoint_ros.errors import ParameterError
 
@@ -40,18 +40,7 @@ COURSEWARE_POLES: tuple[complex, ...] = (complex(-12.0, 16.0), complex(-12.0, -1
 def design_poles(spec: Sequence[float]) -> tuple[complex, ...]:
     """``[wn, zeta, p3, p4]`` (the courseware's way of saying them) to the four poles: the pair
     ``-zeta wn +/- j wn sqrt(1 - zeta^2)`` (``0 < zeta < 1``) and ``-p3``, ``-p4``."""
-    if len(spec) != 4:
-        msg = f"need [wn, zeta, p3, p4], got {list(spec)!r}"
-        raise ParameterError(msg)
-    wn, zeta, p3, p4 = (float(v) for v in spec)
-    finite_positive("wn", wn, " rad/s")
-    if not 0.0 < zeta < 1.0:
-        msg = f"zeta={zeta!r} must be in (0, 1): the dominant pair is complex"
-        raise ParameterError(msg)
-    finite_positive("p3", p3, " rad/s")
-    finite_positive("p4", p4, " rad/s")
-    re, im = -zeta * wn, wn * math.sqrt(1.0 - zeta * zeta)
-    return (complex(re, im), complex(re, -im), complex(-p3), complex(-p4))
+    return pole_spec(spec, name="feedback_poles", complex_pair=True)
 
 
 def place_gain(A: ArrayLike, B: ArrayLike, poles: Sequence[complex]) -> FloatArray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from flexjoint_ros.core.controller import UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
-from flexjoint_ros.core.model import QuanserParams, phase_model, reference_preset
+from flexjoint_ros.core.model import QuanserParams, phase_model
 from flexjoint_ros.core.statefeedback import StateFeedbackController
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig
 from flexjoint_ros.runtime.controller import ControllerRuntime
@@ -38,7 +38,7 @@ def controller_law(cfg: ControllerConfig) -> UdeSlidingModeController | StateFee
         )
     return UdeSlidingModeController(
         phase_model(nominal),
-        reference_preset(cfg.reference_model),
+        cfg.reference,
         cfg.gains,
         use_ude=cfg.law == "ude_smc",
         voltage_limit=cfg.voltage_limit,

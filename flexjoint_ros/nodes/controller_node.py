@@ -73,6 +73,8 @@ class ControllerNode(entry.LoopNode):
         self.rt.set_gains_and_command(gains, new.command if changed else None)
         if new.law != old.law or (new.law == "state_feedback" and new.feedback_gain != old.feedback_gain):
             self.rt.switch_law(build.controller_law(new))  # bumpless (ControllerRuntime.switch_law)
+        if new.reference != old.reference:
+            self.rt.set_reference(new.reference)  # bumpless (ControllerRuntime.set_reference)
 
     def _on_reference(self, msg: Float64) -> None:
         if not self.rt.on_reference(msg.data):

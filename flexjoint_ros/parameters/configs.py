@@ -8,6 +8,7 @@ rule they break. Nothing here imports ROS.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Mapping
@@ -18,14 +19,18 @@ from flexjoint_ros.core.command import COMMAND_SHAPES, Command
 from flexjoint_ros.core.controller import ANTI_WINDUP, Gains
 from flexjoint_ros.core.filters import check_filter
 from flexjoint_ros.core.model import (
+    REFERENCE_PRESETS,
     QuanserParams,
+    ReferenceModel,
+    check_reference_sampling,
     phase_model,
     physical_matrices,
     physical_state_space,
     reference_preset,
+    unit_dc_reference,
 )
 from flexjoint_ros.core.plant import Disturbance, PlantSimulator
-from flexjoint_ros.core.sampled import LAWS, SampledScenario
+from flexjoint_ros.core.sampled import LAWS, SampledScenario, check_followable
 from flexjoint_ros.core.statefeedback import design_poles, lqr_gain, place_gain
 from flexjoint_ros.core.validate import closest, short
 from flexjoint_ros.errors import ParameterError
@@ -136,6 +141,7 @@ class PlantConfig:
     stiffness_scale: float
     arm_inertia_scale: float
     damping_scale: float
+    link_damping: float
     initial_state: list[float]
     duration: float
     exclusive_command: bool
@@ -169,7 +175,8 @@ class PlantConfig:
 
     @property
     def true_params(self) -> QuanserParams:
-        return QuanserParams().scaled(Ks=self.stiffness_scale, Jarm=self.arm_inertia_scale, Beq=self.damping_scale)
+        scaled = QuanserParams().scaled(Ks=self.stiffness_scale, Jarm=self.arm_inertia_scale, Beq=self.damping_scale)
+        return dataclasses.replace(scaled, Barm=self.link_damping)
 
     @property
     def disturbance(self) -> Disturbance:
@@ -250,9 +257,34 @@ def _feedback_gain(
         else:
             K = place_gain(A, B, design_poles(poles))
     except ParameterError as exc:
-        msg = f"{'lqr_q, lqr_r' if design == 'lqr' else 'feedback_poles'}: {exc}"
+        head = "lqr_q, lqr_r" if design == "lqr" else "feedback_poles"
+        msg = str(exc) if str(exc).startswith(head) else f"{head}: {exc}"  # design_poles names it already
         raise ParameterError(msg) from None
     return (float(K[0]), float(K[1]), float(K[2]), float(K[3]))
+
+
+#: The reference_model parameter's values: the presets, and 'poles' (from reference_poles).
+REFERENCE_MODELS = (*REFERENCE_PRESETS, "poles")
+
+
+@functools.lru_cache(maxsize=32)
+def _reference(
+    model: str, poles: tuple[float, ...], gains: Gains, cutoffs: tuple[float, ...], damping: float
+) -> ReferenceModel:
+    """The model ``model`` names. ``poles`` are checked whichever it is (a live switch to 'poles'
+    must not fail on them): against the sample time, and by the loop itself
+    (:func:`check_followable`, 6 ms, kept). The presets are the package's own designs."""
+    assert gains.sample_time is not None
+    built = unit_dc_reference(poles, "poles")
+    check_reference_sampling(built, gains.sample_time)
+    try:
+        check_followable(built, gains, cutoffs_hz=(cutoffs[0], cutoffs[1]), filter_damping=damping)
+    except ParameterError as exc:
+        msg = f"reference_poles {list(poles)}: {exc}"
+        raise ParameterError(msg) from None
+    ref = built if model == "poles" else reference_preset(model)
+    check_reference_sampling(ref, gains.sample_time)
+    return ref
 
 
 @dataclass(frozen=True)
@@ -265,6 +297,7 @@ class ControllerConfig:
     tau: float
     trigger: str
     reference_model: str
+    reference_poles: list[float]
     command_shape: str
     command_amplitude: float
     command_period: float
@@ -295,13 +328,13 @@ class ControllerConfig:
         check_joint_names(self.joint_names)
         _check_safe_gains(self.k, self.tau, self.sample_time)  # within them the core's Gains holds too
         self.command  # noqa: B018
-        reference_preset(self.reference_model)
         _check_choice("trigger", self.trigger, ("measurement", "timer"))
         _check_choice("velocity_source", self.velocity_source, ("filter", "message"))
         if len(self.filter_cutoffs_hz) != 2:
             msg = f"filter_cutoffs_hz must be [servo, arm], got {self.filter_cutoffs_hz}"
             raise ParameterError(msg)
         check_filter(self.filter_cutoffs_hz, sample_time=self.sample_time, damping=self.filter_damping)
+        self.reference  # noqa: B018  (reference_poles are checked whatever the model: a switch must not fail)
         _check_loop(
             rate_hz=self.rate_hz,
             timeout_name="measurement_timeout",
@@ -326,6 +359,13 @@ class ControllerConfig:
     def feedback_gain(self) -> tuple[float, float, float, float]:
         """The state-feedback gain K on [theta, alpha, theta_dot, alpha_dot] these parameters design."""
         return _feedback_gain(self.feedback_design, tuple(self.feedback_poles), tuple(self.lqr_q), self.lqr_r)
+
+    @property
+    def reference(self) -> ReferenceModel:
+        """The reference model these parameters name, checked against the sample time."""
+        _check_choice("reference_model", self.reference_model, REFERENCE_MODELS)
+        cutoffs = tuple(float(c) for c in self.filter_cutoffs_hz)
+        return _reference(self.reference_model, tuple(self.reference_poles), self.gains, cutoffs, self.filter_damping)
 
     @property
     def command(self) -> Command:
@@ -409,7 +449,7 @@ def offline_scenario(
     x0 = plant.initial_state
     return SampledScenario(
         nominal=phase_model(QuanserParams()),
-        reference=reference_preset(controller.reference_model),
+        reference=controller.reference,
         gains=controller.gains,
         duration=duration,
         true_params=plant.true_params,

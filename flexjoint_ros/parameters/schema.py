@@ -200,6 +200,13 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p("stiffness_scale", 1.0, "true joint stiffness Ks / nominal", range=(0.01, 100.0)),
     _p("arm_inertia_scale", 1.0, "true arm inertia Jarm / nominal", range=(0.01, 100.0)),
     _p("damping_scale", 1.0, "true viscous damping Beq / nominal", range=(0.01, 100.0)),
+    _p(
+        "link_damping",
+        0.0,
+        "the link's own viscous damping B_arm between hub and arm, N*m*s/rad (0: none, as the paper and Quanser's "
+        "config_rotflex.m; the controller's model has none); the arm's damping ratio is B_arm / (2 sqrt(Ks Jarm))",
+        range=(0.0, 1.0),
+    ),
     _p("initial_state", [0.0, 0.0, 0.0, 0.0], "[theta, alpha, theta_dot, alpha_dot] at start, rad and rad/s"),
     _p("duration", 0.0, "stop stepping after this much simulated time, s (0: run until stopped)", range=(0.0, 1e7)),
     _EXCLUSIVE_SPEC,
@@ -228,8 +235,18 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     _p(
         "reference_model",
         "unit_dc",
-        "reference model preset: 'unit_dc' (y_m settles at u_m: a tip-angle set-point) "
-        "or 'paper' (eq. 39, which integrates u_m: the paper's ramp)",
+        "the closed loop the law makes the plant follow: 'unit_dc' (y_m settles at u_m, a tip-angle set-point, "
+        "in about 2.3 s), 'paper' (eq. 39, which integrates u_m: the paper's ramp), 'courseware' (unit DC, the "
+        "state feedback's default poles 20, 0.6, 30, 40) or 'poles' (unit DC, reference_poles); changed "
+        "bumplessly while running (the model's state is carried over)",
+        live=True,
+    ),
+    _p(
+        "reference_poles",
+        [20.0, 0.6, 30.0, 40.0],
+        "reference_model 'poles': [wn rad/s, zeta, p3 rad/s, p4 rad/s], the pair -zeta wn +/- j wn sqrt(1 - zeta^2) "
+        "(zeta in (0, 1]) and -p3, -p4, as feedback_poles; a unit-DC model that the sampled loop can follow",
+        live=True,
     ),
     _p("command_shape", "square", "u_m(t): 'step', 'square', 'sine' or 'ramp' (amplitude per second)", live=True),
     _p("command_amplitude", 0.35, "u_m amplitude (rad with unit_dc: 0.35 = 20 deg)", live=True, range=(-100.0, 100.0)),

@@ -42,6 +42,7 @@ import numpy as np
 from flexjoint_ros.core.command import Command
 from flexjoint_ros.core.controller import ControlStep, Gains, UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
+from flexjoint_ros.core.model import ReferenceModel
 from flexjoint_ros.core.statefeedback import StateFeedbackController
 
 __all__ = ["INTERNALS_LABELS", "JOINT_NAMES", "REASONS", "ControlOutput", "ControllerRuntime"]
@@ -143,6 +144,8 @@ class ControllerRuntime:
     transfer_samples: int = 200
     law_switches: int = 0
     _next_law: UdeSlidingModeController | StateFeedbackController | None = None
+    reference_changes: int = 0
+    _next_reference: ReferenceModel | None = None
     _bump: float = 0.0
     _bump_left: int = 0
     _last_u: float = 0.0
@@ -188,6 +191,13 @@ class ControllerRuntime:
         in u between the old law's last command and the new one's first is faded out over
         ``transfer_samples``."""
         self._next_law = law
+
+    def set_reference(self, reference: ReferenceModel) -> None:
+        """Follow ``reference`` from the next step on, bumplessly: the sliding-mode law carries its
+        model's state over (y_m does not jump, core/controller.py ``set_reference``) and the step
+        in u the new model's gains make is faded out over ``transfer_samples``, as a law switch's.
+        State feedback has no reference model: a later switch builds the law with this one."""
+        self._next_reference = reference
 
     def _take_next_law(self, z: np.ndarray, u_m: float) -> None:
         new, old = self._next_law, self.controller
@@ -478,6 +488,12 @@ class ControllerRuntime:
         u_m = self._u_m(stamp)
         if self._next_law is not None:
             self._take_next_law(z, float(u_m))
+        if self._next_reference is not None:
+            if isinstance(self.controller, UdeSlidingModeController):
+                self.controller.set_reference(self._next_reference)
+                self.reference_changes += 1
+                self._bump_left = -1
+            self._next_reference = None
         out: ControlStep = self.controller.step(z, u_m)
         self.steps += 1
         self._estimates.append(float(out.e_hat))
@@ -576,6 +592,7 @@ class ControllerRuntime:
             "reinitialisations": self.reinitialisations,
             "law": self.controller.law,
             "law_switches": self.law_switches,
+            "reference_changes": self.reference_changes,
             "plant_holds": self.plant_holds,
             "soft_releases": self.soft_releases,
             "held_samples": self.held_samples,
