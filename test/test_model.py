@@ -115,3 +115,136 @@ def test_paper_reference_integrates_and_unit_dc_reference_has_unit_gain():
 def test_unknown_reference_preset_is_refused_with_the_choices():
     with pytest.raises(ParameterError, match=r"unknown reference model 'fast'.*\['courseware', 'paper', 'unit_dc'\]"):
         reference_preset("fast")
+
+
+# --------------------------------------------------------------------------- the reference by its poles
+
+
+def test_a_reference_by_its_poles_has_those_poles_and_unit_dc_gain():
+    from flexjoint_ros.core.model import COURSEWARE_REFERENCE, unit_dc_reference
+
+    for spec in ([20.0, 0.6, 30.0, 40.0], [5.0, 1.0, 8.0, 12.0], [12.0, 0.3, 50.0, 60.0]):
+        wn, zeta, p3, p4 = spec
+        ref = unit_dc_reference(spec)
+        # the poles written out here: the pair -zeta wn +/- j wn sqrt(1 - zeta^2), -p3, -p4
+        pair = -zeta * wn + 1j * wn * np.sqrt(1 - zeta**2)
+        want = np.sort_complex(np.array([pair, np.conj(pair), -p3, -p4]))
+        np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(ref.A)), want, atol=1e-6 * wn)
+        # unit DC: the model's tip at rest under a constant u_m is u_m (-A^-1 B, first entry)
+        assert -np.linalg.solve(ref.A, ref.B)[0] == pytest.approx(1.0, rel=1e-12)
+    # the courseware preset: the state feedback's default poles, -12 +/- 16j, -30, -40
+    np.testing.assert_allclose(
+        np.sort_complex(np.linalg.eigvals(COURSEWARE_REFERENCE.A)),
+        np.sort_complex(np.array([-12 + 16j, -12 - 16j, -30, -40])),
+        atol=1e-9,
+    )
+    assert reference_preset("courseware") is COURSEWARE_REFERENCE
+
+
+@pytest.mark.parametrize(
+    ("poles", "match"),
+    [
+        ([20.0, 0.6, -30.0, 40.0], r"reference_poles: p3=-30.0 rad/s must be > 0: it puts a pole at 30 rad/s"),
+        ([-20.0, 0.6, 30.0, 40.0], r"reference_poles: wn=-20.0 .* not in the left half-plane"),
+        ([20.0, 1.2, 30.0, 40.0], r"reference_poles: zeta=1.2 must be in \(0, 1\]"),
+        ([20.0, 0.0, 30.0, 40.0], r"reference_poles: zeta=0.0 must be in \(0, 1\]"),
+        ([20.0, 0.6, 30.0], r"reference_poles: need \[wn, zeta, p3, p4\]"),
+        ([20.0, 0.6, 30.0, 300.0], r"fastest pole, 300 rad/s, is too fast for the sample time Ts=0.001 s"),
+        ([40.0, 0.6, 60.0, 80.0], r"faster than the loop can follow at Ts=0.001 s: on a 0.02 rad step the law asks"),
+    ],
+)
+def test_a_reference_pole_set_that_cannot_be_followed_is_refused_with_its_reason(poles, match):
+    from flexjoint_ros.parameters import ControllerConfig
+
+    with pytest.raises(ParameterError, match=match):
+        ControllerConfig.from_params({"reference_model": "poles", "reference_poles": poles})
+    # checked whatever the model is: a later switch to 'poles' cannot fail on them
+    with pytest.raises(ParameterError, match=match):
+        ControllerConfig.from_params({"reference_model": "unit_dc", "reference_poles": poles})
+
+
+def test_the_followable_bound_sits_between_the_state_feedbacks_poles_and_twice_them():
+    # the loop asks less than the amplifier's 10 V on a 0.02 rad step with the courseware poles
+    # scaled 1.75 x, and 10 V or more at 2 x (core/sampled.py check_followable)
+    from flexjoint_ros.core.controller import Gains
+    from flexjoint_ros.core.model import unit_dc_reference
+    from flexjoint_ros.core.sampled import check_followable
+
+    gains = Gains(5.0, 0.01, 1e-3)
+    assert check_followable(unit_dc_reference([35.0, 0.6, 52.5, 70.0]), gains) < 10.0
+    with pytest.raises(ParameterError, match="faster than the loop can follow"):
+        check_followable(unit_dc_reference([40.0, 0.6, 60.0, 80.0]), gains)
+
+
+# --------------------------------------------------------------------------- the link's own damping
+
+
+def _damped_ode(p: QuanserParams, volts: float):
+    """The rig with a damped link, written out from the torques (not the package's matrices):
+    Jeq theta'' = Ks alpha + Barm alpha' - Beq_total theta' + motor; Jarm (theta'' + alpha'') =
+    -Ks alpha - Barm alpha'."""
+    f1 = (p.eta_m * p.eta_g * p.Kt * p.Km * p.Kg**2 + p.Beq * p.Rm) / (p.Jeq * p.Rm)
+    f2 = p.eta_m * p.eta_g * p.Kt * p.Kg / (p.Jeq * p.Rm)
+
+    def f(_t, s):
+        theta_dot, alpha, alpha_dot = s[2], s[1], s[3]
+        spring = p.Ks * alpha + p.Barm * alpha_dot
+        theta_dd = spring / p.Jeq - f1 * theta_dot + f2 * volts
+        tip_dd = -spring / p.Jarm
+        return [theta_dot, alpha_dot, theta_dd, tip_dd - theta_dd]
+
+    return f
+
+
+def test_the_exact_step_with_the_links_damping_agrees_with_solve_ivp():
+    from scipy.integrate import solve_ivp
+
+    from flexjoint_ros.core.model import physical_matrices
+    from flexjoint_ros.core.plant import PlantSimulator
+
+    p = QuanserParams(Barm=0.02)
+    A, B = physical_matrices(p, 0.0)
+    sim = PlantSimulator(A, B, sample_time=1e-3, x0=(0.0, 0.05, 0.0, 0.0))
+    for _ in range(300):
+        sim.step(1.5)
+    sol = solve_ivp(_damped_ode(p, 1.5), (0.0, 0.3), [0.0, 0.05, 0.0, 0.0], method="DOP853", rtol=1e-11, atol=1e-13)
+    np.testing.assert_allclose(sim.x, sol.y[:, -1], rtol=0, atol=1e-8)
+    # and T still maps it exactly: T A T^-1 is phase_matrices' A (the damping's two entries included)
+    from flexjoint_ros.core.model import phase_matrices
+
+    As, Bs = physical_state_space(p)
+    Az, Bz = phase_matrices(p)
+    T = phase_transform(p)
+    np.testing.assert_allclose(T @ As @ np.linalg.inv(T), Az, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(T @ Bs, Bz, rtol=1e-12)
+    assert Az[1, 3] == pytest.approx(p.Barm / p.Ks, rel=1e-12)
+
+
+def test_with_the_servo_held_the_link_rings_at_sqrt_ks_over_jarm_and_decays_with_its_damping_ratio():
+    from flexjoint_ros.core.model import physical_matrices
+    from flexjoint_ros.core.plant import PlantSimulator
+
+    # a servo that cannot move: an immense Jeq (F1 and the reaction on theta vanish with it)
+    p = QuanserParams(Barm=0.004, Jeq=1e9)
+    A, B = physical_matrices(p, 0.0)
+    ts = 1e-4
+    sim = PlantSimulator(A, B, sample_time=ts, x0=(0.0, 0.1, 0.0, 0.0))
+    alpha = []
+    for _ in range(20000):
+        alpha.append(sim.x[1])
+        sim.step(0.0)
+    alpha = np.array(alpha)
+    peaks = [i for i in range(1, len(alpha) - 1) if alpha[i - 1] < alpha[i] >= alpha[i + 1] and alpha[i] > 0]
+    period = np.mean(np.diff(peaks)) * ts
+    wn, zeta = np.sqrt(p.Ks / p.Jarm), p.Barm / (2 * np.sqrt(p.Ks * p.Jarm))
+    wd = wn * np.sqrt(1 - zeta**2)
+    assert 2 * np.pi / period == pytest.approx(wd, rel=2e-3)
+    # the logarithmic decrement between successive peaks: 2 pi zeta / sqrt(1 - zeta^2)
+    delta = np.mean(np.log(alpha[peaks[:-1]] / alpha[peaks[1:]]))
+    assert delta / np.sqrt(4 * np.pi**2 + delta**2) == pytest.approx(zeta, rel=1e-2)
+    assert zeta == pytest.approx(0.0303, rel=1e-2)  # 0.004 N m s/rad on the paper's arm
+
+
+def test_a_negative_link_damping_is_refused():
+    with pytest.raises(ParameterError, match=r"Barm \(the link's damping\) must be finite and >= 0"):
+        QuanserParams(Barm=-0.01)

@@ -779,3 +779,40 @@ def test_switching_the_law_while_running_is_bumpless_both_ways():
         assert np.max(np.abs(u[at : at + 500])) <= 10.0
     # and the law switched: state feedback has no surface, the sliding-mode law has one again
     assert np.all(rows[3000:6000, 3] == 0.0) and np.any(rows[6000:, 3] != 0.0)
+
+
+def test_changing_the_reference_model_while_running_is_bumpless_and_the_new_model_takes_over():
+    from scipy.linalg import expm
+
+    from flexjoint_ros.core.model import COURSEWARE_REFERENCE, UNIT_DC_REFERENCE
+
+    def to(ref):
+        return lambda c, _p: c.set_reference(ref)
+
+    c = shipped_controller()
+    rows = closed_loop(c, make_plant(lockstep=True), 9000, events=[(3000, to(COURSEWARE_REFERENCE)), (6000, to(UNIT_DC_REFERENCE))])
+    u, y_m, u_m = rows[:, 1], rows[:, 13], rows[:, 7]
+    assert c.reference_changes == 2 and c.controller.reference is UNIT_DC_REFERENCE
+    chatter = np.max(np.abs(np.diff(u[1000:3000])))
+    glide = np.max(np.abs(np.diff(y_m[1000:3000])))  # y_m's largest move per sample under the first model
+    for at in (3000, 6000):
+        assert abs(u[at] - u[at - 1]) <= chatter, (at, u[at - 1 : at + 2], chatter)
+        # the model's state carried over: y_m goes on smoothly (its second difference is ydd_m Ts^2)
+        assert abs(y_m[at] - 2 * y_m[at - 1] + y_m[at - 2]) <= 0.05 * glide, (at, y_m[at - 2 : at + 1], glide)
+        assert np.max(np.abs(u[at : at + 500])) <= 10.0
+    # from the change on, z_m is the new model's own ZOH response from where the old one left it
+    # (propagated here with scipy's expm, not the package's discretisation)
+    ref = COURSEWARE_REFERENCE
+    n = 5
+    M = np.zeros((n, n))
+    M[:4, :4], M[:4, 4] = ref.A, ref.B
+    E = expm(M * TS)
+    zm = rows[3000, 13:17].copy()  # what the old model's last step left (each row: z_m before its step)
+    for i in range(3001, 3400):
+        zm = E[:4, :4] @ zm + E[:4, 4] * u_m[i - 1]
+        np.testing.assert_allclose(rows[i, 13:17], zm, rtol=1e-9, atol=1e-9)
+    # and the loop follows it: within 2 % of the 0.7 rad edge at 5 s within 0.4 s (the model's 2 % time:
+    # 0.35 s), where the unit-DC model would still be far off
+    tip = rows[:, 9]
+    edge = 5000
+    assert np.all(np.abs(tip[edge + 400 : 6000] - u_m[edge + 400 : 6000]) < 0.02 * 0.7)
