@@ -26,6 +26,14 @@ def _floats(text: str) -> list[float]:
     return vals
 
 
+def _four(text: str) -> list[float]:
+    vals = _floats(text)
+    if len(vals) != 4:
+        msg = f"need four numbers WN,ZETA,P3,P4, got {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return vals
+
+
 def _cmd_paper(args: argparse.Namespace) -> int:
     from flexjoint_ros.app import outdir
     from flexjoint_ros.app.paper import format_table, run_paper
@@ -76,14 +84,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from flexjoint_ros.app import outdir
-    from flexjoint_ros.app.compare import format_ros, format_table, run_compare
+    from flexjoint_ros.app.compare import format_ros, format_tables, run_compare
 
     files = ["compare.json", "compare_trajectories.png", "compare_rms.png", "ros_*"]
     outdir.check(args.out, files, force=args.force, command="compare")  # refused before the work
-    report = run_compare(args.out, plots=not args.no_plots, laws=args.laws, ros=args.ros)
+    report = run_compare(
+        args.out, plots=not args.no_plots, laws=args.laws, ros=args.ros, poles=args.poles, rig=args.rig
+    )
     s = report["settings"]
-    print(f"{s['set_point']}, {s['duration_s']:g} s at 1 kHz, +/-10 V; errors: {s['errors']}")
-    print(format_table(report))
+    print(f"{s['plant']}; {s['set_point']}, {s['duration_s']:g} s at 1 kHz, +/-10 V; errors: {s['errors']}")
+    print(format_tables(report))
     if args.ros:
         print("\n" + format_ros(report))
     runs = f", the runs through the nodes in {args.out}/ros_<law>/" if args.ros else ""
@@ -161,15 +171,33 @@ def build_parser() -> argparse.ArgumentParser:
     ss.set_defaults(func=_cmd_sweep)
 
     sc = sub.add_parser(
-        "compare", help="the UDE sliding-mode law beside the courseware's state feedback, same plant and scenarios"
+        "compare",
+        help="the UDE sliding-mode law beside sliding-mode baselines and the courseware's state feedback, every law "
+        "aimed at the same closed loop",
     )
     sc.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder (default: out/compare)")
     sc.add_argument("--no-plots", action="store_true", help="write compare.json only")
     sc.add_argument(
         "--laws",
         type=lambda text: [v.strip() for v in text.split(",") if v.strip()],
-        default=["ude_smc", "smc", "state_feedback"],
-        help="the laws to compare, comma-separated (default: ude_smc,smc,state_feedback)",
+        default=["ude_smc", "smc", "smc_bl", "state_feedback", "state_feedback_i"],
+        help="the laws to compare, comma-separated (default: all five: ude_smc,smc,smc_bl,state_feedback,"
+        "state_feedback_i)",
+    )
+    sc.add_argument(
+        "--poles",
+        type=_four,
+        default=[20.0, 0.6, 30.0, 40.0],
+        metavar="WN,ZETA,P3,P4",
+        help="the closed loop every law aims at: the state feedback's poles and the matched reference model's "
+        "(default: the courseware's 20,0.6,30,40)",
+    )
+    sc.add_argument(
+        "--rig",
+        choices=["paper", "courseware"],
+        default="paper",
+        help="the rig's parameters, the plant's and the laws' nominal model: the paper's, or the courseware's "
+        "(config_srv02.m / config_rotflex.m: Jarm 1.90e-3, Beq 0.0015; docs/paper.md)",
     )
     sc.add_argument(
         "--ros",

@@ -86,6 +86,7 @@ __all__ = [
     "bumpless_integral",
     "discretize_zoh",
     "integrator_rates",
+    "switching_voltage",
     "ude_voltage",
 ]
 
@@ -163,6 +164,14 @@ def ude_voltage(
     return cast(N, u_eq), cast(N, u_n)  # arrays if any term is one (a batch's sigma always is)
 
 
+def switching_voltage(sigma: N, inv_btb: float, eta: float, phi: float) -> N:
+    """The classical sliding-mode switching term with a boundary layer, ``-eta sat(s / phi)`` with
+    ``s = sigma / b'b`` (V s: ``s_dot = -k s + u_n + e``): ``eta`` (V) must exceed the matched
+    uncertainty and disturbance; inside the layer it is a proportional term ``-(eta/phi) s``."""
+    x = sigma * (inv_btb / phi)
+    return cast(N, -eta * (np.clip(x, -1.0, 1.0) if isinstance(x, np.ndarray) else min(max(x, -1.0), 1.0)))
+
+
 def integrator_rates(anti_windup: str, zeta_dot: N, sigma: N, u_raw: N, u: N, inv_btb: float) -> tuple[N, N]:
     """``(zeta_dot, integral_dot)`` given the clipped ``u`` (the module doc's anti-wind-up modes);
     unclipped (``u == u_raw``) every mode gives ``(zeta_dot, sigma)`` exactly."""
@@ -193,6 +202,8 @@ class LawTerms:
     use_ude: bool
     voltage_limit: float | None
     anti_windup: str
+    switching: tuple[float, float] | None
+    """``(eta, phi)`` of the boundary-layer switching term in place of the UDE (law smc_bl), or None."""
     reference_step: tuple[FloatArray, FloatArray]
     """``(Ad, Bd)``: the reference model per sample, ``z_m' = Ad z_m + Bd u_m``."""
 
@@ -236,7 +247,14 @@ class UdeSlidingModeController:
         anti_windup: str = "back_calculation",
         recovery_poles: Sequence[float] = (30.0, 30.0, 30.0, 30.0),
         recovery_time: float = 2.0,
+        switching: tuple[float, float] | None = None,
     ) -> None:
+        if switching is not None:
+            if use_ude:
+                msg = "switching (the boundary-layer term) replaces the UDE: give use_ude=False with it"
+                raise ParameterError(msg)
+            switching = (finite_positive("eta", switching[0], " V"), finite_positive("phi", switching[1], " V s"))
+        self.switching = switching
         if voltage_limit is not None:
             voltage_limit = finite_positive("voltage_limit", voltage_limit, " V")
         if anti_windup not in ANTI_WINDUP:
@@ -301,7 +319,7 @@ class UdeSlidingModeController:
     @property
     def law(self) -> str:
         """Its name as the ``law`` parameter says it."""
-        return "ude_smc" if self.use_ude else "smc"
+        return "ude_smc" if self.use_ude else "smc" if self.switching is None else "smc_bl"
 
     @property
     def terms(self) -> LawTerms:
@@ -317,6 +335,7 @@ class UdeSlidingModeController:
             use_ude=self.use_ude,
             voltage_limit=self.voltage_limit,
             anti_windup=self.anti_windup,
+            switching=self.switching,
             reference_step=(self._Adm, self._Bdm),
         )
 
@@ -420,6 +439,8 @@ class UdeSlidingModeController:
         Lz: Any = rows_times(z, self.L)  # a number for one loop, an array for a batch
         k, inv_tau = self._k, self._inv_tau
         u_eq, u_n = ude_voltage(Lz, u_m, sigma, self.integral, self.M, k, inv_tau, self._inv_btb, self.use_ude)
+        if self.switching is not None:
+            u_n = switching_voltage(sigma, self._inv_btb, *self.switching)
         recovery, z_m = 0.0, self.z_m
         if self.recovering:
             # w = 1, then down to 0 over the last third (the module doc)

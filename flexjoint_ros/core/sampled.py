@@ -31,6 +31,7 @@ __all__ = [
     "FOLLOW_STEP_RAD",
     "LAWS",
     "RigVariations",
+    "SAMPLED_LAWS",
     "SampledResult",
     "SampledScenario",
     "check_followable",
@@ -38,6 +39,10 @@ __all__ = [
 ]
 
 LAWS = ("ude_smc", "smc", "state_feedback")
+#: The offline loop's laws: the nodes' three, and two baselines for a comparison: ``smc_bl``, the
+#: classical sliding mode (the equivalent control and a boundary-layer switching term, ``switching``),
+#: and ``state_feedback_i``, state feedback with integral action on the tip error (``integral_feedback``).
+SAMPLED_LAWS = (*LAWS, "smc_bl", "state_feedback_i")
 
 
 # --------------------------------------------------------------------------- sampled
@@ -134,18 +139,25 @@ class SampledScenario:
     law: str = "ude_smc"
     #: state_feedback: K on [theta, alpha, theta_dot, alpha_dot]; None: the courseware's poles
     feedback_gain: tuple[float, float, float, float] | None = None
+    #: state_feedback_i: (K, Ki) of u = K (x_d - s) + Ki xi (statefeedback.place_integral_gain)
+    integral_feedback: tuple[tuple[float, float, float, float], float] | None = None
+    #: smc_bl: (eta V, phi V s) of the boundary-layer switching term (controller.switching_voltage)
+    switching: tuple[float, float] = (4.0, 0.04)
     #: Per-run differences of the true rig (a batch only; physical plant). They
     #: replace ``true_params``, ``disturbance`` and ``delay_steps`` run by run.
     variations: RigVariations | None = None
 
     def __post_init__(self) -> None:
-        if self.law not in LAWS:
-            msg = f"law={self.law!r} is not one of {list(LAWS)}"
+        if self.law not in SAMPLED_LAWS:
+            msg = f"law={self.law!r} is not one of {list(SAMPLED_LAWS)}"
             raise ParameterError(msg)
-        if self.law == "state_feedback" and self.true_params is None:
+        if self.law == "state_feedback_i" and self.integral_feedback is None:
+            msg = "law='state_feedback_i' needs integral_feedback: (K, Ki), e.g. from place_integral_gain"
+            raise ParameterError(msg)
+        if self.law.startswith("state_feedback") and self.true_params is None:
             msg = "law='state_feedback' is designed on the physical model: give true_params (the Quanser plant)"
             raise ParameterError(msg)
-        if self.law == "state_feedback" and self.gain_changes:
+        if self.law.startswith("state_feedback") and self.gain_changes:
             msg = "gain_changes change k and tau: law='state_feedback' has neither"
             raise ParameterError(msg)
         if self.variations is not None and self.true_params is None:
@@ -199,9 +211,10 @@ class SampledResult:
 def simulate_sampled(
     scenario: SampledScenario,
     *,
-    record: bool = False,
+    record: bool | str = False,
 ) -> SampledResult:
-    """Run the sampled loop; the tracking error is the true tip angle minus y_m."""
+    """Run the sampled loop; the tracking error is the true tip angle minus y_m. ``record``: the
+    trajectories too; ``"tip"`` (one loop): only ``t``, ``y``, ``y_m`` and ``u``, at half the cost."""
     sc = scenario
     Ts = sc.sample_time
     N = sc.batch
@@ -253,6 +266,12 @@ def simulate_sampled(
         ctrl = StateFeedbackController(
             sc.nominal_params, sample_time=Ts, gain=sc.feedback_gain, voltage_limit=limit, batch=N
         )
+    elif sc.law == "state_feedback_i":
+        assert sc.integral_feedback is not None  # (checked by the scenario)
+        K, Ki = sc.integral_feedback
+        ctrl = StateFeedbackController(
+            sc.nominal_params, sample_time=Ts, gain=K, voltage_limit=limit, batch=N, integral_gain=Ki
+        )
     else:
         ctrl = UdeSlidingModeController(
             sc.nominal,
@@ -262,6 +281,7 @@ def simulate_sampled(
             use_ude=sc.use_ude and sc.law == "ude_smc",
             voltage_limit=limit,
             anti_windup=sc.anti_windup,
+            switching=sc.switching if sc.law == "smc_bl" else None,
         )
     # The controller maps measurements with its *nominal* model's T.
     est = (

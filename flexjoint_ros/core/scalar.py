@@ -24,7 +24,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from flexjoint_ros.core.controller import UdeSlidingModeController, bumpless_integral, integrator_rates, ude_voltage
+from flexjoint_ros.core.controller import (
+    UdeSlidingModeController,
+    bumpless_integral,
+    integrator_rates,
+    switching_voltage,
+    ude_voltage,
+)
 from flexjoint_ros.core.statefeedback import StateFeedbackController
 
 if TYPE_CHECKING:
@@ -82,7 +88,7 @@ def run_scalar(
     ctrl: UdeSlidingModeController | StateFeedbackController,
     est: PhaseEstimator | None,
     *,
-    record: bool,
+    record: bool | str,
     tail: int,
 ) -> tuple[tuple[float, float, float, float, float, float, float], dict[str, list[Any]]]:
     """Run ``sc`` from the objects' present state; returns ``(sum e^2, max|e|, max|sigma|,
@@ -125,14 +131,18 @@ def run_scalar(
     if isinstance(ctrl, StateFeedbackController):
         assert physical  # K is on s = [theta, alpha, theta_dot, alpha_dot], what the physical loop measures
         f0, f1, f2, f3 = _rows(ctrl.K)
+        ki = 0.0 if ctrl.Ki is None else float(ctrl.Ki)  # integral action on the tip error (or none)
+        xi = float(ctrl.xi)
+        ff = 1.0 if ctrl.Ki is None else 0.0  # with integral action the servo form: no set-point feed-forward
         clim, use_ude = ctrl.voltage_limit, False
         z_m = np.multiply.outer(u_ms, ctrl.tip_to_z)  # x_d = [r, 0, 0, 0], in phase variables
         b4 = ibtb = M = bc3 = zu = k = it = zeta = integ = last_sigma = 0.0
         L0 = L1 = L2 = L3 = zz0 = zz1 = zz2 = zz3 = 0.0
-        aw = "none"
+        aw, switching = "none", None
     else:
-        f0 = f1 = f2 = f3 = 0.0
+        f0 = f1 = f2 = f3 = ki = xi = ff = 0.0
         law = ctrl.terms
+        switching = law.switching
         b4, ibtb = law.b4, law.inv_btb
         # The law reads z only as L.z, zeta_z.z and z4: folded with T, three dot products over s.
         L0, L1, L2, L3 = _rows(law.L @ T)
@@ -157,7 +167,8 @@ def run_scalar(
     # per step, stored in place (cheaper than comparing for the maxima each step)
     ys, sigmas, vs, u_ns = ([0.0] * steps for _ in range(4))
     ss: list[tuple[float, float, float, float]] = []
-    voltage, rates = ude_voltage, integrator_rates  # locals: no global lookup per step
+    voltage, rates, switch = ude_voltage, integrator_rates, switching_voltage  # locals: no global lookup per step
+    tip_only = record == "tip"
     next_change = min(changes, default=steps)
     for i, u_m, d0, d1, d2, d3 in zip(range(steps), ums, d0s, d1s, d2s, d3s):
         if i == next_change:
@@ -189,16 +200,20 @@ def run_scalar(
                 s1 = (s1 / res + _RINT - _RINT) * res
                 s2 = (s2 / res + _RINT - _RINT) * res
                 s3 = (s3 / res + _RINT - _RINT) * res
-        if record:
+        if record and not tip_only:
             ss.append((s0, s1, s2, s3))
-        if sf:  # StateFeedbackController.step: x_d = [u_m, 0, 0, 0]
-            u_raw = f0 * (u_m - s0) - f1 * s1 - f2 * s2 - f3 * s3
+        if sf:  # StateFeedbackController.step: x_d = [u_m, 0, 0, 0], plus Ki xi with integral action
+            u_raw = f0 * (ff * u_m - s0) - f1 * s1 - f2 * s2 - f3 * s3 + ki * xi
             u = u_raw if clim is None else clim if u_raw > clim else -clim if u_raw < -clim else u_raw
+            if ki and u == u_raw:
+                xi += Ts * (u_m - s0 - s1)
             sigma = 0.0
         else:
             # control (UdeSlidingModeController.step): the same two formulas
             sigma = bc3 * s3 + zeta
             u_eq, u_n = voltage(s0 * L0 + s1 * L1 + s2 * L2 + s3 * L3, u_m, sigma, integ, M, k, it, ibtb, use_ude)
+            if switching is not None:
+                u_n = switch(sigma, ibtb, *switching)
             u_raw = u_eq + u_n
             u_ns[i] = u_n
             u = u_raw if clim is None else clim if u_raw > clim else -clim if u_raw < -clim else u_raw
@@ -232,7 +247,9 @@ def run_scalar(
     at_limit = 0 if vlim is None else int(np.count_nonzero(np.abs(vv) >= vlim))
     final_e = float(np.max(np.abs(e[steps - tail :])))
     rec: dict[str, list[Any]] = {}
-    if record:
+    if tip_only:
+        rec = {"t": (np.arange(steps) * Ts).tolist(), "y": ys, "y_m": z_m[:, 0].tolist(), "u": vs}
+    elif record:
         rec = {
             "t": (np.arange(steps) * Ts).tolist(),
             "y": ys,

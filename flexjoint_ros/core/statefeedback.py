@@ -31,7 +31,15 @@ from flexjoint_ros.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["COURSEWARE_POLES", "StateFeedbackController", "design_poles", "lqr_gain", "place_gain"]
+__all__ = [
+    "COURSEWARE_POLES",
+    "INTEGRAL_POLE",
+    "StateFeedbackController",
+    "design_poles",
+    "lqr_gain",
+    "place_gain",
+    "place_integral_gain",
+]
 
 #: wn = 20 rad/s, zeta = 0.6: -12 +/- 16j; and -30, -40 rad/s (setup_srv02_exp05_rotflex.m)
 COURSEWARE_POLES: tuple[complex, ...] = (complex(-12.0, 16.0), complex(-12.0, -16.0), -30.0 + 0j, -40.0 + 0j)
@@ -62,6 +70,33 @@ def place_gain(A: ArrayLike, B: ArrayLike, poles: Sequence[complex]) -> FloatArr
     B2 = np.asarray(B, dtype=np.float64).reshape(-1, 1)
     K: FloatArray = place_poles(np.asarray(A, dtype=np.float64), B2, p).gain_matrix[0]
     return K
+
+
+#: The integrator's own pole beside the courseware's four (rad/s, as -p): between the dominant pair's
+#: decay (12 rad/s) and the next pole (30). On the +/-20 degree square (40 % uncertainty, no
+#: disturbance) 4 rad/s settles in 1.09 s, 8 in 0.60 s, 15 in 0.34 s (the plain loop's 0.35 s),
+#: none past the limit (flexjoint compare's scenario).
+INTEGRAL_POLE = 15.0
+
+
+def place_integral_gain(
+    A: ArrayLike, B: ArrayLike, poles: Sequence[complex], integral_pole: float = INTEGRAL_POLE
+) -> tuple[FloatArray, float]:
+    """``(K, Ki)`` of the servo form ``u = -K s + Ki xi`` with ``xi_dot = r - (theta + alpha)``: the
+    usual remedy for state feedback's steady offset under a disturbance (integral action on the tip
+    error, as LQI), by pole placement on the augmented system ``[[A, 0], [-C, 0]]``, ``[B; 0]``: its
+    five poles are ``poles`` and ``-integral_pole``. The set-point enters through the integral only:
+    with the feed-forward ``K x_d`` as well the zero it adds took the step 34-50 % past the set-point."""
+    finite_positive("integral_pole", integral_pole, " rad/s")
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    Aa = np.zeros((5, 5))
+    Aa[:4, :4] = A
+    Aa[4, :2] = -1.0  # xi_dot = r - theta - alpha
+    Ba = np.append(B, 0.0).reshape(-1, 1)
+    p = np.append(np.asarray(poles, dtype=np.complex128), -integral_pole)
+    Ka = place_poles(Aa, Ba, p).gain_matrix[0]  # u = -Ka [s; xi]: K = Ka[:4], Ki = -Ka[4]
+    return np.asarray(Ka[:4], dtype=np.float64), float(-Ka[4])
 
 
 def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: float) -> FloatArray:
@@ -102,8 +137,15 @@ class StateFeedbackController:
         gain: ArrayLike | None = None,
         voltage_limit: float | None = None,
         batch: int | None = None,
+        integral_gain: float | None = None,
     ) -> None:
         self.Ts = finite_positive("sample_time", sample_time, " s")
+        if integral_gain is not None and not math.isfinite(integral_gain):
+            msg = f"integral_gain must be finite, got {integral_gain!r}"
+            raise ParameterError(msg)
+        self.Ki = integral_gain
+        self.law = "state_feedback" if integral_gain is None else "state_feedback_i"
+        self.xi: FloatArray | float = 0.0
         if voltage_limit is not None:
             voltage_limit = finite_positive("voltage_limit", voltage_limit, " V")
         self.voltage_limit = voltage_limit
@@ -121,14 +163,19 @@ class StateFeedbackController:
         """``x_d = [r, 0, 0, 0]`` in phase variables is ``r * tip_to_z``."""
 
     def reset(self, z0: ArrayLike, z_m0: ArrayLike | None = None, **_: object) -> None:
-        """Nothing to reset: the law has no state (the sliding-mode law's arguments are taken)."""
+        """The integral of the tip error (with integral action) back to 0; without it the law has no
+        state (the sliding-mode law's arguments are taken)."""
+        self.xi = 0.0 if self.batch is None else np.zeros(self.batch)
 
     def set_estimate(self, e_hat: float | FloatArray) -> None:
         """No estimator: nothing to set."""
 
     def step(self, z: ArrayLike, u_m: float | FloatArray) -> ControlStep:
         z = np.asarray(z, dtype=np.float64)
-        u_raw = self.K[0] * np.asarray(u_m) - rows_times(z, self._Kz)
+        if self.Ki is None:
+            u_raw = self.K[0] * np.asarray(u_m) - rows_times(z, self._Kz)
+        else:  # the servo form u = -K s + Ki xi: the integral carries the set-point (no feed-forward)
+            u_raw = self.Ki * self.xi - rows_times(z, self._Kz)
         if self.voltage_limit is None:
             u = u_raw
         elif self.batch is None:
@@ -136,6 +183,12 @@ class StateFeedbackController:
             u = min(max(u_raw, -self.voltage_limit), self.voltage_limit)
         else:
             u = np.clip(u_raw, -self.voltage_limit, self.voltage_limit)
+        if self.Ki is not None:
+            # forward Euler on the tip error (z1 = theta + alpha), frozen while the command is clipped
+            # (conditional integration: no wind-up)
+            self.xi = self.xi + self.Ts * (np.asarray(u_m) - z[..., 0]) * (u == u_raw)
+            if self.batch is None:
+                self.xi = float(self.xi)
         zero = 0.0 * u_raw
         z_d = np.multiply.outer(np.asarray(u_m, dtype=np.float64), self.tip_to_z)
         if self.batch is not None and z_d.ndim == 1:
