@@ -790,7 +790,9 @@ def test_changing_the_reference_model_while_running_is_bumpless_and_the_new_mode
         return lambda c, _p: c.set_reference(ref)
 
     c = shipped_controller()
-    rows = closed_loop(c, make_plant(lockstep=True), 9000, events=[(3000, to(COURSEWARE_REFERENCE)), (6000, to(UNIT_DC_REFERENCE))])
+    rows = closed_loop(
+        c, make_plant(lockstep=True), 9000, events=[(3000, to(COURSEWARE_REFERENCE)), (6000, to(UNIT_DC_REFERENCE))]
+    )
     u, y_m, u_m = rows[:, 1], rows[:, 13], rows[:, 7]
     assert c.reference_changes == 2 and c.controller.reference is UNIT_DC_REFERENCE
     chatter = np.max(np.abs(np.diff(u[1000:3000])))

@@ -9,7 +9,13 @@ from scipy.linalg import expm
 from flexjoint_ros.core.command import Command
 from flexjoint_ros.core.controller import Gains
 from flexjoint_ros.core.filters import FilteredDerivative
-from flexjoint_ros.core.model import UNIT_DC_REFERENCE, QuanserParams, phase_model, physical_state_space
+from flexjoint_ros.core.model import (
+    UNIT_DC_REFERENCE,
+    QuanserParams,
+    phase_model,
+    physical_state_space,
+    reference_preset,
+)
 from flexjoint_ros.core.plant import Disturbance
 from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 from flexjoint_ros.core.statefeedback import COURSEWARE_POLES, StateFeedbackController, lqr_gain, place_gain
@@ -155,3 +161,50 @@ def test_a_state_feedback_design_that_cannot_be_made_is_refused_naming_the_param
 
     with pytest.raises(ParameterError, match=match):
         ControllerConfig.from_params(values)
+
+
+def test_integral_action_places_the_augmented_loops_five_poles_and_removes_a_constant_disturbance():
+    from flexjoint_ros.core.statefeedback import place_integral_gain
+
+    K, Ki = place_integral_gain(A, B, COURSEWARE_POLES, 15.0)
+    # the augmented loop written out: [s; xi]' = [[A - B K, B Ki], [-C, 0]] [s; xi] + [0; r]
+    Acl = np.zeros((5, 5))
+    Acl[:4, :4] = A - np.outer(B, K)
+    Acl[:4, 4] = B * Ki
+    Acl[4, :2] = -1.0
+    want = np.sort_complex(np.array([*COURSEWARE_POLES, -15.0]))
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(Acl)), want, atol=1e-6)
+    # a (nearly) constant input disturbance: with the integral the tip settles at the set-point, without it it does not
+    p = QuanserParams()
+    # 1.5 sin(2 pi t / 24): at its peak, nearly constant, at the end of the 6 s
+    base = dict(duration=6.0, true_params=p, disturbance=Disturbance(1.5, 1 / 24), command=Command("step", 0.2))
+    nominal, ref, gains = phase_model(p), reference_preset("unit_dc"), Gains(5.0, 0.01, 1e-3)
+    with_i = simulate_sampled(
+        SampledScenario(nominal, ref, gains, law="state_feedback_i", integral_feedback=(tuple(K), Ki), **base),
+        record=True,
+    ).trajectories
+    plain = simulate_sampled(
+        SampledScenario(nominal, ref, gains, law="state_feedback", **base), record=True
+    ).trajectories
+    assert abs(with_i["y"][-1] - 0.2) < 2e-3 and abs(plain["y"][-1] - 0.2) > 0.02
+
+
+@pytest.mark.parametrize("law", ["smc_bl", "state_feedback_i"])
+def test_the_baselines_batched_equal_their_one_loop_runs(law):
+    from flexjoint_ros.core.statefeedback import place_integral_gain
+
+    p = QuanserParams()
+    K, Ki = place_integral_gain(A, B, COURSEWARE_POLES)
+    kw = dict(
+        duration=2.0, true_params=p, disturbance=Disturbance(2.0, 1 / (2 * np.pi)), command=Command("square", 0.35, 1.0),
+        law=law, integral_feedback=(tuple(K), Ki),
+    )  # fmt: skip
+    nominal, ref = phase_model(p), reference_preset("courseware")
+    batch = simulate_sampled(
+        SampledScenario(nominal, ref, Gains(5.0, 0.01, 1e-3), uncertainty=[0.0, 0.4], **kw), record=True
+    )
+    for i, unc in enumerate((0.0, 0.4)):
+        one = simulate_sampled(
+            SampledScenario(nominal, ref, Gains(5.0, 0.01, 1e-3), uncertainty=unc, **kw), record=True
+        )
+        np.testing.assert_allclose(batch.trajectories["u"][:, i], one.trajectories["u"], rtol=0, atol=1e-9)

@@ -34,6 +34,7 @@ minus RMS without, same law, uncertainty and delay).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import math
@@ -148,6 +149,7 @@ class _Design:
             "shipped": UNIT_DC_REFERENCE,
         }
         self._A, self._B = A, B
+        self._responses: dict[tuple[str, bytes], np.ndarray] = {}
 
     def scenario(
         self, law: str, family: str, uncertainty: float, disturbance: bool, delay: int, set_point: str
@@ -170,7 +172,13 @@ class _Design:
 
     def nominal_response(self, law: str, r: np.ndarray) -> np.ndarray:
         """The tip of the nominal closed loop of a state-feedback law (no limit, exact state, ZOH
-        set-point): the target it is designed to follow."""
+        set-point): the target it is designed to follow (kept per law and set-point)."""
+        key = (law, r.tobytes())
+        if key not in self._responses:
+            self._responses[key] = self._response(law, r)
+        return self._responses[key]
+
+    def _response(self, law: str, r: np.ndarray) -> np.ndarray:
         A, B = self._A, self._B
         if law == "state_feedback":
             K = np.asarray(self.K)
@@ -225,38 +233,26 @@ def run_compare(
         msg = "--ros runs the nodes, whose plant is the paper's rig: it excludes --rig " + rig
         raise ParameterError(msg)
     design = _Design(rig_preset(rig), poles)
+    # each law on each case once (state feedback has no reference model: one run serves both families)
+    tasks = list(
+        dict.fromkeys(
+            (family if law in SLIDING else "matched", law, *case)
+            for family in FAMILIES
+            for law in laws
+            for case in _grid(family)
+        )
+    )
+    results = dict(zip(tasks, _map(functools.partial(_one, design), tasks)))
     runs: list[dict[str, Any]] = []
     traces: dict[tuple[str, str, str, float, bool, int], dict[str, np.ndarray]] = {}
-    targets: dict[tuple[str, str], np.ndarray] = {}
-    done: dict[tuple[str, str, float, bool, int], dict[str, Any]] = {}
     for family in FAMILIES:
-        for law, (sp, unc, dist, delay) in itertools.product(laws, _grid(family)):
-            key = (law, sp, unc, dist, delay)
-            if law not in SLIDING and key in done:  # state feedback has no reference model: one run serves both
-                runs.append({**done[key], "family": family})
-                traces[(family, *key)] = traces[("matched", *key)]
-                continue
-            tr = simulate_sampled(design.scenario(law, family, unc, dist, delay, sp), record="tip").trajectories
-            t, y, u = np.asarray(tr["t"]), np.asarray(tr["y"]), np.asarray(tr["u"])
-            r = set_point_command(sp).samples(len(t), TS)
-            if law in SLIDING:
-                target = np.asarray(tr["y_m"])
-            else:
-                target = targets.get((law, sp))
-                if target is None:
-                    target = targets[(law, sp)] = design.nominal_response(law, r)
-            row = {
-                "family": family,
-                "set_point": sp,
-                "law": law,
-                "uncertainty": unc,
-                "disturbance": dist,
-                "delay_samples": delay,
-                **_metrics(t, y, u, r, step=sp == "square", target=target),
-            }
-            runs.append(row)
-            done[key] = {k: v for k, v in row.items() if k != "family"}
-            traces[(family, *key)] = {"t": t, "y": y, "u": u, "r": r, "target": target}
+        for law, case in itertools.product(laws, _grid(family)):
+            row, trace = results[(family if law in SLIDING else "matched", law, *case)]
+            sp, unc, dist, delay = case
+            runs.append({"family": family, "set_point": sp, "law": law, "uncertainty": unc, "disturbance": dist,
+                         "delay_samples": delay, **row})  # fmt: skip
+            if trace is not None:
+                traces[(family, law, *case)] = trace
     _disturbance_costs(runs)
     report = {
         "settings": {
@@ -292,9 +288,62 @@ def run_compare(
         ]
     (out / "compare.json").write_text(json.dumps(report, indent=2) + "\n")
     if plots:
-        _trajectories(traces, out / "compare_trajectories.png", laws)
-        _bars(runs, out / "compare_rms.png", laws)
+        _draw(
+            [
+                (_trajectories, (traces, out / "compare_trajectories.png", laws)),
+                (_bars, (runs, out / "compare_rms.png", laws)),
+            ]
+        )
     return report
+
+
+def _draw(figures: list[tuple[Any, tuple[Any, ...]]]) -> None:
+    """Each figure in a forked process of its own where there are two cores (they take longer than
+    the runs), else here; a figure that fails is an error here too."""
+    import multiprocessing
+    import os
+
+    if (os.cpu_count() or 1) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        for fn, args in figures:
+            fn(*args)
+        return
+    ctx = multiprocessing.get_context("fork")
+    procs = [ctx.Process(target=fn, args=args) for fn, args in figures]
+    for proc in procs:
+        proc.start()
+    for proc, (fn, args) in zip(procs, figures):
+        proc.join()
+        if proc.exitcode != 0:
+            msg = f"drawing {args[1]} failed (exit code {proc.exitcode})"
+            raise RunError(msg)
+
+
+def _one(design: _Design, task: tuple[str, str, str, float, bool, int]) -> tuple[dict[str, Any], dict | None]:
+    """One run's figures of merit, and its trajectories where a figure draws them (40 %, no delay)."""
+    family, law, sp, unc, dist, delay = task
+    tr = simulate_sampled(design.scenario(law, family, unc, dist, delay, sp), record="tip").trajectories
+    t, y, u = np.asarray(tr["t"]), np.asarray(tr["y"]), np.asarray(tr["u"])
+    r = set_point_command(sp).samples(len(t), TS)
+    target = np.asarray(tr["y_m"]) if law in SLIDING else design.nominal_response(law, r)
+    row = _metrics(t, y, u, r, step=sp == "square", target=target)
+    keep = unc == UNCERTAINTIES[-1] and delay == 0
+    return row, ({"t": t, "y": y, "u": u, "r": r, "target": target} if keep else None)
+
+
+def _map(fn: Any, items: list[Any]) -> list[Any]:
+    """``fn`` over ``items`` on both cores where there are two (forked workers: the package is
+    imported already), else here. The runs are independent, so the order of work changes nothing."""
+    import multiprocessing
+    import os
+
+    workers = min(2, os.cpu_count() or 1)
+    if workers < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return [fn(x) for x in items]
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        return list(pool.map(fn, items, chunksize=max(1, len(items) // (4 * workers))))
 
 
 def _disturbance_costs(runs: list[dict[str, Any]]) -> None:
@@ -405,7 +454,12 @@ def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cases = [("matched", "square", True), ("matched", "square", False), ("shipped", "square", True), ("matched", "ramp", True)]
+    cases = [
+        ("matched", "square", True),
+        ("matched", "square", False),
+        ("shipped", "square", True),
+        ("matched", "ramp", True),
+    ]
     fig, axes = plt.subplots(len(cases), 2, figsize=(13, 2.9 * len(cases)), layout="constrained")
     colors = {law: f"C{i}" for i, law in enumerate(COMPARE_LAWS)}
     for row, (family, sp, dist) in zip(axes, cases):
@@ -423,7 +477,7 @@ def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
                 away.append(f"{LAW_NAMES[law]} (to {np.max(np.abs(y)):.0f} deg)")
             row[0].plot(tr["t"], np.clip(y, ylo, yhi), lw=1.0, color=colors[law], label=LAW_NAMES[law])
             row[0].plot(tr["t"], np.degrees(tr["target"]), lw=0.8, ls="--", color=colors[law])
-            row[1].plot(tr["t"], tr["u"], lw=0.7, color=colors[law], label=LAW_NAMES[law])
+            row[1].plot(tr["t"], tr["u"], lw=0.6, alpha=0.6, color=colors[law], label=LAW_NAMES[law])
         row[0].plot(tr["t"], np.degrees(tr["r"]), "k:", lw=0.8, label="set-point")
         row[0].set_ylim(ylo, yhi)
         if away:

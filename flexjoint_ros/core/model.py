@@ -312,6 +312,7 @@ PAPER_REFERENCE = ReferenceModel((0.0, -560.0, -320.0, -85.0), 160.0, "paper")
 #: of ramping. (s + 2)(s^3 + 85 s^2 + 320 s + 560) = s^4 + 87 s^3 + 490 s^2 + 1200 s + 1120.
 UNIT_DC_REFERENCE = ReferenceModel((-1120.0, -1200.0, -490.0, -87.0), 1120.0, "unit_dc")
 
+
 def pole_spec(spec: Sequence[float], *, name: str = "poles", complex_pair: bool = False) -> tuple[complex, ...]:
     """``[wn, zeta, p3, p4]`` (the courseware's way of saying four poles) to the poles: the pair
     ``-zeta wn +/- j wn sqrt(1 - zeta^2)`` and ``-p3``, ``-p4``; ``zeta`` in (0, 1], or in (0, 1)
