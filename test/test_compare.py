@@ -15,7 +15,6 @@ from flexjoint_ros.core.model import UNIT_DC_REFERENCE, QuanserParams, phase_mod
 from flexjoint_ros.core.plant import Disturbance
 from flexjoint_ros.core.sampled import SampledScenario, simulate_sampled
 
-
 # The set-points written out here, not imported from the module under test: the courseware's
 # +/-20 degrees with a 4 s period, and the paper's tip rate 160/560 rad/s.
 AMP, PER, RAMP = math.radians(20.0), 4.0, 160.0 / 560.0

@@ -177,7 +177,7 @@ def test_integral_action_places_the_augmented_loops_five_poles_and_removes_a_con
     # a (nearly) constant input disturbance: with the integral the tip settles at the set-point, without it it does not
     p = QuanserParams()
     # 1.5 sin(2 pi t / 24): at its peak, nearly constant, at the end of the 6 s
-    base = dict(duration=6.0, true_params=p, disturbance=Disturbance(1.5, 1 / 24), command=Command("step", 0.2))
+    base = {"duration": 6.0, "true_params": p, "disturbance": Disturbance(1.5, 1 / 24), "command": Command("step", 0.2)}
     nominal, ref, gains = phase_model(p), reference_preset("unit_dc"), Gains(5.0, 0.01, 1e-3)
     with_i = simulate_sampled(
         SampledScenario(nominal, ref, gains, law="state_feedback_i", integral_feedback=(tuple(K), Ki), **base),
@@ -195,10 +195,10 @@ def test_the_baselines_batched_equal_their_one_loop_runs(law):
 
     p = QuanserParams()
     K, Ki = place_integral_gain(A, B, COURSEWARE_POLES)
-    kw = dict(
-        duration=2.0, true_params=p, disturbance=Disturbance(2.0, 1 / (2 * np.pi)), command=Command("square", 0.35, 1.0),
-        law=law, integral_feedback=(tuple(K), Ki),
-    )  # fmt: skip
+    kw = {
+        "duration": 2.0, "true_params": p, "disturbance": Disturbance(2.0, 1 / (2 * np.pi)),
+        "command": Command("square", 0.35, 1.0), "law": law, "integral_feedback": (tuple(K), Ki),
+    }  # fmt: skip
     nominal, ref = phase_model(p), reference_preset("courseware")
     batch = simulate_sampled(
         SampledScenario(nominal, ref, Gains(5.0, 0.01, 1e-3), uncertainty=[0.0, 0.4], **kw), record=True

@@ -267,7 +267,8 @@ def run_compare(
             "poles": list(design.poles),
             "families": {
                 "matched": "the sliding-mode laws follow a unit-DC reference model with the state feedback's poles",
-                "shipped": "the sliding-mode laws follow the shipped unit_dc reference model (dominant poles near -2 rad/s)",
+                "shipped": "the sliding-mode laws follow the shipped unit_dc reference model "
+                "(dominant poles near -2 rad/s)",
             },
             "sliding_mode": "k = 5 1/s, tau = 10 ms, back-calculation anti-wind-up; smc_bl: eta = 4 V, phi = 0.04 V s",
             "state_feedback_gain": list(design.K),
@@ -311,7 +312,7 @@ def _draw(figures: list[tuple[Any, tuple[Any, ...]]]) -> None:
     procs = [ctx.Process(target=fn, args=args) for fn, args in figures]
     for proc in procs:
         proc.start()
-    for proc, (fn, args) in zip(procs, figures):
+    for proc, (_, args) in zip(procs, figures):
         proc.join()
         if proc.exitcode != 0:
             msg = f"drawing {args[1]} failed (exit code {proc.exitcode})"

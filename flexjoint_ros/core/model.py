@@ -29,8 +29,8 @@ FloatArray = NDArray[np.float64]
 
 __all__ = [
     "COURSEWARE_REFERENCE",
-    "FASTEST_REFERENCE_POLE_TS",
     "COURSEWARE_RIG",
+    "FASTEST_REFERENCE_POLE_TS",
     "PAPER_PLANT",
     "PAPER_REFERENCE",
     "PAPER_RIG",
