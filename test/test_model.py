@@ -144,8 +144,14 @@ def test_a_reference_by_its_poles_has_those_poles_and_unit_dc_gain():
 @pytest.mark.parametrize(
     ("poles", "match"),
     [
-        ([20.0, 0.6, -30.0, 40.0], r"reference_poles: p3=-30.0 rad/s must be > 0: it puts a pole at 30 rad/s"),
-        ([-20.0, 0.6, 30.0, 40.0], r"reference_poles: wn=-20.0 .* not in the left half-plane"),
+        (
+            [20.0, 0.6, -30.0, 40.0],
+            r"reference_poles: p3 must be > 0 rad/s, got -30.0: the pole at 30 rad/s would not be in the left half",
+        ),
+        (
+            [-20.0, 0.6, 30.0, 40.0],
+            r"reference_poles: wn must be > 0 rad/s, got -20.0: .* would not be in the left half-plane \(unstable\)",
+        ),
         ([20.0, 1.2, 30.0, 40.0], r"reference_poles: zeta=1.2 must be in \(0, 1\]"),
         ([20.0, 0.0, 30.0, 40.0], r"reference_poles: zeta=0.0 must be in \(0, 1\]"),
         ([20.0, 0.6, 30.0], r"reference_poles: need \[wn, zeta, p3, p4\]"),

@@ -327,12 +327,11 @@ def pole_spec(spec: Sequence[float], *, name: str = "poles", complex_pair: bool 
         msg = f"{name}: need 4 numbers [wn, zeta, p3, p4], got {vals!r}"
         raise ParameterError(msg) from None
     for what, v in (("wn", wn), ("p3", p3), ("p4", p4)):
-        if not math.isfinite(v):
-            msg = f"{name}: {what}={v!r} must be finite"
-            raise ParameterError(msg)
-        if v <= 0.0:
-            msg = f"{name}: {what}={v!r} rad/s must be > 0: it puts a pole at {-v:g} rad/s, not in the left half-plane"
-            raise ParameterError(msg)
+        try:
+            finite_positive(f"{name}: {what}", v, " rad/s")
+        except ParameterError as exc:
+            why = f": the pole at {-v:g} rad/s would not be in the left half-plane (unstable)" if v <= 0.0 else ""
+            raise ParameterError(f"{exc}{why}") from None
     top = zeta < 1.0 if complex_pair else zeta <= 1.0
     if not (math.isfinite(zeta) and zeta > 0.0 and top):
         msg = f"{name}: zeta={zeta!r} must be in (0, {'1)' if complex_pair else '1]'}" + (
