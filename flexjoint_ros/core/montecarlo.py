@@ -52,7 +52,7 @@ _QUANSER = tuple(f.name for f in fields(QuanserParams))
 #: Every parameter a Monte Carlo can vary, with its nominal value. The order is
 #: the column of its draws: adding a parameter to a spec never changes another's.
 RIG_PARAMETERS: dict[str, float] = {
-    **{name: float(getattr(QuanserParams(), name)) for name in _QUANSER},
+    **{name: float(getattr(QuanserParams(), name)) for name in _QUANSER if name != "Barm"},
     "amplifier_gain": 1.0,
     "disturbance_amplitude": 2.0,  # V
     "disturbance_frequency_hz": 1.0 / (2.0 * math.pi),
@@ -60,10 +60,14 @@ RIG_PARAMETERS: dict[str, float] = {
     "encoder_offset_alpha": 0.0,  # rad
     "delay_steps": 0.0,  # whole samples
     "uncertainty": 0.0,  # the paper's perturbation of the phase-variable last row and b4
+    "Barm": 0.0,  # the link's own damping, N m s/rad (drawn from a stream of its own: _uniforms)
 }
+#: The columns drawn in one block of the first stream; those after them have a stream each, so
+#: that a parameter added later changes no earlier parameter's draws.
+_FIRST_STREAM = len(RIG_PARAMETERS) - 1
 _COLUMN = {name: j for j, name in enumerate(RIG_PARAMETERS)}
 #: Parameters whose spread is absolute (their nominal is 0 or a count).
-_ABSOLUTE = ("encoder_offset_theta", "encoder_offset_alpha", "delay_steps", "uncertainty")
+_ABSOLUTE = ("encoder_offset_theta", "encoder_offset_alpha", "delay_steps", "uncertainty", "Barm")
 
 #: The per-run metrics every study returns, in this order.
 METRICS = (
@@ -146,9 +150,15 @@ class Spread:
 
     def _check_range(self) -> None:
         lo, hi = self.extremes
-        positive = self.name in _QUANSER or self.name in ("amplifier_gain", "disturbance_frequency_hz")
+        positive = (self.name in _QUANSER and self.name != "Barm") or self.name in (
+            "amplifier_gain",
+            "disturbance_frequency_hz",
+        )
         if positive and lo <= 0.0:
             msg = f"parameter {self.name}: draws reach {lo:g}, which is not > 0 (narrow the spread)"
+            raise ParameterError(msg)
+        if self.name == "Barm" and lo < 0.0:
+            msg = f"parameter {self.name}: draws reach {lo:g} N m s/rad, which is < 0 (set nominal: and abs: within it)"
             raise ParameterError(msg)
         if self.name == "disturbance_amplitude" and lo < 0.0:
             msg = f"parameter {self.name}: draws reach {lo:g} V, which is < 0 (narrow the spread)"
@@ -199,7 +209,11 @@ def _uniforms(seed: int, start: int, stop: int) -> FloatArray:
     out = np.empty((stop - start, cols))
     for block in range(start // BLOCK, (stop - 1) // BLOCK + 1):
         rng = np.random.Generator(np.random.Philox(np.random.SeedSequence(seed, spawn_key=(block,))))
-        draws = rng.random((BLOCK, cols))
+        draws = np.empty((BLOCK, cols))
+        draws[:, :_FIRST_STREAM] = rng.random((BLOCK, _FIRST_STREAM))
+        for col in range(_FIRST_STREAM, cols):  # a later parameter: a stream of its own per block
+            extra = np.random.SeedSequence(seed, spawn_key=(block, col))
+            draws[:, col] = np.random.Generator(np.random.Philox(extra)).random(BLOCK)
         lo, hi = max(start, block * BLOCK), min(stop, (block + 1) * BLOCK)
         out[lo - start : hi - start] = draws[lo - block * BLOCK : hi - block * BLOCK]
     return out
