@@ -420,3 +420,38 @@ def test_the_controller_measures_beside_a_silent_second_plant_and_holds_while_tw
             "ERROR",
             "two senders on joint_states (2 publishers in the graph): commanding 0 V until one remains",
         )
+
+
+def test_the_reference_model_set_live_through_the_parameter_service_is_taken_and_a_bad_one_refused():
+    from flexjoint_ros.core.model import unit_dc_reference
+
+    duration = 3.0
+    with ros_context() as (ctx, ex):
+        plant, ctrl, probe, states = _lockstep_nodes(ctx, ex, duration)
+        assert spin_until(ex, lambda: plant.rt.sim.t >= 1.0, 60.0)
+        client = AsyncParameterClient(probe, "controller")
+        assert client.wait_for_services(5.0)
+        bad = _set(ex, client, reference_poles=[40.0, 0.6, 60.0, 80.0])
+        assert not bad.successful and "faster than the loop can follow" in bad.reason, bad.reason
+        fut = client.set_parameters(
+            [Parameter("reference_model", value="poles"), Parameter("reference_poles", value=[15.0, 0.7, 25.0, 35.0])]
+        )
+        assert spin_until(ex, fut.done, 10.0) and all(r.successful for r in fut.result().results)
+        n = int(duration / TS)
+        assert spin_until(ex, lambda: plant.rt.done and len(states.msgs) >= n, 60.0)
+        assert ctrl.rt.reference_changes >= 1
+        assert ctrl.rt.controller.reference == unit_dc_reference([15.0, 0.7, 25.0, 35.0], "poles")
+        assert ctrl.diagnostics()["reference_model"] == "poles"
+    y = _tip(states, n)
+    # 0.35 rad square of 5 s: with the faster model the tip reaches the set-point before the edge at 2.5 s
+    assert abs(y[2400] - 0.35) < 0.01 and np.max(np.abs(y)) < 0.45
+
+
+def test_a_double_array_set_through_the_parameter_service_is_taken_as_a_list():
+    # rclpy hands a double array from the service over as array.array('d'): it was refused as "not a double array"
+    with ros_context() as (ctx, ex):
+        ctrl, client = _controller_alone(ctx, ex)
+        assert _set(ex, client, feedback_poles=[25.0, 0.7, 35.0, 45.0]).successful
+        assert ctrl.cfg.feedback_poles == [25.0, 0.7, 35.0, 45.0]
+        assert _set(ex, client, reference_poles=[10.0, 1.0, 20.0, 30.0]).successful
+        assert ctrl.cfg.reference_poles == [10.0, 1.0, 20.0, 30.0]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import array
 from collections.abc import Callable
 from typing import Any
 
@@ -25,6 +26,12 @@ def _descriptor(spec: ParamSpec, lo_hi: tuple[float, float] | None, constraint: 
     elif lo_hi is not None and spec.type_name == "integer":
         desc.integer_range = [IntegerRange(from_value=int(lo_hi[0]), to_value=int(lo_hi[1]), step=1)]
     return desc
+
+
+def _plain(value: Any) -> Any:
+    """A double array set through the parameter service arrives as ``array.array('d')``: a list, as
+    the params files and the validator have it (a live ``feedback_poles`` set was refused before)."""
+    return list(value) if isinstance(value, array.array) else value
 
 
 class ParameterBinding:
@@ -91,10 +98,10 @@ class ParameterBinding:
         self._sim_time_fixed = True
 
     def values(self, changed: list[Parameter] | None = None) -> dict[str, Any]:
-        vals = {n: self.node.get_parameter(n).value for n in self.specs}
+        vals = {n: _plain(self.node.get_parameter(n).value) for n in self.specs}
         for p in changed or []:
             if p.name in self.specs:
-                vals[p.name] = p.value
+                vals[p.name] = _plain(p.value)
         return vals
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
@@ -108,7 +115,7 @@ class ParameterBinding:
         try:
             for p in params:
                 if p.name in self.specs:
-                    self.specs[p.name].check_type(p.value)
+                    self.specs[p.name].check_type(_plain(p.value))
             self.config_cls.from_params(self.values(params))
         except FlexjointError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
