@@ -88,7 +88,7 @@ def test_uniform_normal_and_integer_draws_follow_their_stated_distributions():
 @pytest.mark.parametrize(
     ("parameters", "match"),
     [
-        ({"Kss": {"dist": "uniform", "rel": 0.1}}, r"unknown parameter 'Kss'; known: \['Beq'"),
+        ({"Kss": {"dist": "uniform", "rel": 0.1}}, r"unknown parameter 'Kss'; known: \['Barm', 'Beq'"),
         ({"Ks": {"dist": "uniform", "rel": 1.2}}, r"parameter Ks: draws reach -0.2\d+, which is not > 0"),
         ({"Ks": {"dist": "normal", "rel": 0.4}}, r"parameter Ks: draws reach .*not > 0 \(narrow the spread\)"),
         ({"eta_m": {"dist": "uniform", "rel": 0.5}}, r"eta_m: draws reach 1.035, and an efficiency is <= 1"),
@@ -430,3 +430,20 @@ def test_a_run_that_rings_up_is_unstable_and_one_with_a_steady_offset_is_not():
     )
     one = st.run_chunk(0, 1)
     assert one["stable"][0] == 1.0 and 0.05 < one["final_max_abs_tracking_error"][0] < 0.5
+
+
+def test_the_links_damping_is_drawn_from_a_stream_of_its_own_and_changes_no_other_draw():
+    from flexjoint_ros.core.montecarlo import MonteCarloStudy
+
+    base = {"Ks": {"dist": "uniform", "rel": 0.2}, "Rm": {"dist": "normal", "rel": 0.1}}
+    plain = MonteCarloStudy.from_spec({"runs": 3000, "seed": 4, "parameters": base})
+    damped = MonteCarloStudy.from_spec(
+        {"runs": 3000, "seed": 4, "parameters": {**base, "Barm": {"dist": "uniform", "nominal": 0.004, "abs": 0.003}}}
+    )
+    a, b = plain.draw(0, 3000), damped.draw(0, 3000)
+    for name in base:  # adding Barm to a spec leaves every other parameter's draws as they were, to the bit
+        assert np.array_equal(a[name], b[name])
+    assert 0.001 <= b["Barm"].min() and b["Barm"].max() <= 0.007
+    assert abs(b["Barm"].mean() - 0.004) < 1e-4  # uniform on [0.001, 0.007]
+    with pytest.raises(ParameterError, match=r"parameter Barm: draws reach -0.001 N m s/rad, which is < 0"):
+        MonteCarloStudy.from_spec({"parameters": {"Barm": {"dist": "uniform", "nominal": 0.002, "abs": 0.003}}})
