@@ -443,7 +443,7 @@ def test_the_links_damping_is_drawn_from_a_stream_of_its_own_and_changes_no_othe
     a, b = plain.draw(0, 3000), damped.draw(0, 3000)
     for name in base:  # adding Barm to a spec leaves every other parameter's draws as they were, to the bit
         assert np.array_equal(a[name], b[name])
-    assert 0.001 <= b["Barm"].min() and b["Barm"].max() <= 0.007
+    assert b["Barm"].min() >= 0.001 and b["Barm"].max() <= 0.007
     assert abs(b["Barm"].mean() - 0.004) < 1e-4  # uniform on [0.001, 0.007]
     with pytest.raises(ParameterError, match=r"parameter Barm: draws reach -0.001 N m s/rad, which is < 0"):
         MonteCarloStudy.from_spec({"parameters": {"Barm": {"dist": "uniform", "nominal": 0.002, "abs": 0.003}}})
