@@ -3,7 +3,8 @@
 
     ros2 launch flexjoint_ros flexjoint.launch.py [record:=true] [bag:=DIR] [k:=5.0] [tau:=0.01]
         [lockstep:=true|false] [rtf:=1.0] [separate:=true] [namespace:=/bench1] [params_file:=FILE]
-        [live:=true] [live_port:=8765]
+        [live:=true] [live_port:=8765] [law:=state_feedback] [reference:=courseware]
+        [reference_poles:="[20.0, 0.6, 30.0, 40.0]"]
 
 ``params_file`` defaults to the package's ``config/flexjoint.yaml``; ``k`` and
 ``tau`` override it for the controller, ``lockstep`` and ``rtf`` (the plant's
@@ -27,10 +28,9 @@ from launch import LaunchContext, LaunchDescription
 from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 
-from flexjoint_ros.app.launch import node_command
+from flexjoint_ros.app.launch import launch_flag as _flag
+from flexjoint_ros.app.launch import launch_overrides, node_command
 from flexjoint_ros.app.run import default_params_file
-from flexjoint_ros.errors import ConfigError, ParameterError
-from flexjoint_ros.parameters import CONFIGS, load_params_file
 from flexjoint_ros.parameters.files import namespace_prefix
 
 ARGUMENTS = {
@@ -49,66 +49,6 @@ ARGUMENTS = {
     "live": ("false", "true: also serve the loop to Foxglove (the live node: ws://127.0.0.1:8765)"),
     "live_port": ("", "the live view's port (default: the parameters file's, 8765; 0: any free one)"),
 }
-
-
-def _flag(text: str, name: str) -> bool:
-    if text.lower() not in ("true", "false", "1", "0"):
-        msg = f"{name}:={text!r} must be true or false"
-        raise ParameterError(msg)
-    return text.lower() in ("true", "1")
-
-
-def _number(text: str, name: str, kind: type[float] | type[int]) -> float:
-    try:
-        return kind(text)
-    except ValueError:
-        msg = f"{name}:={text!r} is not {'a number' if kind is float else 'a whole number'}"
-        raise ParameterError(msg) from None
-
-
-def _poles(text: str) -> list[float]:
-    """``reference_poles:=[20.0, 0.6, 30.0, 40.0]`` (or ``20,0.6,30,40``): four numbers."""
-    try:
-        vals = [float(v) for v in text.strip("[] ").replace(" ", "").split(",") if v]
-    except ValueError:
-        vals = []
-    if len(vals) != 4:
-        msg = f"reference_poles:={text!r} must be four numbers [wn, zeta, p3, p4]"
-        raise ParameterError(msg)
-    return vals
-
-
-def _overrides(get: Any) -> tuple[Path, dict[str, dict[str, Any]]]:
-    """The parameters file and each node's overrides, validated as the nodes will."""
-    params_file = Path(get("params_file")) if get("params_file") else default_params_file()
-    over: dict[str, dict[str, Any]] = {"plant": {}, "controller": {}, "recorder": {}, "live": {}}
-    for node, key, arg, kind in (
-        ("controller", "k", "k", float),
-        ("controller", "tau", "tau", float),
-        ("plant", "real_time_factor", "rtf", float),
-        ("live", "port", "live_port", int),
-    ):
-        if get(arg):
-            over[node][key] = _number(get(arg), arg, kind)
-    if get("law"):
-        over["controller"]["law"] = get("law")  # checked below, as the node checks it
-    if get("reference"):
-        over["controller"]["reference_model"] = get("reference")
-    if get("reference_poles"):
-        over["controller"]["reference_model"] = get("reference") or "poles"
-        over["controller"]["reference_poles"] = _poles(get("reference_poles"))
-    if get("lockstep"):
-        over["plant"]["lockstep"] = over["controller"]["lockstep"] = _flag(get("lockstep"), "lockstep")
-    if get("bag"):
-        over["recorder"]["output"] = get("bag")
-    loaded = load_params_file(params_file, namespace=get("namespace") or "/")
-    for node, values in over.items():
-        try:  # each node's validator, as the node will run it: a bad value stops the launch here
-            CONFIGS[node].from_params({**loaded.get(node, {}), **values})
-        except ParameterError as exc:
-            msg = f"{params_file}: {node}: {exc}"
-            raise ConfigError(msg) from None
-    return params_file, over
 
 
 def _colcon_executable(name: str) -> bool:
@@ -151,7 +91,7 @@ def _nodes(context: LaunchContext) -> list[Any]:
     def get(name: str) -> str:
         return LaunchConfiguration(name).perform(context).strip()
 
-    params_file, over = _overrides(get)
+    params_file, over = launch_overrides(get, default_params_file())
     ns = get("namespace")
     ns = namespace_prefix(ns)
     record = _flag(get("record"), "record")

@@ -65,3 +65,35 @@ def test_the_law_is_planned_for_the_controller_and_a_wrong_one_is_refused_by_arg
     with pytest.raises(SystemExit):
         _args("--law", "pid")
     assert "invalid choice: 'pid'" in capsys.readouterr().err
+
+
+def test_reference_poles_on_the_command_line_build_the_reference_model_and_exclude_a_preset():
+    plan = plan_run(_args("--reference-poles", "15,0.7,25,35"))
+    assert plan.params["controller"]["reference_model"] == "poles"
+    assert plan.params["controller"]["reference_poles"] == [15.0, 0.7, 25.0, 35.0]
+    assert plan.controller.reference.name == "poles"
+    with pytest.raises(ParameterError, match="--reference-poles builds the reference model: it excludes --reference"):
+        plan_run(_args("--reference-poles", "15,0.7,25,35", "--reference", "unit_dc"))
+    with pytest.raises(SystemExit):  # argparse: not four numbers
+        _args("--reference-poles", "15,0.7,25")
+    with pytest.raises((ConfigError, ParameterError), match="faster than the loop can follow"):
+        plan_run(_args("--reference-poles", "40,0.6,60,80"))
+
+
+def test_the_launch_files_reference_arguments_become_the_controllers_parameters_checked_before_a_node_starts():
+    from flexjoint_ros.app.launch import launch_overrides
+    from flexjoint_ros.app.run import default_params_file
+
+    def args(**given):
+        return lambda name: given.get(name, "")
+
+    _, over = launch_overrides(args(reference_poles="[15.0, 0.7, 25.0, 35.0]"), default_params_file())
+    assert over["controller"] == {"reference_model": "poles", "reference_poles": [15.0, 0.7, 25.0, 35.0]}
+    _, over = launch_overrides(args(reference="courseware"), default_params_file())
+    assert over["controller"] == {"reference_model": "courseware"}
+    with pytest.raises(ParameterError, match=r"reference_poles:='\[1, 2\]' must be four numbers"):
+        launch_overrides(args(reference_poles="[1, 2]"), default_params_file())
+    with pytest.raises(ConfigError, match=r"flexjoint.yaml: controller: reference_poles .*faster than the loop"):
+        launch_overrides(args(reference_poles="40,0.6,60,80"), default_params_file())
+    with pytest.raises(ConfigError, match=r"controller: reference_model='fast' is not one of"):
+        launch_overrides(args(reference="fast"), default_params_file())

@@ -8,12 +8,14 @@ each node and how its parameters are passed (``--ros-args``).
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
-from flexjoint_ros.errors import ParameterError
+from flexjoint_ros.errors import ConfigError, ParameterError
+from flexjoint_ros.parameters import CONFIGS, load_params_file
 
-__all__ = ["NODES", "node_command"]
+__all__ = ["NODES", "launch_flag", "launch_overrides", "node_command"]
 
 NODES = ("plant", "controller", "recorder", "loop", "bench", "live")
 
@@ -32,3 +34,64 @@ def node_command(node: str, *, params_file: str | Path | None = None, params: Se
     for p in params:
         cmd += ["-p", p]
     return cmd
+
+
+def launch_flag(text: str, name: str) -> bool:
+    if text.lower() not in ("true", "false", "1", "0"):
+        msg = f"{name}:={text!r} must be true or false"
+        raise ParameterError(msg)
+    return text.lower() in ("true", "1")
+
+
+def _number(text: str, name: str, kind: type[float] | type[int]) -> float:
+    try:
+        return kind(text)
+    except ValueError:
+        msg = f"{name}:={text!r} is not {'a number' if kind is float else 'a whole number'}"
+        raise ParameterError(msg) from None
+
+
+def _poles(text: str) -> list[float]:
+    """``reference_poles:=[20.0, 0.6, 30.0, 40.0]`` (or ``20,0.6,30,40``): four numbers."""
+    try:
+        vals = [float(v) for v in text.strip("[] ").replace(" ", "").split(",") if v]
+    except ValueError:
+        vals = []
+    if len(vals) != 4:
+        msg = f"reference_poles:={text!r} must be four numbers [wn, zeta, p3, p4]"
+        raise ParameterError(msg)
+    return vals
+
+
+def launch_overrides(get: Callable[[str], str], default_file: Path) -> tuple[Path, dict[str, dict[str, Any]]]:
+    """The launch file's arguments (``get(name)``: the argument's text, '' when not given) as the
+    parameters file and each node's overrides, validated as the nodes will validate them."""
+    params_file = Path(get("params_file")) if get("params_file") else default_file
+    over: dict[str, dict[str, Any]] = {"plant": {}, "controller": {}, "recorder": {}, "live": {}}
+    for node, key, arg, kind in (
+        ("controller", "k", "k", float),
+        ("controller", "tau", "tau", float),
+        ("plant", "real_time_factor", "rtf", float),
+        ("live", "port", "live_port", int),
+    ):
+        if get(arg):
+            over[node][key] = _number(get(arg), arg, kind)
+    if get("law"):
+        over["controller"]["law"] = get("law")  # checked below, as the node checks it
+    if get("reference"):
+        over["controller"]["reference_model"] = get("reference")
+    if get("reference_poles"):
+        over["controller"]["reference_model"] = get("reference") or "poles"
+        over["controller"]["reference_poles"] = _poles(get("reference_poles"))
+    if get("lockstep"):
+        over["plant"]["lockstep"] = over["controller"]["lockstep"] = launch_flag(get("lockstep"), "lockstep")
+    if get("bag"):
+        over["recorder"]["output"] = get("bag")
+    loaded = load_params_file(params_file, namespace=get("namespace") or "/")
+    for node, values in over.items():
+        try:  # each node's validator, as the node will run it: a bad value stops the launch here
+            CONFIGS[node].from_params({**loaded.get(node, {}), **values})
+        except ParameterError as exc:
+            msg = f"{params_file}: {node}: {exc}"
+            raise ConfigError(msg) from None
+    return params_file, over
