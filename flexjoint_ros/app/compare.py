@@ -461,7 +461,9 @@ def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
         ("shipped", "square", True),
         ("matched", "ramp", True),
     ]
-    fig, axes = plt.subplots(len(cases), 2, figsize=(13, 2.9 * len(cases)), layout="constrained")
+    # fixed margins: the constrained layout measured every tick label and took 0.9 s of the 1.8
+    fig, axes = plt.subplots(len(cases), 2, figsize=(13, 2.9 * len(cases)))
+    fig.subplots_adjust(left=0.06, right=0.99, top=0.97, bottom=0.05, wspace=0.15, hspace=0.35)
     colors = {law: f"C{i}" for i, law in enumerate(COMPARE_LAWS)}
     for row, (family, sp, dist) in zip(axes, cases):
         lo = hi = 0.0
@@ -476,10 +478,11 @@ def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
             y = np.degrees(tr["y"])
             if np.max(y) > yhi or np.min(y) < ylo:
                 away.append(f"{LAW_NAMES[law]} (to {np.max(np.abs(y)):.0f} deg)")
-            row[0].plot(tr["t"], np.clip(y, ylo, yhi), lw=1.0, color=colors[law], label=LAW_NAMES[law])
-            row[0].plot(tr["t"], np.degrees(tr["target"]), lw=0.8, ls="--", color=colors[law])
-            row[1].plot(tr["t"], tr["u"], lw=0.6, alpha=0.6, color=colors[law], label=LAW_NAMES[law])
-        row[0].plot(tr["t"], np.degrees(tr["r"]), "k:", lw=0.8, label="set-point")
+            t = tr["t"][::4]  # the tip and its target are smooth: every 4th of 8000 samples is 2000 a panel
+            row[0].plot(t, np.clip(y, ylo, yhi)[::4], lw=1.0, color=colors[law], label=LAW_NAMES[law])
+            row[0].plot(t, np.degrees(tr["target"])[::4], lw=0.8, ls="--", color=colors[law])
+            row[1].plot(*_envelope(tr["t"], tr["u"]), lw=0.6, alpha=0.6, color=colors[law], label=LAW_NAMES[law])
+        row[0].plot(tr["t"][::4], np.degrees(tr["r"])[::4], "k:", lw=0.8, label="set-point")
         row[0].set_ylim(ylo, yhi)
         if away:
             row[0].text(0.01, 0.03, "off the axis: " + ", ".join(away), transform=row[0].transAxes, fontsize=7)
@@ -497,6 +500,17 @@ def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
     plt.close(fig)
 
 
+def _envelope(t: np.ndarray, y: np.ndarray, buckets: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+    """A chattering signal drawn with no more points than a panel shows: each bucket's minimum and
+    maximum, in turn (min/max decimation keeps the band a voltage chatters in)."""
+    n = len(y) // buckets * buckets
+    if n < 2 * buckets:
+        return t, y
+    yb = y[:n].reshape(buckets, -1)
+    tb = t[:n].reshape(buckets, -1)[:, 0]
+    return np.repeat(tb, 2), np.column_stack([yb.min(axis=1), yb.max(axis=1)]).ravel()
+
+
 def _bars(runs: list[dict[str, Any]], path: Path, laws: Sequence[str]) -> None:
     """RMS of the tip error per law and uncertainty, the paper's disturbance on, no delay; one panel a family."""
     import matplotlib
@@ -504,7 +518,8 @@ def _bars(runs: list[dict[str, Any]], path: Path, laws: Sequence[str]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), layout="constrained", sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True)
+    fig.subplots_adjust(left=0.07, right=0.99, top=0.93, bottom=0.12, wspace=0.05)
     width = 0.8 / len(laws)
     top = max(r["rms_error_rad"] for r in runs if r["set_point"] == "square" and math.isfinite(r["rms_error_rad"]))
     for ax, family in zip(axes, FAMILIES):

@@ -21,7 +21,6 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_continuous_are
-from scipy.signal import place_poles
 
 from flexjoint_ros.core.controller import ControlStep
 from flexjoint_ros.core.linalg import rows_times
@@ -35,6 +34,7 @@ __all__ = [
     "COURSEWARE_POLES",
     "INTEGRAL_POLE",
     "StateFeedbackController",
+    "ackermann",
     "design_poles",
     "lqr_gain",
     "place_gain",
@@ -67,8 +67,30 @@ def place_gain(A: ArrayLike, B: ArrayLike, poles: Sequence[complex]) -> FloatArr
     if len({complex(round(v.real, 9), round(v.imag, 9)) for v in p}) != 4:
         msg = f"poles: one input places each pole once: they must be distinct, got {list(poles)!r}"
         raise ParameterError(msg)
-    B2 = np.asarray(B, dtype=np.float64).reshape(-1, 1)
-    K: FloatArray = place_poles(np.asarray(A, dtype=np.float64), B2, p).gain_matrix[0]
+    return ackermann(A, B, p)
+
+
+def ackermann(A: ArrayLike, B: ArrayLike, poles: Sequence[complex]) -> FloatArray:
+    """``K`` with ``eig(A - B K) = poles`` for one input, by Ackermann's formula
+    ``K = e_n' W^-1 p(A)`` (``W = [B, AB, ..., A^(n-1) B]``, ``p`` the poles' polynomial). Exact for a
+    single input, where the placement is unique; scipy's ``place_poles`` gives the same K here to
+    2e-14 and costs 0.7 s of import (scipy.signal) on every start of a node or a command."""
+    A = np.asarray(A, dtype=np.float64)
+    b = np.asarray(B, dtype=np.float64).reshape(-1)
+    n = len(b)
+    W = np.empty((n, n))
+    col = b
+    for i in range(n):
+        W[:, i] = col
+        col = A @ col
+    if np.linalg.matrix_rank(W) < n:
+        msg = "the pair (A, B) is not controllable: its poles cannot all be placed"
+        raise ParameterError(msg)
+    c = np.real(np.poly(np.asarray(poles, dtype=np.complex128)))
+    P = np.zeros((n, n))
+    for ci in c:  # Horner: p(A) = (((A + c1) A + c2) A + ...) + cn
+        P = P @ A + ci * np.eye(n)
+    K: FloatArray = np.linalg.solve(W.T, np.eye(n)[-1]) @ P
     return K
 
 
@@ -95,7 +117,7 @@ def place_integral_gain(
     Aa[4, :2] = -1.0  # xi_dot = r - theta - alpha
     Ba = np.append(B, 0.0).reshape(-1, 1)
     p = np.append(np.asarray(poles, dtype=np.complex128), -integral_pole)
-    Ka = place_poles(Aa, Ba, p).gain_matrix[0]  # u = -Ka [s; xi]: K = Ka[:4], Ki = -Ka[4]
+    Ka = ackermann(Aa, Ba, p)  # u = -Ka [s; xi]: K = Ka[:4], Ki = -Ka[4]
     return np.asarray(Ka[:4], dtype=np.float64), float(-Ka[4])
 
 
