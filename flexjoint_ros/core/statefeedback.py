@@ -70,7 +70,7 @@ def place_gain(A: ArrayLike, B: ArrayLike, poles: Sequence[complex]) -> FloatArr
     return ackermann(A, B, p)
 
 
-def ackermann(A: ArrayLike, B: ArrayLike, poles: Sequence[complex]) -> FloatArray:
+def ackermann(A: ArrayLike, B: ArrayLike, poles: ArrayLike) -> FloatArray:
     """``K`` with ``eig(A - B K) = poles`` for one input, by Ackermann's formula
     ``K = e_n' W^-1 p(A)`` (``W = [B, AB, ..., A^(n-1) B]``, ``p`` the poles' polynomial). Exact for a
     single input, where the placement is unique; scipy's ``place_poles`` gives the same K here to
