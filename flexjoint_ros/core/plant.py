@@ -109,6 +109,8 @@ class PlantSimulator:
         self.Ts = float(sample_time)
         self.voltage_limit = voltage_limit
         self.disturbance = disturbance
+        #: False: the disturbance does not act (a rig at rest before its run: the stand-in board)
+        self.disturbance_on = True
         self.counts_per_rev = counts_per_rev
         self.encoder_states = tuple(encoder_states)
         # Augmented generator over [x, V, sin(wt), cos(wt)]: one expm gives the
@@ -189,7 +191,10 @@ class PlantSimulator:
         else:
             self.saturated = self.saturated + (v_app != v_raw)
             x += v_app[..., None] * self._Gamma
-        self.x = x + (rows_times(sc, np.swapaxes(self._GammaW, -1, -2)) if self._per_plant else self._GammaW @ sc)
+        if self.disturbance_on:
+            self.x = x + (rows_times(sc, np.swapaxes(self._GammaW, -1, -2)) if self._per_plant else self._GammaW @ sc)
+        else:
+            self.x = x
         self.steps += 1
         self.t = self._t0 + self.steps * self.Ts  # no drift from summing Ts
         return v_app
