@@ -15,6 +15,7 @@ ROS_WHEELS = [
     "ros-jazzy-rosgraph-msgs",
     "ros-jazzy-rcl-interfaces",
     "ros-jazzy-diagnostic-msgs",
+    "ros-jazzy-std-srvs",  # the hardware node's ~/clear_fault (Trigger)
 ]
 
 setup(
@@ -66,6 +67,7 @@ setup(
             "loop = flexjoint_ros.nodes.loop_node:main",
             "bench = flexjoint_ros.nodes.bench_node:main",
             "live = flexjoint_ros.nodes.live_node:main",
+            "hardware = flexjoint_ros.nodes.hardware_node:main",
         ],
     },
 )

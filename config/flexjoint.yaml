@@ -150,3 +150,63 @@
     rate_hz: 50.0
     # messages queued per client; a slow or vanished client loses the oldest, never slows the node
     backlog: 1024
+
+# The real rig through a Quanser HIL board (ros2 run flexjoint_ros hardware; flexjoint run --hardware CARD;
+# docs/hardware.md). Confirm the three signs on a new bench with flexjoint rig-check before closing a loop.
+/**/hardware:
+  ros__parameters:
+    # the data-acquisition board: a Quanser card type for quanser.hardware (q2_usb, q8_usb, qpid_e, qube_servo2_usb,
+    # qube_servo3_usb) or 'fake' (the package's stand-in board, with the exact plant behind it)
+    card_type: "q2_usb"
+    # the board's identifier, as Quanser's HIL.open takes it ('0' for the first board)
+    card_id: "0"
+    # card_type 'fake': the amplitude of the stand-in rig's input disturbance, V (the shipped plant's 2 sin t; 0: a
+    # quiet rig); it acts from the sample clock's start
+    fake_disturbance: 2.0
+    # [theta, alpha] joint names in joint_states (the plant publishes them in this order; the controller finds them by
+    # name in any order, ignoring other joints), e.g. a ros2_control joint_state_broadcaster's names
+    joint_names: ["servo", "arm"]
+    # encoder channels [servo theta, link alpha] (Quanser's q_srv02_rotflex: 0, 1)
+    encoder_channels: [0, 1]
+    # analog output channel to the amplifier (q_srv02_rotflex: 0)
+    analog_channel: 0
+    # encoder counts per revolution [theta, alpha] in quadrature (4096; 8192 for the high-resolution option)
+    counts_per_rev: [4096, 4096]
+    # +1 or -1: the servo angle is theta_sign x its encoder's counts (confirm on the bench: flexjoint rig-check)
+    theta_sign: 1
+    # +1 or -1: the link angle is alpha_sign x its encoder's counts (q_srv02_rotflex: -1, 'Rotflex Dir Adj')
+    alpha_sign: -1
+    # +1 or -1: the DAC gets voltage_sign x the command (q_srv02_rotflex: -1, 'Direction Convention'; a positive DAC
+    # voltage turns the servo's encoder negative)
+    voltage_sign: -1
+    # amplifier command limit, V: beyond it clipped and counted (live)
+    voltage_limit: 10.0
+    # |theta| past this, rad (the courseware's 90 deg): 0 V latched until ~/clear_fault or a restart
+    theta_limit: 1.5707963267948966
+    # |alpha| past this, rad (the courseware's 90 deg): 0 V latched until ~/clear_fault or a restart
+    alpha_limit: 1.5707963267948966
+    # no command for this long -> 0 V (checked at every sample), s (live)
+    command_timeout: 0.05
+    # the board's own watchdog, s: not reloaded for this long (the loop stopped), the board sets 0 V by itself and
+    # refuses I/O; the node then stops
+    watchdog_timeout: 0.1
+    # the board's sample clock (HARDWARE_CLOCK_0), Hz
+    rate_hz: 1000.0
+    # stop after this long, s (0: run until stopped)
+    duration: 0.0
+    # publish plant/state: the encoders' angles, their differences, the voltage
+    publish_true_state: true
+    # plant/state samples per message
+    state_batch: 20
+    # joint_states and motor_voltage QoS: 'reliable' (lockstep needs it; a recorder gets every message) or
+    # 'best_effort' (a lost packet is dropped, not retransmitted late: for lossy networks)
+    qos_reliability: "reliable"
+    # with more than one publisher on the loop topic this node reads (the plant: motor_voltage, the controller:
+    # joint_states), report it and hold 0 V until one is left; false: only report it (live)
+    exclusive_command: true
+    # rclpy executor: 'events' (rclpy.experimental.EventsExecutor, about a third of the CPU per message) or
+    # 'single_threaded' (SingleThreadedExecutor, to compare)
+    executor: "events"
+    # SCHED_FIFO priority of the loop thread, 1-99 (0: normal scheduling); needs CAP_SYS_NICE or an rtprio limit, else
+    # one warning and normal scheduling
+    realtime_priority: 0

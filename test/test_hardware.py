@@ -106,12 +106,13 @@ def test_the_stand_ins_dac_saturates_and_its_watchdog_expires_to_zero_and_refuse
 # --------------------------------------------------------------------------- the runtime
 
 
-def test_open_zeroes_the_encoders_at_rest_arms_the_watchdog_at_zero_volts_and_starts_the_task_in_that_order():
+def test_open_zeroes_the_encoders_at_rest_sets_the_watchdog_to_zero_volts_and_the_loop_starts_it_and_the_task():
     clock = VirtualClock()
-    _, card = opened(clock)
+    rt, card = opened(clock)
+    rt.read()  # the watchdog and the task start with the loop, not with the open
     assert card.calls == [
-        "open", "set_encoder_counts", "watchdog_set_analog_expiration_state", "watchdog_start",
-        "task_create_encoder_reader", "task_start",
+        "open", "set_encoder_counts", "watchdog_set_analog_expiration_state", "task_create_encoder_reader",
+        "watchdog_start", "task_start",
     ]  # fmt: skip
     assert card.writes[0][2] == 0.0  # 0 V before anything else
     assert card._wd_state == {0: 0.0}

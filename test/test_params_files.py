@@ -174,7 +174,7 @@ def test_somebody_elses_parameters_in_a_lab_wide_file_are_left_alone(tmp_path):
     path.write_text(
         "/**:\n  ros__parameters:\n    robot_description: urdf\ncamera:\n  ros__parameters:\n    exposure: 1\n"
     )
-    assert load_params_file(path) == {"plant": {}, "controller": {}, "recorder": {}, "live": {}}
+    assert load_params_file(path) == {"plant": {}, "controller": {}, "recorder": {}, "live": {}, "hardware": {}}
 
 
 def test_a_minus_p_override_unknown_to_every_node_of_the_process_is_refused():

@@ -17,7 +17,7 @@ from flexjoint_ros.parameters import CONFIGS, load_params_file
 
 __all__ = ["NODES", "launch_flag", "launch_overrides", "node_command"]
 
-NODES = ("plant", "controller", "recorder", "loop", "bench", "live")
+NODES = ("plant", "controller", "recorder", "loop", "bench", "live", "hardware")
 
 
 def node_command(node: str, *, params_file: str | Path | None = None, params: Sequence[str] = ()) -> list[str]:

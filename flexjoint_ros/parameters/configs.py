@@ -37,6 +37,7 @@ from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.parameters.schema import (
     CONTROLLER_PARAMS,
     EXECUTORS,
+    HARDWARE_PARAMS,
     LIVE_PARAMS,
     PLANT_PARAMS,
     RECORDER_PARAMS,
@@ -47,6 +48,7 @@ __all__ = [
     "CONFIGS",
     "ROS_OWN",
     "ControllerConfig",
+    "HardwareConfig",
     "LiveConfig",
     "PlantConfig",
     "RecorderConfig",
@@ -415,11 +417,79 @@ class LiveConfig:
         return cls(**_values(LIVE_PARAMS, given))
 
 
+@dataclass(frozen=True)
+class HardwareConfig:
+    """Validated hardware-node parameters."""
+
+    card_type: str
+    card_id: str
+    fake_disturbance: float
+    joint_names: list[str]
+    encoder_channels: list[int]
+    analog_channel: int
+    counts_per_rev: list[int]
+    theta_sign: int
+    alpha_sign: int
+    voltage_sign: int
+    voltage_limit: float
+    theta_limit: float
+    alpha_limit: float
+    command_timeout: float
+    watchdog_timeout: float
+    rate_hz: float
+    duration: float
+    publish_true_state: bool
+    state_batch: int
+    qos_reliability: str
+    exclusive_command: bool
+    executor: str
+    realtime_priority: int
+
+    def __post_init__(self) -> None:
+        _check_choice("executor", self.executor, EXECUTORS)
+        check_joint_names(self.joint_names)
+        if not self.card_type.strip():
+            msg = "card_type must name a board: 'fake', or a Quanser card type such as q2_usb"
+            raise ParameterError(msg)
+        ch = self.encoder_channels
+        if len(ch) != 2 or ch[0] == ch[1] or min(ch) < 0:
+            msg = f"encoder_channels must be two different channels >= 0 [theta, alpha], got {short(ch)}"
+            raise ParameterError(msg)
+        if len(self.counts_per_rev) != 2 or min(self.counts_per_rev) < 4:
+            cpr = self.counts_per_rev
+            msg = f"counts_per_rev must be two counts >= 4 [theta, alpha] (4096 on the rotflex), got {cpr}"
+            raise ParameterError(msg)
+        for name in ("theta_sign", "alpha_sign", "voltage_sign"):
+            if getattr(self, name) not in (1, -1):
+                msg = f"{name} must be 1 or -1 (flexjoint rig-check finds it), got {getattr(self, name)!r}"
+                raise ParameterError(msg)
+        ts = self.sample_time
+        if self.watchdog_timeout < 2 * ts:
+            msg = f"watchdog_timeout={self.watchdog_timeout:g} s is shorter than two samples ({2 * ts:g} s)"
+            raise ParameterError(msg)
+        _check_loop(
+            rate_hz=self.rate_hz,
+            timeout_name="command_timeout",
+            timeout=self.command_timeout,
+            qos=self.qos_reliability,
+            lockstep=False,
+        )
+
+    @classmethod
+    def from_params(cls, given: Mapping[str, Any]) -> HardwareConfig:
+        return cls(**_values(HARDWARE_PARAMS, given))
+
+    @property
+    def sample_time(self) -> float:
+        return 1.0 / self.rate_hz
+
+
 CONFIGS: dict[str, Any] = {
     "plant": PlantConfig,
     "controller": ControllerConfig,
     "recorder": RecorderConfig,
     "live": LiveConfig,
+    "hardware": HardwareConfig,
 }
 
 

@@ -17,6 +17,7 @@ from flexjoint_ros.errors import ParameterError
 __all__ = [
     "CONTROLLER_PARAMS",
     "EXECUTORS",
+    "HARDWARE_PARAMS",
     "LIVE_PARAMS",
     "NODE_PARAMS",
     "PLANT_PARAMS",
@@ -52,6 +53,8 @@ class ParamSpec:
             return "string"
         if d and isinstance(d[0], str):
             return "string array"
+        if d and isinstance(d[0], int) and not isinstance(d[0], bool):
+            return "integer array"
         return "double array"
 
     def check_type(self, value: object) -> None:
@@ -64,6 +67,8 @@ class ParamSpec:
             "string": isinstance(value, str),
             "double array": isinstance(value, list) and all(isinstance(v, float) for v in value),
             "string array": isinstance(value, list) and all(isinstance(v, str) for v in value),
+            "integer array": isinstance(value, list)
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in value),
         }[t]
         if ok:
             return
@@ -378,9 +383,88 @@ LIVE_PARAMS: tuple[ParamSpec, ...] = (
     ),
 )
 
+HARDWARE_PARAMS: tuple[ParamSpec, ...] = (
+    _p(
+        "card_type",
+        "q2_usb",
+        "the data-acquisition board: a Quanser card type for quanser.hardware (q2_usb, q8_usb, qpid_e, "
+        "qube_servo2_usb, qube_servo3_usb) or 'fake' (the package's stand-in board, with the exact plant behind it)",
+    ),
+    _p("card_id", "0", "the board's identifier, as Quanser's HIL.open takes it ('0' for the first board)"),
+    _p(
+        "fake_disturbance",
+        2.0,
+        "card_type 'fake': the amplitude of the stand-in rig's input disturbance, V (the shipped plant's 2 sin t; "
+        "0: a quiet rig); it acts from the sample clock's start",
+        range=(0.0, 10.0),
+    ),
+    _JOINT_NAMES_SPEC,
+    _p("encoder_channels", [0, 1], "encoder channels [servo theta, link alpha] (Quanser's q_srv02_rotflex: 0, 1)"),
+    _p("analog_channel", 0, "analog output channel to the amplifier (q_srv02_rotflex: 0)", range=(0, 63)),
+    _p(
+        "counts_per_rev",
+        [4096, 4096],
+        "encoder counts per revolution [theta, alpha] in quadrature (4096; 8192 for the high-resolution option)",
+    ),
+    _p(
+        "theta_sign",
+        1,
+        "+1 or -1: the servo angle is theta_sign x its encoder's counts (confirm on the bench: flexjoint rig-check)",
+    ),
+    _p(
+        "alpha_sign",
+        -1,
+        "+1 or -1: the link angle is alpha_sign x its encoder's counts (q_srv02_rotflex: -1, 'Rotflex Dir Adj')",
+    ),
+    _p(
+        "voltage_sign",
+        -1,
+        "+1 or -1: the DAC gets voltage_sign x the command (q_srv02_rotflex: -1, 'Direction Convention'; a positive "
+        "DAC voltage turns the servo's encoder negative)",
+    ),
+    _p(
+        "voltage_limit", 10.0, "amplifier command limit, V: beyond it clipped and counted", live=True, range=(0.1, 10.0)
+    ),
+    _p(
+        "theta_limit",
+        math.pi / 2,
+        "|theta| past this, rad (the courseware's 90 deg): 0 V latched until ~/clear_fault or a restart",
+        range=(0.01, 2 * math.pi),
+    ),
+    _p(
+        "alpha_limit",
+        math.pi / 2,
+        "|alpha| past this, rad (the courseware's 90 deg): 0 V latched until ~/clear_fault or a restart",
+        range=(0.01, math.pi),
+    ),
+    _p(
+        "command_timeout",
+        0.05,
+        "no command for this long -> 0 V (checked at every sample), s",
+        live=True,
+        range=(0.001, 10.0),
+    ),
+    _p(
+        "watchdog_timeout",
+        0.1,
+        "the board's own watchdog, s: not reloaded for this long (the loop stopped), the board sets 0 V by itself "
+        "and refuses I/O; the node then stops",
+        range=(0.002, 10.0),
+    ),
+    _p("rate_hz", 1000.0, "the board's sample clock (HARDWARE_CLOCK_0), Hz", range=(1.0, 20000.0)),
+    _p("duration", 0.0, "stop after this long, s (0: run until stopped)", range=(0.0, 1e7)),
+    _p("publish_true_state", True, "publish plant/state: the encoders' angles, their differences, the voltage"),
+    _p("state_batch", 20, "plant/state samples per message", range=(1, 1000)),
+    _QOS_SPEC,
+    _EXCLUSIVE_SPEC,
+    _EXECUTOR_SPEC,
+    _PRIORITY_SPEC,
+)
+
 NODE_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
     "plant": PLANT_PARAMS,
     "controller": CONTROLLER_PARAMS,
     "recorder": RECORDER_PARAMS,
     "live": LIVE_PARAMS,
+    "hardware": HARDWARE_PARAMS,
 }

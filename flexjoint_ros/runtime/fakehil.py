@@ -135,7 +135,14 @@ class HIL:
         counts_per_rev: int = 4096,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        record_path: str | None = None,
+        fail_after: float | None = None,
     ) -> None:
+        #: where ``close`` writes what the amplifier received (JSON), if anywhere
+        self.record_path = record_path
+        #: a fault for tests: ``task_read_encoder`` raises ValueError (not a HILError: a bug in
+        #: the loop, say) once the task has run this long, s
+        self.fail_after = fail_after
         self._plant_arg = plant
         self.counts_per_rev = counts_per_rev
         self._clock, self._sleep = clock, sleep
@@ -181,6 +188,11 @@ class HIL:
         """Frees the handle: it does not fail, even for a board that is gone (as the SDK's)."""
         self.calls.append("close")
         self._open = False
+        if self.record_path:
+            import json
+
+            with open(self.record_path, "w") as f:
+                json.dump({"writes": self.writes, "calls": self.calls, "closed_at": self._clock()}, f)
 
     def is_valid(self) -> bool:
         return self._open and not self._unplugged
@@ -297,6 +309,10 @@ class HIL:
         if task.t0 is None or task.deleted:
             raise HILError(QERR_INVALID_ARGUMENT, "task_read_encoder: the task is not running")
         period = 1.0 / task.frequency
+        if self.fail_after is not None and now - task.t0 >= self.fail_after:
+            self.calls.append(f"fail at {now!r}")
+            msg = "an injected fault in the loop (fail_after)"
+            raise ValueError(msg)
         produced = math.floor((now - task.t0) / period + 1e-9) + 1
         if produced - task.read > task.samples_in_buffer:
             raise HILError(QERR_BUFFER_OVERFLOW, "The task's buffer overflowed: the samples were not read in time.")

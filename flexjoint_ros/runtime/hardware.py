@@ -6,10 +6,10 @@ clock, its watchdog, and the safety rules a person at the bench relies on.
 make them (github quanser/quanser_sdk_examples, ``python/hardware/position_control_example.py``):
 
 * :meth:`~HardwareRuntime.open`: ``open(card_type, card_id)``, 0 V written, the encoders zeroed
-  with ``set_encoder_counts`` once the link is seen at rest, the watchdog armed
-  (``watchdog_set_analog_expiration_state`` at 0 V, then ``watchdog_start``), and a hardware-timed
-  encoder task (``task_create_encoder_reader``, ``task_start`` on ``Clock.HARDWARE_CLOCK_0`` at
-  ``rate_hz``);
+  with ``set_encoder_counts`` once the link is seen at rest, the watchdog's expiration state set
+  (``watchdog_set_analog_expiration_state`` at 0 V) and a hardware-timed encoder task made
+  (``task_create_encoder_reader``); at the first read, ``watchdog_start`` and ``task_start`` on
+  ``Clock.HARDWARE_CLOCK_0`` at ``rate_hz``;
 * :meth:`~HardwareRuntime.read`: ``task_read_encoder`` paces the loop (the board's clock, not the
   OS's sleep: it blocks until the sample exists), reading every sample that is due so that a late
   wake-up never leaves the loop behind its board; ``watchdog_reload`` every sample;
@@ -118,6 +118,7 @@ class HardwareRuntime:
     #: a second sender is being held (the node's judgement)
     exclusive_hold: bool = False
     opened: bool = False
+    started: bool = False
     closed: bool = False
     close_errors: list[str] = field(default_factory=list)
     _task: Any = None
@@ -151,11 +152,18 @@ class HardwareRuntime:
         self._wait_for_rest()
         card.set_encoder_counts(self._channels, 2, np.zeros(2, dtype=np.int32))
         card.watchdog_set_analog_expiration_state(self._analog, 1, np.zeros(1, dtype=np.float64))
-        card.watchdog_start(s.watchdog_timeout)
         self._task = card.task_create_encoder_reader(self._samples_in_buffer, self._channels, 2)
+        self._last_command = None
+
+    def start(self) -> None:
+        """Arm the watchdog and start the sample clock: at the first read, so that whatever the
+        caller builds after :meth:`open` (a node's publishers, a composed controller) cannot let the
+        watchdog expire or the task's buffer fill before the loop runs."""
+        s, card = self.settings, self.card
+        card.watchdog_start(s.watchdog_timeout)
         self._t0, self._t0_ns = self.clock(), self.wall_ns()
         card.task_start(self._task, self.task_clock, s.rate_hz, card.INFINITE)
-        self._last_command = None
+        self.started = True
 
     def _wait_for_rest(self) -> None:
         """Read the encoders until they have not moved for ``rest_time`` (a swinging link zeroed
@@ -204,7 +212,10 @@ class HardwareRuntime:
     # ------------------------------------------------------------------ the loop
 
     def next_due(self) -> float:
-        """When the next sample exists on the board's clock (this runtime's ``clock``)."""
+        """When the next sample exists on the board's clock (this runtime's ``clock``); now, before
+        the start."""
+        if not self.started:
+            return self.clock()
         return self._t0 + self._read * self.settings.sample_time
 
     def read(self) -> HardwareSample | None:
@@ -212,6 +223,12 @@ class HardwareRuntime:
         reloaded, the rules applied; the newest sample, or None once the loop has failed."""
         if self.failed is not None:
             return None
+        if not self.started:
+            try:
+                self.start()
+            except Exception as exc:  # noqa: BLE001 - a board that cannot start stops the loop
+                self._fail(self._why(exc))
+                return None
         s, card = self.settings, self.card
         ts = s.sample_time
         due = math.floor((self.clock() - self._t0) / ts + 1e-9) + 1
@@ -327,8 +344,14 @@ class HardwareRuntime:
         return f"the board failed: {_message(exc)}"
 
     def _fail(self, why: str) -> None:
+        """The loop stops for good; 0 V at once where the board still takes it (an expired watchdog
+        holds 0 V by itself; a failing board may take nothing)."""
         if self.failed is None:
             self.failed = why
+            try:
+                self._write(0.0)
+            except Exception:  # noqa: BLE001, S110 - the board refuses: its own state holds, and close tries again
+                pass
 
     def diagnostics(self) -> dict[str, object]:
         c, s, last = self.counters, self.settings, self._last
