@@ -194,6 +194,9 @@
     rate_hz: 1000.0
     # stop after this long, s (0: run until stopped)
     duration: 0.0
+    # start the board's sample clock (and its watchdog) only at a message on plant/start (flexjoint run sends it once
+    # the recorder reads every topic); meanwhile 0 V
+    wait_for_start: false
     # publish plant/state: the encoders' angles, their differences, the voltage
     publish_true_state: true
     # plant/state samples per message

@@ -56,10 +56,12 @@ class HardwareNode(entry.LoopNode):
         self.diag = DiagnosticsPublisher(self)
         self.create_subscription(Float64, "motor_voltage", self._on_command, qos, raw=True)
         self.create_service(Trigger, "~/clear_fault", self._on_clear)
+        self.start = topics.latched_trigger(self, "plant/start", already=not cfg.wait_for_start)
         exclusive = cfg.exclusive_command  # judged as the plant judges it: more commands than samples is two
         self.source = topics.SingleSource(self, "motor_voltage", cfg.sample_time, exclusive=exclusive, answers=True)
         self._codec = JointStateCodec(cfg.joint_names)
         self._prev: HardwareSample | None = None
+        self._close_errors: list[str] = []
         self._next_diag = time.monotonic()
         self._reported: tuple[str | None, str | None] = (None, None)
         self._cpu0 = (time.process_time(), time.monotonic())
@@ -93,19 +95,23 @@ class HardwareNode(entry.LoopNode):
         return response
 
     def poll_timeout(self) -> float:
+        if not self.start.is_set():
+            return 0.02
         return self.rt.next_due() - time.monotonic()
 
     def poll(self) -> None:
-        if self.rt.failed is not None:
+        if self.rt.failed is not None or self.rt.closed:
             return
-        if time.monotonic() >= self.rt.next_due() - 5e-5:
+        if self.start.is_set() and time.monotonic() >= self.rt.next_due() - 5e-5:
             s = self.rt.read()  # blocks on the board's clock for at most the 50 us left
             if s is not None:
                 self.rt.exclusive_hold = self.source.check(time.monotonic(), samples=self.rt.counters.samples)
                 self._publish(s)
-            if self.cfg.duration and s is not None and s.t >= self.cfg.duration:
-                self.get_logger().info(f"duration reached: {s.index + 1} samples")
-                self.stop_requested = True
+            if self.cfg.duration and s is not None and s.index + 1 >= round(self.cfg.duration * self.cfg.rate_hz):
+                # as the simulated plant: done, and up until stopped; the board at 0 V and closed now
+                self._close_errors = self.rt.close()
+                self.state.flush()
+                self.get_logger().info(f"duration reached: {s.index + 1} samples, t = {s.t:.3f} s; board closed at 0 V")
         now = time.monotonic()
         state = (self.rt.fault, self.rt.failed)
         if state != self._reported:
@@ -138,6 +144,8 @@ class HardwareNode(entry.LoopNode):
             return ERROR, self.rt.fault
         if self.rt._timed_out and self.rt.counters.commands:
             return WARN, f"no command for {self.cfg.command_timeout:g} s: 0 V"
+        if not self.rt.started:
+            return OK, "board open, at rest, 0 V: waiting for plant/start"
         return OK, f"{d['samples']} samples on the board's clock; counts {d['counts']}"
 
     def diagnostics(self) -> dict[str, object]:
@@ -145,7 +153,7 @@ class HardwareNode(entry.LoopNode):
         return {**d, "executor": self.cfg.executor, "state_readers": self.state.pub.get_subscription_count()}
 
     def close(self) -> int | None:
-        errors = self.rt.close()  # 0 V first, then watchdog_stop, task_stop, task_delete, close
+        errors = self._close_errors + self.rt.close()  # 0 V first, then watchdog_stop, task_stop, task_delete, close
         self.state.flush(wait_s=1.0)
         entry.final_log(self, "hardware stopped: " + json.dumps({**self.diagnostics(), "close_errors": errors}))
         return 1 if self.rt.failed else None

@@ -438,6 +438,7 @@ class HardwareConfig:
     watchdog_timeout: float
     rate_hz: float
     duration: float
+    wait_for_start: bool
     publish_true_state: bool
     state_batch: int
     qos_reliability: str

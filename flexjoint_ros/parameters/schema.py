@@ -453,6 +453,12 @@ HARDWARE_PARAMS: tuple[ParamSpec, ...] = (
     ),
     _p("rate_hz", 1000.0, "the board's sample clock (HARDWARE_CLOCK_0), Hz", range=(1.0, 20000.0)),
     _p("duration", 0.0, "stop after this long, s (0: run until stopped)", range=(0.0, 1e7)),
+    _p(
+        "wait_for_start",
+        False,
+        "start the board's sample clock (and its watchdog) only at a message on plant/start (flexjoint run sends "
+        "it once the recorder reads every topic); meanwhile 0 V",
+    ),
     _p("publish_true_state", True, "publish plant/state: the encoders' angles, their differences, the voltage"),
     _p("state_batch", 20, "plant/state samples per message", range=(1, 1000)),
     _QOS_SPEC,

@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 
+from flexjoint_ros.runtime.stats import Percentiles
+
 __all__ = ["HardwareRuntime", "HardwareSample", "HardwareSettings"]
 
 
@@ -98,6 +100,10 @@ class HardwareCounters:
     held: int = 0  # commands replaced by 0 V while a second sender was held or a fault latched
     faults: int = 0
     clears: int = 0
+    on_time: int = 0
+    late: int = 0
+    skipped: int = 0
+    longest_skip: int = 0
 
 
 @dataclass
@@ -111,6 +117,7 @@ class HardwareRuntime:
     #: the board's clock the task runs on: ``Clock.HARDWARE_CLOCK_0`` of the card's module (0 in both)
     task_clock: Any = 0
     counters: HardwareCounters = field(default_factory=HardwareCounters)
+    lateness: Percentiles = field(default_factory=Percentiles)
     #: a latched fault (an angle past its limit), in words; None when clear
     fault: str | None = None
     #: the loop has stopped for good (an expired watchdog, a board that failed), in words
@@ -192,7 +199,7 @@ class HardwareRuntime:
         before did; returns what failed, in words (also kept in ``close_errors``)."""
         if self.closed or not self.opened:
             self.closed = True
-            return self.close_errors
+            return []
         self.closed = True
         card, task = self.card, self._task
         steps: list[tuple[str, Callable[[], Any]]] = [
@@ -226,7 +233,7 @@ class HardwareRuntime:
         if not self.started:
             try:
                 self.start()
-            except Exception as exc:  # noqa: BLE001 - a board that cannot start stops the loop
+            except Exception as exc:
                 self._fail(self._why(exc))
                 return None
         s, card = self.settings, self.card
@@ -245,9 +252,20 @@ class HardwareRuntime:
             self._fail(f"the board's task read {got} samples")
             return None
         self._read += got
-        self.counters.reads += 1
-        self.counters.samples += got
-        self.counters.caught_up += got - 1
+        c = self.counters
+        c.reads += 1
+        c.samples += got
+        c.caught_up += got - 1
+        # on-time accounting, as the simulated plant's: the newest sample read within Ts/2 of when it
+        # existed is on time; later is late; those read at once behind it were skipped by the loop
+        late_s = self.clock() - (self._t0 + (self._read - 1) * ts)
+        self.lateness.add(max(late_s, 0.0))
+        if late_s <= ts / 2:
+            c.on_time += 1
+        else:
+            c.late += 1
+        c.skipped += got - 1
+        c.longest_skip = max(c.longest_skip, got - 1)
         c0, c1 = int(self._buf[2 * (got - 1)]), int(self._buf[2 * (got - 1) + 1])
         theta = s.theta_sign * c0 * self._per_count[0]
         alpha = s.alpha_sign * c1 * self._per_count[1]
@@ -350,13 +368,26 @@ class HardwareRuntime:
             self.failed = why
             try:
                 self._write(0.0)
-            except Exception:  # noqa: BLE001, S110 - the board refuses: its own state holds, and close tries again
+            except Exception:
                 pass
 
     def diagnostics(self) -> dict[str, object]:
+        """The counters, under the simulated plant's names where they mean the same (a run's summary
+        reads either): ``steps``, ``t``, the on-time accounting."""
         c, s, last = self.counters, self.settings, self._last
+        accounted = c.on_time + c.late + c.skipped
+        l99, lmax = self.lateness.percentiles(99, 100)
         return {
             "card": f"{s.card_type} {s.card_id}",
+            "steps": c.samples,
+            "t": last.t if last is not None else 0.0,
+            "samples_on_time": c.on_time,
+            "samples_late": c.late,
+            "samples_skipped": c.skipped,
+            "longest_skip_s": c.longest_skip * s.sample_time,
+            "on_time_fraction": (c.on_time / accounted) if accounted else None,
+            "lateness_p99_s": l99,
+            "lateness_max_s": lmax,
             "samples": c.samples,
             "caught_up": c.caught_up,
             "commands": c.commands,
