@@ -36,6 +36,7 @@ bench. Positions are published in the model's convention, volts are taken in it.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -366,10 +367,8 @@ class HardwareRuntime:
         holds 0 V by itself; a failing board may take nothing)."""
         if self.failed is None:
             self.failed = why
-            try:
+            with contextlib.suppress(Exception):  # the board refuses: its own state holds, and close tries again
                 self._write(0.0)
-            except Exception:
-                pass
 
     def diagnostics(self) -> dict[str, object]:
         """The counters, under the simulated plant's names where they mean the same (a run's summary
