@@ -112,7 +112,7 @@ def test_open_zeroes_the_encoders_at_rest_sets_the_watchdog_to_zero_volts_and_th
     rt.read()  # the watchdog and the task start with the loop, not with the open
     assert card.calls == [
         "open", "set_encoder_counts", "watchdog_set_analog_expiration_state", "task_create_encoder_reader",
-        "watchdog_start", "task_start",
+        "task_start", "watchdog_start",
     ]  # fmt: skip
     assert card.writes[0][2] == 0.0  # 0 V before anything else
     assert card._wd_state == {0: 0.0}
@@ -271,3 +271,27 @@ def test_the_closed_loop_through_the_board_tracks_the_square_wave_as_the_simulat
     rms_board = float(np.sqrt(np.mean(e_board**2)))
     assert rms_board <= 1.2 * float(ref.rms_tracking_error), (rms_board, float(ref.rms_tracking_error))
     assert rt.counters.timeouts == 0 and rt.fault is None and rt.failed is None
+
+
+def test_the_stand_in_idles_exactly_the_joint_at_rest_or_coasting_before_its_task_starts():
+    # a long wait before the run is stepped at once (one power of the transition), to the same state
+    # as sample by sample
+    clock_a, clock_b = VirtualClock(), VirtualClock()
+    a, b = fake_board(clock_a, x0=(0.0, 0.0, 0.3, 0.0)), fake_board(clock_b, x0=(0.0, 0.0, 0.3, 0.0))
+    a.open("fake", "0")
+    b.open("fake", "0")
+    ch = np.array([0], dtype=np.int32)
+    a.write_analog(ch, 1, np.array([1.0]))
+    b.write_analog(ch, 1, np.array([1.0]))
+    buf = np.zeros(2, dtype=np.int32)
+    chans = np.array([0, 1], dtype=np.int32)
+    for k in range(2000):  # b: in 1 ms reads (each steps one sample)
+        clock_b.t = 100.0 + (k + 1) * 1e-3
+        b.read_encoder(chans, 2, buf)
+    clock_a.t = 100.002  # a: the write taken up in two samples, then one read after 2 s
+    a.read_encoder(chans, 2, buf)
+    clock_a.t = 102.0
+    a.read_encoder(chans, 2, buf)
+    assert a.plant.steps < 10  # (it went the idle way: one step of 1998 samples, the plant reset there)
+    np.testing.assert_allclose(a.plant.x, b.plant.x, rtol=1e-9, atol=1e-9)
+    assert abs(a.plant.x[0]) > 0.5  # it moved: coasting at 0.3 rad/s and driven by 1 V

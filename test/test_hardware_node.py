@@ -172,3 +172,19 @@ def test_a_fake_board_that_is_not_there_is_refused_with_the_boards_message():
     )  # fmt: skip
     assert proc.returncode == 2
     assert "hardware: fake 9: The specified board could not be found" in proc.stderr
+
+
+@pytest.mark.slow
+def test_flexjoint_run_on_the_fake_board_records_the_shipped_loop_end_to_end(tmp_path):
+    from flexjoint_ros.app.cli import main
+    from flexjoint_ros.app.report import load_run
+
+    out = tmp_path / "run"
+    assert main(["run", "--hardware", "fake", "--duration", "3", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["plant"]["card"] == "fake 0" and summary["plant"]["steps"] >= 3000
+    assert summary["tracking_error_source"].startswith("measured tip angle (the hardware node's encoders")
+    assert summary["rms_tracking_error"] < 0.06 and summary["time_at_voltage_limit_s"] == 0.0
+    run = load_run(out / "bag")  # the bag, read back: the hardware node's joint_states and plant/state
+    assert run.state is not None and len(run.state) >= 2900
+    assert (out / "figures" / "tracking.png").exists()

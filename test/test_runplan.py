@@ -97,3 +97,14 @@ def test_the_launch_files_reference_arguments_become_the_controllers_parameters_
         launch_overrides(args(reference_poles="40,0.6,60,80"), default_params_file())
     with pytest.raises(ConfigError, match=r"controller: reference_model='fast' is not one of"):
         launch_overrides(args(reference="fast"), default_params_file())
+
+
+def test_hardware_puts_the_hardware_node_in_the_plants_seat_free_running_in_a_process_of_its_own():
+    plan = plan_run(_args("--hardware", "fake", "--duration", "3"))
+    assert plan.seat == "hardware" and not plan.lockstep
+    assert plan.processes == {"recorder": ("recorder",), "hardware": ("hardware",), "controller": ("controller",)}
+    assert plan.host("plant") == "hardware"  # whatever is in the plant's seat
+    hw = plan.params["hardware"]
+    assert (hw["card_type"], hw["duration"], hw["wait_for_start"]) == ("fake", 3.0, True)
+    with pytest.raises(ParameterError, match="--hardware runs on the board's clock.*excludes --lockstep"):
+        plan_run(_args("--hardware", "fake", "--lockstep"))

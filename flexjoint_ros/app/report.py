@@ -90,7 +90,15 @@ def load_run(path: str | Path, *, namespace: str | None = None) -> RunData:
                     events.append((ev.stamp.sec + ev.stamp.nanosec * 1e-9, p.name, float(p.value.double_value)))
     last = _last_statuses(topics)  # status names are the nodes' names without the leading slash
     own = ns.lstrip("/") + "/" if ns else ""
-    return RunData(path, topics, internals, state, events, last.get(own + "plant"), last.get(own + "controller"))
+    return RunData(
+        path,
+        topics,
+        internals,
+        state,
+        events,
+        last.get(own + "plant") or last.get(own + "hardware"),
+        last.get(own + "controller"),
+    )
 
 
 def _rows(td: TopicData, labels: str) -> np.ndarray | None:
@@ -191,7 +199,13 @@ def summarize(run: RunData) -> dict[str, Any]:
         "tip_past_set_point_at_s": None
         if past is None or past[2] is None
         else float(it[idx[past[2]], I_STAMP] - it[0, I_STAMP]),
-        "tracking_error_source": "true tip angle (plant/state)" if true_e is not None else "measured tip angle",
+        "tracking_error_source": (
+            "measured tip angle (the hardware node's encoders, plant/state)"
+            if "card" in (run.diagnostics or {})
+            else "true tip angle (plant/state)"
+            if true_e is not None
+            else "measured tip angle"
+        ),
         "max_abs_voltage": float(np.max(np.abs(it[:, I_U]))),
         "max_abs_demand": float(np.max(np.abs(it[:, I_URAW]))),
         "time_at_voltage_limit_s": float(np.count_nonzero(np.abs(applied) >= limit * (1 - 1e-9)) * ts),

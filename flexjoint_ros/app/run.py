@@ -46,6 +46,7 @@ ON_TIME_REQUIRED = 0.99
 #: The final line each node logs, with its counters as JSON.
 FINAL_MARKERS = {
     "plant": "plant stopped: ",
+    "hardware": "hardware stopped: ",
     "controller": "controller stopped: ",
     "recorder": "recorder stopped: ",
     "live": "live stopped: ",
@@ -277,7 +278,9 @@ def run(args: argparse.Namespace) -> int:
 
     c = plan.controller
     period = f", period {c.command_period:g} s" if c.command_shape != "step" else ""
-    if plan.host("recorder") == plan.host("plant"):
+    if plan.seat == "hardware":
+        where = f"the hardware node on {plan.params['hardware']['card_type']}, the controller and the recorder apart"
+    elif plan.host("recorder") == plan.host("plant"):
         where = "plant, controller and recorder in one process"
     else:
         where = "plant and controller in one process" if plan.composed else "plant and controller as two processes"
@@ -389,6 +392,8 @@ def final_counters(logs: Path) -> dict[str, dict[str, Any]]:
                     out[node] = json.loads(text)
             if node in out:
                 break
+    if "plant" not in out and "hardware" in out:  # the hardware node in the plant's seat (--hardware)
+        out["plant"] = out["hardware"]
     return out
 
 
@@ -445,6 +450,8 @@ def _cpu_report(nodes: dict[str, dict[str, Any]], steps: int, monitor_cpu: float
     cpu: dict[str, Any] = {}
     by_pid: dict[Any, list[str]] = {}
     for node in FINAL_MARKERS:
+        if node == "plant" and "hardware" in nodes:
+            continue  # the hardware node in the plant's seat (final_counters): counted under its own name
         if nodes.get(node, {}).get("cpu_s") is not None:
             by_pid.setdefault(nodes[node].get("pid", node), []).append(node)
     for names in by_pid.values():
@@ -617,6 +624,14 @@ def add_run_parser(sub: Any) -> None:
         "--separate",
         action="store_true",
         help="the plant and the controller as two processes (default: composed in one, on one executor)",
+    )
+    sp.add_argument(
+        "--hardware",
+        metavar="CARD",
+        default=None,
+        help="the real rig in the plant's seat: the hardware node on a Quanser board (q2_usb, q8_usb, qpid_e, "
+        "qube_servo2_usb, ...) or 'fake' (the package's stand-in board); free-running on the board's clock, "
+        "the hardware node a process of its own (docs/hardware.md)",
     )
     sp.add_argument(
         "--recorder-apart",

@@ -24,7 +24,7 @@ from flexjoint_ros.parameters.files import join_name
 
 __all__ = ["LOOP_TOPICS", "RunPlan", "default_params_file", "plan_run", "shipped_file"]
 
-NODES = ("recorder", "plant", "controller", "live")
+NODES = ("recorder", "plant", "controller", "live", "hardware")
 RECORDER_DEFAULT_TOPICS = next(s.default for s in RECORDER_PARAMS if s.name == "topics")
 #: The loop's own 1 kHz topics, which the default recording holds in their standard types.
 LOOP_TOPICS = ("joint_states", "motor_voltage")
@@ -67,6 +67,8 @@ class RunPlan:
     duration: float
     #: topics (resolved in the namespace) the recorder must have matched before the plant starts
     needed_topics: list[str] = field(default_factory=list)
+    #: the node in the plant's seat: the simulated ``plant``, or ``hardware`` (--hardware)
+    seat: str = "plant"
 
     @property
     def lockstep(self) -> bool:
@@ -89,7 +91,8 @@ class RunPlan:
         return f"lockstep, paced at {rtf:g}x real time" if rtf > 0 else "lockstep, as fast as it can"
 
     def host(self, node: str) -> str:
-        """The process that hosts ``node``."""
+        """The process that hosts ``node`` (``plant``: whichever node is in the plant's seat)."""
+        node = self.seat if node == "plant" else node
         return next(p for p, nodes in self.processes.items() if node in nodes)
 
     @property
@@ -143,6 +146,18 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
     if args.lockstep and args.free_running:
         msg = "--lockstep and --free-running exclude each other"
         raise ParameterError(msg)
+    card = getattr(args, "hardware", None)
+    if card is not None:
+        if args.lockstep or args.separate or getattr(args, "recorder_apart", False):
+            msg = "--hardware runs on the board's clock, its node a process of its own: it excludes --lockstep, "
+            msg += "--separate and --recorder-apart"
+            raise ParameterError(msg)
+        args.free_running = True
+        hw = params["hardware"]
+        hw["card_type"], hw["duration"], hw["wait_for_start"] = str(card), float(args.duration), True
+        if hw.get("rate_hz", 1000.0) != ctrl.get("rate_hz", 1000.0):
+            msg = f"{params_file}: hardware rate_hz and controller rate_hz differ; the loop needs one rate"
+            raise ConfigError(msg)
     if args.lockstep or args.free_running:
         plant["lockstep"] = ctrl["lockstep"] = bool(args.lockstep)
     if args.rtf is not None:
@@ -176,7 +191,9 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
             raise ConfigError(msg) from None
     assert isinstance(configs["plant"], PlantConfig) and isinstance(configs["controller"], ControllerConfig)
     processes: dict[str, tuple[str, ...]] = {"recorder": ("recorder",)}
-    if args.separate:
+    if card is not None:  # the board's loop alone in its process: nothing else on its thread
+        processes |= {"hardware": ("hardware",), "controller": ("controller",)}
+    elif args.separate:
         processes |= {"plant": ("plant",), "controller": ("controller",)}
     elif not getattr(args, "recorder_apart", False):
         # One process for the bench: every 1 kHz message reaches the recorder within the
@@ -194,6 +211,7 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
     plan = RunPlan(
         params_file, params, configs["plant"], configs["controller"], processes, namespace, float(args.duration)
     )
+    plan.seat = "plant" if card is None else "hardware"
     want = ["plant/state", "controller/internals", *(t for t in topics if t.lstrip("/") in LOOP_TOPICS)]
     if args.record_loop and lockstep:
         want.append("/clock")

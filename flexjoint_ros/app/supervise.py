@@ -27,7 +27,7 @@ __all__ = ["DIAGNOSTICS", "GRACE_S", "Monitor", "Processes"]
 GRACE_S = 5.0
 DIAGNOSTICS = "/diagnostics"
 #: the names of the nodes that publish on /diagnostics, in any namespace
-OWN_NAMES = ("plant", "controller", "recorder", "live")
+OWN_NAMES = ("plant", "controller", "recorder", "live", "hardware")
 
 
 def _tail(path: Path, n: int = 15) -> str:
@@ -146,6 +146,7 @@ class Monitor:
             node = "/" + status.name
             if node in self.own:
                 short = node.rsplit("/", 1)[-1]
+                short = "plant" if short == "hardware" else short  # the hardware node in the plant's seat
                 self.ready[short] = status_values(status)
                 self.levels[short] = (status.level[0] if isinstance(status.level, bytes) else int(status.level),
                                       status.message)  # fmt: skip

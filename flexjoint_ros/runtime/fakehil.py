@@ -159,7 +159,7 @@ class HIL:
         self._wd_state = {0: 0.0}
         self._arrivals: list[tuple[float, float]] = []  # (time, model volts) not yet stepped
         self._held = 0.0
-        self._t_plant = 0.0
+        self._t_base, self._k = 0.0, 0  # the plant's time: t_base + k samples (no drift from summing)
         if card_type is not None:
             self.open(card_type, card_identifier)
 
@@ -181,7 +181,7 @@ class HIL:
             self._plant_arg = PlantSimulator(A, B, sample_time=1e-3, substeps=10, voltage_limit=None)
         self.plant = self._plant_arg
         self.plant.disturbance_on = False  # the experiment's disturbance acts from the task's start
-        self._t_plant = self._clock()
+        self._t_base, self._k = self._clock(), 0
         self._open = True
 
     def close(self) -> None:
@@ -225,12 +225,27 @@ class HIL:
         if channel == 0:
             self._arrivals.append((at, self.wiring.motor * v))
 
+    @property
+    def _t_plant(self) -> float:
+        return self._t_base + self._k * self.plant.Ts
+
     def _advance_to(self, t: float) -> None:
         """Step the joint to time ``t`` in whole samples, each in sub-steps holding the voltage last
         written by the sub-step's start."""
         sim = self.plant
         m, ts = sim.substeps, sim.Ts
-        while self._t_plant + ts <= t + 1e-12:
+        n = math.floor((t - self._t_plant) / ts + 1e-9)
+        if n > 50 and not sim.disturbance_on and not self._arrivals:
+            # idle before the run (no disturbance, the voltage held): the n samples at once, exactly, as
+            # one power of the sample's transition [[Phi, Gamma], [0, 1]] (stepping them one by one
+            # cost the fake seconds of CPU after a long wait, and its watchdog with them)
+            Phi, Gamma, _ = sim.transition
+            M = np.eye(5)
+            M[:4, :4], M[:4, 4] = Phi, Gamma
+            x = np.linalg.matrix_power(M, n) @ np.append(sim.x, float(sim.saturate(self._held)))
+            sim.reset(x[:4], sim.t + n * ts)
+            self._k += n
+        while self._t_base + (self._k + 1) * ts <= t + 1e-9 * ts:
             start, dt = self._t_plant, ts / m
             volts = np.empty(m)
             arrivals = self._arrivals
@@ -239,7 +254,7 @@ class HIL:
                     self._held = arrivals.pop(0)[1]
                 volts[i] = self._held
             sim.step(volts if m > 1 else volts[0])
-            self._t_plant = start + ts
+            self._k += 1
 
     def _counts(self) -> list[int]:
         x = self.plant.x

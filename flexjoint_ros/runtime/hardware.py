@@ -168,9 +168,9 @@ class HardwareRuntime:
         caller builds after :meth:`open` (a node's publishers, a composed controller) cannot let the
         watchdog expire or the task's buffer fill before the loop runs."""
         s, card = self.settings, self.card
-        card.watchdog_start(s.watchdog_timeout)
         self._t0, self._t0_ns = self.clock(), self.wall_ns()
         card.task_start(self._task, self.task_clock, s.rate_hz, card.INFINITE)
+        card.watchdog_start(s.watchdog_timeout)  # from here on each sample reloads it
         self.started = True
 
     def _wait_for_rest(self) -> None:
