@@ -106,5 +106,5 @@ def test_hardware_puts_the_hardware_node_in_the_plants_seat_free_running_in_a_pr
     assert plan.host("plant") == "hardware"  # whatever is in the plant's seat
     hw = plan.params["hardware"]
     assert (hw["card_type"], hw["duration"], hw["wait_for_start"]) == ("fake", 3.0, True)
-    with pytest.raises(ParameterError, match="--hardware runs on the board's clock.*excludes --lockstep"):
+    with pytest.raises(ParameterError, match=r"--hardware runs on the board's clock.*excludes --lockstep"):
         plan_run(_args("--hardware", "fake", "--lockstep"))
