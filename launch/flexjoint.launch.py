@@ -4,14 +4,16 @@
     ros2 launch flexjoint_ros flexjoint.launch.py [record:=true] [bag:=DIR] [k:=5.0] [tau:=0.01]
         [lockstep:=true|false] [rtf:=1.0] [separate:=true] [namespace:=/bench1] [params_file:=FILE]
         [live:=true] [live_port:=8765] [law:=state_feedback] [reference:=courseware]
-        [reference_poles:="[20.0, 0.6, 30.0, 40.0]"]
+        [reference_poles:="[20.0, 0.6, 30.0, 40.0]"] [plant:=hardware card:=q2_usb]
 
 ``params_file`` defaults to the package's ``config/flexjoint.yaml``; ``k`` and
 ``tau`` override it for the controller, ``lockstep`` and ``rtf`` (the plant's
 ``real_time_factor``) for the loop, ``bag`` is the recorder's output
 directory; ``separate:=true`` starts the plant and the controller as two
 processes; ``namespace`` puts every node and topic (``/clock`` too) of this
-bench under it, so that benches on one domain stay apart; ``live:=true`` adds the live node, which
+bench under it, so that benches on one domain stay apart; ``plant:=hardware card:=q2_usb`` puts the
+hardware node (a Quanser board, or ``card:=fake``, the stand-in) in the simulated plant's seat,
+free-running on the board's clock; ``live:=true`` adds the live node, which
 serves the loop to Foxglove (Open connection, ws://127.0.0.1:8765). The values are checked by the package's
 own validators before any node starts, so a bad one fails the launch with the
 rule it broke. Each node is a ``launch_ros`` Node where the package's
@@ -38,6 +40,11 @@ ARGUMENTS = {
     "k": ("", "sliding-surface pole, 1/s (overrides the file)"),
     "tau": ("", "UDE time constant, s (overrides the file)"),
     "law": ("", "control law: ude_smc, smc or state_feedback (overrides the file)"),
+    "plant": ("sim", "sim: the simulated plant; hardware: the hardware node on a Quanser board (card:=)"),
+    "card": (
+        "",
+        "plant:=hardware: the board, e.g. q2_usb, qube_servo3_usb, or fake (the stand-in); default the file's",
+    ),
     "reference": ("", "reference model: unit_dc, paper, courseware or poles (overrides the file)"),
     "reference_poles": ("", "the reference model by its poles, [wn, zeta, p3, p4], e.g. [20.0, 0.6, 30.0, 40.0]"),
     "lockstep": ("", "true: simulated time (the shipped file's choice); false: free-running on the wall clock"),
@@ -95,7 +102,9 @@ def _nodes(context: LaunchContext) -> list[Any]:
     ns = get("namespace")
     ns = namespace_prefix(ns)
     record = _flag(get("record"), "record")
-    if _flag(get("separate"), "separate"):
+    if over["hardware"].get("card_type") is not None:  # plant:=hardware: its own process, on the board's clock
+        procs = {"hardware": over["hardware"], "controller": over["controller"]}
+    elif _flag(get("separate"), "separate"):
         procs = {"plant": over["plant"], "controller": over["controller"]}
     elif record:  # composed: one set of -p / dict parameters for all (each takes its own)
         procs = {"bench": {**over["plant"], **over["controller"], **over["recorder"]}}

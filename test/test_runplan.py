@@ -108,3 +108,24 @@ def test_hardware_puts_the_hardware_node_in_the_plants_seat_free_running_in_a_pr
     assert (hw["card_type"], hw["duration"], hw["wait_for_start"]) == ("fake", 3.0, True)
     with pytest.raises(ParameterError, match=r"--hardware runs on the board's clock.*excludes --lockstep"):
         plan_run(_args("--hardware", "fake", "--lockstep"))
+
+
+def test_the_launch_files_plant_hardware_argument_puts_the_board_in_the_plants_seat():
+    from flexjoint_ros.app.launch import launch_overrides
+    from flexjoint_ros.app.run import default_params_file
+
+    def args(**given):
+        return lambda name: given.get(name, "")
+
+    _, over = launch_overrides(args(plant="hardware", card="fake"), default_params_file())
+    assert over["hardware"] == {"card_type": "fake"} and over["controller"] == {"lockstep": False}
+    _, over = launch_overrides(args(plant="hardware"), default_params_file())
+    assert over["hardware"] == {"card_type": "q2_usb"}  # the file's board
+    _, over = launch_overrides(args(), default_params_file())
+    assert over["hardware"] == {}  # the simulated plant
+    with pytest.raises(ParameterError, match=r"card:='fake' is the hardware node's board: give plant:=hardware"):
+        launch_overrides(args(card="fake"), default_params_file())
+    with pytest.raises(ParameterError, match=r"plant:=hardware runs on the board's clock: it excludes lockstep"):
+        launch_overrides(args(plant="hardware", card="fake", lockstep="true"), default_params_file())
+    with pytest.raises(ParameterError, match=r"plant:='real' must be sim"):
+        launch_overrides(args(plant="real"), default_params_file())

@@ -67,7 +67,7 @@ def launch_overrides(get: Callable[[str], str], default_file: Path) -> tuple[Pat
     """The launch file's arguments (``get(name)``: the argument's text, '' when not given) as the
     parameters file and each node's overrides, validated as the nodes will validate them."""
     params_file = Path(get("params_file")) if get("params_file") else default_file
-    over: dict[str, dict[str, Any]] = {"plant": {}, "controller": {}, "recorder": {}, "live": {}}
+    over: dict[str, dict[str, Any]] = {"plant": {}, "controller": {}, "recorder": {}, "live": {}, "hardware": {}}
     for node, key, arg, kind in (
         ("controller", "k", "k", float),
         ("controller", "tau", "tau", float),
@@ -83,7 +83,21 @@ def launch_overrides(get: Callable[[str], str], default_file: Path) -> tuple[Pat
     if get("reference_poles"):
         over["controller"]["reference_model"] = get("reference") or "poles"
         over["controller"]["reference_poles"] = _poles(get("reference_poles"))
-    if get("lockstep"):
+    plant = get("plant") or "sim"
+    if plant not in ("sim", "hardware"):
+        msg = f"plant:={plant!r} must be sim (the simulated plant) or hardware (a Quanser board: card:=)"
+        raise ParameterError(msg)
+    if get("card") and plant != "hardware":
+        msg = f"card:={get('card')!r} is the hardware node's board: give plant:=hardware with it"
+        raise ParameterError(msg)
+    if plant == "hardware":
+        if get("lockstep") and launch_flag(get("lockstep"), "lockstep"):
+            msg = "plant:=hardware runs on the board's clock: it excludes lockstep:=true"
+            raise ParameterError(msg)
+        over["controller"]["lockstep"] = False
+        loaded_card = load_params_file(params_file, namespace=get("namespace") or "/").get("hardware", {})
+        over["hardware"]["card_type"] = get("card") or loaded_card.get("card_type", "q2_usb")
+    elif get("lockstep"):
         over["plant"]["lockstep"] = over["controller"]["lockstep"] = launch_flag(get("lockstep"), "lockstep")
     if get("bag"):
         over["recorder"]["output"] = get("bag")
