@@ -26,7 +26,7 @@ from flexjoint_ros.io.cdr import JointStateCodec, decode_float64
 from flexjoint_ros.nodes import binding, build, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.parameters import HARDWARE_PARAMS, HardwareConfig
-from flexjoint_ros.runtime.hardware import HardwareSample
+from flexjoint_ros.runtime.hardware import HardwareSample, board_message
 from flexjoint_ros.runtime.plant import STATE_LABELS
 from flexjoint_ros.runtime.status import ERROR, OK, WARN
 
@@ -48,7 +48,7 @@ class HardwareNode(entry.LoopNode):
             self.rt.open()
         except Exception as exc:
             errors = self.rt.close()
-            msg = f"hardware: {cfg.card_type} {cfg.card_id}: {build.board_message(exc)}"
+            msg = f"hardware: {cfg.card_type} {cfg.card_id}: {board_message(exc)}"
             raise ConfigError(msg + (f" (closing: {'; '.join(errors)})" if errors else "")) from None
         qos = topics.control_qos(cfg.qos_reliability)
         self.pub_joint = topics.control_publisher(self, JointState, "joint_states", qos)

@@ -480,6 +480,16 @@ class HardwareConfig:
     def from_params(cls, given: Mapping[str, Any]) -> HardwareConfig:
         return cls(**_values(HARDWARE_PARAMS, given))
 
+    def fake_plant(self, *, disturbance: float | None = None) -> PlantSimulator:
+        """The joint behind the stand-in board (card_type fake): the simulated plant's defaults (40 %
+        uncertainty, the paper's disturbance at ``fake_disturbance`` V, or ``disturbance``), stepped in
+        sub-steps, its encoders the board's (no quantisation of its own)."""
+        amp = self.fake_disturbance if disturbance is None else disturbance
+        plant = PlantConfig.from_params({"rate_hz": self.rate_hz, "disturbance_amplitude": amp})
+        sim = plant.simulator(substeps=10)
+        sim.counts_per_rev = None
+        return sim
+
     @property
     def sample_time(self) -> float:
         return 1.0 / self.rate_hz

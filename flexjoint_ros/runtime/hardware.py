@@ -45,9 +45,18 @@ from typing import Any
 
 import numpy as np
 
+from flexjoint_ros.errors import ConfigError
 from flexjoint_ros.runtime.stats import Percentiles
 
-__all__ = ["HardwareRuntime", "HardwareSample", "HardwareSettings"]
+__all__ = ["QUANSER_INSTALL", "HardwareRuntime", "HardwareSample", "HardwareSettings", "board_message", "open_board"]
+
+#: What to say where Quanser's Python HIL API is not installed (Quanser's SDK READMEs).
+QUANSER_INSTALL = (
+    "card_type {card!r} needs Quanser's Python HIL API (quanser.hardware), which is not installed: install "
+    "Quanser's SDK and its Python packages (github quanser/quanser_sdk_examples says how; it is not on the "
+    "package index). Quanser's SDK for Windows supports the Q2-USB, Q8-USB and QPIDe; its Linux SDK (Ubuntu "
+    "24.04+) the QUBE-Servo 2/3, not the Q2/Q8. Or run card_type:=fake, the package's stand-in board"
+)
 
 
 @dataclass(frozen=True)
@@ -74,6 +83,57 @@ class HardwareSettings:
     @property
     def sample_time(self) -> float:
         return 1.0 / self.rate_hz
+
+    @classmethod
+    def from_config(cls, cfg: Any, **changes: Any) -> HardwareSettings:
+        """From the hardware node's validated parameters (parameters.HardwareConfig), ``changes`` over them."""
+        values = {
+            "card_type": cfg.card_type,
+            "card_id": cfg.card_id,
+            "encoder_channels": (cfg.encoder_channels[0], cfg.encoder_channels[1]),
+            "analog_channel": cfg.analog_channel,
+            "counts_per_rev": (cfg.counts_per_rev[0], cfg.counts_per_rev[1]),
+            "theta_sign": cfg.theta_sign,
+            "alpha_sign": cfg.alpha_sign,
+            "voltage_sign": cfg.voltage_sign,
+            "voltage_limit": cfg.voltage_limit,
+            "theta_limit": cfg.theta_limit,
+            "alpha_limit": cfg.alpha_limit,
+            "command_timeout": cfg.command_timeout,
+            "watchdog_timeout": cfg.watchdog_timeout,
+            "rate_hz": cfg.rate_hz,
+        }
+        return cls(**{**values, **changes})
+
+
+def open_board(
+    settings: HardwareSettings,
+    *,
+    fake_plant: Any = None,
+    record_path: str | None = None,
+    fail_after: float | None = None,
+) -> HardwareRuntime:
+    """The runtime on the board ``settings`` name: ``fake`` (runtime/fakehil.py, ``fake_plant`` behind
+    it) or Quanser's ``quanser.hardware``, imported only now: ConfigError in one line, naming what to
+    install, where it is not installed. The board is not opened yet (:meth:`HardwareRuntime.open`)."""
+    if settings.card_type == "fake":
+        from flexjoint_ros.runtime import fakehil
+
+        card = fakehil.HIL(
+            plant=fake_plant, counts_per_rev=settings.counts_per_rev[0], record_path=record_path, fail_after=fail_after
+        )
+        return HardwareRuntime(card, settings, task_clock=fakehil.Clock.HARDWARE_CLOCK_0)
+    try:
+        from quanser.hardware import HIL, Clock  # type: ignore[import-not-found]
+    except ImportError:
+        raise ConfigError(QUANSER_INSTALL.format(card=settings.card_type)) from None
+    return HardwareRuntime(HIL(), settings, task_clock=Clock.HARDWARE_CLOCK_0)
+
+
+def board_message(exc: BaseException) -> str:
+    """A board's error in words: a HILError's ``get_error_message()``, else the exception's text."""
+    get = getattr(exc, "get_error_message", None)
+    return str(get()) if callable(get) else str(exc)
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,7 +274,7 @@ class HardwareRuntime:
             try:
                 call()
             except Exception as exc:
-                self.close_errors.append(f"{what}: {_message(exc)}")
+                self.close_errors.append(f"{what}: {board_message(exc)}")
         return self.close_errors
 
     # ------------------------------------------------------------------ the loop
@@ -360,7 +420,7 @@ class HardwareRuntime:
             expired = False
         if expired:
             return "the board's watchdog expired (the loop missed it): 0 V held by the board"
-        return f"the board failed: {_message(exc)}"
+        return f"the board failed: {board_message(exc)}"
 
     def _fail(self, why: str) -> None:
         """The loop stops for good; 0 V at once where the board still takes it (an expired watchdog
@@ -401,8 +461,3 @@ class HardwareRuntime:
             "applied_v": self._applied,
             "counts": list(last.counts) if last is not None else [],
         }
-
-
-def _message(exc: BaseException) -> str:
-    get = getattr(exc, "get_error_message", None)
-    return str(get()) if callable(get) else str(exc)
