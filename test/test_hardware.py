@@ -295,3 +295,63 @@ def test_the_stand_in_idles_exactly_the_joint_at_rest_or_coasting_before_its_tas
     assert a.plant.steps < 10  # (it went the idle way: one step of 1998 samples, the plant reset there)
     np.testing.assert_allclose(a.plant.x, b.plant.x, rtol=1e-9, atol=1e-9)
     assert abs(a.plant.x[0]) > 0.5  # it moved: coasting at 0.3 rad/s and driven by 1 V
+
+
+# --------------------------------------------------------------------------- rig-check
+
+
+@pytest.mark.parametrize(
+    ("card_id", "signs", "wrong"),
+    [
+        ("0", (1, -1, -1), []),  # wired as Quanser's q_srv02_rotflex: the defaults
+        ("1", (1, 1, -1), ["alpha_sign"]),  # its link encoder turned round
+        ("2", (1, -1, 1), ["voltage_sign"]),  # its motor leads swapped
+    ],
+)
+def test_rig_check_finds_the_stand_ins_signs_and_names_a_flipped_one(card_id, signs, wrong):
+    from flexjoint_ros.app.rigcheck import format_check, rig_check
+    from flexjoint_ros.parameters import HardwareConfig
+
+    cfg = HardwareConfig.from_params({"card_type": "fake", "card_id": card_id})
+    clock = VirtualClock()
+    check = rig_check(cfg, time_base=(clock, clock.sleep))
+    assert (check.theta_sign, check.alpha_sign, check.voltage_sign) == signs
+    assert check.wrong == wrong and check.plausible_counts
+    text = format_check(check, cfg)
+    assert f"    alpha_sign: {signs[1]}\n    voltage_sign: {signs[2]}" in text
+    for name in wrong:
+        assert f"WRONG   {name}: the file has" in text
+    # with the signs it found in the file, the same bench checks clean
+    if wrong:
+        fixed = HardwareConfig.from_params(
+            {"card_type": "fake", "card_id": card_id, "alpha_sign": signs[1], "voltage_sign": signs[2]}
+        )
+        again = VirtualClock()
+        assert rig_check(fixed, time_base=(again, again.sleep)).wrong == []
+
+
+def test_rig_check_tells_an_8192_count_encoder_configured_as_4096():
+    from flexjoint_ros.app.rigcheck import rig_check
+    from flexjoint_ros.parameters import HardwareConfig
+
+    # the stand-in counts 8192 a revolution (the high-resolution option); the file says 4096
+    cfg = HardwareConfig.from_params({"card_type": "fake"})
+    clock = VirtualClock()
+    from flexjoint_ros.runtime import hardware
+
+    real_open = hardware.open_board
+
+    def open_8192(settings, **kw):
+        rt = real_open(settings, **kw)
+        rt.card.counts_per_rev = 8192
+        return rt
+
+    hardware_open = pytest.MonkeyPatch()
+    import flexjoint_ros.app.rigcheck as rc
+
+    hardware_open.setattr(rc, "open_board", open_8192)
+    try:
+        check = rig_check(cfg, time_base=(clock, clock.sleep))
+    finally:
+        hardware_open.undo()
+    assert not check.plausible_counts and 1.6 < check.counts_per_rev_estimate / 4096 < 2.5

@@ -128,6 +128,27 @@ def _cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_rig_check(args: argparse.Namespace) -> int:
+    from flexjoint_ros.app.rigcheck import format_check, rig_check
+    from flexjoint_ros.app.runplan import default_params_file
+    from flexjoint_ros.errors import ConfigError, ParameterError
+    from flexjoint_ros.parameters import HardwareConfig, load_params_file
+
+    path = args.params_file or default_params_file()
+    given = dict(load_params_file(path).get("hardware", {}))
+    if args.card is not None:
+        given["card_type"] = args.card
+    if args.card_id is not None:
+        given["card_id"] = args.card_id
+    try:
+        cfg = HardwareConfig.from_params(given)
+    except ParameterError as exc:
+        raise ConfigError(f"{path}: hardware: {exc}") from None
+    check = rig_check(cfg, volts=args.volts, pulse=args.pulse)
+    print(format_check(check, cfg))
+    return 1 if check.wrong else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from flexjoint_ros.app.cluster import add_cluster_options
     from flexjoint_ros.app.sweep import DEFAULT_K, DEFAULT_TAU, DEFAULT_UNCERTAINTY
@@ -229,6 +250,17 @@ def build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--out", type=Path, default=None, help="new bag directory (default: BAG_recovered)")
     sr.add_argument("--force", action="store_true", help="replace an existing recovered bag at --out")
     sr.set_defaults(func=_cmd_recover)
+
+    sk = sub.add_parser(
+        "rig-check",
+        help="commissioning a bench: small pulses find the three signs the hardware node needs (docs/hardware.md)",
+    )
+    sk.add_argument("--card", default=None, help="the board (default: the params file's hardware card_type); fake")
+    sk.add_argument("--card-id", default=None, help="the board's identifier (default: the params file's card_id)")
+    sk.add_argument("--params-file", type=Path, default=None, help="its hardware section (default: the shipped file)")
+    sk.add_argument("--volts", type=float, default=1.0, help="the pulse, V at the DAC (default 1, at most 3)")
+    sk.add_argument("--pulse", type=float, default=0.05, help="its length, s (default 0.05)")
+    sk.set_defaults(func=_cmd_rig_check)
     return p
 
 

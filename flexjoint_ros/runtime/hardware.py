@@ -112,17 +112,25 @@ def open_board(
     fake_plant: Any = None,
     record_path: str | None = None,
     fail_after: float | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
 ) -> HardwareRuntime:
     """The runtime on the board ``settings`` name: ``fake`` (runtime/fakehil.py, ``fake_plant`` behind
-    it) or Quanser's ``quanser.hardware``, imported only now: ConfigError in one line, naming what to
-    install, where it is not installed. The board is not opened yet (:meth:`HardwareRuntime.open`)."""
+    it, on ``clock`` and ``sleep``: a test's virtual time) or Quanser's ``quanser.hardware``, imported
+    only now: ConfigError in one line, naming what to install, where it is not installed. The board
+    is not opened yet (:meth:`HardwareRuntime.open`)."""
     if settings.card_type == "fake":
         from flexjoint_ros.runtime import fakehil
 
         card = fakehil.HIL(
-            plant=fake_plant, counts_per_rev=settings.counts_per_rev[0], record_path=record_path, fail_after=fail_after
+            plant=fake_plant,
+            counts_per_rev=settings.counts_per_rev[0],
+            record_path=record_path,
+            fail_after=fail_after,
+            clock=clock,
+            sleep=sleep,
         )
-        return HardwareRuntime(card, settings, task_clock=fakehil.Clock.HARDWARE_CLOCK_0)
+        return HardwareRuntime(card, settings, clock=clock, sleep=sleep, task_clock=fakehil.Clock.HARDWARE_CLOCK_0)
     try:
         from quanser.hardware import HIL, Clock  # type: ignore[import-not-found]
     except ImportError:
