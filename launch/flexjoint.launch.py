@@ -31,7 +31,7 @@ from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 
 from flexjoint_ros.app.launch import launch_flag as _flag
-from flexjoint_ros.app.launch import launch_overrides, node_command
+from flexjoint_ros.app.launch import launch_overrides, node_command, overrides_file
 from flexjoint_ros.app.run import default_params_file
 from flexjoint_ros.parameters.files import namespace_prefix
 
@@ -83,7 +83,7 @@ def _node(name: str, params_file: Path, overrides: dict[str, Any], namespace: st
                 executable=name,
                 **({} if name in ("loop", "bench") else {"name": name}),
                 namespace=namespace or None,
-                parameters=[str(params_file), overrides],
+                parameters=[str(params_file), *overrides_file(overrides)],
                 remappings=remap,
                 output="screen",
             )

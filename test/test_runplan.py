@@ -129,3 +129,19 @@ def test_the_launch_files_plant_hardware_argument_puts_the_board_in_the_plants_s
         launch_overrides(args(plant="hardware", card="fake", lockstep="true"), default_params_file())
     with pytest.raises(ParameterError, match=r"plant:='real' must be sim"):
         launch_overrides(args(plant="real"), default_params_file())
+
+
+def test_the_launch_files_overrides_reach_a_launch_ros_node_as_a_params_file_the_nodes_read():
+    # launch_ros turns a dict's lists into tuples, which the nodes' safe loader refuses: a file instead
+    from pathlib import Path
+
+    from flexjoint_ros.app.launch import overrides_file
+    from flexjoint_ros.parameters import load_params_file
+
+    assert overrides_file({}) == []
+    (path,) = overrides_file({"reference_model": "poles", "reference_poles": [15.0, 0.7, 25.0, 35.0], "k": 4.0})
+    try:
+        loaded = load_params_file(path)
+    finally:
+        Path(path).unlink()
+    assert loaded["controller"] == {"reference_model": "poles", "reference_poles": [15.0, 0.7, 25.0, 35.0], "k": 4.0}

@@ -15,7 +15,7 @@ from typing import Any
 from flexjoint_ros.errors import ConfigError, ParameterError
 from flexjoint_ros.parameters import CONFIGS, load_params_file
 
-__all__ = ["NODES", "launch_flag", "launch_overrides", "node_command"]
+__all__ = ["NODES", "launch_flag", "launch_overrides", "node_command", "overrides_file"]
 
 NODES = ("plant", "controller", "recorder", "loop", "bench", "live", "hardware")
 
@@ -109,3 +109,18 @@ def launch_overrides(get: Callable[[str], str], default_file: Path) -> tuple[Pat
             msg = f"{params_file}: {node}: {exc}"
             raise ConfigError(msg) from None
     return params_file, over
+
+
+def overrides_file(overrides: dict[str, Any]) -> list[str]:
+    """The overrides as a params file of their own (``/**``: each node of a process takes its own), for a
+    launch_ros Node: given as a dict, launch_ros writes its lists as Python tuples (``!!python/tuple``),
+    which no safe YAML loader, the nodes' included, reads."""
+    if not overrides:
+        return []
+    import tempfile
+
+    import yaml
+
+    with tempfile.NamedTemporaryFile("w", prefix="flexjoint_launch_", suffix=".yaml", delete=False) as f:
+        yaml.safe_dump({"/**": {"ros__parameters": overrides}}, f)
+    return [f.name]
