@@ -64,7 +64,7 @@ class HardwareNode(entry.LoopNode):
         self._close_errors: list[str] = []
         self._next_diag = time.monotonic()
         self._reported: tuple[str | None, str | None] = (None, None)
-        self._cpu0 = (time.process_time(), time.monotonic())
+        self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started, as the plant's
         self.stop_requested = False
         entry.set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(
@@ -103,6 +103,8 @@ class HardwareNode(entry.LoopNode):
         if self.rt.failed is not None or self.rt.closed:
             return
         if self.start.is_set() and time.monotonic() >= self.rt.next_due() - 5e-5:
+            if self._cpu0 is None:
+                self._cpu0 = (time.process_time(), time.monotonic())
             s = self.rt.read()  # blocks on the board's clock for at most the 50 us left
             if s is not None:
                 self.rt.exclusive_hold = self.source.check(time.monotonic(), samples=self.rt.counters.samples)
