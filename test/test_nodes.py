@@ -455,3 +455,54 @@ def test_a_double_array_set_through_the_parameter_service_is_taken_as_a_list():
         assert ctrl.cfg.feedback_poles == [25.0, 0.7, 35.0, 45.0]
         assert _set(ex, client, reference_poles=[10.0, 1.0, 20.0, 30.0]).successful
         assert ctrl.cfg.reference_poles == [10.0, 1.0, 20.0, 30.0]
+
+
+@pytest.mark.parametrize(
+    ("bad", "reason"),
+    [
+        ({"name": ["servo", "arm"], "position": [float("nan"), 0.0]}, "non_finite"),
+        ({"name": ["motor", "link"], "position": [0.0, 0.0]}, "joint_names"),
+        ({"name": ["servo"], "position": [0.0]}, "joint_names"),
+    ],
+    ids=["nan", "wrong-names", "one-joint"],
+)
+def test_bad_measurements_from_a_second_publisher_are_each_rejected_and_are_not_a_second_sender(bad, reason):
+    from sensor_msgs.msg import JointState
+
+    with ros_context() as (ctx, ex):
+        ctrl = ControllerNode(context=ctx)
+        probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
+        volts = Collector(probe, "motor_voltage", Float64)
+        a = probe.create_publisher(JointState, "joint_states", 50)
+        b = probe.create_publisher(JointState, "joint_states", 50)
+        for n in (ctrl, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: a.get_subscription_count() > 0 and b.get_subscription_count() > 0, 5.0)
+        good, junk = JointState(name=["servo", "arm"], position=[0.0, 0.0]), JointState(**bad)
+        # the forger's first message may go before the controller's reader has matched it: one through first
+        assert spin_until(ex, lambda: b.publish(junk) or ctrl.rt.rejected[reason] > 0, 5.0)
+        base = ctrl.rt.rejected[reason]
+        t0 = time.time_ns()
+        sent = [base]
+
+        def forge(k: int) -> None:
+            # each taken before the next message: the controller's reader keeps only the newest, and a
+            # message overtaken there is a matter of DDS, not of this rule
+            _plant_sample(b, t0 + k * 1_000_000 + 500_000, junk)
+            sent[0] += 1
+            spin_until(ex, lambda: ctrl.rt.rejected[reason] >= sent[0], 0.05)
+
+        last = [-1]
+
+        def plant(k: int) -> None:  # on its sample clock, the sample of the wall-clock time it is sent at
+            last[0] = max(last[0] + 1, (time.time_ns() - t0) // 1_000_000)
+            _plant_sample(a, t0 + last[0] * 1_000_000, good)
+
+        _send(ex, [plant, forge], 0.5)
+        assert spin_until(ex, lambda: ctrl.rt.rejected[reason] >= sent[0], 1.0)
+        # every bad message counted, under its reason, and nothing else changed: no hold, no 0 V from
+        # them. Before, the first bad one started a hold, and none of the rest was counted.
+        assert ctrl.rt.rejected[reason] == sent[0] and sent[0] > 200
+        assert ctrl.source.watch.episodes == 0 and not ctrl.source.holding
+        assert ctrl.rt.reinitialisations == 0 and ctrl.rt.steps + ctrl.rt.missed > 200
+        assert len(volts.msgs) >= ctrl.rt.steps  # a command for every good sample

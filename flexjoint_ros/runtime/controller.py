@@ -308,6 +308,13 @@ class ControllerRuntime:
             self._reject("stale", f"stamp {-dev * 1e3:.1f} ms behind the plant's sample clock")
         return False
 
+    def accept(
+        self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float]
+    ) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """The joints of a measurement, or None (rejected and counted under its reason): what the node
+        checks before it judges who sent it, so that a bad message is never taken for a second sender."""
+        return self._parse(names, positions, velocities)
+
     def on_measurement(
         self,
         stamp_ns: int,
@@ -315,8 +322,12 @@ class ControllerRuntime:
         positions: Sequence[float],
         velocities: Sequence[float],
         now: float,
+        *,
+        parsed: tuple[np.ndarray, np.ndarray | None] | None = None,
     ) -> ControlOutput | None:
-        parsed = self._parse(names, positions, velocities)
+        """A measurement; ``parsed``: what :meth:`accept` made of it already (not parsed again)."""
+        if parsed is None:
+            parsed = self._parse(names, positions, velocities)
         if parsed is None:
             return None
         if self.started and not self.stale and now - self._last_good > self.measurement_timeout:
