@@ -56,6 +56,6 @@ def test_every_module_lives_in_a_layer():
     assert loose == []
 
 
-@pytest.mark.parametrize("node", ["plant_node.py", "controller_node.py", "recorder_node.py"])
+@pytest.mark.parametrize("node", ["plant_node.py", "controller_node.py", "recorder_node.py", "hardware_node.py"])
 def test_each_node_is_a_thin_shell(node):
     assert len((PKG / "nodes" / node).read_text().splitlines()) <= 150

@@ -86,17 +86,12 @@ class ControllerNode(entry.LoopNode):
         if self._cpu0 is None:
             self._cpu0 = (time.process_time(), time.monotonic())
         stamp, names, positions, velocities = self._codec.decode(data)  # from the bytes (io/cdr.py)
-        # a bad message is counted and dropped before anything judges its sender: it is not a plant
-        parsed = self.rt.accept(names, positions, velocities)
+        parsed = self.rt.accept(names, positions, velocities)  # a bad message: counted, and not a plant
         if parsed is not None and self.source.arrived(time.monotonic(), stamp):  # two plants: re-init after
             self.rt.stale = True
             self.pub_u.publish(encode_float64(0.0))
             return
-        out = (
-            None
-            if parsed is None
-            else self.rt.on_measurement(stamp, names, positions, velocities, time.time(), parsed=parsed)
-        )
+        out = parsed and self.rt.on_measurement(stamp, names, positions, velocities, time.time(), parsed=parsed)
         if out is not None:
             self._publish(out)
         elif sum(self.rt.rejected.values()) != self._rejected:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 
 from sensor_msgs.msg import JointState
@@ -28,7 +27,7 @@ from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.parameters import HARDWARE_PARAMS, HardwareConfig
 from flexjoint_ros.runtime.hardware import HardwareSample, board_message
 from flexjoint_ros.runtime.plant import STATE_LABELS
-from flexjoint_ros.runtime.status import ERROR, OK, WARN
+from flexjoint_ros.runtime.status import hardware_banner, hardware_status
 
 __all__ = ["HardwareNode", "main"]
 
@@ -67,13 +66,7 @@ class HardwareNode(entry.LoopNode):
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started, as the plant's
         self.stop_requested = False
         entry.set_realtime(self, cfg.realtime_priority)
-        self.get_logger().info(
-            f"hardware: {cfg.card_type} {cfg.card_id} at {cfg.rate_hz:g} Hz on the board's clock, encoders "
-            f"{cfg.encoder_channels} (signs {cfg.theta_sign:+d}, {cfg.alpha_sign:+d}), amplifier on analog "
-            f"{cfg.analog_channel} (sign {cfg.voltage_sign:+d}, +/-{cfg.voltage_limit:g} V), limits "
-            f"{math.degrees(cfg.theta_limit):.0f} / {math.degrees(cfg.alpha_limit):.0f} deg, watchdog "
-            f"{cfg.watchdog_timeout:g} s"
-        )
+        self.get_logger().info(hardware_banner(cfg))
 
     def _on_params(self, old: HardwareConfig, new: HardwareConfig) -> None:
         self.cfg = new
@@ -127,8 +120,7 @@ class HardwareNode(entry.LoopNode):
         if now >= self._next_diag:
             self._next_diag = now + 1.0
             d = self.diagnostics()
-            level, line = self.status(d)
-            self.diag.publish(level, line, d)
+            self.diag.publish(*hardware_status(self.rt), d)
 
     def _publish(self, s: HardwareSample) -> None:
         self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions))
@@ -138,17 +130,6 @@ class HardwareNode(entry.LoopNode):
             vel = (0.0, 0.0) if prev is None else tuple((a - b) / dt for a, b in zip(s.positions, prev.positions))
             self.state.add((s.stamp_ns * 1e-9, s.t, *s.positions, *vel, s.applied))
         self._prev = s
-
-    def status(self, d: dict[str, object]) -> tuple[int, str]:
-        if self.rt.failed:
-            return ERROR, f"stopped: {self.rt.failed}"
-        if self.rt.fault:
-            return ERROR, self.rt.fault
-        if self.rt._timed_out and self.rt.counters.commands:
-            return WARN, f"no command for {self.cfg.command_timeout:g} s: 0 V"
-        if not self.rt.started:
-            return OK, "board open, at rest, 0 V: waiting for plant/start"
-        return OK, f"{d['samples']} samples on the board's clock; counts {d['counts']}"
 
     def diagnostics(self) -> dict[str, object]:
         d = {**self.rt.diagnostics(), **entry.cpu_usage(self._cpu0), **self.source.diagnostics("command")}

@@ -420,6 +420,16 @@ class HardwareRuntime:
         except Exception as exc:
             self._fail(self._why(exc))
 
+    @property
+    def timed_out(self) -> bool:
+        """No command for ``command_timeout``: 0 V until the next."""
+        return self._timed_out
+
+    @property
+    def last(self) -> HardwareSample | None:
+        """The newest sample read."""
+        return self._last
+
     def _why(self, exc: BaseException) -> str:
         """A board error in words; an expired watchdog (which makes the board refuse I/O) named as such."""
         try:

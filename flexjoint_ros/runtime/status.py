@@ -15,6 +15,7 @@ Nothing here imports ROS; the nodes publish what these functions return.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -48,6 +49,31 @@ def plant_banner(cfg: Any) -> str:
         f"uncertainty {cfg.uncertainty:+.0%}, executor {cfg.executor}; "
         "holding 0 V until the first command on motor_voltage"
     )
+
+
+def hardware_banner(cfg: Any) -> str:
+    """The hardware node's first line: the board, its channels and signs, the limits (a HardwareConfig)."""
+    return (
+        f"hardware: {cfg.card_type} {cfg.card_id} at {cfg.rate_hz:g} Hz on the board's clock, encoders "
+        f"{cfg.encoder_channels} (signs {cfg.theta_sign:+d}, {cfg.alpha_sign:+d}), amplifier on analog "
+        f"{cfg.analog_channel} (sign {cfg.voltage_sign:+d}, +/-{cfg.voltage_limit:g} V), limits "
+        f"{math.degrees(cfg.theta_limit):.0f} / {math.degrees(cfg.alpha_limit):.0f} deg, watchdog "
+        f"{cfg.watchdog_timeout:g} s"
+    )
+
+
+def hardware_status(rt: Any) -> tuple[int, str]:
+    """The hardware node's level and line (a HardwareRuntime): a failure or a latched fault is an ERROR."""
+    if rt.failed:
+        return ERROR, f"stopped: {rt.failed}"
+    if rt.fault:
+        return ERROR, rt.fault
+    if rt.timed_out and rt.counters.commands:
+        return WARN, f"no command for {rt.settings.command_timeout:g} s: 0 V"
+    if not rt.started:
+        return OK, "board open, at rest, 0 V: waiting for plant/start"
+    counts = list(rt.last.counts) if rt.last is not None else []
+    return OK, f"{rt.counters.samples} samples on the board's clock; counts {counts}"
 
 
 def controller_banner(cfg: Any) -> str:
