@@ -362,7 +362,7 @@ def _plant_done(log: Path) -> bool:
 def verify_done(logs: Path, expected_steps: int, nodes: dict[str, dict[str, Any]] | None = None) -> None:
     """ "done" came over DDS; the plant process's own last log line is the proof: every sample.
     ``nodes``: :func:`final_counters` of ``logs``, where the caller has read them already."""
-    plant = (final_counters(logs) if nodes is None else nodes).get("plant")
+    plant = seat_counters(final_counters(logs) if nodes is None else nodes)
     steps = None if plant is None else plant.get("steps")
     if not isinstance(steps, int) or steps < expected_steps:
         msg = (
@@ -392,9 +392,13 @@ def final_counters(logs: Path) -> dict[str, dict[str, Any]]:
                     out[node] = json.loads(text)
             if node in out:
                 break
-    if "plant" not in out and "hardware" in out:  # the hardware node in the plant's seat (--hardware)
-        out["plant"] = out["hardware"]
     return out
+
+
+def seat_counters(nodes: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The final counters of the node in the plant's seat: the simulated plant's, or the hardware
+    node's (``--hardware``: it reports the plant's counters under the same names)."""
+    return nodes.get("plant") or nodes.get("hardware")
 
 
 def real_time_report(plant: dict[str, Any], samples: int) -> tuple[dict[str, Any], str | None]:
@@ -450,8 +454,6 @@ def _cpu_report(nodes: dict[str, dict[str, Any]], steps: int, monitor_cpu: float
     cpu: dict[str, Any] = {}
     by_pid: dict[Any, list[str]] = {}
     for node in FINAL_MARKERS:
-        if node == "plant" and "hardware" in nodes:
-            continue  # the hardware node in the plant's seat (final_counters): counted under its own name
         if nodes.get(node, {}).get("cpu_s") is not None:
             by_pid.setdefault(nodes[node].get("pid", node), []).append(node)
     for names in by_pid.values():
@@ -479,8 +481,8 @@ def _report(r: _Run, args: argparse.Namespace, monitor_cpu: float, wall: float, 
     data = load_run(bag, namespace=plan.namespace)
     summary = summarize(data)
     plant = summary.get("plant") or {}
-    if "plant" in nodes:  # the final counters are the complete ones (the last diagnostics may be older)
-        summary["plant"] = plant = nodes["plant"]
+    if (seat := seat_counters(nodes)) is not None:  # complete, where the last diagnostics may be older
+        summary["plant"] = plant = seat
     summary["achieved_control_rate_hz"] = plant.get("achieved_rate_hz")
     for key in ("latency_p50_s", "latency_p99_s", "latency_max_s"):
         summary[key] = plant.get(key)

@@ -71,7 +71,7 @@ class HardwareSettings:
     voltage_sign: int = -1
     voltage_limit: float = 10.0
     theta_limit: float = math.pi / 2  # the courseware's +/-90 degrees
-    alpha_limit: float = math.radians(45.0)
+    alpha_limit: float = math.pi / 2  # the courseware's +/-90 degrees
     command_timeout: float = 0.05
     watchdog_timeout: float = 0.1
     rate_hz: float = 1000.0
@@ -161,7 +161,6 @@ class HardwareSample:
 class HardwareCounters:
     samples: int = 0
     reads: int = 0
-    caught_up: int = 0  # samples read at once behind the newest (a late wake-up)
     commands: int = 0
     refused_nonfinite: int = 0
     clipped: int = 0
@@ -324,7 +323,6 @@ class HardwareRuntime:
         c = self.counters
         c.reads += 1
         c.samples += got
-        c.caught_up += got - 1
         # on-time accounting, as the simulated plant's: the newest sample read within Ts/2 of when it
         # existed is on time; later is late; those read at once behind it were skipped by the loop
         late_s = self.clock() - (self._t0 + (self._read - 1) * ts)
@@ -465,8 +463,6 @@ class HardwareRuntime:
             "on_time_fraction": (c.on_time / accounted) if accounted else None,
             "lateness_p99_s": l99,
             "lateness_max_s": lmax,
-            "samples": c.samples,
-            "caught_up": c.caught_up,
             "commands": c.commands,
             "refused_nonfinite": c.refused_nonfinite,
             "clipped": c.clipped,
