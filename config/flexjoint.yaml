@@ -91,8 +91,13 @@
     command_amplitude: 0.35
     # u_m period for square and sine, s (live)
     command_period: 5.0
-    # 'filter': filtered derivative of the encoder positions; 'message': the velocities in joint_states (plant with publish_velocities)
+    # 'filter': filtered derivative of the encoder positions; 'message': the velocities in joint_states (plant with
+    # publish_velocities); 'observer': a Kalman observer on the nominal model with an input-disturbance state, driven
+    # by the voltage sent, predicting each sample to when its command lands (free-running: from its stamp's age)
     velocity_source: "filter"
+    # velocity_source 'observer': the input disturbance's random-walk intensity, V/sqrt(s) (larger: a faster, noisier
+    # estimate)
+    observer_disturbance_rate: 10.0
     # [servo, arm] cut-offs of the filtered derivative, Hz (Quanser's own 50/25 make this loop limit-cycle)
     filter_cutoffs_hz: [100.0, 100.0]
     # damping ratio of the filtered derivative

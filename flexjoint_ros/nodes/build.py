@@ -8,6 +8,7 @@ import os
 from flexjoint_ros.core.controller import UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
 from flexjoint_ros.core.model import QuanserParams, phase_model
+from flexjoint_ros.core.observer import KalmanObserver
 from flexjoint_ros.core.statefeedback import StateFeedbackController
 from flexjoint_ros.parameters import ControllerConfig, HardwareConfig, PlantConfig
 from flexjoint_ros.runtime.controller import ControllerRuntime
@@ -55,10 +56,16 @@ def controller_law(cfg: ControllerConfig) -> UdeSlidingModeController | StateFee
 
 
 def controller_runtime(cfg: ControllerConfig) -> ControllerRuntime:
-    """The law on the nominal Quanser model, with the encoders' velocity filter."""
-    estimator = PhaseEstimator(
-        QuanserParams(), sample_time=cfg.sample_time, cutoffs_hz=cfg.filter_cutoffs_hz, damping=cfg.filter_damping
-    )
+    """The law on the nominal Quanser model, with the velocity source the configuration names."""
+    estimator: PhaseEstimator | KalmanObserver
+    if cfg.velocity_source == "observer":
+        estimator = KalmanObserver(
+            QuanserParams(), sample_time=cfg.sample_time, disturbance_rate=cfg.observer_disturbance_rate
+        )
+    else:
+        estimator = PhaseEstimator(
+            QuanserParams(), sample_time=cfg.sample_time, cutoffs_hz=cfg.filter_cutoffs_hz, damping=cfg.filter_damping
+        )
     return ControllerRuntime(
         estimator,
         controller_law(cfg),

@@ -57,6 +57,10 @@ __all__ = [
     "safe_gain_ranges",
 ]
 
+#: where the controller's velocities come from (velocity_source)
+VELOCITY_SOURCES = ("filter", "message", "observer")
+
+
 #: Parameters rclpy itself declares on every node (``ros2 param dump`` writes them).
 ROS_OWN = frozenset({"use_sim_time", "start_type_description_service"})
 
@@ -304,6 +308,7 @@ class ControllerConfig:
     command_amplitude: float
     command_period: float
     velocity_source: str
+    observer_disturbance_rate: float
     filter_cutoffs_hz: list[float]
     filter_damping: float
     measurement_timeout: float
@@ -331,7 +336,7 @@ class ControllerConfig:
         _check_safe_gains(self.k, self.tau, self.sample_time)  # within them the core's Gains holds too
         self.command  # noqa: B018
         _check_choice("trigger", self.trigger, ("measurement", "timer"))
-        _check_choice("velocity_source", self.velocity_source, ("filter", "message"))
+        _check_choice("velocity_source", self.velocity_source, VELOCITY_SOURCES)
         if len(self.filter_cutoffs_hz) != 2:
             msg = f"filter_cutoffs_hz must be [servo, arm], got {self.filter_cutoffs_hz}"
             raise ParameterError(msg)
@@ -518,6 +523,9 @@ def offline_scenario(
     about one sample later. The nodes' controller knows the nominal Quanser
     model, as :class:`ControllerNode` does.
     """
+    if controller.velocity_source == "observer":
+        msg = "velocity_source 'observer': the offline loop has the filtered derivative only (velocity_source 'filter')"
+        raise ParameterError(msg)
     if plant.rate_hz != controller.rate_hz:
         msg = f"plant rate_hz {plant.rate_hz:g} and controller rate_hz {controller.rate_hz:g} differ"
         raise ParameterError(msg)

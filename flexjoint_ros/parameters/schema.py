@@ -260,7 +260,16 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         "velocity_source",
         "filter",
         "'filter': filtered derivative of the encoder positions; "
-        "'message': the velocities in joint_states (plant with publish_velocities)",
+        "'message': the velocities in joint_states (plant with publish_velocities); "
+        "'observer': a Kalman observer on the nominal model with an input-disturbance state, driven by the "
+        "voltage sent, predicting each sample to when its command lands (free-running: from its stamp's age)",
+    ),
+    _p(
+        "observer_disturbance_rate",
+        10.0,
+        "velocity_source 'observer': the input disturbance's random-walk intensity, V/sqrt(s) (larger: a faster, "
+        "noisier estimate)",
+        range=(0.1, 1e4),
     ),
     _p(
         "filter_cutoffs_hz",

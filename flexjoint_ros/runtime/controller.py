@@ -43,6 +43,7 @@ from flexjoint_ros.core.command import Command
 from flexjoint_ros.core.controller import ControlStep, Gains, UdeSlidingModeController
 from flexjoint_ros.core.filters import PhaseEstimator
 from flexjoint_ros.core.model import ReferenceModel
+from flexjoint_ros.core.observer import KalmanObserver
 from flexjoint_ros.core.statefeedback import StateFeedbackController
 
 __all__ = ["INTERNALS_LABELS", "JOINT_NAMES", "REASONS", "ControlOutput", "ControllerRuntime"]
@@ -61,6 +62,11 @@ REASONS = (
 )
 
 
+#: Free-running: the fastest delivery (now - stamp) within this of 0 s says the plant stamps on
+#: this host's wall clock (a local delivery takes well under a millisecond).
+SHARED_CLOCK_SKEW = 0.005
+
+
 @dataclass(frozen=True, slots=True)
 class ControlOutput:
     """The command to publish, and the internals row (``INTERNALS_LABELS``)."""
@@ -71,7 +77,8 @@ class ControlOutput:
 
 @dataclass
 class ControllerRuntime:
-    estimator: PhaseEstimator
+    #: the filtered derivative, or the model-based observer (velocity_source "observer")
+    estimator: PhaseEstimator | KalmanObserver
     controller: UdeSlidingModeController | StateFeedbackController
     command: Command
     sample_time: float
@@ -157,6 +164,8 @@ class ControllerRuntime:
     _recent_u: deque[float] = field(init=False)
     _soft_limit: float | None = None
     _full_limit: float | None = None
+    #: the wall time of the call being handled (the observer's clock: _observer_times)
+    _now: float = 0.0
 
     def __post_init__(self) -> None:
         # the last estimates (a hold rewinds to the oldest) and |u| (a release's cap), bounded
@@ -326,6 +335,7 @@ class ControllerRuntime:
         parsed: tuple[np.ndarray, np.ndarray | None] | None = None,
     ) -> ControlOutput | None:
         """A measurement; ``parsed``: what :meth:`accept` made of it already (not parsed again)."""
+        self._now = now
         if parsed is None:
             parsed = self._parse(names, positions, velocities)
         if parsed is None:
@@ -350,7 +360,7 @@ class ControllerRuntime:
         self._latest = (pos, vel, stamp_ns)
         if self.plant_holding:
             self.held_samples += 1
-            return ControlOutput(0.0, [])  # one command per sample still: what the plant waits on
+            return self._sent(ControlOutput(0.0, []))  # one command per sample still: what the plant waits on
         if self._warming:
             return self._warm_up(pos, vel)
         if (
@@ -420,7 +430,8 @@ class ControllerRuntime:
             self._backlog, self.backlogs = True, self.backlogs + 1
         self.backlog_samples += 1
         self._last_late = now
-        z = self.estimator.step(pos, vel)
+        assert self._latest is not None  # this sample's, set before
+        z = self._estimate(pos, vel, self._latest[2])
         law = self.controller
         if not isinstance(law, UdeSlidingModeController):
             return
@@ -429,7 +440,6 @@ class ControllerRuntime:
             law.set_gains(self._starved(law.gains))
         if self._nominal is not None:
             self._starved_until = now + self.starved_release
-        assert self._latest is not None  # this sample's, set before
         law.step(z, self._u_m(self._latest[2]))
 
     def _starved(self, gains: Gains) -> Gains:
@@ -449,31 +459,36 @@ class ControllerRuntime:
             return False
         self.missed += missing
         for i in range(1, missing + 1):
-            f = i / (missing + 1)
-            z = self.estimator.step(pos0 + f * (pos1 - pos0))
+            if isinstance(self.estimator, KalmanObserver):
+                # not measured: predicted over, under the voltage the plant held meanwhile
+                self.estimator.predict(self._observer_times(stamp0 + i * ts_ns)[0])
+                z = self.estimator.phase()
+            else:
+                f = i / (missing + 1)
+                z = self.estimator.step(pos0 + f * (pos1 - pos0))
             self.controller.step(z, self._u_m(stamp0 + i * ts_ns))
         return True
 
     def _initialise(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> None:
         """At the start (the plant at rest): at once. After a gap: through a warm-up."""
-        self.estimator.reset(pos)
+        self._reset_estimate(pos, stamp)
         if self.started:
             self.reinitialisations += 1
             self._warming = self.warmup_samples if vel is None else 0
         else:
             self._t0_ns = stamp
         if not self._warming:
-            self.controller.reset(self.estimator.step(pos, np.zeros(2) if vel is None else vel))
+            self.controller.reset(self._estimate(pos, np.zeros(2) if vel is None else vel, stamp))
         self.started, self.stale = True, False
 
     def _warm_up(self, pos: np.ndarray, vel: np.ndarray | None) -> ControlOutput:
-        z = self.estimator.step(pos, vel)
+        assert self._latest is not None  # this sample's, set before a warm-up step
+        z = self._estimate(pos, vel, self._latest[2])
         self._warming -= 1
         if not self._warming:
             # the next step starts from here: sigma at 0, the disturbance estimate the one
             # from before the gap, and a recovery from the joint's state to the model at
             # rest (core/controller.py: no swing past the set-point)
-            assert self._latest is not None  # this sample's, set before a warm-up step
             recover = self._u_m(self._latest[2]) if self.recover_after_gaps else None
             self.controller.reset(z, keep_estimate=True, recover=recover)
             if self._soft_limit is not None and recover is not None:  # a release after a hold
@@ -482,7 +497,42 @@ class ControllerRuntime:
                 self.controller.voltage_limit = min(self._soft_limit, full)
                 self.soft_releases += 1
             self._soft_limit = None
-        return ControlOutput(0.0, [])
+        return self._sent(ControlOutput(0.0, []))
+
+    # ------------------------------------------------------------------ estimate
+
+    def _observer_times(self, stamp: int) -> tuple[float, float]:
+        """``(t, now)`` for the observer, s from the first sample: the sample's time, and the time
+        it is handled on the sample clock. Free-running, the plant stamps on the wall clock (the
+        nodes: ``time.time_ns``), so ``now - t`` is the sample's age, delivery and all. Where the
+        least-delayed delivery (``_offset``) says the clocks differ (another host, a board's own
+        clock), the age is taken beyond that delivery instead. Lockstep has no age."""
+        t = (stamp - self._t0_ns) * 1e-9
+        if self.lockstep or self._offset is None:
+            return t, t
+        skew = self._offset if abs(self._offset) > SHARED_CLOCK_SKEW else 0.0
+        return t, self._now - skew - self._t0_ns * 1e-9
+
+    def _reset_estimate(self, pos: np.ndarray, stamp: int) -> None:
+        if isinstance(self.estimator, KalmanObserver):
+            if not self.started:
+                self._t0_ns = stamp  # (the observer's times count from here)
+            self.estimator.reset(pos, self._observer_times(stamp)[0])
+        else:
+            self.estimator.reset(pos)
+
+    def _estimate(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> np.ndarray:
+        """z for the sample stamped ``stamp``: the filter's, or the observer's prediction to when
+        this sample's command reaches the amplifier (core/observer.py)."""
+        if isinstance(self.estimator, KalmanObserver):
+            return self.estimator.step(pos, *self._observer_times(stamp))
+        return self.estimator.step(pos, vel)
+
+    def _sent(self, out: ControlOutput) -> ControlOutput:
+        """A command goes out now: the observer is driven by what the plant will hold."""
+        if isinstance(self.estimator, KalmanObserver) and self._latest is not None:
+            self.estimator.applied(out.u, self._observer_times(self._latest[2])[1])
+        return out
 
     # ------------------------------------------------------------------ control
 
@@ -494,8 +544,8 @@ class ControllerRuntime:
 
     def _step(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> ControlOutput:
         if self.plant_holding:
-            return ControlOutput(0.0, [])  # the timer triggers: frozen as on a measurement
-        z = self.estimator.step(pos, vel)
+            return self._sent(ControlOutput(0.0, []))  # the timer triggers: frozen as on a measurement
+        z = self._estimate(pos, vel, stamp)
         u_m = self._u_m(stamp)
         if self._next_law is not None:
             self._take_next_law(z, float(u_m))
@@ -522,27 +572,29 @@ class ControllerRuntime:
             u = u if lim is None else min(max(u, -lim), lim)
             self._bump_left -= 1
         self._last_u = u
-        return ControlOutput(
-            u,
-            [
-                stamp * 1e-9,
+        return self._sent(
+            ControlOutput(
                 u,
-                float(out.u_unclipped),
-                float(out.sigma),
-                float(out.e_hat),
-                float(out.u_eq),
-                float(out.u_n),
-                float(u_m),
-                float(z[0] - zm[0]),
-                float(z[0]),
-                float(z[1]),
-                float(z[2]),
-                float(z[3]),
-                float(zm[0]),
-                float(zm[1]),
-                float(zm[2]),
-                float(zm[3]),
-            ],
+                [
+                    stamp * 1e-9,
+                    u,
+                    float(out.u_unclipped),
+                    float(out.sigma),
+                    float(out.e_hat),
+                    float(out.u_eq),
+                    float(out.u_n),
+                    float(u_m),
+                    float(z[0] - zm[0]),
+                    float(z[0]),
+                    float(z[1]),
+                    float(z[2]),
+                    float(z[3]),
+                    float(zm[0]),
+                    float(zm[1]),
+                    float(zm[2]),
+                    float(zm[3]),
+                ],
+            )
         )
 
     def _timed_out(self) -> None:
@@ -566,6 +618,7 @@ class ControllerRuntime:
     def tick(self, now: float) -> ControlOutput | None:
         """Timer trigger and supervision. Returns a step (timer) or a 0 V command
         (at the start of a timeout, free-running; lockstep only counts)."""
+        self._now = now
         if not self.started:
             return None
         if now - self._last_good > self.measurement_timeout:
@@ -575,7 +628,7 @@ class ControllerRuntime:
             # Once: the plant's watchdog holds 0 V from there. Sent at every wake-up it was a
             # flood (thousands a second in one process) that the plant took for a second
             # sender. Lockstep: a 0 V would be taken as the command for the held sample.
-            return ControlOutput(0.0, []) if fresh and not self.lockstep else None
+            return self._sent(ControlOutput(0.0, [])) if fresh and not self.lockstep else None
         if self.timer_trigger and not self.lockstep and self._latest is not None and not self._warming:
             if self._next_timer is None:
                 self._next_timer = now

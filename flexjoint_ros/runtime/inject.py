@@ -19,7 +19,7 @@ from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime
 from flexjoint_ros.runtime.plant import PlantRuntime, PlantSample
 
-__all__ = ["FAULTS", "FaultRun", "run_with_fault"]
+__all__ = ["FAULTS", "FaultRun", "Jitter", "run_jittered", "run_with_fault"]
 
 FAULTS = ("none", "controller", "plant", "hold", "starve")
 _E_HAT = INTERNALS_LABELS.split(",").index("e_hat")
@@ -130,4 +130,69 @@ def run_with_fault(
             if (stop := controller.tick(now + delay)) is not None:
                 plant.on_command(stop.u, now + delay)
         tip[i - 1] = plant.sim.x[..., 0] + plant.sim.x[..., 1]
+    return FaultRun(tip, e_hat, u, rows, row_samples, plant)
+
+
+@dataclass(frozen=True)
+class Jitter:
+    """Seeded late and bunched delivery, as a loaded machine makes it: each message (a sample to
+    the controller, a command to the plant) is delivered ``base`` s after it was sent, and with
+    probability ``fraction`` late by a whole number of milliseconds drawn from ``gaps_ms``; the
+    channel keeps its order, so the messages sent behind a late one come bunched with it."""
+
+    seed: int
+    fraction: float
+    gaps_ms: tuple[int, int] = (2, 10)
+    base: float = 3e-4
+    #: which channels are late: "samples", "commands" or "both"
+    channels: str = "both"
+
+
+def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int, jitter: Jitter) -> FaultRun:
+    """Both runtimes free-running for ``steps`` samples on one injected clock in steps of 0.1 ms,
+    the messages between them delivered as ``jitter`` says (deterministic for its seed)."""
+    if jitter.channels not in ("samples", "commands", "both"):
+        msg = f"channels={jitter.channels!r} is not one of ['samples', 'commands', 'both']"
+        raise ParameterError(msg)
+    rng = np.random.default_rng(jitter.seed)
+    lo, hi = jitter.gaps_ms
+
+    def latency(channel: str) -> float:
+        late = jitter.channels in (channel, "both") and rng.random() < jitter.fraction
+        return jitter.base + (int(rng.integers(lo, hi + 1)) * 1e-3 if late else 0.0)
+
+    ts, t0, res = plant.sample_time, 1000.0, 1e-4
+    names = controller.joint_names
+    plant.start(t0, round(t0 * 1e9))
+    to_ctrl: list[tuple[float, PlantSample]] = []
+    to_plant: list[tuple[float, float]] = []
+    rows: list[list[float]] = []
+    row_samples: list[int] = []
+    tip, e_hat, u = np.full(steps - 1, math.nan), np.full(steps - 1, math.nan), np.full(steps - 1, math.nan)
+    per_sample = round(ts / res)
+    for j in range(1, (steps - 1) * per_sample + 1):
+        now = t0 + j * res + 1e-6
+        i = plant.sim.steps
+        s = plant.tick(now)
+        if s is not None:
+            at = max(now + latency("samples"), to_ctrl[-1][0] if to_ctrl else 0.0)  # in order
+            to_ctrl.append((at, s))
+        while to_ctrl and to_ctrl[0][0] <= now:
+            _, s = to_ctrl.pop(0)
+            out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now)
+            if out is not None:
+                to_plant.append((max(now + latency("commands"), to_plant[-1][0] if to_plant else 0.0), out.u))
+                u[s.index - 1] = out.u
+                if out.internals:
+                    e_hat[s.index - 1] = out.internals[_E_HAT]
+                    rows.append(out.internals)
+                    row_samples.append(s.index)
+        if (stop := controller.tick(now)) is not None:
+            to_plant.append((now + jitter.base, stop.u))
+        while to_plant and to_plant[0][0] <= now:
+            plant.on_command(to_plant.pop(0)[1], now)
+        if plant.sim.steps != i:
+            tip[plant.sim.steps - 1] = plant.sim.x[..., 0] + plant.sim.x[..., 1]
+        if plant.sim.steps >= steps - 1:
+            break
     return FaultRun(tip, e_hat, u, rows, row_samples, plant)

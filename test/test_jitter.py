@@ -1,0 +1,76 @@
+"""The wall-clock loop through late and bunched messages: the runtimes on one injected clock,
+the messages between them delayed as a loaded machine delays them (runtime/inject.py
+``run_jittered``, seeded: deterministic). ``benchmarks/bench_jitter.py`` prints the same figures
+and those of real runs beside a busy process."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexjoint_ros.nodes.build import controller_runtime, plant_runtime
+from flexjoint_ros.parameters import ControllerConfig, PlantConfig, load_params_file
+from flexjoint_ros.runtime.inject import Jitter, run_jittered
+
+CONFIG = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
+STEPS = 6000
+AMP = 0.35  # the shipped set-point, rad: a 0.7 rad step at 5 s (the period stretched to 10 s)
+
+
+def shipped(velocity_source: str):
+    loaded = load_params_file(CONFIG)
+    plant = replace(PlantConfig.from_params(loaded["plant"]), lockstep=False)
+    ctrl = replace(
+        ControllerConfig.from_params(loaded["controller"]),
+        lockstep=False, command_period=10.0, velocity_source=velocity_source,
+    )  # fmt: skip
+    return plant_runtime(plant), controller_runtime(ctrl)
+
+
+def past_set_point(tip: np.ndarray) -> float:
+    """The tip's largest excursion past the set-point after the first 0.5 s, % of the 0.7 rad step
+    (the set-point written out: +0.35 rad for 5 s, then -0.35)."""
+    t = np.arange(1, STEPS) * 1e-3
+    sp = np.where(t < 5.0, AMP, -AMP)
+    past = np.where(sp > 0, tip - sp, sp - tip)
+    return float(np.nanmax(past[500:]) / (2 * AMP) * 100)
+
+
+def at_limit(u: np.ndarray) -> int:
+    return int(np.nansum(np.abs(u) >= 10.0 - 1e-9))
+
+
+def test_the_observer_holds_a_4_ms_round_trip_that_makes_the_filtered_loop_run_away():
+    jitter = Jitter(seed=0, fraction=0.0, base=2e-3)  # every message 2 ms late, both ways
+    plant, c = shipped("filter")
+    filt = run_jittered(plant, c, STEPS, jitter)
+    assert past_set_point(filt.tip) > 100 and at_limit(filt.u) > 500  # the runaway the observer removes
+    plant, c = shipped("observer")
+    obs = run_jittered(plant, c, STEPS, jitter)
+    assert past_set_point(obs.tip) <= 20
+    assert at_limit(obs.u) == 0
+
+
+@pytest.mark.parametrize(("fraction", "seed"), [(0.1, 0), (0.01, 1)])
+def test_late_and_bunched_messages_leave_the_observer_loop_on_its_set_point(fraction, seed):
+    plant, c = shipped("observer")
+    clean = run_jittered(plant, c, STEPS, Jitter(seed=seed, fraction=0.0))
+    plant, c = shipped("observer")
+    run = run_jittered(plant, c, STEPS, Jitter(seed=seed, fraction=fraction, gaps_ms=(2, 10)))
+    assert c.backlogs > 0  # some came more than 5 samples late (a bunch)
+    assert past_set_point(run.tip) <= 20
+    assert at_limit(run.u) <= at_limit(clean.u)
+    # the chatter band: the command's sample-to-sample change, within 1.5 x the clean run's
+    rows, quiet = np.asarray(run.rows), np.asarray(clean.rows)
+    assert np.std(np.diff(rows[:, 1])) <= 1.5 * np.std(np.diff(quiet[:, 1]))
+
+
+def test_a_jitter_on_an_unknown_channel_is_refused_by_name():
+    from flexjoint_ros.errors import ParameterError
+
+    plant, c = shipped("observer")
+    with pytest.raises(ParameterError, match="channels='both ways'"):
+        run_jittered(plant, c, 10, Jitter(seed=0, fraction=0.1, channels="both ways"))
