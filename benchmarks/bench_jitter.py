@@ -1,0 +1,159 @@
+"""The wall-clock loop through late and bunched messages, filtered derivative against the observer:
+prints figures, asserts nothing.
+
+    python benchmarks/bench_jitter.py                 # the deterministic harness only (about 1 min)
+    python benchmarks/bench_jitter.py --real 10       # and 10 real runs of each kind beside a busy process
+    python benchmarks/bench_jitter.py --no-harness --shipped   # the shipped lockstep run with each source
+
+**Harness** (``runtime/inject.run_jittered``, the shipped configuration free-running, seeded): every
+message delayed ``base`` each way, and a ``fraction`` of them late by 2-10 ms more (the ones behind
+come bunched). Per case and velocity source: the tip's largest excursion past the set-point (% of the
+0.7 rad step), samples at the +/-10 V limit, max |u|, and the chatter bands: the standard deviation
+of u's sample-to-sample change and of sigma/b4.
+
+**Real runs** (``--real N``): ``flexjoint run --free-running [--separate] --duration 6 --no-plots``
+with ``velocity_source`` filter and observer, alternated, each beside one busy process
+(``python3 -c "while True: pass"``) started before it and killed after. Per run, from its summary: the
+tip past the set-point (% of the step), the time at the limit, max |u| commanded and asked, and the
+samples on time (the load it ran beside).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from flexjoint_ros.nodes.build import controller_runtime, plant_runtime
+from flexjoint_ros.parameters import ControllerConfig, PlantConfig, load_params_file
+from flexjoint_ros.runtime.inject import Jitter, run_jittered
+
+CONFIG = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
+STEPS = 6000
+AMP = 0.35
+SOURCES = ("filter", "observer")
+CASES = (
+    ("quiet (0.3 ms each way)", Jitter(0, 0.0)),
+    ("2 ms each way", Jitter(0, 0.0, base=2e-3)),
+    ("4 ms each way", Jitter(0, 0.0, base=4e-3)),
+    ("1 % late 2-10 ms", Jitter(1, 0.01)),
+    ("10 % late 2-10 ms, seed 0", Jitter(0, 0.1)),
+    ("10 % late 2-10 ms, seed 1", Jitter(1, 0.1)),
+    ("10 % late 2-10 ms, seed 2", Jitter(2, 0.1)),
+)
+
+
+def _harness(args: tuple[str, Jitter]) -> str:
+    source, jitter = args
+    loaded = load_params_file(CONFIG)
+    plant = plant_runtime(replace(PlantConfig.from_params(loaded["plant"]), lockstep=False))
+    cfg = ControllerConfig.from_params(loaded["controller"])
+    c = controller_runtime(replace(cfg, lockstep=False, command_period=10.0, velocity_source=source))
+    run = run_jittered(plant, c, STEPS, jitter)
+    t = np.arange(1, STEPS) * 1e-3
+    sp = np.where(t < 5.0, AMP, -AMP)
+    past = np.nanmax(np.where(sp > 0, run.tip - sp, sp - run.tip)[500:]) / (2 * AMP) * 100
+    rows = np.asarray(run.rows)
+    at = int(np.nansum(np.abs(run.u) >= 10.0 - 1e-9))
+    du, sb = np.std(np.diff(rows[:, 1])), np.std(rows[1000:, 3] / 10007.0)
+    return f"{past:8.1f} {at:6d} {np.nanmax(np.abs(run.u)):6.2f} {du:7.3f} {sb:8.1f}"
+
+
+def harness() -> None:
+    print(f"harness: {STEPS / 1000:g} s free-running, the shipped set-point (edge at 5 s), runtime/inject.run_jittered")
+    head = f"{'past %':>8} {'@lim':>6} {'max|u|':>6} {'du std':>7} {'sig/b4':>8}"
+    print(f"{'case':>28}   {'filter: ' + head:>48}   {'observer: ' + head:>50}")
+    jobs = [(s, j) for _, j in CASES for s in SOURCES]
+    with ProcessPoolExecutor(2) as ex:
+        out = list(ex.map(_harness, jobs))
+    for n, (name, _) in enumerate(CASES):
+        print(f"{name:>28}   {out[2 * n]:>48}   {out[2 * n + 1]:>50}")
+
+
+def real(runs: int) -> None:
+    print(f"\nreal runs beside one busy process: flexjoint run --free-running [--separate] --duration 6 ({runs} each)")
+    print(
+        f"{'mode':>10} {'source':>9} {'run':>4} {'past %':>7} {'@lim s':>7} {'max|u|':>7} {'asked':>7} {'on time %':>9}"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        for mode in ("composed", "separate"):
+            for i in range(runs):
+                for source in SOURCES:
+                    pf = _params_file(tmp, source)
+                    out = Path(tmp) / f"{mode}_{source}_{i}"
+                    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--free-running", "--duration", "6"]
+                    cmd += ["--no-plots", "--quiet", "--params-file", str(pf), "--out", str(out)]
+                    cmd += ["--separate"] if mode == "separate" else []
+                    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                    try:
+                        subprocess.run(cmd, capture_output=True, timeout=180, check=False)
+                    finally:
+                        busy.kill()
+                        busy.wait()
+                    try:
+                        s = json.loads((out / "summary.json").read_text())
+                    except OSError:
+                        print(f"{mode:>10} {source:>9} {i:4d}   no summary (the run failed)")
+                        continue
+                    on_time = s["real_time"].get("on_time_fraction")
+                    print(
+                        f"{mode:>10} {source:>9} {i:4d} {100 * s['tip_past_set_point_fraction']:7.1f} "
+                        f"{s['time_at_voltage_limit_s']:7.3f} {s['max_abs_voltage']:7.2f} {s['max_abs_demand']:7.2f} "
+                        f"{100 * on_time if on_time is not None else float('nan'):9.1f}",
+                        flush=True,
+                    )
+
+
+def _params_file(tmp: str, source: str) -> Path:
+    params = yaml.safe_load(CONFIG.read_text())
+    params["/**/controller"]["ros__parameters"]["velocity_source"] = source
+    pf = Path(tmp) / f"{source}.yaml"
+    pf.write_text(yaml.safe_dump(params))
+    return pf
+
+
+def shipped_runs() -> None:
+    """The shipped run (lockstep, composed, 10 s; --rtf 0) with each source: RMS and the bands from its bag."""
+    from flexjoint_ros.app.report import load_run, summarize
+
+    print("\nthe shipped run, lockstep (flexjoint run --rtf 0 --no-plots), each velocity source:")
+    print(f"{'source':>9} {'RMS rad':>8} {'max|u|':>7} {'du std':>7} {'sig/b4 std':>10}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for source in SOURCES:
+            out = Path(tmp) / source
+            cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--rtf", "0", "--no-plots", "--quiet"]
+            cmd += ["--params-file", str(_params_file(tmp, source)), "--out", str(out)]
+            subprocess.run(cmd, capture_output=True, timeout=300, check=False)
+            run = load_run(out / "bag")
+            s, it = summarize(run), run.internals
+            du, sb = np.std(np.diff(it[:, 1])), np.std(it[1000:, 3] / 10007.0)
+            print(
+                f"{source:>9} {s['rms_tracking_error']:8.5f} {s['max_abs_voltage']:7.2f} {du:7.3f} {sb:10.1f}",
+                flush=True,
+            )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--real", type=int, default=0, metavar="N", help="also N real runs of each kind (default 0)")
+    ap.add_argument("--shipped", action="store_true", help="also the shipped lockstep run with each source")
+    ap.add_argument("--no-harness", action="store_true", help="the real runs only")
+    a = ap.parse_args()
+    if not a.no_harness:
+        harness()
+    if a.shipped:
+        shipped_runs()
+    if a.real:
+        real(a.real)
+
+
+if __name__ == "__main__":
+    main()
