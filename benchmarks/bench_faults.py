@@ -13,6 +13,9 @@ mid-move and the next edge is 5 s away.
   overshoot past the set-point, in % of the 0.7 rad step, and its distance to
   the set-point 2.5 s after the resume, with the recovery (the default) and
   with the plain re-initialisation at the joint's state it replaced.
+* The same stalls told of the plant's hold (as a real run is): the drift at the resume, the
+  largest excursion after it, the distance to the set-point 1-1.5 s after, the largest command in
+  the first second and how long the ramp took to reach the limit, if it did.
 * A hold of the amplifier (a second sender: the plant holds 0 V while the
   controller goes on), 0.3-0.5 s: the largest disturbance estimate and command
   in the 2 s after the release, with the plant's status reaching the
@@ -65,6 +68,30 @@ def stalls() -> None:
             print(f"{label:>26} {first / 1000:6.2f}s   {overshoot}   {late}")
 
 
+def resumes() -> None:
+    """Stalls mid-move as a real run has them: the plant's watchdog hold and its release told to the
+    controller (its status on /diagnostics), so that the resume is a release: the ramp from 0 V."""
+    print("\nresume told of the plant's hold (edge at 5 s; past: % of the 0.7 rad step)")
+    head = f"{'past at resume':>15} {'most after':>10} {'|e| 1-1.5 s':>11} {'max|u| 1st s':>12} {'to 10 V':>10}"
+    print(f"{'stall':>26} {'starts':>7} {head}")
+    for fault, n in (("controller", 200), ("controller", 1000), ("plant", 300)):
+        for first in (5020, 5200, 5500):
+            plant, c, amp = shipped()
+            run = run_with_fault(plant, c, STEPS, fault=fault, first=first, samples=n, told=True)
+            tip, r, step = run.tip, first + n, 2 * amp
+            at = 100 * max(0.0, -amp - tip[r]) / step
+            most = 100 * max(0.0, -amp - np.min(tip[r:9990])) / step
+            late = 100 * np.max(np.abs(tip[r + 1000 : r + 1500] + amp)) / step
+            u = np.nan_to_num(run.u[r : r + 1000])
+            k = int(np.nonzero(u)[0][0])
+            ramp = int(np.argmax(np.abs(u[k:]) > 9.999)) if np.any(np.abs(u[k:]) > 9.999) else 0
+            label = f"{fault} stopped {n / 1000:.1f} s"
+            print(
+                f"{label:>26} {first / 1000:6.2f}s {at:14.1f}% {most:9.1f}% {late:10.2f}% {np.max(np.abs(u)):10.2f} V"
+                f" {ramp:>7} ms"
+            )
+
+
 def holds() -> None:
     plant, c, _ = shipped()
     quiet = run_with_fault(plant, c, 9000)
@@ -111,5 +138,6 @@ def starvation() -> None:
 
 if __name__ == "__main__":
     stalls()
+    resumes()
     holds()
     starvation()

@@ -508,11 +508,36 @@ def test_after_a_stall_mid_move_the_tip_neither_swings_past_the_set_point_nor_li
     assert np.max(np.abs(tip[resume + 2500 : edge] - set_point)) <= envelope + 0.01 * step
 
 
+@pytest.mark.parametrize(("stall", "n"), [("controller", 200), ("controller", 1000), ("plant", 300)])
+@pytest.mark.parametrize("first", [5020, 5200, 5500])
+def test_a_resume_told_of_the_plant_hold_brakes_as_hard_as_it_needs_within_a_ramp(stall, n, first):
+    """As in a real run: the plant's watchdog holds 0 V during the stall and its status (hold, then
+    release) reaches the controller. The resume is not capped at the largest |u| of the second before
+    (it brakes a joint that coasted, to the limit if it must); |u| ramps up from the 0 V held."""
+    set_point, step = -0.35, 0.7
+    tip, _, u, c = shipped_loop(stall, first, n, told=True)
+    resume = first + n
+    # how far the joint got while nothing controlled it (0 V held) is the stall's; the resume must
+    # not swing it further past the set-point than 20 % of the step, nor more past than it was
+    past_at = max(0.0, set_point - tip[resume]) / step
+    assert max(0.0, set_point - np.min(tip[resume:9990])) / step <= past_at + 0.20
+    # back within 5 % of the step 1 s after the resume, and held there for the next 0.5 s
+    assert np.max(np.abs(tip[resume + 1000 : resume + 1500] - set_point)) <= 0.05 * step
+    # |u| within the ramp from the first step after the warm-up's 0 V: k * release_slew * Ts
+    sent = np.nan_to_num(u[resume : resume + 100])
+    k = np.nonzero(sent)[0][0]
+    ramp = np.minimum(c.release_slew * TS * np.arange(1, len(sent) - k + 1), 10.0)
+    assert np.all(np.abs(sent[k:]) <= ramp + 1e-9)
+    assert c.soft_releases >= 1
+    if stall == "controller" and n == 1000 and first < 5500:  # a joint coasting far: it brakes hard
+        before = np.nanmax(np.abs(u[first - 1000 : first]))  # the cap this replaced (3.2-4 V here)
+        assert np.nanmax(np.abs(u[resume : resume + 1000])) > before + 3.0
+
+
 @pytest.mark.parametrize(("first", "n"), [(3000, 500), (7000, 300)])
 def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(first, n):
-    _, quiet, quiet_u, _ = shipped_loop("none", 0, 0, steps=9000)
+    _, quiet, _, _ = shipped_loop("none", 0, 0, steps=9000)
     steady = np.nanmax(np.abs(quiet[1000:]))  # the 2 V disturbance, estimated: about 2.8 V
-    steady_u = np.nanmax(np.abs(quiet_u[1000:]))  # about 3.6 V
     blind = shipped_loop("hold", first, n, steps=9000)[1]
     tip, told, u, c = shipped_loop("hold", first, n, told=True, steps=9000)
     after = slice(first + n, first + n + 2000)
@@ -520,11 +545,18 @@ def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(
     assert np.nanmax(np.abs(blind[after])) > 2.5 * steady
     # told: frozen over the hold, rewound to before it, one re-initialisation after it
     assert c.plant_holds == 1 and c.held_samples >= n - 10 and c.reinitialisations == 1
-    assert np.nanmax(np.abs(told[after])) < 1.5 * steady
+    # (braking the joint back at up to 10 V, the estimate sees the plant's 40 % gain uncertainty on
+    # it: up to 4.3 V; not wound up, which is the blind run's 9-10 V)
+    assert np.nanmax(np.abs(told[after])) < 0.5 * np.nanmax(np.abs(blind[after]))
     assert np.all(u[first + 6 : first + n] == 0.0)  # 0 V while held: the law did not step
-    # the release stays in the steady range (capped at the |u| of the second before the hold;
-    # uncapped, braking the joint that drifted put it at 10 V for 7-32 ms)
-    assert c.soft_releases == 1 and np.nanmax(np.abs(u[after])) <= steady_u
+    # the release: |u| ramps from the 0 V held to the limit at release_slew (2 V a sample at 1 kHz),
+    # the law may brake as it needs within it, and never jumps to the limit
+    assert c.soft_releases == 1
+    sent = np.nan_to_num(u[first + n : first + n + 50])
+    k = np.nonzero(sent)[0][0]  # the first step after the warm-up's 0 V
+    envelope = c.release_slew * TS * np.arange(1, 50 - k + 1)
+    assert np.all(np.abs(sent[k:]) <= np.minimum(envelope, 10.0) + 1e-9)
+    assert np.nanmax(np.abs(u[after])) <= 10.0
     # and no swing past the set-point, beyond where the hold left the tip (until the next edge)
     r, edge = first + n, (4999 if first + n < 5000 else 8998)
     set_point = 0.35 if r < 5000 else -0.35

@@ -156,13 +156,17 @@ class ControllerRuntime:
     _bump: float = 0.0
     _bump_left: int = 0
     _last_u: float = 0.0
-    #: After a hold the joint has drifted under the disturbance; the recovery that brings it
-    #: back is capped at the largest |u| of the last ``release_window`` samples before the hold
-    #: (the steady range), so that a release never jumps to the limit (7-32 ms at 10 V before).
-    release_window: int = 1000
+    #: A resume (after a stall, a hold, a restart) starts from the 0 V the plant held, and the
+    #: limit ramps from there to the amplifier's at ``release_slew`` V/s: the law may brake as
+    #: hard as it needs (it asked 15-29 V after stalls mid-move) within it: the k-th sample after
+    #: the resume is at most k * release_slew * Ts (2 V a sample at 1 kHz), so the gears are not
+    #: slammed from 0 to 10 V in one sample. At 2000 V/s the full 10 V is there after 5 ms, well inside the
+    #: recovery's 33 ms time constant (s + 30): the braking is not delayed by it. The motor's
+    #: current follows any such ramp (L/R is 0.07 ms). The back-calculation sees the ramped limit
+    #: as it sees the amplifier's, so neither integrator winds up while it holds the law back.
+    release_slew: float = 2000.0
     soft_releases: int = 0
-    _recent_u: deque[float] = field(init=False)
-    _soft_limit: float | None = None
+    _ramp: float | None = None  # the ramped limit now, V (None: no ramp on)
     _full_limit: float | None = None
     #: the wall time of the call being handled (the observer's clock: _observer_times)
     _now: float = 0.0
@@ -170,7 +174,6 @@ class ControllerRuntime:
     def __post_init__(self) -> None:
         # the last estimates (a hold rewinds to the oldest) and |u| (a release's cap), bounded
         self._estimates = deque(maxlen=self.hold_lookback)
-        self._recent_u = deque(maxlen=self.release_window)
 
     # ------------------------------------------------------------------ inputs
 
@@ -187,7 +190,7 @@ class ControllerRuntime:
             self.override = None
 
     def set_voltage_limit(self, volts: float) -> None:
-        """A live change of the limit: at once, or at the end of a soft release that is on."""
+        """A live change of the limit: at once, or, while a resume's ramp is on, where the ramp ends."""
         if self._full_limit is not None:
             self._full_limit = volts
             self.controller.voltage_limit = min(self.controller.voltage_limit or volts, volts)
@@ -233,7 +236,6 @@ class ControllerRuntime:
         self.plant_holding = holding
         if holding:
             self.plant_holds += 1
-            self._soft_limit = max(self._recent_u, default=None)
             if self._estimates:
                 self.controller.set_estimate(self._estimates[0])
         self.stale = self.started  # the release re-initialises (a hold before the start is no gap)
@@ -491,12 +493,11 @@ class ControllerRuntime:
             # rest (core/controller.py: no swing past the set-point)
             recover = self._u_m(self._latest[2]) if self.recover_after_gaps else None
             self.controller.reset(z, keep_estimate=True, recover=recover)
-            if self._soft_limit is not None and recover is not None:  # a release after a hold
-                self._full_limit = self.controller.voltage_limit
-                full = math.inf if self._full_limit is None else self._full_limit
-                self.controller.voltage_limit = min(self._soft_limit, full)
+            if recover is not None and self.release_slew > 0:  # the limit ramps up from 0 V
+                if self._full_limit is None:
+                    self._full_limit = self.controller.voltage_limit
+                self._ramp = 0.0
                 self.soft_releases += 1
-            self._soft_limit = None
         return self._sent(ControlOutput(0.0, []))
 
     # ------------------------------------------------------------------ estimate
@@ -555,13 +556,17 @@ class ControllerRuntime:
                 self.reference_changes += 1
                 self._bump_left = -1
             self._next_reference = None
+        if self._ramp is not None:
+            full = math.inf if self._full_limit is None else self._full_limit
+            self._ramp = min(self._ramp + self.release_slew * self.sample_time, full)
+            self.controller.voltage_limit = self._ramp
+            if self._ramp >= full:  # the ramp is over: the amplifier's limit from the next step on
+                self._ramp = None
         out: ControlStep = self.controller.step(z, u_m)
+        if self._ramp is None and self._full_limit is not None:
+            self.controller.voltage_limit, self._full_limit = self._full_limit, None
         self.steps += 1
         self._estimates.append(float(out.e_hat))
-        if self._full_limit is not None and not getattr(self.controller, "recovering", 0):
-            self.controller.voltage_limit, self._full_limit = self._full_limit, None  # the release is over
-        if self._full_limit is None:
-            self._recent_u.append(abs(float(out.u)))
         zm = out.z_m
         u = float(out.u)
         if self._bump_left < 0:  # the first step of a new law: the step in u it would make

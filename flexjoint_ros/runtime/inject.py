@@ -78,10 +78,13 @@ def run_with_fault(
     * ``controller``: stopped (SIGSTOP: its samples queue, the plant's watchdog holds 0 V);
       on resume it gets the queue at once;
     * ``plant``: stopped (no ticks; on resume the physics catches up under the held voltage);
-    * ``hold``: the plant holds 0 V (a second sender) while the controller goes on; with
-      ``told`` the plant's status reaches the controller ``latency`` samples after each edge;
+    * ``hold``: the plant holds 0 V (a second sender) while the controller goes on;
     * ``starve``: from ``first`` on, the controller stopped ``samples`` of every ``period``
       (a machine too busy for it), each time taking the queue at once when it runs again.
+
+    With ``told`` the plant's hold (its watchdog, a second sender) and its end reach the
+    controller ``latency`` samples after each edge, as the plant's status does through
+    ``/diagnostics``, or when it runs again if it is stopped then.
 
     At sample ``restart_at`` the plant is replaced by ``restarted()``, started on its own
     sample clock on the same wall clock (a plant restarted), whatever the fault. The
@@ -94,6 +97,8 @@ def run_with_fault(
     names = controller.joint_names
     plant.start(t0, round(t0 * 1e9))
     queue: list[PlantSample] = []
+    status: list[tuple[int, bool]] = []  # told: (sample it reaches the controller at, holding)
+    said = False
     rows: list[list[float]] = []
     row_samples: list[int] = []
     tip, e_hat, u = np.full(steps - 1, math.nan), np.full(steps - 1, math.nan), np.full(steps - 1, math.nan)
@@ -105,8 +110,6 @@ def run_with_fault(
             stopped = first <= i < first + samples
         if fault == "hold":
             plant.exclusive_hold = stopped
-            if told and i in (first + latency, first + samples + latency):
-                controller.on_plant_hold(i == first + latency)
         if restart_at is not None and i == restart_at:
             assert restarted is not None
             plant = restarted()
@@ -129,6 +132,13 @@ def run_with_fault(
             queue.clear()
             if (stop := controller.tick(now + delay)) is not None:
                 plant.on_command(stop.u, now + delay)
+        if told:
+            if plant.holding != said:
+                said = plant.holding
+                status.append((i + latency, said))
+            if not (fault in ("controller", "starve") and stopped):
+                while status and status[0][0] <= i:
+                    controller.on_plant_hold(status.pop(0)[1])
         tip[i - 1] = plant.sim.x[..., 0] + plant.sim.x[..., 1]
     return FaultRun(tip, e_hat, u, rows, row_samples, plant)
 
