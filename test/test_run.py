@@ -215,11 +215,11 @@ def test_a_stalled_plant_is_reported_as_real_time_not_held_and_strict_fails_the_
     assert "real time" in stdout
 
 
-def _stepping_run(tmp_path, *args: str) -> tuple[subprocess.Popen, object]:
+def _stepping_run(tmp_path, *args: str, env: dict[str, str] | None = None) -> tuple[subprocess.Popen, object]:
     """``flexjoint run`` started, returned once its plant has begun stepping."""
     import time
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    env = env or dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), *args]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -233,6 +233,43 @@ def _stepping_run(tmp_path, *args: str) -> tuple[subprocess.Popen, object]:
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.05)  # polling a file another process writes: no ROS event to wait on
     return proc, out
+
+
+def test_a_plant_killed_mid_run_ends_the_run_with_the_bag_closed_though_a_restarted_plant_publishes(tmp_path):
+    """The plant SIGKILLed mid-run and a plant started by hand at once on the run's domain (a user
+    restarting it): the run ends naming the dead plant, and the recorder's drain does not wait for the
+    stranger to go quiet (it took 63 s with a 60 s drain; the drain is now 2 s at most)."""
+    import signal
+    import time
+
+    from flexjoint_ros.io.bag import read_bag
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    proc, out = _stepping_run(tmp_path, "--duration", "60", "--free-running", "--separate", "--no-plots", env=env)
+    params = str(out / "params.yaml")
+    plant = next(
+        int(d)
+        for d in os.listdir("/proc")
+        if d.isdigit() and b"plant_node" in cmdline(d) and params.encode() in cmdline(d)
+    )
+    os.kill(plant, signal.SIGKILL)
+    killed = time.monotonic()
+    stranger = subprocess.Popen(
+        [sys.executable, "-m", "flexjoint_ros.nodes.plant_node", "--ros-args", "-p", "lockstep:=false"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        _, stderr = proc.communicate(timeout=120)
+        took = time.monotonic() - killed
+    finally:
+        stranger.kill()
+        stranger.wait()
+    print(f"the run ended {took:.2f} s after the kill")
+    assert proc.returncode == 2, stderr
+    assert "plant died during the run" in stderr, stderr
+    assert took < 20.0, took  # (4.7 s here: the nodes stop in turn, the drain at most 2 s; 63 s before)
+    bag = read_bag(out / "bag", topics=["/joint_states"])  # closed: metadata.yaml written, readable
+    assert len(bag["/joint_states"].msgs) > 100
 
 
 def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):

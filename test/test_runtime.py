@@ -564,6 +564,29 @@ def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(
     assert np.max(beyond) <= 0.05 * 0.7, np.max(beyond)
 
 
+@pytest.mark.parametrize(("dead", "restart"), [(1000, 3000), (500, 3500), (1000, 7000)])
+def test_a_plant_restarted_at_rest_is_started_afresh_as_at_the_start_not_slammed(dead, restart):
+    """The plant process dead for ``dead`` samples and a new one started at rest (as by hand, on the
+    same clock): the controller starts it as it starts a run, the model from the joint's state at its
+    own pace, with the ramp; before, the recovery's fast poles to the set-point put it at -10 V for
+    6-8 samples. No sample at the limit in the first second, and no more than the start's |u|."""
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    start = run_with_fault(make_plant(), c, 2000)
+    at_start = np.nanmax(np.abs(start.u[:1000]))  # the start: the joint at rest, the set-point 0.35 rad away
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    run = run_with_fault(
+        make_plant(), c, restart + 3500, fault="plant", first=restart - dead, samples=dead,
+        restart_at=restart, restarted=make_plant, told=True,
+    )  # fmt: skip
+    first_second = run.u[restart : restart + 1000]
+    assert c.rest_starts == 1 and c.reinitialisations == 1
+    assert np.nansum(np.abs(first_second) >= 10.0 - 1e-9) == 0
+    assert np.nanmax(np.abs(first_second)) <= 1.1 * at_start, (np.nanmax(np.abs(first_second)), at_start)
+    # and from the first second on it follows its reference as closely as the run from its start does
+    quiet = np.nanmax(np.abs(start.tip - start.model_tip)[500:1999])
+    assert np.nanmax(np.abs(run.tip - run.model_tip)[restart + 1000 : restart + 3000]) <= 2 * quiet
+
+
 def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up():
     c, p = make_controller(), make_plant()
     rows, steps, _ = free_running(c, p, 3000, stall=(1000, 500), restart_at=1200)

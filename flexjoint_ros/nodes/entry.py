@@ -118,15 +118,25 @@ def spin_loop(executor: Any, nodes: Node | Sequence[Node], stop: threading.Event
         poll_step(executor, nodes, idle_s)
 
 
-def _drain(executor: Any, node: Node, *, quiet_s: float = 0.5, limit_s: float = 60.0) -> None:
-    """Spin until no callback has run for ``quiet_s`` (at most ``limit_s``)."""
+#: The recorder's drain at shutdown: what its subscriptions had queued takes well under a second
+#: (at most a keep-last queue of each topic); a publisher outside the run that goes on sending (a plant
+#: restarted by hand on the run's domain) never lets it go quiet, and with a limit of 60 s it held a
+#: run whose plant had died for 63 s.
+DRAIN_LIMIT_S = 2.0
+
+
+def _drain(executor: Any, node: Node, *, quiet_s: float = 0.5, limit_s: float = DRAIN_LIMIT_S) -> bool:
+    """Spin until no callback has run for ``quiet_s``, at most ``limit_s``; False: cut at the limit."""
     deadline = time.monotonic() + limit_s
     last = time.monotonic()
-    while time.monotonic() < deadline and time.monotonic() - last < quiet_s:
+    while time.monotonic() - last < quiet_s:
+        if time.monotonic() >= deadline:
+            return False
         before = getattr(node, "activity", 0)
         executor.spin_once(timeout_sec=0.05)
         if getattr(node, "activity", 0) != before:
             last = time.monotonic()
+    return True
 
 
 def set_realtime(node: Node, priority: int) -> None:
@@ -224,7 +234,11 @@ def _close(nodes: Sequence[Node], executor: Any, rc: int) -> int:
     if executor is not None:
         for rec in recorders:
             with contextlib.suppress(Exception):  # a context already gone: nothing left to take
-                _drain(executor, rec)
+                if not _drain(executor, rec):
+                    rec.get_logger().warn(
+                        f"messages still coming {DRAIN_LIMIT_S:g} s after the stop (a publisher outside the run on "
+                        "its topics?): the bag is closed with what came until then"
+                    )
     for rec in recorders:
         rc = _close_one(rec, rc)
     return rc

@@ -166,6 +166,9 @@ class ControllerRuntime:
     #: as it sees the amplifier's, so neither integrator winds up while it holds the law back.
     release_slew: float = 2000.0
     soft_releases: int = 0
+    #: After a gap a joint this still (rad/s, both joints) is at rest: started afresh, not recovered.
+    rest_speed: float = 0.1
+    rest_starts: int = 0
     _ramp: float | None = None  # the ramped limit now, V (None: no ramp on)
     _full_limit: float | None = None
     #: the wall time of the call being handled (the observer's clock: _observer_times)
@@ -492,8 +495,16 @@ class ControllerRuntime:
             # from before the gap, and a recovery from the joint's state to the model at
             # rest (core/controller.py: no swing past the set-point)
             recover = self._u_m(self._latest[2]) if self.recover_after_gaps else None
-            self.controller.reset(z, keep_estimate=True, recover=recover)
-            if recover is not None and self.release_slew > 0:  # the limit ramps up from 0 V
+            fresh = self._at_rest(z)
+            if fresh:
+                # A joint at rest (a restarted plant, a hold it sat out) needs no braking: it starts
+                # as at the start, the model from its state at the model's own pace, a fresh estimate.
+                # The recovery's fast poles to the set-point made a restarted plant's first commands
+                # -10 V for 6-8 samples (the law asked -14.6 to -17 V).
+                recover = None
+                self.rest_starts += 1
+            self.controller.reset(z, keep_estimate=not fresh, recover=recover)
+            if self.release_slew > 0 and (recover is not None or fresh):  # the limit ramps up from 0 V
                 if self._full_limit is None:
                     self._full_limit = self.controller.voltage_limit
                 self._ramp = 0.0
@@ -513,6 +524,13 @@ class ControllerRuntime:
             return t, t
         skew = self._offset if abs(self._offset) > SHARED_CLOCK_SKEW else 0.0
         return t, self._now - skew - self._t0_ns * 1e-9
+
+    def _at_rest(self, z: np.ndarray) -> bool:
+        """The joint still (its estimated velocities within ``rest_speed``) and the law a sliding mode."""
+        if not isinstance(self.controller, UdeSlidingModeController):
+            return False
+        s = np.linalg.solve(self.estimator.T, z)
+        return bool(abs(s[2]) <= self.rest_speed and abs(s[3]) <= self.rest_speed)
 
     def _reset_estimate(self, pos: np.ndarray, stamp: int) -> None:
         if isinstance(self.estimator, KalmanObserver):
@@ -664,5 +682,6 @@ class ControllerRuntime:
             "reference_changes": self.reference_changes,
             "plant_holds": self.plant_holds,
             "soft_releases": self.soft_releases,
+            "rest_starts": self.rest_starts,
             "held_samples": self.held_samples,
         }
