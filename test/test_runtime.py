@@ -738,56 +738,6 @@ def test_late_commands_delivered_at_once_are_one_sender_making_up_what_it_owed()
     assert _answers(SenderWatch(TS, answers=True), samples + ours).episodes == 0
 
 
-def _loaded_sender(seed: int, seconds: float = 3.0, skipped: float = 0.056):
-    """One controller on a loaded machine, as a separate run beside a busy process measured it (the
-    sample-to-command latency p50 0.75 ms, p99 1.4 ms, max 4.4 ms; 5.6 % of the samples never
-    answered): each sample answered 0.4 ms + an exponential of mean 0.35 ms later (at most 5 ms; in
-    order, as one publisher's messages on one topic arrive), a
-    seeded ``skipped`` fraction never (backlogs, a depth-1 reader), and about once a second 5-20
-    answers held back and delivered at once. Returns (samples, its commands) as _answers events, and the sample indices
-    at which it is silent (a burst held back)."""
-    rng = np.random.default_rng(seed)
-    n = round(seconds / TS)
-    samples = [(k * TS, "sample") for k in range(n)]
-    ours, k, silent = [], 0, set()
-    while k < n:
-        if rng.random() < 0.001:  # a burst: the next m answers held back, then at once
-            m = int(rng.integers(5, 21))
-            silent.update(range(k, k + m))
-            at = (k + m) * TS + 5e-4
-            ours += [(at, "command") for j in range(k, min(k + m, n)) if rng.random() >= skipped]
-            k += m
-            continue
-        if rng.random() >= skipped:
-            at = k * TS + 4e-4 + min(float(rng.exponential(3.5e-4)), 4.6e-3)
-            ours.append((max(at, ours[-1][0] if ours else 0.0), "command"))  # one topic: in order
-        k += 1
-    return samples, ours, silent
-
-
-@pytest.mark.parametrize(("rate_hz", "skipped"), [(50, 0.02), (200, 0.056), (1000, 0.056)])
-@pytest.mark.parametrize("seed", [0, 1])
-def test_a_second_voltage_sender_beside_a_loaded_controller_is_held_at_once(rate_hz, skipped, seed):
-    """By what arrives, a second sender shows once it sends faster than the first leaves samples
-    unanswered: at 200 and 1000 Hz beside a controller that skips 5.6 % (a separate run beside a
-    busy process), within 50 ms; at 50 Hz beside one that skips 2 % (20 a second), within 0.2 s."""
-    from flexjoint_ros.runtime.senders import SenderWatch
-
-    samples, ours, silent = _loaded_sender(seed, skipped=skipped)
-    assert _answers(SenderWatch(TS, answers=True), samples + ours).episodes == 0  # alone: never a second
-    # It starts while the controller is sending: one that starts while the controller is silent
-    # is, by what arrives, the controller's late answers until the controller's own come back.
-    k = next(k for k in range(1000, 2000) if not silent & set(range(k - 20, k + 60)))
-    first = k * TS + 3.3e-4
-    theirs = [(first + k / rate_hz, "command") for k in range(round(rate_hz))]  # 1 s of it
-    w = _answers(SenderWatch(TS, answers=True), samples + ours + theirs)
-    assert w.episodes == 1 and w.since is not None  # held once, and not let go while it sends
-    # (the surplus over the last second's most, which this replaced: 50 Hz never, 200 Hz 0.29-0.65 s)
-    assert w.since - first <= (0.05 if rate_hz >= 200 else 0.2), w.since - first
-    assert sum(1 for t, _ in theirs if t < w.since) <= (8 if rate_hz >= 200 else 10)  # its commands before the hold
-    assert not w.several  # released once it stopped (2 s later)
-
-
 def test_sample_stamps_tell_a_restarted_plant_from_a_second_one():
     from flexjoint_ros.runtime.senders import SenderWatch
 

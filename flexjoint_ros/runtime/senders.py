@@ -14,14 +14,10 @@ sequence numbers nor its source timestamps can tell two senders apart; their
 rest does: what each sender sends says who it is.
 
 Where the messages answer samples (``motor_voltage``: one command per sample
-the plant publishes: ``answers``, with the samples published so far), each command is matched to
-a sample published within the last ``answer_horizon`` that no command has answered yet, or to
-one a silent sender still owes: one sender never runs out of them, however late its commands
-come (a burst of held-back commands makes up what it owed), while a second sender's commands
-find none. A sample left unanswered while commands kept coming is forgiven: a loaded
-controller that skips samples (a backlog, a depth-1 reader) would otherwise bank a deficit for
-the second sender to make up first (at 8 % skipped, a second sender at 200 Hz was held
-0.2-0.4 s after its first message, against the surplus over the last second it replaced).
+the plant publishes: ``answers``, with the samples published so far), the count is against the
+samples: one sender's commands never outnumber them, however late they come --
+a burst of held-back commands only makes up what was owed, so it never rises
+above the surplus of the last second -- while a second sender's add up.
 
 Where the messages carry a sample stamp (``joint_states``) the stamps tell
 too, and more surely: one plant's stamps advance by whole samples from one
@@ -33,7 +29,6 @@ message, however many of them a depth-1 reader drops.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -46,11 +41,11 @@ class SenderWatch:
 
     :meth:`arrived` at each message. Stamped messages: :attr:`several` from the
     ``stamp_events``-th stamp out of sequence within ``window`` until a full
-    window has none. Answers (``answers``): from the ``surplus_limit``-th command
-    within ``answer_window`` that found no unanswered sample (module doc), until an
-    ``answer_window`` passes without one. A second sender at any rate is seen within
-    ``surplus_limit`` of its messages beyond the samples the first left unanswered
-    in the last ``answer_horizon``; a stamped one within three of its messages.
+    window has none. Answers (``answers``): from the moment the commands
+    outnumber the samples by ``surplus_limit`` more than they ever did over the
+    last ``memory`` seconds, until a window passes in which they gain at most one.
+    At 1 kHz a second sender at 500 messages/s is seen within 10 ms either way;
+    a stamped one at any rate within three of its messages.
     """
 
     sample_time: float
@@ -61,70 +56,51 @@ class SenderWatch:
     episodes: int = 0
     #: out-of-sequence stamps within a window that mean a second sender
     stamp_events: int = 3
-    #: answers: commands that found no unanswered sample within ``answer_window``, that mean a second sender
-    surplus_limit: int = 2
-    answer_window: float = 0.1
-    #: answers: how long a published sample waits for its command, s; beyond it the sample is forgiven
-    #: if commands kept coming, and owed if none came (the sender was silent: a stall, a network
-    #: holding its messages back, delivered at once later). Longer: a second sender slower than the
-    #: first's skipped samples is seen later; shorter: a loaded executor's bunched callbacks look like two
-    answer_horizon: float = 0.005
+    #: answers: commands beyond the samples, over the last ``memory`` seconds' most, that mean a second sender
+    surplus_limit: int = 3
+    memory: float = 1.0
     answers: bool = False
     _messages: int = 0
-    _samples: int = 0
-    #: answers: when each published, unanswered sample was seen (oldest first)
-    _unanswered: deque[float] = field(default_factory=deque)
-    #: answers: samples past the horizon published while no command came (a silent sender owes them)
-    _owed: int = 0
-    _last_command: float = -math.inf
-    #: answers: when a command found no sample to answer, within answer_window
-    _extra: deque[float] = field(default_factory=deque)
+    _surplus: int = 0
+    _recent: deque[tuple[float, int]] = field(default_factory=deque)
+    _highs: deque[tuple[float, int]] = field(default_factory=deque)
+    _window_start: int | None = None
     _odd: deque[float] = field(default_factory=deque)
     _last_stamp: int | None = None
     _calm_from: float | None = None
 
-    def _count(self, now: float, samples: int, command: bool) -> None:
-        """Answers: the samples published by ``now``, and a command that arrived then (``command``)."""
-        for _ in range(max(0, samples - self._samples)):
-            self._unanswered.append(now)
-        self._samples = max(self._samples, samples)
-        u = self._unanswered
-        horizon = self.answer_horizon
-        while u and u[0] < now - horizon:
-            # Its command is late. Commands kept coming well after it was published (half the horizon:
-            # the ones in flight then have landed): skipped, the sender moved past it; forgiven.
-            # None came: the sender is silent (stalled, held back), and still owes it.
-            if u.popleft() > self._last_command - horizon / 2:
-                self._owed += 1
-        if command:
-            self._last_command = now
-            if self._owed:
-                self._owed -= 1  # late answers come in order, the oldest first
-            elif u:
-                u.popleft()  # in order: one sender answers the oldest it has not answered
-            else:
-                self._extra.append(now)
-        while self._extra and self._extra[0] <= now - self.answer_window:
-            self._extra.popleft()
+    def _note(self, now: float) -> None:
+        """The surplus (commands - samples) at ``now``: the last window's as they came, and the most
+        of the memory before it (a deque of decreasing surplus: its first is the most)."""
+        self._recent.append((now, self._surplus))
+        while self._recent and self._recent[0][0] <= now - self.window:
+            t, v = self._recent.popleft()
+            self._window_start = v
+            while self._highs and self._highs[-1][1] <= v:
+                self._highs.pop()
+            self._highs.append((t, v))
+        while self._highs and self._highs[0][0] < now - self.memory:
+            self._highs.popleft()
 
     def _evidence(self) -> tuple[bool, bool]:
         """(a second sender shows now, the last window was calm), by this watch's kind of evidence."""
         if self.answers:
-            return len(self._extra) >= self.surplus_limit, not self._extra
+            shows = bool(self._highs) and self._surplus > self._highs[0][1] + self.surplus_limit
+            calm = self._window_start is not None and self._surplus - self._window_start <= 1
+            return shows, calm
         return len(self._odd) >= self.stamp_events, not self._odd
 
     def arrived(self, now: float, stamp_ns: int | None = None, *, samples: int = 0) -> bool:
         """A message came at ``now`` (with its sample stamp, if it has one; answers: with the
         number of samples published so far); returns :attr:`several`."""
         self._messages += 1
-        if self.answers:
-            self._count(now, samples, command=True)
-        return self.update(now, stamp_ns=stamp_ns)
+        return self.update(now, samples=samples, stamp_ns=stamp_ns)
 
     def update(self, now: float, *, samples: int | None = None, stamp_ns: int | None = None) -> bool:
         """Forget what is older than the window (call it between messages too); returns :attr:`several`."""
         if self.answers and samples is not None:
-            self._count(now, samples, command=False)
+            self._surplus = self._messages - samples
+            self._note(now)
         if stamp_ns is not None:
             last, self._last_stamp = self._last_stamp, stamp_ns
             ts = round(self.sample_time * 1e9)

@@ -1,0 +1,113 @@
+"""A second sender on ``motor_voltage`` in real runs: how soon the plant holds 0 V, and how many of
+its commands reached the amplifier first. Prints figures, asserts nothing.
+
+    python benchmarks/bench_senders.py --runs 2            # composed and separate, 50/200/1000 Hz
+    python benchmarks/bench_senders.py --runs 2 --no-busy  # without the busy process beside each run
+
+Each run is ``flexjoint run --free-running [--separate] --duration 8 --no-plots`` on a domain of the
+benchmark's choosing, beside one busy process (``python3 -c "while True: pass"``) unless
+``--no-busy``. Two seconds after the plant starts stepping, a second process publishes 7.77 V on
+``motor_voltage`` at 50, 200 or 1000 Hz for one second (an rclpy publisher on a timer, as
+``ros2 topic pub -r``). From the bag: the intruder's first message (its receive time), the plant's
+samples that applied 7.77 V (its ``plant/state`` rows: what reached the amplifier), and the time from
+its first message to the last such sample; and whether the plant let go of the hold once it stopped
+(the controller's voltage applied again in the run's last second); and how many holds the plant
+logged (one is the intruder's: more are false alarms on the one controller).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from flexjoint_ros.app.report import S_STAMP, S_V, load_run
+from flexjoint_ros.io.bag import read_bag
+
+VOLTS = 7.77
+INTRUDER = """
+import sys, time, rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import Float64
+rate, VOLTS = float(sys.argv[1]), float(sys.argv[2])
+ctx = Context(); rclpy.init(context=ctx)
+node = rclpy.create_node("intruder", context=ctx)
+pub = node.create_publisher(Float64, "motor_voltage", 10)
+end = None
+def send():
+    global end
+    end = end or time.monotonic() + 1.0
+    pub.publish(Float64(data=VOLTS))
+node.create_timer(1.0 / rate, send)
+ex = SingleThreadedExecutor(context=ctx)
+ex.add_node(node)
+while end is None or time.monotonic() < end:
+    ex.spin_once(timeout_sec=0.01)
+rclpy.try_shutdown(context=ctx)
+"""
+
+
+def one(mode: str, rate: int, out: Path, domain: int, busy: bool) -> str:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--free-running", "--duration", "8", "--no-plots"]
+    cmd += ["--quiet", "--out", str(out)] + (["--separate"] if mode == "separate" else [])
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
+    try:
+        run = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        log = out / "logs" / ("plant.log" if mode == "separate" else "bench.log")
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (log.exists() and "controller found: starting" in log.read_text()):
+            time.sleep(0.05)  # polling a file another process writes
+        time.sleep(1.5)
+        subprocess.run([sys.executable, "-c", INTRUDER, str(rate), str(VOLTS)], env=env, timeout=60, check=False)
+        run.wait(timeout=180)
+    finally:
+        if hog is not None:
+            hog.kill()
+            hog.wait()
+    plant_log = (out / "logs" / ("plant.log" if mode == "separate" else "bench.log")).read_text()
+    holds = plant_log.count("more commands than samples")
+    data = load_run(out / "bag")
+    volts = read_bag(out / "bag", topics=["/motor_voltage"])["/motor_voltage"]
+    theirs = [t for t, m in zip(volts.t, volts.msgs) if m.data == VOLTS]
+    if not theirs:
+        return f"{mode:>9} {rate:5d} Hz: none of its messages recorded; holds said {holds}"
+    st = data.state
+    reached = st[np.isclose(st[:, S_V], VOLTS), S_STAMP]
+    span = (reached.max() - theirs[0]) * 1e3 if len(reached) else 0.0
+    last = st[st[:, S_STAMP] > st[-1, S_STAMP] - 1.0, S_V]
+    released = bool(np.any(np.abs(last) > 0.0) and not np.any(np.isclose(last, VOLTS)))
+    return (
+        f"{mode:>9} {rate:5d} Hz: {len(theirs):4d} of its messages recorded; {len(reached):3d} samples applied its "
+        f"7.77 V, the last {span:6.1f} ms after its first message; released after: {released}; holds said {holds}"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=1, help="runs of each case (default 1)")
+    ap.add_argument("--no-busy", action="store_true", help="no busy process beside the runs")
+    a = ap.parse_args()
+    print(f"a second sender at 7.77 V for 1 s, free-running{'' if a.no_busy else ', beside one busy process'}")
+    with tempfile.TemporaryDirectory() as tmp:
+        n = 0
+        for i in range(a.runs):
+            for mode in ("composed", "separate"):
+                for rate in (50, 200, 1000):
+                    n += 1
+                    try:
+                        line = one(mode, rate, Path(tmp) / f"{mode}_{rate}_{i}", 150 + n % 50, not a.no_busy)
+                    except Exception as exc:  # a failed run is a figure too
+                        line = f"{mode:>9} {rate:5d} Hz: the run failed: {exc}"
+                    print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()
