@@ -68,6 +68,18 @@ def test_late_and_bunched_messages_leave_the_observer_loop_on_its_set_point(frac
     assert np.std(np.diff(rows[:, 1])) <= 1.5 * np.std(np.diff(quiet[:, 1]))
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_plant_that_skips_a_tenth_of_its_samples_leaves_the_observer_loop_on_its_set_point(seed):
+    """The plant's own ticks late by 2-10 ms at 10 % of its samples: it publishes the newest sample due
+    and the controller catches up over the ones between (predicted over by the observer alone, these
+    ran 148-440 % past the set-point)."""
+    plant, c = shipped("observer")
+    run = run_jittered(plant, c, STEPS, Jitter(seed=seed, fraction=0.0, plant_fraction=0.1))
+    assert c.missed > 1000  # samples the controller never got, caught up over
+    assert past_set_point(run.tip) <= 20
+    assert at_limit(run.u) == 0
+
+
 def test_a_jitter_on_an_unknown_channel_is_refused_by_name():
     from flexjoint_ros.errors import ParameterError
 

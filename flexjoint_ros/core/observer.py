@@ -13,8 +13,9 @@ carries them and the velocities are not biased by them. It is driven by the volt
 over each interval (:meth:`KalmanObserver.applied`) and corrects on the encoder angles with
 their quantisation noise (variance q^2 / 12). Two things come from each sample's own stamp:
 
-* the interval since the last corrected sample (a sample that never arrived is predicted over,
-  not corrected on: :meth:`KalmanObserver.predict`);
+* the interval since the last corrected sample (the runtime corrects on a sample that never
+  arrived at the angles interpolated from its neighbours, as it does for the filter: predicted
+  over with the one-sample gain, the estimate lost track when a tenth of the samples were skipped);
 * the state handed to the law is predicted to the time its command takes effect: the
   measurement's age (``now - stamp``) plus the command's way back (``command_latency``), under
   the voltage already applied (a Smith-style predictor). A late sample then gives the law a
@@ -223,3 +224,11 @@ class KalmanObserver:
     def phase(self) -> FloatArray:
         """The phase variables at the last corrected sample (no prediction)."""
         return self.x[:4] @ self._TT
+
+    def phase_ahead(self) -> FloatArray:
+        """The phase variables predicted by the typical round trip from the estimate's time, as
+        :meth:`step` hands them to the law: what a sample caught up over gets (the law's steps all
+        see the state the same time ahead; at the estimate itself a loop missing one sample in ten
+        ran away)."""
+        assert self._t is not None
+        return self._advance(self.x, self._t, self._t + self._typical_age + self._latency)[:4] @ self._TT

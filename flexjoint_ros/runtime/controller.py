@@ -464,13 +464,16 @@ class ControllerRuntime:
             return False
         self.missed += missing
         for i in range(1, missing + 1):
+            f = i / (missing + 1)
+            between = pos0 + f * (pos1 - pos0)
             if isinstance(self.estimator, KalmanObserver):
-                # not measured: predicted over, under the voltage the plant held meanwhile
-                self.estimator.predict(self._observer_times(stamp0 + i * ts_ns)[0])
-                z = self.estimator.phase()
+                # Corrected on the interpolated angles too, and handed over as far ahead as a measured
+                # sample is. Predicted over with the one-sample gain instead, it lost track when a tenth
+                # of the samples were skipped: 148-440 % past the set-point (runtime/inject plant_fraction).
+                self.estimator.correct(between, self._observer_times(stamp0 + i * ts_ns)[0])
+                z = self.estimator.phase_ahead()
             else:
-                f = i / (missing + 1)
-                z = self.estimator.step(pos0 + f * (pos1 - pos0))
+                z = self.estimator.step(between)
             self.controller.step(z, self._u_m(stamp0 + i * ts_ns))
         return True
 

@@ -156,6 +156,9 @@ class Jitter:
     base: float = 3e-4
     #: which channels are late: "samples", "commands" or "both"
     channels: str = "both"
+    #: the plant's own ticks late by ``gaps_ms`` at this fraction of its samples (it then publishes the
+    #: newest sample due and skips the ones between: the controller catches up over them)
+    plant_fraction: float = 0.0
 
 
 def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int, jitter: Jitter) -> FaultRun:
@@ -180,10 +183,14 @@ def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int,
     row_samples: list[int] = []
     tip, e_hat, u = np.full(steps - 1, math.nan), np.full(steps - 1, math.nan), np.full(steps - 1, math.nan)
     per_sample = round(ts / res)
+    blocked_until = 0.0
     for j in range(1, (steps - 1) * per_sample + 1):
         now = t0 + j * res + 1e-6
         i = plant.sim.steps
-        s = plant.tick(now)
+        if jitter.plant_fraction and j % per_sample == 0 and now >= blocked_until:
+            if rng.random() < jitter.plant_fraction:
+                blocked_until = now + int(rng.integers(lo, hi + 1)) * 1e-3
+        s = plant.tick(now) if now >= blocked_until else None
         if s is not None:
             at = max(now + latency("samples"), to_ctrl[-1][0] if to_ctrl else 0.0)  # in order
             to_ctrl.append((at, s))
