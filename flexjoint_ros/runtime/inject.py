@@ -187,9 +187,9 @@ def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int,
     for j in range(1, (steps - 1) * per_sample + 1):
         now = t0 + j * res + 1e-6
         i = plant.sim.steps
-        if jitter.plant_fraction and j % per_sample == 0 and now >= blocked_until:
-            if rng.random() < jitter.plant_fraction:
-                blocked_until = now + int(rng.integers(lo, hi + 1)) * 1e-3
+        late = jitter.plant_fraction and j % per_sample == 0 and now >= blocked_until
+        if late and rng.random() < jitter.plant_fraction:
+            blocked_until = now + int(rng.integers(lo, hi + 1)) * 1e-3
         s = plant.tick(now) if now >= blocked_until else None
         if s is not None:
             at = max(now + latency("samples"), to_ctrl[-1][0] if to_ctrl else 0.0)  # in order
