@@ -7,7 +7,8 @@ prints figures, asserts nothing.
 
 **Harness** (``runtime/inject.run_jittered``, the shipped configuration free-running, seeded): every
 message delayed ``base`` each way, and a ``fraction`` of them late by 2-10 ms more (the ones behind
-come bunched). Per case and velocity source: the tip's largest excursion past the set-point (% of the
+come bunched); or the plant's own ticks late by 2-10 ms at a tenth of its samples (it skips the
+samples between, and the controller catches up over them). Per case and velocity source: the tip's largest excursion past the set-point (% of the
 0.7 rad step), samples at the +/-10 V limit, max |u|, and the chatter bands: the standard deviation
 of u's sample-to-sample change and of sigma/b4.
 
@@ -48,6 +49,8 @@ CASES = (
     ("10 % late 2-10 ms, seed 0", Jitter(0, 0.1)),
     ("10 % late 2-10 ms, seed 1", Jitter(1, 0.1)),
     ("10 % late 2-10 ms, seed 2", Jitter(2, 0.1)),
+    ("plant skips 10 %, seed 0", Jitter(0, 0.0, plant_fraction=0.1)),
+    ("plant skips 10 %, seed 1", Jitter(1, 0.0, plant_fraction=0.1)),
 )
 
 

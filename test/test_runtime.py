@@ -534,6 +534,13 @@ def test_a_resume_told_of_the_plant_hold_brakes_as_hard_as_it_needs_within_a_ram
         assert np.nanmax(np.abs(u[resume : resume + 1000])) > before + 3.0
 
 
+def test_a_law_without_a_limit_resumes_without_a_ramp_and_keeps_no_limit():
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0), limit=None)
+    run_with_fault(make_plant(), c, 3000, fault="controller", first=1000, samples=200, told=True)
+    assert c.reinitialisations >= 1 and c.soft_releases == 0
+    assert c.controller.voltage_limit is None
+
+
 @pytest.mark.parametrize(("first", "n"), [(3000, 500), (7000, 300)])
 def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(first, n):
     _, quiet, _, _ = shipped_loop("none", 0, 0, steps=9000)

@@ -507,7 +507,8 @@ class ControllerRuntime:
                 recover = None
                 self.rest_starts += 1
             self.controller.reset(z, keep_estimate=not fresh, recover=recover)
-            if self.release_slew > 0 and (recover is not None or fresh):  # the limit ramps up from 0 V
+            limited = self._full_limit is not None or self.controller.voltage_limit is not None
+            if self.release_slew > 0 and limited and (recover is not None or fresh):  # the limit ramps from 0 V
                 if self._full_limit is None:
                     self._full_limit = self.controller.voltage_limit
                 self._ramp = 0.0
