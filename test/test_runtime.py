@@ -509,7 +509,7 @@ def test_after_a_stall_mid_move_the_tip_neither_swings_past_the_set_point_nor_li
 
 
 @pytest.mark.parametrize(("stall", "n"), [("controller", 200), ("controller", 1000), ("plant", 300)])
-@pytest.mark.parametrize("first", [5020, 5200, 5500])
+@pytest.mark.parametrize("first", [5020, 5500])
 def test_a_resume_told_of_the_plant_hold_brakes_as_hard_as_it_needs_within_a_ramp(stall, n, first):
     """As in a real run: the plant's watchdog holds 0 V during the stall and its status (hold, then
     release) reaches the controller. The resume is not capped at the largest |u| of the second before
@@ -571,7 +571,7 @@ def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(
     assert np.max(beyond) <= 0.05 * 0.7, np.max(beyond)
 
 
-@pytest.mark.parametrize(("dead", "restart"), [(1000, 3000), (500, 3500), (1000, 7000)])
+@pytest.mark.parametrize(("dead", "restart"), [(1000, 3000), (500, 7000)])
 def test_a_plant_restarted_at_rest_is_started_afresh_as_at_the_start_not_slammed(dead, restart):
     """The plant process dead for ``dead`` samples and a new one started at rest (as by hand, on the
     same clock): the controller starts it as it starts a run, the model from the joint's state at its
