@@ -129,9 +129,14 @@ def test_a_free_running_run_tracks_and_prints_its_on_time_share_beside_the_machi
     floor = summary["real_time"]["floor"]
     assert floor["deadlines"] == 1000 and 0.0 <= floor["on_time_fraction"] <= 1.0
     assert "the machine's floor (a sleeping loop, 1 s before the start)" in proc.stdout
-    # The offline loop with one sample of transport delay, plus a margin for a
-    # scheduler's hiccups on a loaded 2-core machine and the encoder's half count.
-    assert summary["rms_tracking_error"] <= 1.5 * _offline(3.0, 1) + math.pi / 4096
+    # Where the run held real time: the offline loop with one sample of transport delay, plus a margin
+    # for a scheduler's hiccups and the encoder's half count. Where it did not, the filtered loop can
+    # ring on the wall clock (docs/real-time.md: 2 ms of delay each way is enough), and the run must
+    # say that its results are not representative.
+    if summary["real_time"]["held"]:
+        assert summary["rms_tracking_error"] <= 1.5 * _offline(3.0, 1) + math.pi / 4096
+    else:
+        assert "WARNING: real time not held" in proc.stderr and "results are not representative" in proc.stderr
 
 
 def test_separate_processes_unpaced_run_the_papers_ramp_exactly_as_offline(tmp_path):
