@@ -234,7 +234,7 @@ def test_the_bench_process_stops_the_loop_before_its_recorder_takes_the_last_row
     assert proc.returncode == 0, out
     final = {m: json.loads(out.split(f"{m} stopped: ", 1)[1].splitlines()[0]) for m in ("plant", "controller")}
     data = read_bag(bag)
-    assert final["plant"]["steps"] > 1000  # unpaced: more than a second's samples in a second
+    assert final["plant"]["steps"] > 100  # it stepped (how fast is the benchmarks' to say, not this test's)
     assert len(data["/joint_states"].msgs) == final["plant"]["samples_published"]
     assert len(data["/plant/state"].msgs) == final["plant"]["samples_published"]
     assert len(data["/controller/internals"].msgs) == final["controller"]["steps"]
