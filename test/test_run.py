@@ -274,7 +274,7 @@ def test_a_plant_killed_mid_run_ends_the_run_with_the_bag_closed_though_a_restar
     assert "plant died during the run" in stderr, stderr
     assert took < 20.0, took  # (4.7 s here: the nodes stop in turn, the drain at most 2 s; 63 s before)
     bag = read_bag(out / "bag", topics=["/joint_states"])  # closed: metadata.yaml written, readable
-    assert len(bag["/joint_states"].msgs) > 100
+    assert len(bag["/joint_states"].msgs) > 0  # (how many came before the kill is the machine's pace)
 
 
 def test_a_forged_done_on_the_runs_domain_does_not_end_the_run(tmp_path):
