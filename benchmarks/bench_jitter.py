@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from bench_nodes import Busy  # (benchmarks/ is on the path: these run as scripts)
 
 from flexjoint_ros.nodes.build import controller_runtime, plant_runtime
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig, load_params_file
@@ -90,17 +91,13 @@ def real(runs: int) -> None:
         for mode in ("composed", "separate"):
             for i in range(runs):
                 for source in SOURCES:
-                    pf = _params_file(tmp, source)
+                    pf = params_file(tmp, source)
                     out = Path(tmp) / f"{mode}_{source}_{i}"
                     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--free-running", "--duration", "6"]
                     cmd += ["--no-plots", "--quiet", "--params-file", str(pf), "--out", str(out)]
                     cmd += ["--separate"] if mode == "separate" else []
-                    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
-                    try:
+                    with Busy(True):
                         subprocess.run(cmd, capture_output=True, timeout=180, check=False)
-                    finally:
-                        busy.kill()
-                        busy.wait()
                     try:
                         s = json.loads((out / "summary.json").read_text())
                     except OSError:
@@ -115,7 +112,7 @@ def real(runs: int) -> None:
                     )
 
 
-def _params_file(tmp: str, source: str) -> Path:
+def params_file(tmp: str, source: str) -> Path:
     params = yaml.safe_load(CONFIG.read_text())
     params["/**/controller"]["ros__parameters"]["velocity_source"] = source
     pf = Path(tmp) / f"{source}.yaml"
@@ -133,7 +130,7 @@ def shipped_runs() -> None:
         for source in SOURCES:
             out = Path(tmp) / source
             cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--rtf", "0", "--no-plots", "--quiet"]
-            cmd += ["--params-file", str(_params_file(tmp, source)), "--out", str(out)]
+            cmd += ["--params-file", str(params_file(tmp, source)), "--out", str(out)]
             subprocess.run(cmd, capture_output=True, timeout=300, check=False)
             run = load_run(out / "bag")
             s, it = summarize(run), run.internals

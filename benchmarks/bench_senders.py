@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_nodes import Busy  # (benchmarks/ is on the path: these run as scripts)
 
 from flexjoint_ros.app.report import S_STAMP, S_V, load_run
 from flexjoint_ros.io.bag import read_bag
@@ -58,21 +59,16 @@ def one(mode: str, rate: int, out: Path, domain: int, busy: bool) -> str:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--free-running", "--duration", "8", "--no-plots"]
     cmd += ["--quiet", "--out", str(out)] + (["--separate"] if mode == "separate" else [])
-    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
-    try:
+    log = out / "logs" / ("plant.log" if mode == "separate" else "bench.log")
+    with Busy(busy):
         run = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        log = out / "logs" / ("plant.log" if mode == "separate" else "bench.log")
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not (log.exists() and "controller found: starting" in log.read_text()):
             time.sleep(0.05)  # polling a file another process writes
         time.sleep(1.5)
         subprocess.run([sys.executable, "-c", INTRUDER, str(rate), str(VOLTS)], env=env, timeout=60, check=False)
         run.wait(timeout=180)
-    finally:
-        if hog is not None:
-            hog.kill()
-            hog.wait()
-    plant_log = (out / "logs" / ("plant.log" if mode == "separate" else "bench.log")).read_text()
+    plant_log = log.read_text()
     holds = plant_log.count("more commands than samples")
     data = load_run(out / "bag")
     volts = read_bag(out / "bag", topics=["/motor_voltage"])["/motor_voltage"]

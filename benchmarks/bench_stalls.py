@@ -32,11 +32,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
+from bench_jitter import params_file  # (benchmarks/ is on the path: these run as scripts)
+from bench_nodes import Busy
 
 from flexjoint_ros.app.report import I_STAMP, I_U, S_ALPHA, S_STAMP, S_THETA, load_run
 
-CONFIG = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
 AMP, STEP = 0.35, 0.7
 STALLS = (("controller", 0.2), ("controller", 1.0), ("plant", 0.3))
 
@@ -47,9 +47,9 @@ def _pid(node: str, parent: int) -> int | None:
     return pids[0] if pids else None
 
 
-def one(who: str, seconds: float, out: Path, params_file: Path) -> str:
+def one(who: str, seconds: float, out: Path, pf: Path) -> str:
     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--free-running", "--separate", "--duration", "8"]
-    cmd += ["--period", "10", "--no-plots", "--out", str(out), "--params-file", str(params_file)]
+    cmd += ["--period", "10", "--no-plots", "--out", str(out), "--params-file", str(pf)]
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     assert run.stdout is not None
     # the progress bar says the simulated time (tqdm, "5.1/8 s simulated"), every 0.1 s or so
@@ -102,21 +102,14 @@ def main() -> None:
     busy = ", beside one busy process" if a.busy else ""
     print(f"stalls mid-move, flexjoint run --free-running --separate, velocity_source {a.velocity_source}{busy}")
     with tempfile.TemporaryDirectory() as tmp:
-        params = yaml.safe_load(CONFIG.read_text())
-        params["/**/controller"]["ros__parameters"]["velocity_source"] = a.velocity_source
-        pf = Path(tmp) / "params.yaml"
-        pf.write_text(yaml.safe_dump(params))
+        pf = params_file(tmp, a.velocity_source)
         for i in range(a.runs):
             for who, seconds in STALLS:
-                busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if a.busy else None
-                try:
-                    print(one(who, seconds, Path(tmp) / f"{who}_{seconds}_{i}", pf), flush=True)
-                except Exception as exc:
-                    print(f"{who:>10} {seconds:.1f} s: the run failed: {exc}", flush=True)
-                finally:
-                    if busy is not None:
-                        busy.kill()
-                        busy.wait()
+                with Busy(a.busy):
+                    try:
+                        print(one(who, seconds, Path(tmp) / f"{who}_{seconds}_{i}", pf), flush=True)
+                    except Exception as exc:
+                        print(f"{who:>10} {seconds:.1f} s: the run failed: {exc}", flush=True)
 
 
 if __name__ == "__main__":
