@@ -49,7 +49,9 @@ def main(argv: list[str]) -> int:
     if what == "run":
         cmd = [str(BIN / "flexjoint"), "run", *rest]
     else:
-        cmd = [str(PY), "-m", "pytest", *(rest or ["-q"])]
+        # on every core (pytest-xdist); a test that asserts wall-clock timing takes the machine alone
+        # (test/conftest.py). Options given replace these: `dev.py test -m "not ros and not slow"`.
+        cmd = [str(PY), "-m", "pytest", *(rest or ["-q", "-n", "auto"])]
     return subprocess.call(cmd, cwd=HERE)
 
 

@@ -18,6 +18,17 @@ ROS_WHEELS = [
     "ros-jazzy-std-srvs",  # the hardware node's ~/clear_fault (Trigger)
 ]
 
+# pytest-xdist: the suite on every core; hypothesis: the property tests (test/test_properties.py)
+TEST_TOOLS = [
+    "pytest>=7",
+    "pytest-xdist>=3.5",
+    "hypothesis>=6.100",
+    "mcap-ros2-support>=0.5",
+    "ruff",
+    "mypy",
+    "websockets>=12",
+]
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -48,7 +59,9 @@ setup(
     ],
     extras_require={
         "ros": ROS_WHEELS,
-        "test": [*ROS_WHEELS, "pytest>=7", "mcap-ros2-support>=0.5", "ruff", "mypy", "websockets>=12"],
+        "test": [*ROS_WHEELS, *TEST_TOOLS],
+        # tools/mutation.py: mutation testing, run by a developer (not part of the test suite)
+        "mutation": ["mutmut>=3.2"],
         # benchmarks/bench_core.py compares with python-control when it is installed
         "bench": ["control>=0.10"],
     },

@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import subprocess
+import tempfile
+from pathlib import Path
 
 import pytest
 
 # Before rclpy is imported anywhere: keep the tests' DDS traffic on this host
-# and away from other runs (each ROS test also uses a domain id of its own).
+# and away from other runs. The commands a test starts take this process's
+# domain (100-139, one band of ten per pytest-xdist worker); each in-process
+# ROS test takes one of its own below 100 (rosutil.next_domain_id).
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 50))
+WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+os.environ.setdefault("ROS_DOMAIN_ID", str(100 + 10 * (WORKER % 4) + os.getpid() % 10))
 
 
 @pytest.fixture
@@ -25,3 +32,40 @@ def small_disk(tmp_path):
         yield mnt
     finally:
         subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+# --------------------------------------------------------------------------- the machine, shared fairly
+#
+# Under pytest-xdist the workers share the machine's cores. A test marked ``wallclock`` asserts what a
+# free-running loop does against the wall clock (tracking, a detection within 50 ms, a count in a
+# second), which another worker's load would change: it runs with the machine to itself. Every other
+# test holds the machine shared. A turnstile lock in front keeps a waiting wallclock test from being
+# starved by the other workers' next tests (each takes and drops it before its shared hold).
+
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+
+
+@contextlib.contextmanager
+def _machine(exclusive: bool):
+    if _RUN is None:  # one process: nothing to share
+        yield
+        return
+    base = Path(tempfile.gettempdir()) / f"flexjoint-tests-{_RUN}"
+    with open(f"{base}.turnstile", "a") as gate, open(f"{base}.machine", "a") as machine:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        if exclusive:
+            fcntl.flock(machine, fcntl.LOCK_EX)
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        else:
+            fcntl.flock(gate, fcntl.LOCK_UN)  # let the next one through, then share
+            fcntl.flock(machine, fcntl.LOCK_SH)
+        try:
+            yield
+        finally:
+            fcntl.flock(machine, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    with _machine(item.get_closest_marker("wallclock") is not None):
+        yield

@@ -19,8 +19,10 @@ _ids = itertools.count()
 
 
 def next_domain_id() -> int:
-    """A domain id of this test's own: distinct per test and per pytest process."""
-    return 1 + (os.getpid() * 7 + next(_ids)) % 200
+    """A domain id of this test's own, in 1-96: distinct per test, and per pytest process (a band of 24
+    per pytest-xdist worker, apart from the commands' 100-139 of conftest.py)."""
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0) % 4
+    return 1 + 24 * worker + (os.getpid() * 7 + next(_ids)) % 24
 
 
 @contextmanager

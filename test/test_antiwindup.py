@@ -83,6 +83,7 @@ def sampled(mode: str, ts: float, *, limit: float | None = LIMIT, command: Comma
     return {"time_at_limit": float(res.time_at_limit), **res.trajectories}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ANTI_WINDUP)
 def test_each_anti_windup_mode_converges_to_the_continuous_limited_loop_at_first_order(mode):
     sample_times = np.array([1e-3, 5e-4, 2.5e-4, 1.25e-4])

@@ -130,6 +130,7 @@ def test_rows_stay_in_order_when_batches_come_closer_than_their_own_span():
         (_batch(np.array([[np.nan, 1.0]]), "stamp,u"), "row stamps .* are not times in seconds"),
         (_batch(np.array([[-1.0, 1.0]]), "stamp,u"), "row stamps .* are not times in seconds"),
     ],
+    ids=["float64multiarray", "no-stamp-column", "ragged", "nan-stamp", "negative-stamp"],  # the same in every worker
 )
 def test_what_is_not_a_batch_of_rows_is_refused_with_the_reason(data, match):
     with pytest.raises(MessageError, match=match):

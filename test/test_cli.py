@@ -7,6 +7,7 @@ import pytest
 from flexjoint_ros.app.cli import main
 
 
+@pytest.mark.slow
 def test_sweep_writes_json_and_heatmap_for_a_small_grid(tmp_path, capsys):
     rc = main(
         [

@@ -37,6 +37,7 @@ def _runs(report, family, set_point="square", delay=0):
     }
 
 
+@pytest.mark.slow
 def test_compare_runs_every_law_on_every_case_of_both_families(report):
     keys = [
         (r["family"], r["set_point"], r["law"], r["uncertainty"], r["disturbance"], r["delay_samples"])
@@ -60,6 +61,7 @@ def test_compare_runs_every_law_on_every_case_of_both_families(report):
         )
 
 
+@pytest.mark.slow
 def test_each_row_is_its_scenario_run_on_its_own_with_its_figures_recomputed(report):
     from flexjoint_ros.core.model import unit_dc_reference
 
@@ -108,6 +110,7 @@ def test_each_row_is_its_scenario_run_on_its_own_with_its_figures_recomputed(rep
             assert r["disturbance_cost_rad"] is None
 
 
+@pytest.mark.slow
 def test_aimed_at_the_same_closed_loop_every_law_follows_the_same_nominal_response(report):
     # the README: matched, no disturbance -> 0.140-0.143 rad, 5.6-6.4 %, 0.34-0.35 s, within 0.006 of the target
     for delay in (0, 1):
@@ -128,6 +131,7 @@ def test_aimed_at_the_same_closed_loop_every_law_follows_the_same_nominal_respon
     np.testing.assert_allclose(d.nominal_response("state_feedback", r), y_m, rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_the_disturbance_costs_the_ude_nothing_and_state_feedback_its_set_point(report):
     for delay in (0, 1):
         m = _runs(report, "matched", delay=delay)
@@ -145,6 +149,7 @@ def test_the_disturbance_costs_the_ude_nothing_and_state_feedback_its_set_point(
             assert 7.5 <= smc["overshoot_pct"] <= 9.0 and 1.3 <= smc["settling_time_s"] <= 1.4
 
 
+@pytest.mark.slow
 def test_the_shipped_reference_model_costs_the_set_point_not_the_voltage(report):
     s = _runs(report, "shipped")
     for u in (0.0, 0.2, 0.4):
@@ -161,6 +166,7 @@ def test_the_shipped_reference_model_costs_the_set_point_not_the_voltage(report)
         assert s[("smc", u, True)]["rms_error_rad"] > 3.5  # carried away
 
 
+@pytest.mark.slow
 def test_uncertainty_spreads_the_square_wave_by_at_most_two_millirad_where_no_law_runs_away(report):
     for family in ("matched", "shipped"):
         runs = _runs(report, family)
@@ -171,6 +177,7 @@ def test_uncertainty_spreads_the_square_wave_by_at_most_two_millirad_where_no_la
                     assert max(rms) - min(rms) <= 0.002, (family, law, d, rms)
 
 
+@pytest.mark.slow
 def test_the_ramp_is_followed_by_the_matched_sliding_mode_laws_as_closely_as_by_state_feedback(report):
     ramp = _runs(report, "matched", "ramp")
     for u in (0.0, 0.2, 0.4):
@@ -180,6 +187,7 @@ def test_the_ramp_is_followed_by_the_matched_sliding_mode_laws_as_closely_as_by_
         assert ramp[("state_feedback", u, True)]["rms_error_rad"] > 0.055
 
 
+@pytest.mark.slow
 def test_compare_prints_the_matched_table_first_then_the_shipped_and_draws_its_figures(tmp_path, capsys):
     assert main(["compare", "--out", str(tmp_path), "--laws", "ude_smc,state_feedback"]) == 0
     out = capsys.readouterr().out
@@ -191,6 +199,7 @@ def test_compare_prints_the_matched_table_first_then_the_shipped_and_draws_its_f
             assert im.size[0] >= 900 and im.size[1] >= 300
 
 
+@pytest.mark.slow
 def test_the_courseware_rig_runs_on_its_own_numbers(tmp_path):
     from flexjoint_ros.app.compare import run_compare
     from flexjoint_ros.core.model import COURSEWARE_RIG

@@ -179,6 +179,7 @@ def test_a_reset_that_keeps_the_estimate_starts_from_the_last_disturbance_estima
     assert c.step(z, 1.0).e_hat == pytest.approx(0.0, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_a_recovery_starts_the_reported_model_at_the_joint_and_brings_the_joint_to_rest_at_the_set_point():
     # Nominal plant, full state, no disturbance: the law's only freedom is the recovery.
     # From a joint coasting at 3 rad/s with a ringing arm, the loop must follow the

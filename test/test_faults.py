@@ -129,6 +129,7 @@ def test_an_unknown_node_in_the_params_file_is_named(tmp_path):
 # -- row 2: bad commands at the plant -----------------------------------------------------
 
 
+@pytest.mark.wallclock
 def test_a_burst_of_10000_commands_in_a_second_keeps_the_plant_rate_and_is_counted(tmp_path):
     domain = next_domain_id()
     plant = _node_process("plant", domain, "wait_for_subscribers:=0", log_dir=tmp_path)
@@ -165,6 +166,7 @@ def test_a_burst_of_10000_commands_in_a_second_keeps_the_plant_rate_and_is_count
 # -- row 4: a node dies -------------------------------------------------------------------
 
 
+@pytest.mark.wallclock
 def test_when_the_plant_dies_the_controller_commands_zero_volts_within_its_timeout():
     with ros_context() as (ctx, ex):
         plant = PlantNode(context=ctx)
@@ -188,6 +190,7 @@ def test_when_the_plant_dies_the_controller_commands_zero_volts_within_its_timeo
     assert zero_at - died >= 0.04
 
 
+@pytest.mark.wallclock
 def test_when_the_controller_dies_the_plant_watchdog_holds_zero_volts(tmp_path):
     domain = next_domain_id()
     plant = _node_process("plant", domain, "state_batch:=1", "command_timeout:=0.05", log_dir=tmp_path)
@@ -215,6 +218,7 @@ def test_when_the_controller_dies_the_plant_watchdog_holds_zero_volts(tmp_path):
     print(f"plant watchdog: 0 V {1e3 * (zero - killed):.1f} ms after the controller was killed (timeout 50 ms)")
 
 
+@pytest.mark.wallclock
 def test_a_killed_and_restarted_plant_is_controlled_again_at_once_though_the_graph_still_lists_the_dead_one(
     tmp_path,
 ):

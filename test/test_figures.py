@@ -39,6 +39,7 @@ def _run(n: int = 2000) -> RunData:
     return RunData(Path("run/bag"), {}, it, state, [], {"voltage_limit": 10.0})
 
 
+@pytest.mark.slow
 def test_the_control_figure_draws_commanded_applied_demand_and_the_limit_lines(tmp_path, saved):
     paths = figures.plot_run(_run(), tmp_path)
     assert [p.name for p in paths] == ["tracking.png", "states.png", "control.png"]
@@ -65,6 +66,7 @@ def _sweep_report():
     return {"settings": settings, "runs": runs}
 
 
+@pytest.mark.slow
 def test_the_sweep_map_frames_cells_at_the_limit_and_keeps_its_labels_readable(tmp_path, saved):
     from matplotlib.patches import Rectangle
 
@@ -85,6 +87,7 @@ def test_the_sweep_map_frames_cells_at_the_limit_and_keeps_its_labels_readable(t
     assert fig._suptitle.get_window_extent(renderer).y0 >= ax.title.get_window_extent(renderer).y1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("reference", "drawn"), [("unit_dc", True), ("paper", False)])
 def test_the_tracking_figure_draws_the_set_point_only_where_u_m_is_a_tip_angle(tmp_path, saved, reference, drawn):
     from dataclasses import replace
@@ -113,6 +116,7 @@ def test_the_tip_excursion_past_the_set_point_follows_the_last_move_of_the_set_p
     assert tip_excursion(r, np.array([0.1, 0.2, 0.3, 0.3, 0.3, 0.0, -0.2, -0.3])) == (0.0, 0.0)
 
 
+@pytest.mark.slow
 def test_the_summary_and_the_tracking_figure_report_the_tips_excursion(tmp_path, saved):
     from flexjoint_ros.app.report import I_UM, summarize
 
@@ -149,6 +153,7 @@ def reviewed(monkeypatch):
     return found
 
 
+@pytest.mark.slow
 def test_a_runs_figures_read_with_units_legends_and_every_text_on_the_canvas(tmp_path, reviewed):
     from dataclasses import replace
 
@@ -162,6 +167,7 @@ def test_a_runs_figures_read_with_units_legends_and_every_text_on_the_canvas(tmp
     assert reviewed == {name: [] for name in reviewed}
 
 
+@pytest.mark.slow
 def test_the_paper_and_sweep_figures_read_too_even_a_one_panel_sweep(tmp_path, reviewed):
     from flexjoint_ros.app.sweep import _heatmap
 
@@ -177,6 +183,7 @@ def test_the_paper_and_sweep_figures_read_too_even_a_one_panel_sweep(tmp_path, r
     assert reviewed == {"sweep.png": [], "paper_case.png": [], "paper_without_ude.png": []}
 
 
+@pytest.mark.slow
 def test_the_control_figure_shows_commanded_inside_applied_and_chatter_as_mean_and_band(tmp_path, saved):
     run = _run()
     run.internals[:, 3] = 5e3 * np.sign(np.sin(np.arange(len(run.internals)) * 2.0))  # sigma chatters at 1 kHz
@@ -192,6 +199,7 @@ def test_the_control_figure_shows_commanded_inside_applied_and_chatter_as_mean_a
     assert any("band over 50 ms" in c.get_label() for c in sig.collections)
 
 
+@pytest.mark.slow
 def test_the_states_figure_marks_what_one_encoder_count_is_worth(tmp_path, saved):
     import math
 

@@ -50,6 +50,7 @@ def test_wrong_channel_count_is_refused():
         f.step([1.0, 2.0, 3.0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cutoff_hz", [25.0, 100.0, 400.0])
 def test_the_biquad_is_scipys_bilinear_discretisation(cutoff_hz):
     from scipy.signal import cont2discrete

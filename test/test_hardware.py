@@ -242,6 +242,7 @@ def test_a_second_sender_is_held_at_zero_volts_while_the_node_judges_two():
     assert volts_at(card, clock.t) == 5.0
 
 
+@pytest.mark.slow
 def test_the_closed_loop_through_the_board_tracks_the_square_wave_as_the_simulated_free_running_plant():
     # the shipped controller, free-running on the board's clock, 0.3 ms after each sample
     from flexjoint_ros.core.sampled import simulate_sampled

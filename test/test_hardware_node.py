@@ -22,6 +22,7 @@ pytestmark = pytest.mark.ros
 TS = 1e-3
 
 
+@pytest.mark.wallclock
 def test_the_hardware_node_on_the_fake_board_takes_the_plants_seat_and_closes_at_zero_volts():
     from flexjoint_ros.nodes.controller_node import ControllerNode
     from flexjoint_ros.nodes.hardware_node import HardwareNode
@@ -74,6 +75,7 @@ def _start(env_extra: dict[str, str], *params: str) -> tuple[subprocess.Popen, i
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), domain
 
 
+@pytest.mark.wallclock
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_gives_zero_volts_within_one_sample_then_the_board_is_stopped_and_closed(tmp_path, sig):
     record = tmp_path / "fake.json"
@@ -116,6 +118,7 @@ def test_a_signal_gives_zero_volts_within_one_sample_then_the_board_is_stopped_a
     assert rec["calls"][-4:] == ["watchdog_stop", "task_stop", "task_delete", "close"]
 
 
+@pytest.mark.wallclock
 def test_an_exception_in_the_loop_gives_zero_volts_within_one_sample_and_a_nonzero_exit(tmp_path):
     record = tmp_path / "fake.json"
     proc, domain = _start({"FLEXJOINT_FAKE_RECORD": str(record), "FLEXJOINT_FAKE_FAIL_AFTER": "0.5"})
@@ -169,6 +172,7 @@ def test_a_fake_board_that_is_not_there_is_refused_with_the_boards_message():
     assert "hardware: fake 9: The specified board could not be found" in proc.stderr
 
 
+@pytest.mark.wallclock
 @pytest.mark.slow
 def test_flexjoint_run_on_the_fake_board_records_the_shipped_loop_end_to_end(tmp_path):
     from flexjoint_ros.app.cli import main

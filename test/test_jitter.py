@@ -43,6 +43,7 @@ def at_limit(u: np.ndarray) -> int:
     return int(np.nansum(np.abs(u) >= 10.0 - 1e-9))
 
 
+@pytest.mark.slow
 def test_the_observer_holds_a_4_ms_round_trip_that_makes_the_filtered_loop_run_away():
     jitter = Jitter(seed=0, fraction=0.0, base=2e-3)  # every message 2 ms late, both ways
     plant, c = shipped("filter")
@@ -54,6 +55,7 @@ def test_the_observer_holds_a_4_ms_round_trip_that_makes_the_filtered_loop_run_a
     assert at_limit(obs.u) == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("fraction", "seed"), [(0.1, 0), (0.01, 1)])
 def test_late_and_bunched_messages_leave_the_observer_loop_on_its_set_point(fraction, seed):
     plant, c = shipped("observer")
@@ -68,6 +70,7 @@ def test_late_and_bunched_messages_leave_the_observer_loop_on_its_set_point(frac
     assert np.std(np.diff(rows[:, 1])) <= 1.5 * np.std(np.diff(quiet[:, 1]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1])
 def test_a_plant_that_skips_a_tenth_of_its_samples_leaves_the_observer_loop_on_its_set_point(seed):
     """The plant's own ticks late by 2-10 ms at 10 % of its samples: it publishes the newest sample due

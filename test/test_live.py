@@ -111,6 +111,7 @@ def test_the_shipped_layout_plots_the_columns_it_names():
     assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
 
 
+@pytest.mark.wallclock
 @pytest.mark.ros
 @pytest.mark.slow
 def test_a_real_client_receives_the_loop_live_and_its_values_are_the_bags(tmp_path):

@@ -77,6 +77,7 @@ def lossy_run(loss: float, seed: int):
         return relay, plant.diagnostics(), at_end, e
 
 
+@pytest.mark.wallclock
 @pytest.mark.parametrize(("loss", "seed"), [(0.05, 1), (0.2, 2)])
 def test_a_lossy_link_between_the_nodes_is_caught_up_over_without_a_trip_or_a_restart(loss, seed):
     relay, plant, ctrl, e = lossy_run(loss, seed)

@@ -226,6 +226,7 @@ def test_the_exact_step_with_the_links_damping_agrees_with_solve_ivp():
     assert Az[1, 3] == pytest.approx(p.Barm / p.Ks, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_with_the_servo_held_the_link_rings_at_sqrt_ks_over_jarm_and_decays_with_its_damping_ratio():
     from flexjoint_ros.core.model import physical_matrices
     from flexjoint_ros.core.plant import PlantSimulator

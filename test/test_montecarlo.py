@@ -65,6 +65,12 @@ def test_a_runs_draws_depend_on_the_seed_and_its_index_only():
         assert np.array_equal(values, whole[name][BLOCK - 5 : 2 * BLOCK + 7]), name
     other = replace(st, seed=8).draw(0, 10)
     assert not np.array_equal(other["Ks"], whole["Ks"][:10])
+    # and no block of runs repeats another's rigs
+    for name, values in whole.items():
+        blocks = values.reshape(3, BLOCK)
+        for i in range(3):
+            for j in range(i):
+                assert not np.array_equal(blocks[i], blocks[j]), (name, i, j)
 
 
 def test_adding_a_parameter_to_the_spec_leaves_the_others_draws_alone():
@@ -169,6 +175,7 @@ def test_a_varied_run_equals_the_same_rig_simulated_alone():
         assert out["final_max_abs_tracking_error"][i] == pytest.approx(float(r.final_max_abs_tracking_error), rel=1e-11)
 
 
+@pytest.mark.slow
 def test_an_amplifier_gain_is_the_rig_with_kt_times_g_and_km_over_g():
     """F2 = eta Kt Kg / (Jeq Rm) scales with Kt, F1 keeps Kt Km: the same plant as a
     gain g on the command, when the disturbance (through B as well) is divided by g."""
@@ -221,6 +228,7 @@ def test_an_encoder_offset_on_theta_is_the_rig_started_at_the_offset():
 # --------------------------------------------------------------------------- where it runs
 
 
+@pytest.mark.slow
 def test_chunks_of_any_size_give_every_run_the_same_result_to_the_bit():
     st = study(runs=23)
     whole = run_study(st, Execution(workers=0, chunk_size=23), progress=False)
@@ -230,6 +238,7 @@ def test_chunks_of_any_size_give_every_run_the_same_result_to_the_bit():
     assert np.all(np.isfinite(whole["rms_tracking_error"]))
 
 
+@pytest.mark.slow
 def test_the_worst_runs_simulated_again_have_the_tables_metrics_to_the_bit():
     st = study(runs=16)
     table = run_study(st, Execution(workers=0, chunk_size=5), progress=False)
@@ -239,6 +248,7 @@ def test_the_worst_runs_simulated_again_have_the_tables_metrics_to_the_bit():
     assert res.trajectories["y"].shape == (300, 3)
 
 
+@pytest.mark.slow
 @pytest.mark.dask
 def test_one_worker_two_workers_and_this_process_agree_to_the_bit():
     st = study(runs=30)
@@ -272,6 +282,7 @@ class KillsItsWorker:
         return self.inner.run_chunk(start, stop)
 
 
+@pytest.mark.slow
 @pytest.mark.dask
 def test_a_worker_that_dies_mid_study_loses_nothing(tmp_path):
     import cloudpickle
@@ -324,6 +335,7 @@ def scheduler(tmp_path):
             p.wait(timeout=20)
 
 
+@pytest.mark.slow
 @pytest.mark.dask
 def test_montecarlo_and_sweep_on_a_separately_started_scheduler_equal_this_process(tmp_path, scheduler, capsys):
     spec = tmp_path / "spec.yaml"
@@ -344,6 +356,7 @@ def test_montecarlo_and_sweep_on_a_separately_started_scheduler_equal_this_proce
     )
 
 
+@pytest.mark.slow
 def test_a_scheduler_that_does_not_answer_is_named(tmp_path):
     gone = Execution(scheduler="tcp://127.0.0.1:9", connect_timeout=1.0)
     with pytest.raises(ClusterError, match=r"^no Dask scheduler answered at tcp://127.0.0.1:9: "):
@@ -365,6 +378,7 @@ def test_study_options_out_of_range_are_refused_in_one_line_by_the_command(tmp_p
 # --------------------------------------------------------------------------- what it leaves
 
 
+@pytest.mark.slow
 def test_the_table_and_the_summary_agree_with_an_independent_reading_of_the_table(tmp_path, capsys):
     spec = tmp_path / "spec.yaml"
     spec.write_text(json.dumps(SPEC))
@@ -392,6 +406,7 @@ def test_the_table_and_the_summary_agree_with_an_independent_reading_of_the_tabl
     assert "40 runs in " in out and "worst: run " in out
 
 
+@pytest.mark.slow
 def test_a_dry_run_prints_its_estimate_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "o"
     assert cli(["montecarlo", "--runs", "1000000", "--workers", "2", "--dry-run", "--out", str(out)]) == 0
@@ -418,6 +433,7 @@ def test_a_sweep_study_is_the_grid_in_order():
     assert list(zip(out["k"], out["uncertainty"])) == [(2.0, 0.4), (5.0, 0.0), (5.0, 0.4)]
 
 
+@pytest.mark.slow
 def test_a_run_that_rings_up_is_unstable_and_one_with_a_steady_offset_is_not():
     """tau = 1 ms on the physical plant rings up from encoder noise into the limit; tau = 10 ms tracks."""
     sw = SweepStudy(k=(5.0,), tau=(0.001, 0.01), uncertainty=(0.6,), duration=2.0)

@@ -56,6 +56,7 @@ def test_the_observer_finds_the_velocities_and_a_constant_input_disturbance_from
         assert err.max() < 0.25, (j, err.max())
 
 
+@pytest.mark.slow
 def test_the_filtered_derivative_is_noisier_than_the_observer_on_the_same_readings():
     from flexjoint_ros.core.filters import PhaseEstimator
 

@@ -48,6 +48,7 @@ def test_plot_of_a_run_directory_points_to_the_bag_inside(tmp_path, capsys):
     )
 
 
+@pytest.mark.slow
 def test_plot_of_a_bags_mcap_file_writes_the_figures_beside_the_bag_not_inside(tmp_path, capsys):
     bag = _bag(tmp_path / "bag")
     (mcap,) = bag.glob("*.mcap")
@@ -56,6 +57,7 @@ def test_plot_of_a_bags_mcap_file_writes_the_figures_beside_the_bag_not_inside(t
     assert sorted(p.suffix for p in bag.iterdir()) == [".mcap", ".yaml"]  # nothing written into the bag
 
 
+@pytest.mark.slow
 def test_a_second_plot_refuses_the_figure_folder_unless_forced_and_keeps_other_files(tmp_path, capsys):
     bag = _bag(tmp_path / "bag")
     assert cli(["plot", str(bag)]) == 0
@@ -117,6 +119,7 @@ def test_an_out_that_is_a_file_is_refused_by_name(tmp_path):
         outdir.claim(f, ["x"], force=True, command="paper")
 
 
+@pytest.mark.slow
 def test_sweep_prints_best_and_worst_formatted_with_time_at_the_limit(tmp_path, capsys):
     args = ["sweep", "--out", str(tmp_path), "--k", "5,100", "--tau", "0.005", "--uncertainty", "0", "--quiet"]
     args += ["--duration", "2", "--workers", "0"]
@@ -174,6 +177,7 @@ def test_an_out_under_a_file_is_refused_in_one_line_by_every_command(tmp_path, c
     assert f"cannot use --out {blocker / 'x'}: {blocker} is a file, not a directory" in err
 
 
+@pytest.mark.slow
 def test_plot_of_a_bag_with_two_benches_asks_for_one_and_plots_the_one_named(tmp_path, capsys):
     store = typestore()
     Array = store.types[INTERNALS_TYPE]
@@ -208,3 +212,22 @@ def test_real_time_is_never_reported_held_without_the_plants_count():
         "WARNING: real time not known: the plant reported no on-time count for its 1000 samples; "
         "results are not representative"
     )
+
+
+def test_the_summary_counts_the_samples_applied_at_the_limit_and_none_short_of_it():
+    from pathlib import Path
+
+    from flexjoint_ros.app.report import I_STAMP, RunData, summarize
+
+    n = 1000
+    it = np.zeros((n, N_INTERNALS))
+    it[:, I_STAMP] = 50.0 + np.arange(n) * 1e-3
+    state = np.zeros((n, 7))
+    state[:, 0] = it[:, I_STAMP]
+    applied = np.full(n, 3.0)
+    applied[100:137] = 10.0  # 37 samples at +limit, exactly
+    applied[400:421] = -10.0  # 21 at -limit
+    applied[600:615] = 9.99  # 15 just short of it
+    state[:, 6] = applied
+    s = summarize(RunData(Path("run/bag"), {}, it, state, [], {"voltage_limit": 10.0}))
+    assert s["time_at_voltage_limit_s"] == pytest.approx((37 + 21) * 1e-3, rel=1e-9)

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -98,3 +99,30 @@ def test_k_and_tau_out_of_range_name_the_one_range_that_holds_at_this_rate(given
     # one range in every message, the one `ros2 param describe` shows (not a rate-free bound)
     with pytest.raises(ParameterError, match=message):
         ControllerConfig.from_params(given)
+
+
+def _ranged():
+    from flexjoint_ros.parameters.schema import (
+        CONTROLLER_PARAMS,
+        HARDWARE_PARAMS,
+        LIVE_PARAMS,
+        PLANT_PARAMS,
+        RECORDER_PARAMS,
+    )
+
+    nodes = {"plant": PLANT_PARAMS, "controller": CONTROLLER_PARAMS, "recorder": RECORDER_PARAMS}
+    nodes |= {"live": LIVE_PARAMS, "hardware": HARDWARE_PARAMS}
+    # k and tau: their range is the rate's (the test above)
+    return [(node, s) for node, specs in nodes.items() for s in specs if s.range and s.name not in ("k", "tau")]
+
+
+@pytest.mark.parametrize(("node", "spec"), _ranged(), ids=lambda x: getattr(x, "name", x))
+def test_every_ranged_parameter_is_refused_just_outside_either_end_of_its_range(node, spec):
+    from flexjoint_ros.parameters.configs import CONFIGS
+
+    lo, hi = spec.range
+    step = 1 if isinstance(spec.default, int) else 1e-6 * max(1.0, abs(hi), abs(lo))
+    for value in (hi + step, lo - step):
+        want = re.escape(f"is outside its range [{lo:.12g}, {hi:.12g}]")
+        with pytest.raises(ParameterError, match=rf"^{spec.name}=\S+ {want}"):
+            CONFIGS[node].from_params({spec.name: value})

@@ -20,9 +20,11 @@ def test_one_step_with_disturbance_matches_a_tight_ode_solution():
     s0 = np.array([0.1, 0.01, -0.2, 0.4])
     sim.reset(s0, t0=0.37)
     sim.step(1.5)
+    # the reference's disturbance written out, not the package's: 2 sin(2 pi 3 t) volts
     sol = solve_ivp(
-        lambda t, x: A @ x + B * (1.5 + d(t)), (0.37, 0.37 + TS), s0, method="DOP853", rtol=1e-12, atol=1e-14
-    )
+        lambda t, x: A @ x + B * (1.5 + 2.0 * math.sin(6.0 * math.pi * t)),
+        (0.37, 0.37 + TS), s0, method="DOP853", rtol=1e-12, atol=1e-14,
+    )  # fmt: skip
     np.testing.assert_allclose(sim.x, sol.y[:, -1], rtol=1e-9, atol=1e-12)
 
 
@@ -31,7 +33,10 @@ def test_many_steps_keep_the_disturbance_in_phase():
     sim = PlantSimulator(A, B, sample_time=TS, disturbance=d, counts_per_rev=None, voltage_limit=None)
     for _ in range(2000):
         sim.step(0.0)
-    sol = solve_ivp(lambda t, x: A @ x + B * d(t), (0, 2.0), np.zeros(4), method="DOP853", rtol=1e-12, atol=1e-14)
+    # the paper's d(t) = 2 sin t, written out
+    sol = solve_ivp(
+        lambda t, x: A @ x + B * 2.0 * math.sin(t), (0, 2.0), np.zeros(4), method="DOP853", rtol=1e-12, atol=1e-14
+    )
     np.testing.assert_allclose(sim.x, sol.y[:, -1], rtol=1e-8, atol=1e-10)
     assert sim.t == pytest.approx(2.0, abs=1e-12)
 

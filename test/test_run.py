@@ -121,6 +121,7 @@ def test_the_default_run_is_paced_lockstep_composed_equals_offline_and_is_health
     assert {level for _, level in levels} == {0}, sorted(levels)
 
 
+@pytest.mark.wallclock
 def test_a_free_running_run_tracks_and_prints_its_on_time_share_beside_the_machines_floor(tmp_path):
     proc = _run(tmp_path, "--duration", "3", "--free-running")
     summary = _check(tmp_path, proc, 3.0)

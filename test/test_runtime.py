@@ -6,6 +6,7 @@ here on :mod:`flexjoint_ros.runtime`; the DDS tests keep only what needs DDS.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -334,6 +335,7 @@ def test_runtimes_in_lockstep_equal_the_offline_limited_simulation_to_1e_12():
     np.testing.assert_allclose(rows[:, 1], ref.trajectories["u"], rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("order", ["clock first", "sample first", "alternating"])
 def test_the_lockstep_timer_on_simulated_time_steps_every_sample_as_the_measurement_trigger_does(order):
     """The plant publishes /clock, then the sample; the executor may hand them over in either order."""
@@ -358,6 +360,7 @@ def test_the_lockstep_timer_on_simulated_time_steps_every_sample_as_the_measurem
     assert c.steps == 1000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("anti_windup", ["back_calculation", "integral", "conditional", "none"])
 def test_runtimes_in_lockstep_equal_offline_where_the_amplifier_saturates(anti_windup):
     """A 2 V amplifier: the law is at its limit for 0.1-0.9 s of the 3 s, in every anti-wind-up mode."""
@@ -376,6 +379,7 @@ def test_runtimes_in_lockstep_equal_offline_where_the_amplifier_saturates(anti_w
     np.testing.assert_allclose(rows[:, 1], ref.trajectories["u"], rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_a_lockstep_run_is_the_same_however_long_the_machine_stalls():
     # A loaded machine (CI) can hold a process for longer than measurement_timeout;
     # in lockstep the plant's time stands still meanwhile, so nothing is re-initialised.
@@ -391,6 +395,7 @@ def test_a_lockstep_run_is_the_same_however_long_the_machine_stalls():
     [((100.0, 0.01), (5.0, 0.01)), ((5.0, 0.005), (5.0, 0.01)), ((100.0, 0.005), (5.0, 0.01))],
     ids=["k 5-100-5", "tau 0.01-0.005-0.01", "both to the safe edge and back"],
 )
+@pytest.mark.slow
 def test_gain_changes_to_the_extremes_and_back_stay_within_the_limit_and_recover(first, second):
     def to(g):
         return lambda c, p: c.set_gains_and_command(Gains(*g, TS))
@@ -421,6 +426,7 @@ def free_running(c: ControllerRuntime, p: PlantRuntime, steps: int, *, stall=(0,
     return np.array(run.rows), np.array(run.row_samples), run.plant
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stall_s", [0.2, 1.0])
 def test_a_stalled_controller_resumes_on_the_newest_sample_within_the_limit(stall_s):
     c, p = make_controller(), make_plant()
@@ -449,6 +455,14 @@ def shipped_loop(fault: str, first: int, n: int, *, told: bool = False, steps: i
     return run.tip, run.e_hat, run.u, c
 
 
+@functools.cache
+def quiet_loop(steps: int = 10_000):
+    """:func:`shipped_loop` without a fault: the reference each fault case is held to, run once per
+    length for the whole module (the runs are deterministic)."""
+    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+    return run_with_fault(make_plant(), c, steps)
+
+
 def _starved_loop(stop: int, period: int, *, factors: float = 2.0, steps: int = 10_000):
     """The shipped set-point free-running, its controller stopped ``stop`` of every ``period``
     samples from 1 s on (runtime/inject.py ``starve``): the run and the controller."""
@@ -457,10 +471,10 @@ def _starved_loop(stop: int, period: int, *, factors: float = 2.0, steps: int = 
     return run_with_fault(make_plant(), c, steps, fault="starve", first=1000, samples=stop, period=period), c
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("stop", "period"), [(45, 85), (30, 60), (10, 20)])
 def test_a_starved_controller_stays_within_three_times_its_quiet_error_and_off_the_limit(stop, period):
-    c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
-    quiet = run_with_fault(make_plant(), c, 10_000)
+    quiet = quiet_loop()
     y_m = quiet.model_tip  # the reference model's tip angle, the same in every run
     quiet_e = np.nanmax(np.abs(quiet.tip - y_m)[1000:])
     run, c = _starved_loop(stop, period)
@@ -472,6 +486,7 @@ def test_a_starved_controller_stays_within_three_times_its_quiet_error_and_off_t
         assert np.nanmax(np.abs(run.tip - y_m)[1000:]) > 4 * quiet_e
 
 
+@pytest.mark.slow
 def test_the_starved_gains_go_back_to_the_gains_as_set_and_keep_a_change_made_meanwhile():
     c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
     run_with_fault(make_plant(), c, 1500, fault="starve", first=200, samples=30, period=60)
@@ -482,12 +497,14 @@ def test_the_starved_gains_go_back_to_the_gains_as_set_and_keep_a_change_made_me
     assert not c.diagnostics()["starved"] and c.controller.gains == Gains(4.0, 0.015, TS)
 
 
+@pytest.mark.slow
 def test_one_stall_is_a_gap_and_does_not_change_the_gains():
     c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
     run_with_fault(make_plant(), c, 3000, fault="controller", first=1000, samples=40)
     assert c.backlogs == 1 and c.starved_episodes == 0 and c.controller.gains == Gains(5.0, 0.01, TS)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("stall", "n"), [("controller", 200), ("plant", 300)])
 @pytest.mark.parametrize("first", [5020, 5100, 5500])
 def test_after_a_stall_mid_move_the_tip_neither_swings_past_the_set_point_nor_lingers(stall, n, first):
@@ -503,11 +520,12 @@ def test_after_a_stall_mid_move_the_tip_neither_swings_past_the_set_point_nor_li
     assert overshoot <= 0.20, overshoot
     assert abs(tip[resume + 2500] - set_point) <= 0.05 * step, tip[resume + 2500]
     # from there on, within the loop's own envelope (the same run without a stall)
-    quiet = shipped_loop("none", 0, 0)[0]
+    quiet = quiet_loop().tip
     envelope = np.max(np.abs(quiet[resume + 2500 : edge] - set_point))
     assert np.max(np.abs(tip[resume + 2500 : edge] - set_point)) <= envelope + 0.01 * step
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("stall", "n"), [("controller", 200), ("controller", 1000), ("plant", 300)])
 @pytest.mark.parametrize("first", [5020, 5500])
 def test_a_resume_told_of_the_plant_hold_brakes_as_hard_as_it_needs_within_a_ramp(stall, n, first):
@@ -534,6 +552,7 @@ def test_a_resume_told_of_the_plant_hold_brakes_as_hard_as_it_needs_within_a_ram
         assert np.nanmax(np.abs(u[resume : resume + 1000])) > before + 3.0
 
 
+@pytest.mark.slow
 def test_a_law_without_a_limit_resumes_without_a_ramp_and_keeps_no_limit():
     c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0), limit=None)
     run_with_fault(make_plant(), c, 3000, fault="controller", first=1000, samples=200, told=True)
@@ -541,9 +560,10 @@ def test_a_law_without_a_limit_resumes_without_a_ramp_and_keeps_no_limit():
     assert c.controller.voltage_limit is None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("first", "n"), [(3000, 500), (7000, 300)])
 def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(first, n):
-    _, quiet, _, _ = shipped_loop("none", 0, 0, steps=9000)
+    quiet = quiet_loop(9000).e_hat
     steady = np.nanmax(np.abs(quiet[1000:]))  # the 2 V disturbance, estimated: about 2.8 V
     blind = shipped_loop("hold", first, n, steps=9000)[1]
     tip, told, u, c = shipped_loop("hold", first, n, told=True, steps=9000)
@@ -571,6 +591,7 @@ def test_a_plant_hold_freezes_the_disturbance_estimate_instead_of_winding_it_up(
     assert np.max(beyond) <= 0.05 * 0.7, np.max(beyond)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("dead", "restart"), [(1000, 3000), (500, 7000)])
 def test_a_plant_restarted_at_rest_is_started_afresh_as_at_the_start_not_slammed(dead, restart):
     """The plant process dead for ``dead`` samples and a new one started at rest (as by hand, on the
@@ -594,6 +615,7 @@ def test_a_plant_restarted_at_rest_is_started_afresh_as_at_the_start_not_slammed
     assert np.nanmax(np.abs(run.tip - run.model_tip)[restart + 1000 : restart + 3000]) <= 2 * quiet
 
 
+@pytest.mark.slow
 def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up():
     c, p = make_controller(), make_plant()
     rows, steps, _ = free_running(c, p, 3000, stall=(1000, 500), restart_at=1200)
@@ -633,6 +655,7 @@ def paced_loop(c: ControllerRuntime, p: PlantRuntime, steps: int, *, reply=lambd
     return np.array(rows), np.array(published)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rtf", [1.0, 2.0, 0.5])
 def test_paced_lockstep_publishes_no_sample_before_its_wall_time_and_changes_no_result(rtf):
     unpaced = closed_loop(make_controller(lockstep=True), make_plant(lockstep=True), 1000)
@@ -691,6 +714,20 @@ def test_configured_joint_names_are_the_ones_read():
     c.joint_names = ("joint1", "joint2")
     assert c.on_measurement(ns(0.0), list(NAMES), [0.1, 0.0], [], T0) is None
     assert c.on_measurement(ns(0.0), ["joint2", "joint1"], [0.0, 0.1], [], T0) is not None
+
+
+def test_velocities_from_the_message_reach_the_law_joint_by_joint_whatever_their_order():
+    c = make_controller()
+    c.velocities_from_message = True
+    # the joints in another order than (theta, alpha), with a third one: the rates go by name too
+    out = c.on_measurement(ns(0.0), ["wrist", "arm", "servo"], [9.0, -0.02, 0.1], [7.0, -0.05, 0.3], T0)
+    assert out is not None
+    z = out.internals[9:13]
+    # z2 = theta_dot + alpha_dot, z4 = -(Ks/Jarm) alpha_dot: the Quanser numbers, by hand
+    assert z[1] == pytest.approx(0.3 - 0.05, abs=1e-12)
+    assert z[3] == pytest.approx(-(NOMINAL.Ks / NOMINAL.Jarm) * -0.05, rel=1e-12)
+    assert c.on_measurement(ns(1e-3), list(NAMES), [0.1, -0.02], [0.3], T0 + 1e-3) is None
+    assert c.rejected["lengths"] == 1 and "1 velocities for 2 joints" in c.last_reason
 
 
 # --------------------------------------------------------------------------- senders
@@ -759,6 +796,24 @@ def test_sample_stamps_tell_a_restarted_plant_from_a_second_one():
     assert _feed(SenderWatch(TS), list(np.arange(400) * TS / 2), lockstep_twins).several
 
 
+@pytest.mark.parametrize("rate_hz", [10.0, 50.0, 100.0, 333.0, 1000.0])
+@pytest.mark.parametrize(("phase", "by"), [(3e-4, 2), (0.0, 3)])
+def test_a_second_plant_at_10_hz_or_more_is_seen_by_its_second_or_third_message(rate_hz, phase, by):
+    from flexjoint_ros.runtime.senders import SenderWatch
+
+    # ours at 1 kHz from t = 0; theirs from t = 0.5 s at rate_hz, its stamps from 30 s (+ phase)
+    ours = [(k * TS, ns(k * TS)) for k in range(2000)]
+    period = 1.0 / rate_hz
+    theirs = [(0.5 + k * period + 1e-4, ns(30.0 + phase + k * period)) for k in range(5)]
+    w = SenderWatch(TS)
+    for t, stamp in sorted(ours + theirs):
+        w.arrived(t, stamp)
+        if w.several:
+            break
+    assert w.several and w.since is not None
+    assert w.since <= theirs[by - 1][0] + TS, (w.since, theirs[:by])  # or the first's next sample
+
+
 # --------------------------------------------------------------------------- a lossy link
 
 
@@ -785,6 +840,26 @@ def lossy(c: ControllerRuntime, p: PlantRuntime, steps: int, loss: float, seed: 
     return np.array(rows)
 
 
+def test_samples_that_never_arrived_are_caught_up_on_positions_interpolated_between_their_neighbours():
+    class Recording(PhaseEstimator):
+        def step(self, position, velocity=None):
+            seen.append(tuple(float(v) for v in position))
+            return super().step(position, velocity)
+
+    seen: list[tuple[float, float]] = []
+    c = make_controller()
+    c.estimator = Recording(NOMINAL, sample_time=TS)
+    assert feed(c, T0, T0, pos=(0.0, 0.0)) is not None
+    assert feed(c, T0 + 1e-3, T0 + 1e-3, pos=(0.1, 0.0)) is not None
+    seen.clear()
+    # the samples at 2, 3 and 4 ms are lost; the one at 5 ms comes
+    assert feed(c, T0 + 5e-3, T0 + 5e-3, pos=(0.5, -0.04)) is not None
+    assert c.missed == 3
+    want = [(0.2, -0.01), (0.3, -0.02), (0.4, -0.03), (0.5, -0.04)]  # by hand: a straight line
+    np.testing.assert_allclose(seen, want, rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("loss", [0.05, 0.2])
 def test_a_lossy_link_costs_the_loop_little_and_never_trips_the_watchdog(loss):
     def run(loss: float, seed: int):
@@ -824,6 +899,7 @@ def test_state_feedback_in_lockstep_equals_its_offline_simulation():
     assert np.all(rows[:, 3] == 0.0)  # no surface: sigma is 0 throughout
 
 
+@pytest.mark.slow
 def test_switching_the_law_while_running_is_bumpless_both_ways():
     from flexjoint_ros.nodes.build import controller_law
     from flexjoint_ros.parameters import ControllerConfig
@@ -843,6 +919,7 @@ def test_switching_the_law_while_running_is_bumpless_both_ways():
     assert np.all(rows[3000:6000, 3] == 0.0) and np.any(rows[6000:, 3] != 0.0)
 
 
+@pytest.mark.slow
 def test_changing_the_reference_model_while_running_is_bumpless_and_the_new_model_takes_over():
     from scipy.linalg import expm
 

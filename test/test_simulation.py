@@ -14,6 +14,7 @@ from flexjoint_ros.errors import ParameterError
 TS = 1e-3
 
 
+@pytest.mark.slow
 def test_sampled_loop_at_1khz_tracks_like_the_continuous_one():
     # Paper plant, full state, no saturation, no uncertainty (so the true and
     # nominal b through which the disturbance enters are the same).
@@ -99,6 +100,7 @@ _SCENARIOS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("changes", list(_SCENARIOS.values()), ids=list(_SCENARIOS))
 def test_the_single_run_path_gives_the_batch_paths_trajectory_to_1e_12(changes):
     from flexjoint_ros.core.model import reference_preset
@@ -141,6 +143,7 @@ def test_command_samples_equal_the_command_at_each_sample():
         np.testing.assert_allclose(c.samples(1000, TS), [c(i * TS) for i in range(1000)], rtol=0, atol=1e-15)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("k", "tau"), [(1.0, 0.01), (5.0, 0.01), (1.0, 0.001), (5.0, 0.001)])
 def test_the_sampled_loop_converges_to_the_exact_continuous_solution_at_first_order(k, tau):
     # The paper's four cases (40 % uncertainty, 2 sin t, unit step, 10 s). The sampled plant

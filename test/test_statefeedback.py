@@ -189,6 +189,7 @@ def test_integral_action_places_the_augmented_loops_five_poles_and_removes_a_con
     assert abs(with_i["y"][-1] - 0.2) < 2e-3 and abs(plain["y"][-1] - 0.2) > 0.02
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["smc_bl", "state_feedback_i"])
 def test_the_baselines_batched_equal_their_one_loop_runs(law):
     from flexjoint_ros.core.statefeedback import place_integral_gain

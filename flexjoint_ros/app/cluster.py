@@ -215,29 +215,48 @@ def _distribute(
     store: Callable[[int, int, dict[str, FloatArray]], None],
     bar: Any,
 ) -> None:
+    from concurrent.futures import CancelledError
+
     from distributed import as_completed
 
-    remote = client.scatter(study, broadcast=True, hash=False)  # sent once, not once per chunk
+    # The study is sent to every worker once, not once per chunk. A worker's death can take the
+    # scattered copy with it, and the chunks that need it are then cancelled, not retried
+    # (dask/distributed#3149): such a chunk is sent again with a fresh copy, up to ``retries`` times.
+    remote = [client.scatter(study, broadcast=True, hash=False)]
     todo = iter(bounds)
     flight = as_completed()
     tag = f"{int(time.time() * 1e3):x}"
+    attempts: dict[tuple[int, int], int] = {}
+    chunk_of: dict[str, tuple[int, int]] = {}  # a future's key -> its chunk
 
-    def submit() -> None:
-        nxt = next(todo, None)
+    def submit(chunk: tuple[int, int] | None = None) -> None:
+        nxt = next(todo, None) if chunk is None else chunk
         if nxt is not None:
             a, b = nxt
-            key = f"flexjoint-chunk-{tag}-{a}-{b}"
-            flight.add(client.submit(_run_chunk, remote, a, b, key=key, retries=retries, pure=False))
+            n = attempts[nxt] = attempts.get(nxt, -1) + 1
+            key = f"flexjoint-chunk-{tag}-{a}-{b}-{n}"
+            chunk_of[key] = nxt
+            flight.add(client.submit(_run_chunk, remote[0], a, b, key=key, retries=retries, pure=False))
 
     for _ in range(IN_FLIGHT * workers):
         submit()
     for future in flight:
         try:
             start, stop, part = future.result()
+        except CancelledError as exc:
+            chunk = chunk_of.pop(future.key)
+            if attempts[chunk] >= retries:
+                msg = f"a chunk of the study was cancelled {retries + 1} times: {type(exc).__name__}: {exc}"
+                raise ClusterError(msg) from exc
+            if remote[0].status != "finished":  # the copy was lost with its workers
+                remote[0] = client.scatter(study, broadcast=True, hash=False)
+            submit(chunk)
+            continue
         except Exception as exc:
             msg = f"a chunk of the study failed after {retries} retries: {type(exc).__name__}: {exc}"
             raise ClusterError(msg) from exc
         future.release()
+        chunk_of.pop(future.key, None)
         store(start, stop, part)
         if bar is not None:
             bar.update(stop - start)

@@ -91,7 +91,7 @@ def _values(specs: tuple[ParamSpec, ...], given: Mapping[str, Any]) -> dict[str,
         if spec.range is not None and isinstance(value, (int, float)) and name not in _RATE_DEPENDENT:
             lo, hi = spec.range
             if not (lo <= value <= hi):
-                msg = f"{name}={short(value)} is outside its range [{lo:g}, {hi:g}]"
+                msg = f"{name}={short(value)} is outside its range [{lo:.12g}, {hi:.12g}]"
                 raise ParameterError(msg)
         out[name] = value
     return out

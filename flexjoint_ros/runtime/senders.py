@@ -40,12 +40,14 @@ class SenderWatch:
     """Whether two senders are sending, from what arrives at ``sample_time``.
 
     :meth:`arrived` at each message. Stamped messages: :attr:`several` from the
-    ``stamp_events``-th stamp out of sequence within ``window`` until a full
-    window has none. Answers (``answers``): from the moment the commands
+    ``stamp_events``-th stamp out of sequence within ``stamp_memory`` until a
+    full window has none (a second plant makes two per message it sends: its
+    own, and the next of the first's; a restart makes one). Answers (``answers``): from the moment the commands
     outnumber the samples by ``surplus_limit`` more than they ever did over the
     last ``memory`` seconds, until a window passes in which they gain at most one.
     At 1 kHz a second sender at 500 messages/s is seen within 10 ms either way;
-    a stamped one at any rate within three of its messages.
+    a stamped one at 10 Hz or more by its second message (by its third, where
+    its stamps keep the first's phase).
     """
 
     sample_time: float
@@ -56,6 +58,9 @@ class SenderWatch:
     episodes: int = 0
     #: out-of-sequence stamps within a window that mean a second sender
     stamp_events: int = 3
+    #: how long an out-of-sequence stamp counts, s: longer than the window, so that a second plant
+    #: at a few hertz adds up (at 50 Hz its messages come a whole 20 ms window apart)
+    stamp_memory: float = 0.25
     #: answers: commands beyond the samples, over the last ``memory`` seconds' most, that mean a second sender
     surplus_limit: int = 3
     memory: float = 1.0
@@ -106,7 +111,7 @@ class SenderWatch:
             ts = round(self.sample_time * 1e9)
             if last is not None and (stamp_ns <= last or (stamp_ns - last) % ts):
                 self._odd.append(now)
-        while self._odd and self._odd[0] <= now - self.window:
+        while self._odd and self._odd[0] <= now - self.stamp_memory:
             self._odd.popleft()
         shows, calm = self._evidence()
         if not self.several:
