@@ -69,3 +69,16 @@ def _machine(exclusive: bool):
 def pytest_runtest_protocol(item, nextitem):
     with _machine(item.get_closest_marker("wallclock") is not None):
         yield
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist: the long tests first (``slow``, then ``ros``), the quick ones after, so that
+    the workers finish together instead of one running a long test while the other idles. Alone, the
+    order is the files' own."""
+    if _RUN is None and not config.getoption("numprocesses", default=None):
+        return
+
+    def rank(item) -> int:
+        return 0 if item.get_closest_marker("slow") else 1 if item.get_closest_marker("ros") else 2
+
+    items.sort(key=rank)  # stable: within a rank, the files' order

@@ -389,7 +389,7 @@ def test_a_storm_of_1000_parameter_sets_keeps_the_loop_and_only_accepted_gains_a
     assert c["steps"] + c["missed"] + c["backlog_samples"] >= 0.85 * d["steps"], (c, d)
 
 
-def test_realtime_priority_puts_the_loop_thread_on_sched_fifo_or_says_why_not():
+def test_realtime_priority_puts_the_loop_thread_on_sched_fifo_or_says_why_not(monkeypatch):
     import threading
 
     from flexjoint_ros.nodes.entry import set_realtime
@@ -416,11 +416,32 @@ def test_realtime_priority_puts_the_loop_thread_on_sched_fifo_or_says_why_not():
         set_realtime(node, 10)
         seen["policy"] = os.sched_getscheduler(0)
 
-    t = threading.Thread(target=loop_thread)
-    t.start()
-    t.join()
+    def may() -> None:  # the oracle: may a thread of this process take SCHED_FIFO here?
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        except OSError:
+            seen["may"] = False
+        else:
+            seen["may"] = True
+
+    for target in (may, loop_thread):
+        t = threading.Thread(target=target)
+        t.start()
+        t.join()
     ((level, line),) = node.logger.lines
-    if level == "info":  # permitted here (root, or an rtprio limit)
-        assert seen["policy"] == os.SCHED_FIFO and line == "loop thread at SCHED_FIFO priority 10"
+    if seen["may"]:  # permitted here (root, or an rtprio limit)
+        assert (level, line) == ("info", "loop thread at SCHED_FIFO priority 10")
+        assert seen["policy"] == os.SCHED_FIFO
     else:
-        assert seen["policy"] == os.SCHED_OTHER and "could not set SCHED_FIFO priority 10" in line
+        assert level == "warn" and "could not set SCHED_FIFO priority 10" in line
+        assert seen["policy"] == os.SCHED_OTHER
+    # and where the kernel refuses, whatever this machine allows: one warning, the loop goes on
+    node.logger.lines.clear()
+
+    def refuse(*_args) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    set_realtime(node, 10)
+    ((level, line),) = node.logger.lines
+    assert level == "warn" and line.startswith("could not set SCHED_FIFO priority 10 ([Errno 1] Operation not")

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -99,6 +100,23 @@ def test_k_and_tau_out_of_range_name_the_one_range_that_holds_at_this_rate(given
     # one range in every message, the one `ros2 param describe` shows (not a rate-free bound)
     with pytest.raises(ParameterError, match=message):
         ControllerConfig.from_params(given)
+
+
+@pytest.mark.parametrize("rate", [500.0, 1000.0, 2000.0])  # where the shipped filter and model can run
+def test_k_and_tau_are_taken_at_the_edges_of_their_range_and_refused_just_past_them(rate):
+    # the ranges written out (docs/ros.md, "Gains that are safe"): k in [1e-6, 0.1/Ts], tau in [5 Ts, 100 s]
+    edges = {"k": (1e-6, 0.1 * rate), "tau": (5.0 / rate, 100.0)}
+    base = {"rate_hz": rate, "k": min(5.0, 0.1 * rate), "tau": max(0.01, 5.0 / rate)}  # both in range
+    for name, (lo, hi) in edges.items():
+        for value in (lo, hi):
+            cfg = ControllerConfig.from_params({**base, name: value})
+            assert getattr(cfg, name) == value
+        for value in (lo * (1 - 1e-6), hi * (1 + 1e-6)):
+            with pytest.raises(ParameterError, match=rf"^{name}=\S+ (1/)?s is outside its range .* at {rate:g} Hz"):
+                ControllerConfig.from_params({**base, name: value})
+        for value in (math.nan, math.inf, -math.inf):
+            with pytest.raises(ParameterError, match=rf"^{name} must be a finite number, got {value}"):
+                ControllerConfig.from_params({**base, name: value})
 
 
 def _ranged():

@@ -71,7 +71,10 @@ def _check(tmp_path, proc, duration):
     assert state.msgtype == "sensor_msgs/msg/JointState"
     assert len(state.msgs) == plant["samples_published"]
     assert list(state.msgs[0].name) == ["t", "theta", "alpha", "theta_dot", "alpha_dot", "voltage"]
-    assert summary["max_abs_voltage"] > 0
+    # the summary's max |u|: the largest command in the bag's internals, read back here
+    internals = read_bag(out / "bag")["/controller/internals"].msgs
+    u = [m.position[list(m.name).index("u")] for m in internals]
+    assert summary["max_abs_voltage"] == max(abs(v) for v in u) and summary["max_abs_voltage"] > 0.1
     assert len(summary["figures"]) == 3 and all(os.path.getsize(p) > 1000 for p in summary["figures"])
     assert "RMS tracking error" in proc.stdout
     return summary

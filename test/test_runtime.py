@@ -796,6 +796,53 @@ def test_sample_stamps_tell_a_restarted_plant_from_a_second_one():
     assert _feed(SenderWatch(TS), list(np.arange(400) * TS / 2), lockstep_twins).several
 
 
+def test_a_second_sender_is_let_go_a_full_calm_window_after_its_last_sign_and_each_visit_is_counted():
+    from flexjoint_ros.runtime.senders import SenderWatch
+
+    ours = [(k * TS, ns(k * TS)) for k in range(3000)]
+    # a second plant on a clock of its own, twice: 0.5-0.6 s and 1.5-1.6 s, at 200 Hz
+    theirs = [(a + k * 5e-3 + 1e-4, ns(40.0003 + a + k * 5e-3)) for a in (0.5, 1.5) for k in range(20)]
+    w = SenderWatch(TS)
+    changes = []
+    for t, stamp in sorted(ours + theirs):
+        before = w.several
+        w.arrived(t, stamp)
+        if w.several != before:
+            changes.append((t, w.several))
+    assert [s for _, s in changes] == [True, False, True, False] and w.episodes == 2
+    last_sign = [math.ceil(theirs[i][0] / TS) * TS for i in (19, 39)]  # our next sample after their last
+    for (t_off, _), sign in zip(changes[1::2], last_sign):
+        # out-of-sequence stamps count for stamp_memory; then a whole window with none
+        assert t_off >= sign + w.stamp_memory + w.window - 1e-9, (t_off, sign)
+        assert t_off <= sign + w.stamp_memory + w.window + 2 * TS
+
+
+def test_commands_beyond_the_samples_are_a_second_sender_from_the_first_past_the_limit_even_in_a_burst():
+    from flexjoint_ros.runtime.senders import SenderWatch
+
+    def burst(extra: int):
+        samples = [(k * TS, "sample") for k in range(2000)]
+        ours = [(k * TS + 4e-4, "command") for k in range(2000)]
+        # all between our answer to the sample at 1.5 s and the next sample
+        theirs = [(1.5005 + j * 1e-6, "command") for j in range(extra)]
+        w = SenderWatch(TS, answers=True)
+        n = 0
+        for t, what in sorted(samples + ours + theirs):
+            if what == "sample":
+                n += 1
+                w.update(t, samples=n)
+            else:
+                w.arrived(t, samples=n)
+                if w.several:
+                    return w, t
+        return w, None
+
+    w, at = burst(w_limit := SenderWatch(TS).surplus_limit)
+    assert at is None and w.episodes == 0  # as many as the limit: one sender making up what it owed
+    w, at = burst(w_limit + 1)
+    assert at == pytest.approx(1.5005 + w_limit * 1e-6)  # at the command past it, not at the next sample
+
+
 @pytest.mark.parametrize("rate_hz", [10.0, 50.0, 100.0, 333.0, 1000.0])
 @pytest.mark.parametrize(("phase", "by"), [(3e-4, 2), (0.0, 3)])
 def test_a_second_plant_at_10_hz_or_more_is_seen_by_its_second_or_third_message(rate_hz, phase, by):
