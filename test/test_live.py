@@ -117,7 +117,7 @@ def test_the_shipped_layout_plots_the_columns_it_names():
 def test_a_real_client_receives_the_loop_live_and_its_values_are_the_bags(tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "4"]
+    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "4", "--no-plots"]
     proc = subprocess.Popen(
         [*cmd, "--live", "--live-port", "0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )

@@ -48,6 +48,32 @@ def test_an_unknown_qos_is_refused_by_name():
 def test_a_command_timeout_shorter_than_a_sample_is_refused():
     with pytest.raises(ParameterError, match=r"command_timeout=0.0015 s is shorter than one sample \(0.002 s\)"):
         PlantConfig.from_params({"rate_hz": 500.0, "command_timeout": 0.0015})
+    for whole_or_more in (0.002, 0.003):  # one sample, and one and a half: taken
+        assert PlantConfig.from_params({"rate_hz": 500.0, "command_timeout": whole_or_more}).command_timeout > 0
+
+
+def test_an_unknown_parameter_is_refused_by_name_with_the_closest_known_one_and_rclpys_own_are_left_alone():
+    known = sorted(s.name for s in NODE_PARAMS["plant"])
+    typo = re.escape(f"unknown parameter(s) ['voltage_limt'] (did you mean 'voltage_limit'?); known: {known}")
+    with pytest.raises(ParameterError, match=rf"^{typo}$"):
+        PlantConfig.from_params({"voltage_limt": 5.0})
+    # two unknown: both named, the hint for the first; nothing near: no hint
+    with pytest.raises(ParameterError, match=re.escape("['rate_hx', 'zzz'] (did you mean 'rate_hz'?); known:")):
+        PlantConfig.from_params({"zzz": 1, "rate_hx": 5.0})
+    with pytest.raises(ParameterError, match=re.escape("unknown parameter(s) ['zzz']; known: [")):
+        PlantConfig.from_params({"zzz": 1})
+    # what rclpy declares on every node, and its QoS overrides, belong to rclpy: taken and ignored
+    own = {"use_sim_time": True, "qos_overrides./joint_states.publisher.depth": 5, "start_type_description_service": 1}
+    assert PlantConfig.from_params({**own, "voltage_limit": 5.0}).voltage_limit == 5.0
+
+
+@pytest.mark.parametrize("names", [["a"], ["a", "a"], ["a", " "], ["", "b"], ["a", "b", "c"]])
+def test_joint_names_must_be_two_different_non_empty_names(names):
+    with pytest.raises(
+        ParameterError, match=re.escape(f"joint_names must be two different names [theta, alpha], got {names}")
+    ):
+        PlantConfig.from_params({"joint_names": names})
+    assert list(PlantConfig.from_params({"joint_names": ["base", "tip"]}).joint_names) == ["base", "tip"]
 
 
 def _timed_refusal(path, match):

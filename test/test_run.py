@@ -54,7 +54,7 @@ def _offline(duration: float, delay_steps: int, **controller) -> float:
     return float(simulate_sampled(sc).rms_tracking_error)
 
 
-def _check(tmp_path, proc, duration):
+def _check(tmp_path, proc, duration, *, figures: bool = True):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     out = tmp_path / "run"
     summary = json.loads((out / "summary.json").read_text())
@@ -75,7 +75,10 @@ def _check(tmp_path, proc, duration):
     internals = read_bag(out / "bag")["/controller/internals"].msgs
     u = [m.position[list(m.name).index("u")] for m in internals]
     assert summary["max_abs_voltage"] == max(abs(v) for v in u) and summary["max_abs_voltage"] > 0.1
-    assert len(summary["figures"]) == 3 and all(os.path.getsize(p) > 1000 for p in summary["figures"])
+    if figures:
+        assert len(summary["figures"]) == 3 and all(os.path.getsize(p) > 1000 for p in summary["figures"])
+    else:  # --no-plots (the figures' own tests are test_figures.py's; this saves a run 3-4 s here)
+        assert summary["figures"] == [] and not (out / "figures").exists()
     assert "RMS tracking error" in proc.stdout
     return summary
 
@@ -126,8 +129,8 @@ def test_the_default_run_is_paced_lockstep_composed_equals_offline_and_is_health
 
 @pytest.mark.wallclock
 def test_a_free_running_run_tracks_and_prints_its_on_time_share_beside_the_machines_floor(tmp_path):
-    proc = _run(tmp_path, "--duration", "3", "--free-running")
-    summary = _check(tmp_path, proc, 3.0)
+    proc = _run(tmp_path, "--duration", "3", "--free-running", "--no-plots")
+    summary = _check(tmp_path, proc, 3.0, figures=False)
     assert summary["mode"] == "free-running"
     assert summary["achieved_control_rate_hz"] > 500
     floor = summary["real_time"]["floor"]
@@ -145,8 +148,8 @@ def test_a_free_running_run_tracks_and_prints_its_on_time_share_beside_the_machi
 
 def test_separate_processes_unpaced_run_the_papers_ramp_exactly_as_offline(tmp_path):
     paper = ("--reference", "paper", "--command", "step", "--amplitude", "1")
-    proc = _run(tmp_path, "--duration", "2", "--separate", "--rtf", "0", "--record-loop", *paper)
-    summary = _check(tmp_path, proc, 2.0)
+    proc = _run(tmp_path, "--duration", "2", "--separate", "--rtf", "0", "--record-loop", "--no-plots", *paper)
+    summary = _check(tmp_path, proc, 2.0, figures=False)
     assert summary["mode"] == "lockstep, as fast as it can" and summary["composed"] is False
     assert sorted(os.listdir(tmp_path / "run" / "logs")) == [
         "controller.log",
@@ -203,7 +206,7 @@ def test_a_stalled_plant_is_reported_as_real_time_not_held_and_strict_fails_the_
     import signal
     import time
 
-    proc, out = _stepping_run(tmp_path, "--duration", "4", "--strict", "--free-running", "--separate")
+    proc, out = _stepping_run(tmp_path, "--duration", "4", "--strict", "--free-running", "--separate", "--no-plots")
     params = str(out / "params.yaml")
     pid = next(
         int(d)
