@@ -151,7 +151,7 @@ def test_a_burst_of_10000_commands_in_a_second_keeps_the_plant_rate_and_is_count
     received = d["commands"]
     # Rates are figures, not assertions (a loaded 2-core machine): printed for the notes.
     print(
-        f"burst: plant at {d['achieved_rate_hz']:.1f} Hz, took {received} of 10000 commands "
+        f"burst: plant at {d['achieved_rate_hz']} Hz, took {received} of 10000 commands "
         f"(the rest overflowed its 1000-deep queue), refused {d['refused_nonfinite']}, "
         f"saturated {d['saturated_commands']}"
     )

@@ -111,14 +111,17 @@ def test_a_params_file_over_the_size_limit_is_refused_before_parsing(tmp_path):
     _timed_refusal(path, r"big\.yaml: \d+ bytes is too large for a parameters file \(at most 1048576\)")
 
 
+GAINS_DOC = r"\(docs/actuator.md: Gains that are safe\)$"  # the section that explains the ranges
+
+
 @pytest.mark.parametrize(
     ("given", "message"),
     [
         ({"tau": 0.0005}, r"tau=0.0005 s is outside its range \[0.005, 100\] s at 1000 Hz: below 5 Ts"),
-        ({"tau": -0.01}, r"tau=-0.01 s is outside its range \[0.005, 100\] s at 1000 Hz \(README"),
+        ({"tau": -0.01}, r"tau=-0.01 s is outside its range \[0.005, 100\] s at 1000 Hz " + GAINS_DOC),
         ({"tau": 0.003, "rate_hz": 500.0}, r"tau=0.003 s is outside its range \[0.01, 100\] s at 500 Hz: below 5 Ts"),
         ({"k": 500.0}, r"k=500 1/s is outside its range \[1e-06, 100\] 1/s at 1000 Hz: above 0.1/Ts"),
-        ({"k": -1.0}, r"k=-1 1/s is outside its range \[1e-06, 100\] 1/s at 1000 Hz \(README"),
+        ({"k": -1.0}, r"k=-1 1/s is outside its range \[1e-06, 100\] 1/s at 1000 Hz " + GAINS_DOC),
     ],
     ids=["tau below 5 Ts", "tau negative", "tau at 500 Hz", "k above 0.1/Ts", "k negative"],
 )
