@@ -59,17 +59,18 @@ FLOOR_S = 1.0
 LAYOUT = "config/foxglove/flexjoint_layout.json"
 
 
-#: Fast DDS's participant announcements at start: 20 at 50 ms instead of its default 5 at 100 ms.
-#: Processes that start together sometimes miss the default burst, and then see each other
-#: only at the next periodic announcement, 3 s later: measured here, 6 of 12 runs took
-#: 3.7-4.1 s to bring the nodes up, against 0.9-1.0 s in 12 of 12 runs with this profile.
+#: Fast DDS's participant announcements at start: 100 at 50 ms (5 s) instead of its default 5 at
+#: 100 ms. Processes that start together sometimes miss each other's burst, and then see each
+#: other only at the next periodic announcement, 3 s later. A 1 s burst (20) was too short where a
+#: node process takes 1.4 s to import: `benchmarks/bench_startup.py` measured 3 of 10 composed runs
+#: and 4 of 5 separate ones over 3 s with 20, none with 100 (nodes up in 1.0-1.6 s and 2.0-2.6 s).
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 <!-- flexjoint run: more initial discovery announcements, so that processes started together find
      each other at once (app/run.py FASTDDS_PROFILE); the user's own profile file takes precedence. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="flexjoint_run" is_default_profile="true">
     <rtps><builtin><discovery_config>
-      <initialAnnouncements><count>20</count><period><nanosec>50000000</nanosec></period></initialAnnouncements>
+      <initialAnnouncements><count>100</count><period><nanosec>50000000</nanosec></period></initialAnnouncements>
     </discovery_config></builtin></rtps>
   </participant>
 </profiles>
