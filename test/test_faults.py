@@ -314,7 +314,9 @@ def test_the_run_gives_fast_dds_a_quick_start_profile_unless_the_user_has_one(mo
     ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
     part = ET.parse(profile).getroot().find("p:participant", ns)
     assert part is not None and part.get("is_default_profile") == "true"
-    assert part.find(".//p:initialAnnouncements/p:count", ns).text == "20"
+    # a burst that outlasts a node process's import (about 1.4 s here): 100 at 50 ms, 5 s
+    assert part.find(".//p:initialAnnouncements/p:count", ns).text == "100"
+    assert part.find(".//p:initialAnnouncements/p:period/p:nanosec", ns).text == "50000000"
     monkeypatch.setenv("FASTDDS_DEFAULT_PROFILES_FILE", "/lab/own.xml")  # the user's own: kept, nothing added
     assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in _isolated_env(tmp_path / "x")[0]
     monkeypatch.delenv("FASTDDS_DEFAULT_PROFILES_FILE")
