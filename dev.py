@@ -49,9 +49,10 @@ def main(argv: list[str]) -> int:
     if what == "run":
         cmd = [str(BIN / "flexjoint"), "run", *rest]
     else:
-        # on every core (pytest-xdist); a test that asserts wall-clock timing takes the machine alone
-        # (test/conftest.py). Options given replace these: `dev.py test -m "not ros and not slow"`.
-        cmd = [str(PY), "-m", "pytest", *(rest or ["-q", "-n", "auto"])]
+        # on every core, at most four (pytest-xdist; the ROS domains are split in four bands,
+        # test/conftest.py); a test that asserts wall-clock timing takes the machine alone.
+        # Options given replace these: `dev.py test -m "not ros and not slow"`.
+        cmd = [str(PY), "-m", "pytest", *(rest or ["-q", "-n", "auto", "--maxprocesses", "4"])]
     return subprocess.call(cmd, cwd=HERE)
 
 

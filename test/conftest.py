@@ -17,7 +17,7 @@ import pytest
 # ROS test takes one of its own below 100 (rosutil.next_domain_id).
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + 10 * (WORKER % 4) + os.getpid() % 10))
+os.environ.setdefault("ROS_DOMAIN_ID", str(100 + 10 * WORKER + os.getpid() % 10))
 
 
 @pytest.fixture
@@ -69,6 +69,14 @@ def _machine(exclusive: bool):
 def pytest_runtest_protocol(item, nextitem):
     with _machine(item.get_closest_marker("wallclock") is not None):
         yield
+
+
+def pytest_configure(config):
+    workers = getattr(config.option, "numprocesses", None)
+    maxp = getattr(config.option, "maxprocesses", None)
+    if isinstance(workers, int) and min(workers, maxp or workers) > 4:
+        msg = f"-n {workers}: the ROS tests have domain bands for four xdist workers; use -n 4 or --maxprocesses 4"
+        raise pytest.UsageError(msg)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -21,7 +21,7 @@ _ids = itertools.count()
 def next_domain_id() -> int:
     """A domain id of this test's own, in 1-96: distinct per test, and per pytest process (a band of 24
     per pytest-xdist worker, apart from the commands' 100-139 of conftest.py)."""
-    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0) % 4
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)  # 0-3 (conftest.py)
     return 1 + 24 * worker + (os.getpid() * 7 + next(_ids)) % 24
 
 
