@@ -124,6 +124,9 @@ def test_the_plant_watchdog_holds_zero_volts_after_the_command_timeout_and_relea
     assert not p.watchdog_active
     assert p.tick(t + TS).applied == 2.0  # type: ignore[union-attr]
     assert p.counters.watchdog_trips == 1
+    for i in range(2, 60):  # silent again: a second trip, counted as one more
+        p.tick(t + i * TS)
+    assert p.watchdog_active and p.counters.watchdog_trips == 2
 
 
 def test_non_finite_commands_are_refused_counted_and_give_zero_volts_and_big_ones_saturate():
@@ -894,8 +897,15 @@ def test_samples_that_never_arrived_are_caught_up_on_positions_interpolated_betw
             return super().step(position, velocity)
 
     seen: list[tuple[float, float]] = []
-    c = make_controller()
+    c = make_controller(command=Command("ramp", 2.0))  # u_m = 2 t: each caught-up step has its own
     c.estimator = Recording(NOMINAL, sample_time=TS)
+    law_step, asked = c.controller.step, []
+
+    def step(z, u_m):
+        asked.append(float(u_m))
+        return law_step(z, u_m)
+
+    c.controller.step = step
     assert feed(c, T0, T0, pos=(0.0, 0.0)) is not None
     assert feed(c, T0 + 1e-3, T0 + 1e-3, pos=(0.1, 0.0)) is not None
     seen.clear()
@@ -904,6 +914,8 @@ def test_samples_that_never_arrived_are_caught_up_on_positions_interpolated_betw
     assert c.missed == 3
     want = [(0.2, -0.01), (0.3, -0.02), (0.4, -0.03), (0.5, -0.04)]  # by hand: a straight line
     np.testing.assert_allclose(seen, want, rtol=0, atol=1e-12)
+    # and the set-point of each is its own sample's: u_m = 2 t at 2, 3, 4 and 5 ms after the start
+    np.testing.assert_allclose(asked[-4:], [0.004, 0.006, 0.008, 0.010], rtol=0, atol=1e-12)
 
 
 @pytest.mark.slow

@@ -116,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
                 status[name] = state
         per: dict[str, Counter[str]] = {}
         for name, state in status.items():
-            per.setdefault(_module(name), Counter())[state] += 1
+            if state != "not checked":  # outside --names: not run, not scored
+                per.setdefault(_module(name), Counter())[state] += 1
         print(f"\n{'module':48} {'mutants':>7} {'killed':>7} {'survived':>8} {'score':>6}")
         total = Counter[str]()
         for mod, c in sorted(per.items()):
