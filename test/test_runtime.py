@@ -918,6 +918,18 @@ def test_samples_that_never_arrived_are_caught_up_on_positions_interpolated_betw
     np.testing.assert_allclose(asked[-4:], [0.004, 0.006, 0.008, 0.010], rtol=0, atol=1e-12)
 
 
+
+def test_a_gap_longer_than_the_measurement_timeout_is_not_caught_up_over_but_started_afresh():
+    c = make_controller()
+    assert feed(c, T0, T0) is not None and feed(c, T0 + 1e-3, T0 + 1e-3) is not None
+    # a gap within the 50 ms timeout (29 samples lost) is caught up over, without a re-initialisation
+    assert feed(c, T0 + 0.031, T0 + 0.031, pos=(0.1, 0.0)) is not None
+    assert c.missed == 29 and c.reinitialisations == 0
+    # 200 samples that never came (0.2 s, four times the timeout), nothing ticking meanwhile: afresh
+    assert feed(c, T0 + 0.231, T0 + 0.231, pos=(0.3, 0.0)) is not None
+    assert c.missed == 29 and c.reinitialisations == 1
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("loss", [0.05, 0.2])
 def test_a_lossy_link_costs_the_loop_little_and_never_trips_the_watchdog(loss):
