@@ -918,7 +918,6 @@ def test_samples_that_never_arrived_are_caught_up_on_positions_interpolated_betw
     np.testing.assert_allclose(asked[-4:], [0.004, 0.006, 0.008, 0.010], rtol=0, atol=1e-12)
 
 
-
 def test_a_gap_longer_than_the_measurement_timeout_is_not_caught_up_over_but_started_afresh():
     c = make_controller()
     assert feed(c, T0, T0) is not None and feed(c, T0 + 1e-3, T0 + 1e-3) is not None
