@@ -22,6 +22,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from mutation import copy_tracked  # tools/mutation.py, beside this script
+
 HERE = Path(__file__).resolve().parent.parent
 
 
@@ -101,10 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     work = Path(tempfile.mkdtemp(prefix="flexjoint-audit-"))
     try:
-        files = subprocess.run(["git", "ls-files", "-z"], cwd=HERE, capture_output=True, check=True).stdout
-        for name in filter(None, files.decode().split("\0")):
-            (work / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(HERE / name, work / name)
+        copy_tracked(work)
         missed = 0
         for m in MUTANTS:
             path = work / m.path

@@ -42,7 +42,9 @@ def _mutmut() -> str:
     return exe
 
 
-def _copy(work: Path) -> None:
+def copy_tracked(work: Path) -> None:
+    """The repository's tracked files, as they are in the working tree, into ``work`` (a scratch copy
+    to mutate; tools/mutants_audit.py uses it too)."""
     files = subprocess.run(["git", "ls-files", "-z"], cwd=HERE, capture_output=True, check=True).stdout
     for name in files.decode().split("\0"):
         if name:
@@ -102,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     work = args.work or Path(tempfile.mkdtemp(prefix="flexjoint-mutation-"))
     try:
         work.mkdir(parents=True, exist_ok=True)
-        _copy(work)
+        copy_tracked(work)
         _config(work, modules, args.tests)
         run = subprocess.run([exe, "run", "--max-children", str(args.max_children), *args.names], cwd=work)
         if run.returncode != 0:
