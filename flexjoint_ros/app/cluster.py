@@ -222,7 +222,7 @@ def _distribute(
     # The study is sent to every worker once, not once per chunk. A worker's death can take the
     # scattered copy with it, and the chunks that need it are then cancelled, not retried
     # (dask/distributed#3149): such a chunk is sent again with a fresh copy, up to ``retries`` times.
-    remote = [client.scatter(study, broadcast=True, hash=False)]
+    remote = client.scatter(study, broadcast=True, hash=False)
     todo = iter(bounds)
     flight = as_completed()
     tag = f"{int(time.time() * 1e3):x}"
@@ -236,7 +236,7 @@ def _distribute(
             n = attempts[nxt] = attempts.get(nxt, -1) + 1
             key = f"flexjoint-chunk-{tag}-{a}-{b}-{n}"
             chunk_of[key] = nxt
-            flight.add(client.submit(_run_chunk, remote[0], a, b, key=key, retries=retries, pure=False))
+            flight.add(client.submit(_run_chunk, remote, a, b, key=key, retries=retries, pure=False))
 
     for _ in range(IN_FLIGHT * workers):
         submit()
@@ -248,8 +248,8 @@ def _distribute(
             if attempts[chunk] >= retries:
                 msg = f"a chunk of the study was cancelled {retries + 1} times: {type(exc).__name__}: {exc}"
                 raise ClusterError(msg) from exc
-            if remote[0].status != "finished":  # the copy was lost with its workers
-                remote[0] = client.scatter(study, broadcast=True, hash=False)
+            if remote.status != "finished":  # the copy was lost with its workers (submit reads the new one)
+                remote = client.scatter(study, broadcast=True, hash=False)
             submit(chunk)
             continue
         except Exception as exc:
