@@ -10,13 +10,13 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from workers import BANDS, WORKER
 
 # Before rclpy is imported anywhere: keep the tests' DDS traffic on this host
 # and away from other runs. The commands a test starts take this process's
 # domain (100-139, one band of ten per pytest-xdist worker); each in-process
 # ROS test takes one of its own below 100 (rosutil.next_domain_id).
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + 10 * WORKER + os.getpid() % 10))
 
 
@@ -74,8 +74,9 @@ def pytest_runtest_protocol(item, nextitem):
 def pytest_configure(config):
     workers = getattr(config.option, "numprocesses", None)
     maxp = getattr(config.option, "maxprocesses", None)
-    if isinstance(workers, int) and min(workers, maxp or workers) > 4:
-        msg = f"-n {workers}: the ROS tests have domain bands for four xdist workers; use -n 4 or --maxprocesses 4"
+    if isinstance(workers, int) and min(workers, maxp or workers) > BANDS:
+        msg = f"-n {workers}: the ROS tests have domain bands for {BANDS} xdist workers; "
+        msg += f"use -n {BANDS} or --maxprocesses {BANDS}"
         raise pytest.UsageError(msg)
 
 

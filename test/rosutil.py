@@ -12,6 +12,7 @@ from contextlib import contextmanager
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from workers import BANDS, WORKER
 
 from flexjoint_ros.nodes.entry import make_executor, poll_step
 
@@ -21,8 +22,8 @@ _ids = itertools.count()
 def next_domain_id() -> int:
     """A domain id of this test's own, in 1-96: distinct per test, and per pytest process (a band of 24
     per pytest-xdist worker, apart from the commands' 100-139 of conftest.py)."""
-    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)  # 0-3 (conftest.py)
-    return 1 + 24 * worker + (os.getpid() * 7 + next(_ids)) % 24
+    band = 96 // BANDS
+    return 1 + band * WORKER + (os.getpid() * 7 + next(_ids)) % band
 
 
 @contextmanager
