@@ -6,8 +6,6 @@ rules (through rclpy), a clip written out here, or the whole range of runs drawn
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -23,7 +21,8 @@ stamps_st = st.tuples(st.integers(0, 2**31 - 1), st.integers(0, 10**9 - 1))
 
 
 def _same(a, b) -> bool:
-    return len(a) == len(b) and all((x == y) or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b))
+    """The same values, NaN where NaN was sent (numpy's own NaN-aware equality; shapes included)."""
+    return np.array_equal(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64), equal_nan=True)
 
 
 @settings(max_examples=300, deadline=None)
