@@ -80,9 +80,13 @@ MUTANTS = (
         ("test/test_plant.py", "-k", "disturbance"),
     ),
     Mutant(
-        "the UDE's sign flipped (the lockstep-equals-offline tests share the law, so cannot see it)",
+        # the lockstep-equals-offline tests share the law, and the paper's exact solution checks the
+        # continuous loop (core/continuous.py), not this one: the tests below hold it to a relation
+        # derived by hand (sigma_dot = b'b (d + u_n) - k sigma) and to the gains' own arithmetic
+        "the UDE's sign flipped",
         "flexjoint_ros/core/controller.py", "u_n = -(sigma + k * integral)", "u_n = (sigma + k * integral)",
-        ("test/test_controller.py", "test/test_paper.py", "-k", "eq37 or matches_the_exact_solution"),
+        ("test/test_antiwindup.py", "test/test_controller.py",
+         "-k", "keeps_sigma_and_the_estimate or plain_gain_change"),
     ),
 )  # fmt: skip
 
