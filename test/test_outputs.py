@@ -9,9 +9,10 @@ import pytest
 
 from flexjoint_ros.app import outdir
 from flexjoint_ros.app.cli import main as cli
-from flexjoint_ros.app.report import N_INTERNALS
+from flexjoint_ros.app.report import N_INTERNALS, format_summary, load_run, summarize
 from flexjoint_ros.errors import OutputError
 from flexjoint_ros.io.bag import BagWriter, typestore
+from flexjoint_ros.runtime.controller import INTERNALS_LABELS
 
 INTERNALS_TYPE = "std_msgs/msg/Float64MultiArray"
 
@@ -231,3 +232,60 @@ def test_the_summary_counts_the_samples_applied_at_the_limit_and_none_short_of_i
     state[:, 6] = applied
     s = summarize(RunData(Path("run/bag"), {}, it, state, [], {"voltage_limit": 10.0}))
     assert s["time_at_voltage_limit_s"] == pytest.approx((37 + 21) * 1e-3, rel=1e-9)
+
+
+def test_topic_rates_are_in_simulated_time_with_the_wall_clocks_beside_them_after_an_unpaced_run(tmp_path, capsys):
+    """A 1 kHz loop recorded 1.6 times faster than real time: every topic's rate is 1000 Hz in
+    simulated time, the stamped ones by their stamps, /motor_voltage (no header) through the
+    internals' receive times; the wall clock's 1600 Hz is printed beside them."""
+    store = typestore()
+    State = store.types["sensor_msgs/msg/JointState"]
+    Header = store.types["std_msgs/msg/Header"]
+    Time = store.types["builtin_interfaces/msg/Time"]
+    Float64 = store.types["std_msgs/msg/Float64"]
+    names = INTERNALS_LABELS.split(",")[1:]
+    n, wall_per_sample_ns = 500, 625_000  # 1 ms of simulated time every 0.625 ms of wall time
+    with BagWriter(tmp_path / "bag") as bag:
+        bag.add_topic("/controller/internals", "sensor_msgs/msg/JointState")
+        bag.add_topic("/motor_voltage", "std_msgs/msg/Float64")
+        for i in range(n):
+            stamp = Time(sec=i // 1000, nanosec=(i % 1000) * 1_000_000)
+            row = State(
+                header=Header(stamp=stamp, frame_id=""),
+                name=names,
+                position=np.zeros(len(names)),
+                velocity=np.zeros(0),
+                effort=np.zeros(0),
+            )
+            wall = 5_000_000_000 + i * wall_per_sample_ns
+            bag.write("/controller/internals", wall, store.serialize_cdr(row, "sensor_msgs/msg/JointState"))
+            bag.write("/motor_voltage", wall + 1000, store.serialize_cdr(Float64(data=0.0), "std_msgs/msg/Float64"))
+    topics = summarize(load_run(tmp_path / "bag"))["topics"]
+    for topic in ("/controller/internals", "/motor_voltage"):
+        assert topics[topic]["messages"] == n
+        assert topics[topic]["rate_hz"] == pytest.approx(1000.0, rel=1e-5)  # the last voltage: 1 us past the last row
+        assert topics[topic]["wall_rate_hz"] == pytest.approx(1600.0, rel=1e-6)
+    assert cli(["plot", str(tmp_path / "bag")]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"rate \(Hz\)\s+wall \(Hz\)", out)
+    assert re.search(r"/motor_voltage\s+500\s+1000\.0\s+1600\.0", out)
+
+
+def test_a_paced_runs_rates_print_without_a_wall_clock_column():
+    summary = {
+        "bag": "b",
+        "control_steps": 2,
+        "duration_s": 1.0,
+        "rms_tracking_error": 0.0,
+        "tracking_error_source": "x",
+        "max_abs_tracking_error": 0.0,
+        "max_abs_voltage": 0.0,
+        "max_abs_demand": 0.0,
+        "time_at_voltage_limit_s": 0.0,
+        "voltage_limit": 10.0,
+        "gain_changes": [],
+        "topics": {"/joint_states": {"messages": 1001, "rate_hz": 1000.0, "wall_rate_hz": 1000.4}},
+    }
+    text = format_summary(summary)
+    assert "wall (Hz)" not in text
+    assert re.search(r"/joint_states\s+1001\s+1000\.0$", text, re.M)

@@ -23,6 +23,7 @@ __all__ = [
     "summarize",
     "tip_excursion",
     "tip_excursion_at",
+    "topic_rates",
     "true_tip",
 ]
 
@@ -183,10 +184,7 @@ def summarize(run: RunData) -> dict[str, Any]:
     ts = float(np.median(dt)) if dt.size else float("nan")
     limit = (run.diagnostics or {}).get("voltage_limit", 10.0)
     applied = run.state[:, S_V] if run.state is not None else np.clip(it[:, I_U], -limit, limit)
-    counts = {}
-    for topic, td in sorted(run.topics.items()):
-        span = td.t[-1] - td.t[0] if len(td.t) > 1 else 0.0
-        counts[topic] = {"messages": len(td.msgs), "rate_hz": (len(td.msgs) - 1) / span if span > 0 else None}
+    counts = topic_rates(run.topics, it[:, I_STAMP])
     return {
         "bag": str(run.path),
         "control_steps": int(it.shape[0]),
@@ -216,6 +214,50 @@ def summarize(run: RunData) -> dict[str, Any]:
     }
 
 
+def _rate(times: np.ndarray) -> float | None:
+    span = float(times[-1] - times[0]) if times.size > 1 else 0.0
+    return (times.size - 1) / span if span > 0 else None
+
+
+def topic_rates(topics: dict[str, TopicData], loop_stamps: np.ndarray) -> dict[str, dict[str, Any]]:
+    """Each topic's message count and rate, in simulated time (``rate_hz``) and in receive time
+    (``wall_rate_hz``).
+
+    A message with a stamped header is timed by its stamp. One without (std_msgs/Float64) is timed
+    by its receive time carried onto the loop's clock through the internals recorded one row per
+    message, whose receive times pair with their rows' ``loop_stamps``; without those (batched rows),
+    its receive time is all there is. An unpaced run
+    (``--rtf 0``) thus reports a 1 kHz loop at 1000 Hz, and the wall clock's rate beside it."""
+    wall_of_loop = None
+    for topic, td in topics.items():
+        if topic.endswith(INTERNALS) and len(td.t) == loop_stamps.size:
+            wall_of_loop = np.asarray(td.t)
+    out: dict[str, dict[str, Any]] = {}
+    for topic, td in sorted(topics.items()):
+        wall = np.asarray(td.t, dtype=np.float64)
+        sim = _stamps(td)
+        if sim is None and wall_of_loop is not None and wall.size:
+            sim = np.interp(wall, wall_of_loop, loop_stamps)
+        out[topic] = {
+            "messages": len(td.msgs),
+            "rate_hz": _rate(sim if sim is not None else wall),
+            "wall_rate_hz": _rate(wall),
+        }
+    return out
+
+
+def _stamps(td: TopicData) -> np.ndarray | None:
+    """The header stamps (s) of a topic's messages, where every message has a header and they span time."""
+    if not td.msgs or not all(hasattr(m, "header") for m in td.msgs):
+        return None
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in td.msgs])
+    return stamps if stamps.size > 1 and stamps[-1] > stamps[0] else None
+
+
+def _differ(a: float | None, b: float | None) -> bool:
+    return (a is None) != (b is None) or (a is not None and b is not None and abs(a - b) > 0.01 * abs(a))
+
+
 def format_summary(s: dict[str, Any]) -> str:
     lines = [
         f"bag: {s['bag']}",
@@ -234,8 +276,14 @@ def format_summary(s: dict[str, Any]) -> str:
     ]
     for g in s["gain_changes"]:
         lines.append(f"  set {g['name']} = {g['value']:g} at stamp {g['stamp']:.3f}")
-    lines.append("  topic                                  messages    rate (Hz)")
+    # The wall clock's rate only where it tells something: an unpaced or slowed run.
+    wall = any(_differ(c["rate_hz"], c.get("wall_rate_hz")) for c in s["topics"].values())
+    lines.append("  topic                                  messages    rate (Hz)" + ("   wall (Hz)" if wall else ""))
     for t, c in s["topics"].items():
-        rate = f"{c['rate_hz']:.1f}" if c["rate_hz"] is not None else "-"
-        lines.append(f"  {t:<38} {c['messages']:>8}  {rate:>11}")
+        row = f"  {t:<38} {c['messages']:>8}  {_hz(c['rate_hz']):>11}"
+        lines.append(row + (f"  {_hz(c.get('wall_rate_hz')):>10}" if wall else ""))
     return "\n".join(lines)
+
+
+def _hz(rate: float | None) -> str:
+    return f"{rate:.1f}" if rate is not None else "-"
