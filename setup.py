@@ -29,6 +29,9 @@ TEST_TOOLS = [
     "websockets>=12",
 ]
 
+# The docs: Sphinx with MyST Markdown, in the form rosdoc2 expects (docs/conf.py); test_docs.py builds them
+DOC_TOOLS = ["sphinx>=7", "myst-parser>=3"]
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -59,7 +62,8 @@ setup(
     ],
     extras_require={
         "ros": ROS_WHEELS,
-        "test": [*ROS_WHEELS, *TEST_TOOLS],
+        "test": [*ROS_WHEELS, *TEST_TOOLS, *DOC_TOOLS],
+        "docs": DOC_TOOLS,
         # tools/mutation.py: mutation testing, run by a developer (not part of the test suite)
         "mutation": ["mutmut>=3.2"],
         # benchmarks/bench_core.py compares with python-control when it is installed

@@ -97,7 +97,7 @@ def main() -> None:
     ap.add_argument("--busy", action="store_true", help="each run beside one busy process")
     ap.add_argument("--velocity-source", default="observer", choices=("filter", "observer"),
                     help="the controller's velocity_source (default observer: the filtered loop rings on its own "
-                    "in separate free-running runs here, docs/real-time.md)")  # fmt: skip
+                    "in separate free-running runs here, docs/explanation/real-time.md)")  # fmt: skip
     a = ap.parse_args()
     busy = ", beside one busy process" if a.busy else ""
     print(f"stalls mid-move, flexjoint run --free-running --separate, velocity_source {a.velocity_source}{busy}")

@@ -157,7 +157,7 @@
     backlog: 1024
 
 # The real rig through a Quanser HIL board (ros2 run flexjoint_ros hardware; flexjoint run --hardware CARD;
-# docs/hardware.md). Confirm the three signs on a new bench with flexjoint rig-check before closing a loop.
+# docs/how-to/hardware.md). Confirm the three signs on a new bench with flexjoint rig-check before closing a loop.
 /**/hardware:
   ros__parameters:
     # the data-acquisition board: a Quanser card type for quanser.hardware (q2_usb, q8_usb, qpid_e, qube_servo2_usb,

@@ -111,7 +111,7 @@ def test_a_params_file_over_the_size_limit_is_refused_before_parsing(tmp_path):
     _timed_refusal(path, r"big\.yaml: \d+ bytes is too large for a parameters file \(at most 1048576\)")
 
 
-GAINS_DOC = r"\(docs/actuator.md: Gains that are safe\)$"  # the section that explains the ranges
+GAINS_DOC = r"\(docs/explanation/safety.md#gains-that-are-safe\)$"  # the section that explains the ranges
 
 
 @pytest.mark.parametrize(
@@ -133,7 +133,7 @@ def test_k_and_tau_out_of_range_name_the_one_range_that_holds_at_this_rate(given
 
 @pytest.mark.parametrize("rate", [500.0, 1000.0, 2000.0])  # where the shipped filter and model can run
 def test_k_and_tau_are_taken_at_the_edges_of_their_range_and_refused_just_past_them(rate):
-    # the ranges written out (docs/ros.md, "Gains that are safe"): k in [1e-6, 0.1/Ts], tau in [5 Ts, 100 s]
+    # the ranges written out (docs/explanation/safety.md#gains-that-are-safe): k in [1e-6, 0.1/Ts], tau in [5 Ts, 100 s]
     edges = {"k": (1e-6, 0.1 * rate), "tau": (5.0 / rate, 100.0)}
     base = {"rate_hz": rate, "k": min(5.0, 0.1 * rate), "tau": max(0.01, 5.0 / rate)}  # both in range
     for name, (lo, hi) in edges.items():

@@ -218,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["paper", "courseware"],
         default="paper",
         help="the rig's parameters, the plant's and the laws' nominal model: the paper's, or the courseware's "
-        "(config_srv02.m / config_rotflex.m: Jarm 1.90e-3, Beq 0.0015; docs/paper.md)",
+        "(config_srv02.m / config_rotflex.m: Jarm 1.90e-3, Beq 0.0015; docs/explanation/paper.md)",
     )
     sc.add_argument(
         "--ros",
@@ -253,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sk = sub.add_parser(
         "rig-check",
-        help="commissioning a bench: small pulses find the three signs the hardware node needs (docs/hardware.md)",
+        help="commissioning a bench: small pulses find the three signs the hardware node needs (docs/how-to/hardware.md)",
     )
     sk.add_argument("--card", default=None, help="the board (default: the params file's hardware card_type); fake")
     sk.add_argument("--card-id", default=None, help="the board's identifier (default: the params file's card_id)")

@@ -634,7 +634,7 @@ def add_run_parser(sub: Any) -> None:
         default=None,
         help="the real rig in the plant's seat: the hardware node on a Quanser board (q2_usb, q8_usb, qpid_e, "
         "qube_servo2_usb, ...) or 'fake' (the package's stand-in board); free-running on the board's clock, "
-        "the hardware node a process of its own (docs/hardware.md)",
+        "the hardware node a process of its own (docs/how-to/hardware.md)",
     )
     sp.add_argument(
         "--recorder-apart",

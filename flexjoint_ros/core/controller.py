@@ -341,7 +341,7 @@ class UdeSlidingModeController:
 
     @property
     def last_sigma(self) -> FloatArray | float:
-        """sigma of the last step: what a bumpless gain change holds."""
+        """The sliding variable of the last step: what a bumpless gain change holds."""
         return self._last_sigma
 
     def _check(self, gains: Gains | Sequence[Gains]) -> tuple[tuple[Gains, ...], float]:

@@ -1,8 +1,8 @@
 """The sampled closed loop the ROS nodes run, offline, for one scenario or a batch of N.
 
-The plant advanced exactly per sample (:mod:`.plant`), the encoders quantised,
+The plant advanced exactly per sample (:mod:`flexjoint_ros.core.plant`), the encoders quantised,
 velocities from the filtered derivative (physical plant), the discrete
-controller (:mod:`.controller`) with its voltage limit at the same sample time.
+controller (:mod:`flexjoint_ros.core.controller`) with its voltage limit at the same sample time.
 """
 
 from __future__ import annotations
@@ -203,7 +203,7 @@ class SampledResult:
     max_abs_sigma: FloatArray
     max_abs_voltage: FloatArray
     time_at_limit: FloatArray
-    #: max |e| over the run's last second (all of it when shorter): a run that settles has it small
+    #: max abs(e) over the run's last second (all of it when shorter): a run that settles has it small
     final_max_abs_tracking_error: FloatArray
     trajectories: dict[str, FloatArray] = field(default_factory=dict)
 
@@ -389,7 +389,7 @@ def check_followable(
     filter_damping: float = 0.9,
     counts_per_rev: int = 4096,
 ) -> float:
-    """The largest |u| the sampled loop asks for to follow ``reference`` on a small step; raises
+    """The largest abs(u) the sampled loop asks for to follow ``reference`` on a small step; raises
     ParameterError where that reaches the amplifier's limit: the model is faster than this loop
     (its sample time, its quantised encoders, its filtered velocities) can follow.
 

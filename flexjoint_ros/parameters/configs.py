@@ -243,7 +243,7 @@ def _check_safe_gains(k: float, tau: float, sample_time: float) -> None:
             # the safe edge (k high, tau low) has a reason; the other ends are plain bounds
             at_safe_edge = value > hi if name == "k" else 0 < value < lo
             edge = f": {why[name]}" if at_safe_edge else ""
-            where = "docs/actuator.md: Gains that are safe"  # the map behind these ranges
+            where = "docs/explanation/safety.md#gains-that-are-safe"  # the map behind these ranges
             msg = f"{name}={value:g}{unit} is outside its range [{lo:g}, {hi:g}]{unit} at {rate}{edge} ({where})"
             raise ParameterError(msg)
 

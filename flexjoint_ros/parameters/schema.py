@@ -22,12 +22,69 @@ __all__ = [
     "NODE_PARAMS",
     "PLANT_PARAMS",
     "RECORDER_PARAMS",
+    "UNITLESS",
+    "UNITS",
     "ParamSpec",
 ]
 
 Value = bool | int | float | str | list
 
 EXECUTORS = ("events", "single_threaded")
+
+#: Each numeric parameter's unit, by name (a name means the same on every node). A number without
+#: an entry here is a count, a ratio or an index: ``test_params`` names any numeric parameter
+#: missing from this table or from :data:`UNITLESS`, so that a new one gets its unit written down.
+UNITS: dict[str, str] = {
+    "rate_hz": "Hz",
+    "stall_timeout": "s",
+    "voltage_limit": "V",
+    "counts_per_rev": "counts/rev",
+    "command_timeout": "s",
+    "disturbance_amplitude": "V",
+    "disturbance_frequency_hz": "Hz",
+    "initial_state": "rad, rad, rad/s, rad/s",
+    "duration": "s",
+    "k": "1/s",
+    "tau": "s",
+    "reference_poles": "rad/s, 1, rad/s, rad/s",
+    "feedback_poles": "rad/s, 1, rad/s, rad/s",
+    "command_amplitude": "rad (rad/s for a ramp)",
+    "command_period": "s",
+    "observer_disturbance_rate": "V/sqrt(s)",
+    "filter_cutoffs_hz": "Hz",
+    "measurement_timeout": "s",
+    "chunk_size": "bytes",
+    "flush_period": "s",
+    "fake_disturbance": "V",
+    "theta_limit": "rad",
+    "alpha_limit": "rad",
+    "watchdog_timeout": "s",
+    "state_batch": "samples/message",
+    "internals_batch": "steps/message",
+    "backlog": "messages",
+}
+#: The numeric parameters that are counts, ratios, indices or signs.
+UNITLESS = frozenset(
+    {
+        "real_time_factor",
+        "wait_for_subscribers",
+        "uncertainty",
+        "stiffness_scale",
+        "arm_inertia_scale",
+        "damping_scale",
+        "link_damping",
+        "realtime_priority",
+        "filter_damping",
+        "lqr_q",
+        "lqr_r",
+        "port",
+        "encoder_channels",
+        "analog_channel",
+        "theta_sign",
+        "alpha_sign",
+        "voltage_sign",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -39,6 +96,11 @@ class ParamSpec:
     description: str
     read_only: bool = True
     range: tuple[float, float] | None = None
+
+    @property
+    def unit(self) -> str:
+        """The value's unit, from :data:`UNITS` ("" for a count, a ratio or a name)."""
+        return UNITS.get(self.name, "")
 
     @property
     def type_name(self) -> str:

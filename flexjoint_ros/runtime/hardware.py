@@ -23,7 +23,7 @@ The rules, each tested against the stand-in's record of what the amplifier recei
 * a NaN or infinite command gives 0 V, and is counted; one beyond ``voltage_limit`` is clipped
   and counted;
 * a second sender (the node's judgement) is held at 0 V while it sends;
-* |theta| or |alpha| past its limit gives 0 V *latched*: a fault that only :meth:`clear_fault`
+* ``|theta|`` or ``|alpha|`` past its limit gives 0 V *latched*: a fault that only :meth:`clear_fault`
   ends (the node's ``~/clear_fault`` service, or a restart), never the next good sample, and
   only once the angles are back within their limits;
 * an expired board watchdog, or a board that fails, is a failure: the loop stops and does not
