@@ -1,13 +1,13 @@
 """Sphinx configuration: the docs as rosdoc2 expects them (docs/ with a conf.py), in MyST Markdown.
 
-    python -m sphinx -W -b html docs docs/_build/html      # warnings are errors, as in test_docs.py
+python -m sphinx -W -b html docs docs/_build/html      # warnings are errors, as in test_docs.py
 """
 
 from __future__ import annotations
 
 project = "flexjoint_ros"
 author = "flexjoint_ros maintainers"
-copyright = "flexjoint_ros maintainers, Apache-2.0"  # noqa: A001 (Sphinx's own name for it)
+copyright = "flexjoint_ros maintainers, Apache-2.0"
 
 extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon"]
 source_suffix = {".md": "markdown"}

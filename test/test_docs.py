@@ -195,3 +195,20 @@ def test_the_docs_build_with_sphinx_and_no_warnings(tmp_path):
     assert done.returncode == 0, done.stderr[-4000:]
     assert (tmp_path / "reference" / "parameters.html").exists()
     assert "velocity_source" in (tmp_path / "reference" / "parameters.html").read_text(encoding="utf-8")
+
+
+def test_the_colcon_guide_lists_every_argument_of_the_launch_file():
+    """Read from the launch file's ARGUMENTS table without importing ros2/launch (not on the index)."""
+    import ast
+
+    tree = ast.parse((ROOT / "launch" / "flexjoint.launch.py").read_text(encoding="utf-8"))
+    table = next(
+        n.value
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "ARGUMENTS" for t in n.targets)
+    )
+    assert isinstance(table, ast.Dict)
+    names = {k.value for k in table.keys if isinstance(k, ast.Constant)}
+    guide = (DOCS / "how-to" / "colcon.md").read_text(encoding="utf-8")
+    listed = guide[guide.index("lists its arguments:") : guide.index("It starts the `loop` process")]
+    assert set(re.findall(r"`(\w+)`", listed)) - {"hardware", "sim"} == names

@@ -138,7 +138,8 @@ def test_a_free_running_run_tracks_and_prints_its_on_time_share_beside_the_machi
     assert "the machine's floor (a sleeping loop, 1 s before the start)" in proc.stdout
     # Where the run held real time: the offline loop with one sample of transport delay, plus a margin
     # for a scheduler's hiccups and the encoder's half count. Where it did not, the filtered loop can
-    # ring on the wall clock (docs/explanation/real-time.md#late-messages-and-the-velocity-source: 2 ms of delay each way is enough), and the run must
+    # ring on the wall clock (2 ms of delay each way is enough, as
+    # docs/explanation/real-time.md#late-messages-and-the-velocity-source measures), and the run must
     # say that its results are not representative.
     if summary["real_time"]["held"]:
         assert summary["rms_tracking_error"] <= 1.5 * _offline(3.0, 1) + math.pi / 4096

@@ -253,7 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sk = sub.add_parser(
         "rig-check",
-        help="commissioning a bench: small pulses find the three signs the hardware node needs (docs/how-to/hardware.md)",
+        help="commissioning a bench: small pulses find the three signs the hardware node needs "
+        "(docs/how-to/hardware.md)",
     )
     sk.add_argument("--card", default=None, help="the board (default: the params file's hardware card_type); fake")
     sk.add_argument("--card-id", default=None, help="the board's identifier (default: the params file's card_id)")
