@@ -255,3 +255,19 @@ def test_with_the_servo_held_the_link_rings_at_sqrt_ks_over_jarm_and_decays_with
 def test_a_negative_link_damping_is_refused():
     with pytest.raises(ParameterError, match=r"Barm \(the link's damping\) must be finite and >= 0"):
         QuanserParams(Barm=-0.01)
+
+
+def test_the_unit_dc_reference_settles_to_2_percent_in_2_29_s_and_5_percent_in_2_03_s_without_overshoot():
+    """The figures docs/explanation/law.md gives for the shipped model, from its step response by
+    scipy's lsim (the model's polynomial written out here, not read from the package)."""
+    import scipy.signal as sg
+
+    t = np.arange(0.0, 10.0, 1e-4)
+    _, y, _ = sg.lsim(sg.TransferFunction([1120.0], [1.0, 87.0, 490.0, 1200.0, 1120.0]), np.ones_like(t), t)
+    assert np.max(y) < 1.0 + 1e-5
+    settled = {band: t[np.nonzero(np.abs(y - 1.0) > band)[0][-1] + 1] for band in (0.05, 0.02)}
+    assert settled[0.02] == pytest.approx(2.29, abs=0.005)
+    assert settled[0.05] == pytest.approx(2.03, abs=0.01)
+    # and the package's model is that polynomial
+    assert tuple(UNIT_DC_REFERENCE.A[3]) == (-1120.0, -1200.0, -490.0, -87.0)
+    assert UNIT_DC_REFERENCE.B[3] == 1120.0

@@ -308,7 +308,7 @@ PAPER_REFERENCE = ReferenceModel((0.0, -560.0, -320.0, -85.0), 160.0, "paper")
 
 #: Unit DC gain: u_m is a tip-angle set-point. Poles: the paper's three
 #: (-81.1 and -1.93 +/- 1.78j) with its pole at 0 moved to -2 rad/s, so the
-#: transient stays the paper's and the angle settles (about 3 s to 2 %) instead
+#: transient stays the paper's and the angle settles (within 2 % of a step after 2.29 s) instead
 #: of ramping. (s + 2)(s^3 + 85 s^2 + 320 s + 560) = s^4 + 87 s^3 + 490 s^2 + 1200 s + 1120.
 UNIT_DC_REFERENCE = ReferenceModel((-1120.0, -1200.0, -490.0, -87.0), 1120.0, "unit_dc")
 
