@@ -315,3 +315,41 @@ def test_a_built_diagnostic_array_is_what_rclpy_serializes_and_reads(values):
     back = deserialize_message(ours, DiagnosticArray)
     assert [(kv.key, kv.value) for kv in back.status[0].values] == values
     assert (back.status[0].level, back.status[0].message) == (bytes([2]), "holding 0 V")
+
+
+def test_many_joint_states_rclpy_wrote_decode_as_one_array_equal_to_rclpys_reading():
+    """The bulk decode against rclpy's deserializer, message by message: stamps as the double
+    ``sec + nanosec * 1e-9`` the message fields give, positions to the bit."""
+    rng = np.random.default_rng(7)
+    names = ["t", "theta", "alpha"]
+    sent = [
+        JointState(
+            header=Header(stamp=Time(sec=int(rng.integers(0, 2**31 - 1)), nanosec=int(rng.integers(0, 10**9)))),
+            name=names,
+            position=rng.normal(size=3).tolist(),
+        )
+        for _ in range(200)
+    ]
+    raws = [serialize_message(m) for m in sent]
+    stamps, positions = JointStateCodec(names).decode_many(raws)
+    back = [deserialize_message(r, JointState) for r in raws]
+    np.testing.assert_array_equal(stamps, [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in back])
+    np.testing.assert_array_equal(positions, [list(m.position) for m in back])
+    np.testing.assert_array_equal(cdr.header_stamps(raws), stamps)
+
+
+@pytest.mark.parametrize(
+    "odd",
+    [
+        JointState(name=["t", "theta", "beta"], position=[1.0, 2.0, 3.0]),  # another name, same length
+        JointState(name=["t", "theta", "alpha"], position=[1.0, 2.0, 3.0], velocity=[0.0, 0.0, 0.0]),
+        JointState(header=Header(frame_id="x"), name=["t", "theta", "alpha"], position=[1.0, 2.0, 3.0]),
+        JointState(name=["t", "theta"], position=[1.0, 2.0]),
+    ],
+    ids=["other-name", "with-velocities", "frame-id", "shorter"],
+)
+def test_one_joint_state_of_another_shape_sends_the_whole_batch_to_the_message_by_message_reader(odd):
+    names = ["t", "theta", "alpha"]
+    good = serialize_message(JointState(name=names, position=[0.5, 0.25, 0.125]))
+    assert JointStateCodec(names).decode_many([good, good]) is not None
+    assert JointStateCodec(names).decode_many([good, serialize_message(odd), good]) is None

@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 
 from flexjoint_ros.errors import BagError
-from flexjoint_ros.io.bag import TopicData, read_bag
+from flexjoint_ros.io.bag import TopicScan, scan_bag
+from flexjoint_ros.io.cdr import JOINT_STATE, JointStateCodec, deserialize, header_stamps
 from flexjoint_ros.io.diagnostics import status_values
 from flexjoint_ros.parameters.files import namespace_prefix
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS
@@ -28,6 +29,10 @@ __all__ = [
 ]
 
 INTERNALS = "/controller/internals"
+#: The topics the report reads as messages; the others it reads in bulk.
+DECODED = ("/parameter_events", "/diagnostics")
+#: The message types whose first field is a std_msgs/Header.
+STAMPED = frozenset({JOINT_STATE, "diagnostic_msgs/msg/DiagnosticArray"})
 STATE = "/plant/state"
 # Column indices of the documented layouts (runtime/controller.py INTERNALS_LABELS, nodes/plant_node.py).
 I_STAMP, I_U, I_URAW, I_SIGMA, I_EHAT, I_UEQ, I_UN, I_UM, I_ERR = range(9)
@@ -40,7 +45,7 @@ S_STAMP, S_T, S_THETA, S_ALPHA, S_THETA_DOT, S_ALPHA_DOT, S_V = range(7)
 @dataclass
 class RunData:
     path: Path
-    topics: dict[str, TopicData]
+    topics: dict[str, TopicScan]
     internals: np.ndarray  # (N, N_INTERNALS)
     state: np.ndarray | None  # (M, 7)
     gain_events: list[tuple[float, str, float]]  # (stamp s, name, value)
@@ -48,9 +53,9 @@ class RunData:
     controller: dict[str, Any] | None = None  # the controller's last status
 
 
-def _bench(path: Path, topics: dict[str, TopicData], namespace: str | None) -> str:
+def _bench(path: Path, topics: dict[str, TopicScan], namespace: str | None) -> str:
     """The namespace of the bench to read ("" at the root): ``namespace``, or the one the bag holds."""
-    have = sorted(t for t, d in topics.items() if d.msgs)
+    have = sorted(t for t, d in topics.items() if d.count)
     if namespace is not None:
         ns = namespace_prefix(namespace)
         if ns + INTERNALS not in have:
@@ -72,8 +77,8 @@ def _bench(path: Path, topics: dict[str, TopicData], namespace: str | None) -> s
 def load_run(path: str | Path, *, namespace: str | None = None) -> RunData:
     """A run's bag read back: the bench in ``namespace``, or the only one the bag holds."""
     path = Path(path)
-    topics = read_bag(path)
-    if not topics or all(not td.msgs for td in topics.values()):
+    topics = scan_bag(path, decode=DECODED)
+    if not topics or all(not td.count for td in topics.values()):
         msg = f"{path}: the bag has no messages"
         raise BagError(msg)
     ns = _bench(path, topics, namespace)
@@ -82,9 +87,9 @@ def load_run(path: str | Path, *, namespace: str | None = None) -> RunData:
         msg = f"{path}: {ns + INTERNALS} messages do not have the {N_INTERNALS}-value rows of this package"
         raise BagError(msg)
     st = topics.get(ns + STATE)
-    state = _rows(st, STATE_LABELS) if st is not None and st.msgs else None
+    state = _rows(st, STATE_LABELS) if st is not None and st.count else None
     events: list[tuple[float, str, float]] = []
-    for ev in topics.get("/parameter_events", TopicData("")).msgs:
+    for ev in _decoded(topics, "/parameter_events"):
         if ev.node == ns + "/controller":
             for p in ev.changed_parameters:
                 if p.name in ("k", "tau"):
@@ -102,25 +107,35 @@ def load_run(path: str | Path, *, namespace: str | None = None) -> RunData:
     )
 
 
-def _rows(td: TopicData, labels: str) -> np.ndarray | None:
+def _decoded(topics: dict[str, TopicScan], topic: str) -> list[Any]:
+    td = topics.get(topic)
+    return td.msgs if td is not None else []
+
+
+def _rows(td: TopicScan, labels: str) -> np.ndarray | None:
     """A topic's rows of ``labels`` (stamp first, in seconds): from one JointState per row named by the
     labels (the recorder's form), or from batched Float64MultiArray rows (the wire's form; earlier bags)."""
     names = labels.split(",")
-    if td.msgtype == "sensor_msgs/msg/JointState":
-        if any(list(m.name) != names[1:] for m in td.msgs):
+    if td.msgtype == JOINT_STATE:
+        bulk = JointStateCodec(names[1:]).decode_many(td.raw)
+        if bulk is not None:  # every message of the recorder's one shape: decoded as one array
+            stamps, positions = bulk
+            return np.column_stack([stamps, positions])
+        msgs = [deserialize(r, JOINT_STATE) for r in td.raw]  # another shape: message by message
+        if any(list(m.name) != names[1:] for m in msgs):
             return None
-        stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in td.msgs]
-        return np.column_stack([stamps, np.array([m.position for m in td.msgs], dtype=np.float64)])
-    flat = [np.asarray(m.data, dtype=np.float64) for m in td.msgs]
+        stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
+        return np.column_stack([stamps, np.array([m.position for m in msgs], dtype=np.float64)])
+    flat = [np.asarray(deserialize(r, td.msgtype).data, dtype=np.float64) for r in td.raw]
     if any(f.size % len(names) or not f.size for f in flat):
         return None
     return np.concatenate(flat).reshape(-1, len(names))
 
 
-def _last_statuses(topics: dict[str, TopicData]) -> dict[str, dict[str, Any]]:
+def _last_statuses(topics: dict[str, TopicScan]) -> dict[str, dict[str, Any]]:
     """Each node's last status on /diagnostics, decoded."""
     last: dict[str, dict[str, Any]] = {}
-    for array in topics.get("/diagnostics", TopicData("")).msgs:
+    for array in _decoded(topics, "/diagnostics"):
         for status in array.status:
             last[status.name] = status_values(status)
     return last
@@ -219,7 +234,7 @@ def _rate(times: np.ndarray) -> float | None:
     return (times.size - 1) / span if span > 0 else None
 
 
-def topic_rates(topics: dict[str, TopicData], loop_stamps: np.ndarray) -> dict[str, dict[str, Any]]:
+def topic_rates(topics: dict[str, TopicScan], loop_stamps: np.ndarray) -> dict[str, dict[str, Any]]:
     """Each topic's message count and rate, in simulated time (``rate_hz``) and in receive time
     (``wall_rate_hz``).
 
@@ -230,28 +245,29 @@ def topic_rates(topics: dict[str, TopicData], loop_stamps: np.ndarray) -> dict[s
     (``--rtf 0``) thus reports a 1 kHz loop at 1000 Hz, and the wall clock's rate beside it."""
     wall_of_loop = None
     for topic, td in topics.items():
-        if topic.endswith(INTERNALS) and len(td.t) == loop_stamps.size:
-            wall_of_loop = np.asarray(td.t)
+        if topic.endswith(INTERNALS) and td.count == loop_stamps.size:
+            wall_of_loop = td.t
     out: dict[str, dict[str, Any]] = {}
     for topic, td in sorted(topics.items()):
-        wall = np.asarray(td.t, dtype=np.float64)
+        wall = td.t
         sim = _stamps(td)
         if sim is None and wall_of_loop is not None and wall.size:
             sim = np.interp(wall, wall_of_loop, loop_stamps)
         out[topic] = {
-            "messages": len(td.msgs),
+            "messages": td.count,
             "rate_hz": _rate(sim if sim is not None else wall),
             "wall_rate_hz": _rate(wall),
         }
     return out
 
 
-def _stamps(td: TopicData) -> np.ndarray | None:
-    """The header stamps (s) of a topic's messages, where every message has a header and they span time."""
-    if not td.msgs or not all(hasattr(m, "header") for m in td.msgs):
+def _stamps(td: TopicScan) -> np.ndarray | None:
+    """The header stamps (s) of a topic's messages, for the types that begin with a header and when
+    they span time."""
+    if td.msgtype not in STAMPED or td.count < 2:
         return None
-    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in td.msgs])
-    return stamps if stamps.size > 1 and stamps[-1] > stamps[0] else None
+    stamps = header_stamps(td.raw)
+    return stamps if stamps[-1] > stamps[0] else None
 
 
 def _differ(a: float | None, b: float | None) -> bool:

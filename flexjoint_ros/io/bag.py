@@ -6,7 +6,8 @@
   Foxglove and PlotJuggler plot by name. Chunks close when
   they reach ``chunk_size`` bytes or ``flush_period`` seconds, and each closed
   chunk is flushed to the file, so after a SIGKILL all closed chunks survive.
-* :func:`read_bag` reads a bag into numpy arrays per topic for plotting.
+* :func:`read_bag` decodes a bag's messages with rosbags; :func:`scan_bag` reads them in bulk
+  for the report, which decodes the 1 kHz topics as arrays.
 * :func:`recover` rebuilds a complete bag from the intact chunks of one whose
   writer was killed (no summary, no ``metadata.yaml``).
 
@@ -27,6 +28,7 @@ from io import BytesIO
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
@@ -35,7 +37,16 @@ from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk
 from flexjoint_ros.errors import BagError, MessageError
 from flexjoint_ros.io.cdr import JOINT_STATE, MULTI_ARRAY, RowsToJointStates, typestore
 
-__all__ = ["BagWriter", "TopicData", "bag_directory", "messages_on_disk", "read_bag", "recover"]
+__all__ = [
+    "BagWriter",
+    "TopicData",
+    "TopicScan",
+    "bag_directory",
+    "messages_on_disk",
+    "read_bag",
+    "recover",
+    "scan_bag",
+]
 
 MAX_CHUNK = 1 << 20  # rosbags closes a chunk at 1 MiB itself
 
@@ -266,8 +277,9 @@ def _not_a_closed_bag(path: Path) -> str:
     return f"{path}: not a bag (no metadata.yaml and no .mcap file){hint}"
 
 
-def read_bag(path: str | Path, *, topics: Sequence[str] | None = None) -> dict[str, TopicData]:
-    """Decode a bag's messages (all topics, or ``topics``) with rosbags' Reader."""
+def _messages(path: str | Path, topics: Sequence[str] | None) -> Iterator[tuple[str, str, int, bytes]]:
+    """(topic, message type, log time ns, serialized message) of a closed bag, in log-time order;
+    each topic's type first as (topic, type, -1, b"") so that a topic without messages is seen too."""
     from rosbags.rosbag2 import Reader
     from rosbags.rosbag2.errors import ReaderError
 
@@ -279,20 +291,73 @@ def read_bag(path: str | Path, *, topics: Sequence[str] | None = None) -> dict[s
         path = path.parent  # the bag's own file: read the bag it belongs to
     if path.is_dir() and not (path / "metadata.yaml").exists():
         raise BagError(_not_a_closed_bag(path))
-    store = typestore()
-    out: dict[str, TopicData] = {}
     try:
         with Reader(path) as reader:
             conns = [c for c in reader.connections if topics is None or c.topic in topics]
             for c in conns:
-                out.setdefault(c.topic, TopicData(c.msgtype))
+                yield c.topic, c.msgtype, -1, b""
             for conn, ts, raw in reader.messages(connections=conns):
-                td = out[conn.topic]
-                td.t.append(ts * 1e-9)
-                td.msgs.append(store.deserialize_cdr(raw, conn.msgtype))
+                yield conn.topic, conn.msgtype, ts, raw
     except (ReaderError, OSError, ValueError, KeyError) as exc:
         msg = f"{path}: cannot read the bag: {exc}"
         raise BagError(msg) from None
+
+
+def read_bag(path: str | Path, *, topics: Sequence[str] | None = None) -> dict[str, TopicData]:
+    """Decode a bag's messages (all topics, or ``topics``) with rosbags' Reader and deserializer."""
+    store = typestore()
+    out: dict[str, TopicData] = {}
+    for topic, msgtype, ts, raw in _messages(path, topics):
+        td = out.setdefault(topic, TopicData(msgtype))
+        if ts < 0:
+            continue
+        td.t.append(ts * 1e-9)
+        try:
+            td.msgs.append(store.deserialize_cdr(raw, msgtype))
+        except (ValueError, KeyError, IndexError) as exc:
+            msg = f"{path}: cannot read the bag: a {msgtype} message on {topic}: {exc}"
+            raise BagError(msg) from None
+    return out
+
+
+@dataclass
+class TopicScan:
+    """One topic of a bag read in bulk: receive times, the serialized messages, and decoded ones
+    where asked for (:func:`scan_bag`)."""
+
+    msgtype: str
+    t: np.ndarray  # receive times, s
+    raw: list[bytes]
+    msgs: list[Any]
+
+    @property
+    def count(self) -> int:
+        return len(self.raw)
+
+
+def scan_bag(path: str | Path, *, decode: Sequence[str] = ()) -> dict[str, TopicScan]:
+    """Every topic's messages as serialized bytes with their receive times, in one pass; the topics
+    in ``decode`` also deserialized. A reader of a long run's 1 kHz topics decodes them in bulk
+    (:meth:`.cdr.JointStateCodec.decode_many`), not one message object at a time."""
+    times: dict[str, list[int]] = {}
+    raws: dict[str, list[bytes]] = {}
+    types: dict[str, str] = {}
+    for topic, msgtype, ts, raw in _messages(path, None):
+        if ts < 0:
+            types[topic] = msgtype
+            times[topic], raws[topic] = [], []
+            continue
+        times[topic].append(ts)
+        raws[topic].append(raw)
+    store = typestore()
+    out = {}
+    for topic, msgtype in types.items():
+        try:
+            msgs = [store.deserialize_cdr(r, msgtype) for r in raws[topic]] if topic in decode else []
+        except (ValueError, KeyError, IndexError) as exc:
+            msg = f"{path}: cannot read the bag: a {msgtype} message on {topic}: {exc}"
+            raise BagError(msg) from None
+        out[topic] = TopicScan(msgtype, np.asarray(times[topic], dtype=np.int64) * 1e-9, raws[topic], msgs)
     return out
 
 

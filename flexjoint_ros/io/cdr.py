@@ -24,6 +24,7 @@ import struct
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
 from flexjoint_ros.errors import MessageError
@@ -36,6 +37,7 @@ __all__ = [
     "encode_clock",
     "encode_diagnostics",
     "encode_float64",
+    "header_stamps",
     "typestore",
 ]
 
@@ -206,6 +208,36 @@ class JointStateCodec:
         msg = deserialize(data, JOINT_STATE)
         st = msg.header.stamp
         return st.sec * 1_000_000_000 + st.nanosec, list(msg.name), list(msg.position), list(msg.velocity)
+
+    def decode_many(self, raws: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray] | None:
+        """(stamps in s, positions as an ``(n, len(names))`` array) of many serialized
+        JointStates of this shape, decoded as one array; None if any is not of it. A stamp is
+        ``sec + nanosec * 1e-9``, the same double a message object's fields give."""
+        n = len(raws)
+        if any(len(r) < self.size for r in raws):
+            return None
+        rows = np.frombuffer(b"".join(r[: self.size] for r in raws), dtype=np.uint8).reshape(n, self.size)
+        for start, run in self._fixed:
+            if not (rows[:, start : start + len(run)] == np.frombuffer(run, dtype=np.uint8)).all():
+                return None
+        sec = rows[:, 4:8].copy().view("<i4")[:, 0].astype(np.float64)
+        nsec = rows[:, 8:12].copy().view("<u4")[:, 0].astype(np.float64)
+        positions = rows[:, self._pos_at : self._end].copy().view("<f8")
+        return sec + nsec * 1e-9, positions
+
+
+def header_stamps(raws: Sequence[bytes]) -> np.ndarray:
+    """The header stamps (s) of serialized messages whose first field is a std_msgs/Header
+    (JointState, DiagnosticArray): its sec and nanosec are the body's first 8 bytes."""
+    if not raws:
+        return np.zeros(0)
+    if any(len(r) < 12 for r in raws):
+        msg = "a message shorter than a header"
+        raise MessageError(msg)
+    head = np.frombuffer(b"".join(r[4:12] for r in raws), dtype=np.uint8).reshape(-1, 8)
+    sec = head[:, :4].copy().view("<i4")[:, 0].astype(np.float64)
+    nsec = head[:, 4:].copy().view("<u4")[:, 0].astype(np.float64)
+    return sec + nsec * 1e-9
 
 
 def decode_rows(data: bytes | memoryview) -> tuple[str, Any]:
