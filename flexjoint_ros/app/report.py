@@ -124,8 +124,8 @@ def _rows(td: TopicScan, labels: str) -> np.ndarray | None:
         msgs = [deserialize(r, JOINT_STATE) for r in td.raw]  # another shape: message by message
         if any(list(m.name) != names[1:] for m in msgs):
             return None
-        stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
-        return np.column_stack([stamps, np.array([m.position for m in msgs], dtype=np.float64)])
+        each = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
+        return np.column_stack([each, np.array([m.position for m in msgs], dtype=np.float64)])
     flat = [np.asarray(deserialize(r, td.msgtype).data, dtype=np.float64) for r in td.raw]
     if any(f.size % len(names) or not f.size for f in flat):
         return None
