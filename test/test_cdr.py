@@ -353,3 +353,51 @@ def test_one_joint_state_of_another_shape_sends_the_whole_batch_to_the_message_b
     good = serialize_message(JointState(name=names, position=[0.5, 0.25, 0.125]))
     assert JointStateCodec(names).decode_many([good, good]) is not None
     assert JointStateCodec(names).decode_many([good, serialize_message(odd), good]) is None
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_the_bulk_scan_of_a_bag_gives_each_topic_what_rosbags_reader_gives(tmp_path, compression, monkeypatch):
+    """scan_bag walks the MCAP records itself; rosbags' Reader is the independent reader. The
+    topics are written out of log-time order across topics, as the recorder's batches are."""
+    from rosbags.rosbag2 import Reader
+
+    from flexjoint_ros.io import bag as bag_module
+    from flexjoint_ros.io.bag import scan_bag
+
+    def no_fallback(path):
+        raise AssertionError(f"scan_bag left {path} to rosbags' reader")
+
+    monkeypatch.setattr(bag_module, "_scan_rosbags", no_fallback)
+
+    rows = np.column_stack([np.arange(300) * 1e-3, np.sin(np.arange(300.0))])
+    with BagWriter(tmp_path / "bag", compression=compression, chunk_size=2048, flush_period=1e9) as bag:
+        bag.add_topic("/motor_voltage", "std_msgs/msg/Float64")
+        bag.add_topic("/plant/state", "std_msgs/msg/Float64MultiArray", first=_batch(rows[:10], "stamp,theta"))
+        for i in range(30):
+            for j in range(10):
+                bag.write("/motor_voltage", 10_000_000 * i + 1_000_000 * j + 500_000, encode_float64(i + j / 10))
+            bag.write("/plant/state", 10_000_000 * (i + 1), _batch(rows[10 * i : 10 * i + 10], "stamp,theta"))
+    scanned = scan_bag(tmp_path / "bag", decode=["/motor_voltage"])
+    with Reader(tmp_path / "bag") as reader:  # rosbags' own, in log-time order
+        theirs: dict[str, list] = {}
+        for conn, ts, raw in reader.messages():
+            theirs.setdefault(conn.topic, []).append((conn.msgtype, ts, bytes(raw)))
+    assert sorted(scanned) == sorted(theirs)
+    for topic, msgs in theirs.items():
+        got = scanned[topic]
+        assert {m[0] for m in msgs} == {got.msgtype}
+        np.testing.assert_array_equal(got.t, [m[1] * 1e-9 for m in msgs])
+        assert [bytes(r) for r in got.raw] == [m[2] for m in msgs]
+    read = read_bag(tmp_path / "bag")
+    assert [m.data for m in scanned["/motor_voltage"].msgs] == [m.data for m in read["/motor_voltage"].msgs]
+    np.testing.assert_array_equal([m.position[0] for m in read["/plant/state"].msgs], rows[:, 1])
+
+
+def test_a_killed_recording_is_refused_by_the_bulk_scan_as_by_the_reader(tmp_path):
+    from flexjoint_ros.errors import BagError
+    from flexjoint_ros.io.bag import scan_bag
+
+    _three_topic_bag(tmp_path / "bag", "none")
+    (tmp_path / "bag" / "metadata.yaml").unlink()
+    with pytest.raises(BagError, match=r"no metadata\.yaml: the recorder did not close the bag"):
+        scan_bag(tmp_path / "bag")

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,11 +28,20 @@ from flexjoint_ros.app.report import (
     true_tip,
 )
 
-__all__ = ["FIGURES", "plot_run"]
+__all__ = ["FIGURES", "FigureWorkers", "envelope", "plot_control", "plot_run", "plot_states", "plot_tracking"]
 
 #: The files plot_run writes.
 FIGURES = ("tracking.png", "states.png", "control.png")
 
+
+#: Points per drawn line: about what a figure 10 inches wide at 90 dpi shows, twice over. A
+#: longer line is drawn as its envelope (:func:`envelope`), which a screen cannot tell apart.
+POINTS = 2000
+
+#: Fixed margins, not a layout engine: constrained layout measured every text of a figure once
+#: more before drawing it, 40 % of the figures' time; these fit the texts the figures hold
+#: (test_figures.py reviews that every text stays on the canvas).
+MARGINS = {"left": 0.08, "right": 0.98, "bottom": 0.07, "top": 0.9, "hspace": 0.28}
 
 #: Moving windows (samples at 1 kHz): chatter's mean and band, and the states' mean.
 CHATTER_WINDOW = 50
@@ -50,28 +61,70 @@ def moving(y: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     )
 
 
+def _bins(n: int, points: int) -> int:
+    """Samples per bin so that ``n`` samples make at most ``points // 2`` bins (1: no decimation)."""
+    return 1 if n <= points else -(-n // (points // 2))
+
+
+def envelope(t: np.ndarray, y: np.ndarray, points: int = POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """At most about ``points`` of the samples (t, y), keeping each bin's smallest and largest in
+    time order: the line drawn through them has the original's envelope and every extreme."""
+    y = np.asarray(y)
+    k = _bins(y.size, points)
+    if k == 1:
+        return np.asarray(t), y
+    m = y.size // k * k
+    starts = np.arange(0, m, k)
+    bins = y[:m].reshape(-1, k)
+    keep = np.unique(np.concatenate([starts + bins.argmin(axis=1), starts + bins.argmax(axis=1), np.arange(m, y.size)]))
+    return np.asarray(t)[keep], y[keep]
+
+
+def _band(t: np.ndarray, lo: np.ndarray, hi: np.ndarray, points: int = POINTS) -> tuple[np.ndarray, ...]:
+    """A band (lo, hi) at most ``points // 2`` wide: each bin's lowest lo and highest hi at its start."""
+    k = _bins(lo.size, points)
+    if k == 1:
+        return t, lo, hi
+    starts = np.arange(0, lo.size, k)
+    return t[starts], np.minimum.reduceat(lo, starts), np.maximum.reduceat(hi, starts)
+
+
+def _changes(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A piecewise-constant signal by its changes (and its ends): the same steps, drawn "post"."""
+    keep = np.flatnonzero(np.concatenate([[True], y[1:] != y[:-1]]))
+    if keep[-1] != y.size - 1:
+        keep = np.append(keep, y.size - 1)
+    return t[keep], y[keep]
+
+
+def _line(ax, t: np.ndarray, y: np.ndarray, *args, **kwargs):
+    return ax.plot(*envelope(t, y), *args, **kwargs)
+
+
+def _fill(ax, t: np.ndarray, lo: np.ndarray, hi: np.ndarray, **kwargs):
+    return ax.fill_between(*_band(t, lo, hi), **kwargs)
+
+
 def _chatter(ax, t: np.ndarray, y: np.ndarray, n: int, what: str) -> None:
     """A 1 kHz chattering signal as its moving mean inside its moving min-max band."""
     mean, lo, hi = moving(y, n)
-    ax.fill_between(t, lo, hi, color="tab:blue", alpha=0.25, lw=0, label=f"{what}: band over {n} ms")
-    ax.plot(t, mean, lw=1.0, color="tab:blue", label=f"{what}: mean over {n} ms")
+    _fill(ax, t, lo, hi, color="tab:blue", alpha=0.25, lw=0, label=f"{what}: band over {n} ms")
+    _line(ax, t, mean, lw=1.0, color="tab:blue", label=f"{what}: mean over {n} ms")
 
 
-def plot_run(run: RunData, out: Path) -> list[Path]:
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from flexjoint_ros.core.model import QuanserParams, phase_model, phase_transform
+    return plt
 
-    out.mkdir(parents=True, exist_ok=True)
-    summary = summarize(run)
-    it = run.internals
-    t0 = it[0, I_STAMP]
-    t = it[:, I_STAMP] - t0
+
+def _marker(run: RunData):
+    """Each live gain change as a dotted line with its value, on a panel of time since the first step."""
+    t0 = run.internals[0, I_STAMP]
     events = [(s - t0, n, v) for s, n, v in run.gain_events]
-    name = run.path.parent.name if run.path.name == "bag" else run.path.name
 
     def mark(ax):
         for s, n, v in events:
@@ -80,18 +133,38 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
                 f"{n}={v:g}", (s, 1.0), xycoords=("data", "axes fraction"), fontsize=7, color="r", va="top", rotation=90
             )
 
-    paths = []
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6.4), sharex=True, layout="constrained")
+    return mark
+
+
+def _name(run: RunData) -> str:
+    return run.path.parent.name if run.path.name == "bag" else run.path.name
+
+
+def plot_run(run: RunData, out: Path) -> list[Path]:
+    """The three figures of a run, drawn here one after the other (:class:`FigureWorkers` draws them side by side)."""
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarize(run)
+    return [draw(run, summary, out) for draw in DRAWERS]
+
+
+def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
+    """tracking.png: the tip, y_m and the set-point, and the tracking error."""
+    plt = _pyplot()
+    it = run.internals
+    t0 = it[0, I_STAMP]
+    t = it[:, I_STAMP] - t0
+    mark, name = _marker(run), _name(run)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.4), sharex=True, gridspec_kw=MARGINS)
     ax = axes[0]
-    ax.plot(t, it[:, I_Z][:, 0], label="tip angle y (encoders)")
+    _line(ax, t, it[:, I_Z][:, 0], label="tip angle y (encoders)")
     true_t = tip_now = None
     if run.state is not None:
         true_t, tip_now = run.state[:, S_STAMP] - t0, run.state[:, S_THETA] + run.state[:, S_ALPHA]
-        ax.plot(true_t, tip_now, lw=0.8, label="tip angle y (true)")
-    ax.plot(t, it[:, I_ZM][:, 0], "--", label="reference model $y_m$")
+        _line(ax, true_t, tip_now, lw=0.8, label="tip angle y (true)")
+    _line(ax, t, it[:, I_ZM][:, 0], "--", label="reference model $y_m$")
     title = "tip angle"
     if (run.controller or {}).get("reference_model") in ("unit_dc", "courseware", "poles"):  # u_m: a tip angle
-        ax.step(t, it[:, I_UM], where="post", color="k", lw=0.8, ls=":", label="set-point $u_m$")
+        ax.step(*_changes(t, it[:, I_UM]), where="post", color="k", lw=0.8, ls=":", label="set-point $u_m$")
         rad, frac, at = (summary[k] for k in ("tip_past_set_point_rad", "tip_past_set_point_fraction",
                                                "tip_past_set_point_at_s"))  # fmt: skip
         if rad is not None:  # the summary's figure (a true state joined on the stamps)
@@ -103,11 +176,11 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     ax.set_ylabel("tip angle (rad)")
     ax.legend(loc="best", fontsize=8)
     mark(ax)
-    axes[1].plot(t, it[:, I_ERR], lw=0.8, label="y from the encoders (what the controller sees)")
+    _line(axes[1], t, it[:, I_ERR], lw=0.8, label="y from the encoders (what the controller sees)")
     joined_tip = true_tip(run)
     if joined_tip is not None:  # the summary's RMS is of this one
         rows, tip = joined_tip
-        axes[1].plot(t[rows], tip - it[rows, I_ZM][:, 0], lw=0.8, label="y true (plant/state)")
+        _line(axes[1], t[rows], tip - it[rows, I_ZM][:, 0], lw=0.8, label="y true (plant/state)")
     axes[1].set_ylabel("$y - y_m$ (rad)")
     axes[1].set_xlabel("t (s)")
     rms, source = summary["rms_tracking_error"], summary["tracking_error_source"]
@@ -117,24 +190,34 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     for a in axes:
         a.grid(True, alpha=0.3)
     fig.suptitle(f"Tracking: {name}")
-    paths.append(out / "tracking.png")
-    fig.savefig(paths[-1], dpi=90)
+    path = out / "tracking.png"
+    fig.savefig(path, dpi=90)
     plt.close(fig)
+    return path
 
+
+def plot_states(run: RunData, summary: dict, out: Path) -> Path:
+    """states.png: each phase variable's mean and band against the reference model."""
+    from flexjoint_ros.core.model import QuanserParams, phase_transform
+
+    plt = _pyplot()
+    it = run.internals
+    t = it[:, I_STAMP] - it[0, I_STAMP]
+    mark, name = _marker(run), _name(run)
     # z3, z4 come from encoder counts through T and the filtered derivative: at 1 kHz
     # their quantisation swamps the comparison, so each panel shows the moving mean
     # against the model, the raw estimate as a band, and what one encoder count is worth.
     T = phase_transform(QuanserParams())
     counts = int((run.diagnostics or {}).get("counts_per_rev", 4096) or 4096)
     q = 2 * np.pi / counts
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7.4), sharex=True, layout="constrained")
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.4), sharex=True, gridspec_kw={**MARGINS, "wspace": 0.22})
     units = ["rad", "rad/s", "rad/s$^2$", "rad/s$^3$"]
     for i, ax in enumerate(axes.flat):
         z = it[:, I_Z][:, i]
         mean, lo, hi = moving(z, STATE_WINDOW)
-        ax.fill_between(t, lo, hi, color="tab:blue", alpha=0.2, lw=0, label=f"estimate: band over {STATE_WINDOW} ms")
-        ax.plot(t, mean, lw=0.9, color="tab:blue", label=f"estimate: mean over {STATE_WINDOW} ms")
-        ax.plot(t, it[:, I_ZM][:, i], "--", color="tab:orange", label="reference model")
+        _fill(ax, t, lo, hi, color="tab:blue", alpha=0.2, lw=0, label=f"estimate: band over {STATE_WINDOW} ms")
+        _line(ax, t, mean, lw=0.9, color="tab:blue", label=f"estimate: mean over {STATE_WINDOW} ms")
+        _line(ax, t, it[:, I_ZM][:, i], "--", color="tab:orange", label="reference model")
         ax.set_ylabel(f"$z_{i + 1}$ ({units[i]})")
         step = q * max(abs(T[i, 0]), abs(T[i, 1]))
         where = (f"one encoder count moves $z_{i + 1}$ by {step:.2g} {units[i]}" if step > 0
@@ -146,14 +229,25 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
     for ax in axes[1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(f"Phase-variable states against the reference model: {name}")
-    paths.append(out / "states.png")
-    fig.savefig(paths[-1], dpi=90)
+    path = out / "states.png"
+    fig.savefig(path, dpi=90)
     plt.close(fig)
+    return path
 
+
+def plot_control(run: RunData, summary: dict, out: Path) -> Path:
+    """control.png: commanded, applied and asked voltage; sigma/b4 and the UDE's estimate."""
+    from flexjoint_ros.core.model import QuanserParams, phase_model
+
+    plt = _pyplot()
+    it = run.internals
+    t0 = it[0, I_STAMP]
+    t = it[:, I_STAMP] - t0
+    mark, name = _marker(run), _name(run)
     limit = summary["voltage_limit"]
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8.4), sharex=True, layout="constrained")
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8.4), sharex=True, gridspec_kw=MARGINS)
     if np.any(it[:, I_URAW] != it[:, I_U]):
-        axes[0].plot(t, it[:, I_URAW], lw=0.6, color="0.6", label="asked by the law (before the limit)")
+        _line(axes[0], t, it[:, I_URAW], lw=0.6, color="0.6", label="asked by the law (before the limit)")
     if run.state is not None:
         # drawn first, wide and pale: the commanded line on top stays visible inside it. A
         # plant/state row holds the voltage applied over the sample that led to it: drawn
@@ -167,8 +261,8 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
         if joined is not None:
             rows, on = joined
             label += f": at most {np.max(np.abs(on - it[rows, I_U])):.2g} V from commanded"
-        axes[0].plot(over - t0, applied, lw=3.0, alpha=0.35, color="tab:orange", label=label)
-    axes[0].plot(t, it[:, I_U], lw=0.8, color="tab:blue", label="commanded")
+        _line(axes[0], over - t0, applied, lw=3.0, alpha=0.35, color="tab:orange", label=label)
+    _line(axes[0], t, it[:, I_U], lw=0.8, color="tab:blue", label="commanded")
     for sgn in (1, -1):
         axes[0].axhline(sgn * limit, color="r", ls=":", lw=1, label="limit" if sgn > 0 else None)
     axes[0].set_ylabel("u (V)")
@@ -191,7 +285,69 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
         ax.grid(True, alpha=0.3)
         mark(ax)
     fig.suptitle(f"Control voltage, sliding variable and UDE estimate: {name}")
-    paths.append(out / "control.png")
-    fig.savefig(paths[-1], dpi=90)
+    path = out / "control.png"
+    fig.savefig(path, dpi=90)
     plt.close(fig)
-    return paths
+    return path
+
+
+#: The figures in the order of :data:`FIGURES`.
+DRAWERS = (plot_tracking, plot_states, plot_control)
+
+
+def _warm() -> None:
+    """A worker's start: matplotlib imported, and its fonts and mathtext parser loaded by a small
+    figure drawn once (a first figure pays about half a second for them), before there is anything
+    to draw."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(2, 2), gridspec_kw=MARGINS)
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="$y_m$")
+    ax.set_ylabel(r"$\sigma / b_4$ (rad/s$^3$)")
+    ax.legend(loc="best", fontsize=8)
+    fig.canvas.draw()
+    plt.close(fig)
+
+
+def _ready() -> bool:
+    return True
+
+
+class FigureWorkers:
+    """Processes that draw a run's three figures side by side, one figure each.
+
+    Started before they are needed (``flexjoint run`` starts them with the nodes, ``flexjoint
+    plot`` before it reads the bag), each has imported matplotlib by the time there is a run to
+    draw, and the three figures take the time of the slowest instead of their sum. Spawned, not
+    forked: the run's own process holds rclpy's threads. A pool that cannot start or loses a
+    worker leaves the figures to this process, drawn one after the other.
+    """
+
+    def __init__(self, workers: int = 3) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_warm)
+        for _ in range(workers):  # start them now, not at the first figure
+            self._pool.submit(_ready)
+
+    def plot_run(self, run: RunData, out: Path) -> list[Path]:
+        """:func:`plot_run`, each figure in a worker of its own."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        out.mkdir(parents=True, exist_ok=True)
+        summary = summarize(run)
+        light = replace(run, topics={})  # the figures need the arrays, not the bag's messages
+        try:
+            futures = [self._pool.submit(draw, light, summary, out) for draw in DRAWERS]
+            return [f.result() for f in futures]
+        except BrokenProcessPool:
+            return [draw(run, summary, out) for draw in DRAWERS]
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> FigureWorkers:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

@@ -320,6 +320,10 @@ def read_bag(path: str | Path, *, topics: Sequence[str] | None = None) -> dict[s
     return out
 
 
+#: A serialized message: bytes, or a view into the file it was read from.
+Raw = bytes | memoryview
+
+
 @dataclass
 class TopicScan:
     """One topic of a bag read in bulk: receive times, the serialized messages, and decoded ones
@@ -327,7 +331,7 @@ class TopicScan:
 
     msgtype: str
     t: np.ndarray  # receive times, s
-    raw: list[bytes]
+    raw: list[Raw]
     msgs: list[Any]
 
     @property
@@ -335,20 +339,112 @@ class TopicScan:
         return len(self.raw)
 
 
-def scan_bag(path: str | Path, *, decode: Sequence[str] = ()) -> dict[str, TopicScan]:
-    """Every topic's messages as serialized bytes with their receive times, in one pass; the topics
-    in ``decode`` also deserialized. A reader of a long run's 1 kHz topics decodes them in bulk
-    (:meth:`.cdr.JointStateCodec.decode_many`), not one message object at a time."""
-    times: dict[str, list[int]] = {}
-    raws: dict[str, list[bytes]] = {}
-    types: dict[str, str] = {}
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_RECORD = struct.Struct("<BQ")
+_MESSAGE = struct.Struct("<HIQQ")
+_CHUNK = struct.Struct("<QQQI")
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_DATA_END = 0x03, 0x04, 0x05, 0x06, 0x0F
+
+
+def _read_string(buf: bytes | memoryview, at: int) -> tuple[str, int]:
+    """An MCAP string at ``at``: (its text, the offset after it)."""
+    n = _U32.unpack_from(buf, at)[0]
+    return bytes(buf[at + 4 : at + 4 + n]).decode(), at + 4 + n
+
+
+class _Unreadable(Exception):
+    """A file the scanner leaves to rosbags' reader (another compression, an unexpected record)."""
+
+
+def _scan_mcap(path: Path, out: dict[str, tuple[str, list[int], list[Raw]]]) -> None:
+    """The messages of one closed MCAP file by topic, in write order: its records walked with
+    ``struct``, at a tenth of what a reader building a message object per record takes (rosbags'
+    and the mcap library's readers spend 7-10 us a message on the records alone)."""
+    data = memoryview(path.read_bytes())  # messages are views of it, not copies
+    if data[:8] != _MCAP_MAGIC or data[-8:] != _MCAP_MAGIC:
+        raise _Unreadable(f"{path.name}: not a closed MCAP file")
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, list[int], list[Raw]]] = {}
+
+    def walk(buf: bytes | memoryview, at: int, end: int) -> bool:
+        while at < end:
+            op, n = _RECORD.unpack_from(buf, at)
+            body = at + 9
+            at = body + n
+            if op == OP_MESSAGE:
+                cid, _seq, log_time, _pub = _MESSAGE.unpack_from(buf, body)
+                _, times, raws = channels[cid]
+                times.append(log_time)
+                raws.append(buf[body + 22 : at])
+            elif op == OP_CHUNK:
+                _start, _end, size, _crc = _CHUNK.unpack_from(buf, body)
+                compression, k = _read_string(buf, body + 28)
+                length = _U64.unpack_from(buf, k)[0]
+                records = buf[k + 8 : k + 8 + length]
+                if compression == "zstd":
+                    import zstandard
+
+                    plain = zstandard.ZstdDecompressor().decompress(bytes(records), max_output_size=size)
+                    records = memoryview(plain)
+                elif compression:
+                    raise _Unreadable(f"{path.name}: {compression} chunks")
+                walk(records, 0, len(records))
+            elif op == OP_SCHEMA:
+                sid = _U16.unpack_from(buf, body)[0]
+                schemas[sid] = _read_string(buf, body + 2)[0]
+            elif op == OP_CHANNEL:
+                cid, sid = struct.unpack_from("<HH", buf, body)
+                topic = _read_string(buf, body + 4)[0]
+                msgtype = schemas.get(sid)
+                if msgtype is None:
+                    raise _Unreadable(f"{path.name}: channel {topic} before its schema")
+                entry = out.setdefault(topic, (msgtype, [], []))
+                channels[cid] = entry
+            elif op == OP_DATA_END:
+                return True
+        return False
+
+    try:
+        walk(data, 8, len(data) - 8)
+    except (struct.error, KeyError, UnicodeDecodeError) as exc:
+        raise _Unreadable(f"{path.name}: {exc!r}") from None
+
+
+def _scan_rosbags(path: str | Path) -> dict[str, tuple[str, list[int], list[Raw]]]:
+    out: dict[str, tuple[str, list[int], list[Raw]]] = {}
     for topic, msgtype, ts, raw in _messages(path, None):
-        if ts < 0:
-            types[topic] = msgtype
-            times[topic], raws[topic] = [], []
-            continue
-        times[topic].append(ts)
-        raws[topic].append(raw)
+        entry = out.setdefault(topic, (msgtype, [], []))
+        if ts >= 0:
+            entry[1].append(ts)
+            entry[2].append(raw)
+    return out
+
+
+def scan_bag(path: str | Path, *, decode: Sequence[str] = ()) -> dict[str, TopicScan]:
+    """Every topic's messages as serialized bytes with their receive times (each topic in log-time
+    order); the topics in ``decode`` also deserialized. For a long run's 1 kHz topics, read in bulk
+    and decoded as arrays (:meth:`.cdr.JointStateCodec.decode_many`) by the report.
+
+    A bag of MCAP files, uncompressed or zstd, is walked record by record (:func:`_scan_mcap`);
+    anything else, and any file that walk does not understand, is read by rosbags' reader, which
+    also gives every error its message."""
+    bag = Path(path)
+    if bag.is_file() and bag.suffix == ".mcap":
+        bag = bag.parent
+    found: dict[str, tuple[str, list[int], list[Raw]]] = {}
+    walked = (bag / "metadata.yaml").exists() and bool(files := _mcap_files(bag))
+    if walked:
+        try:
+            for f in files:
+                _scan_mcap(f, found)
+        except (_Unreadable, OSError):
+            walked = False
+    if not walked:
+        found = _scan_rosbags(path)
+    types = {topic: msgtype for topic, (msgtype, _, _) in found.items()}
+    times = {topic: ts for topic, (_, ts, _) in found.items()}
+    raws = {topic: rs for topic, (_, _, rs) in found.items()}
     store = typestore()
     out = {}
     for topic, msgtype in types.items():
@@ -357,7 +453,12 @@ def scan_bag(path: str | Path, *, decode: Sequence[str] = ()) -> dict[str, Topic
         except (ValueError, KeyError, IndexError) as exc:
             msg = f"{path}: cannot read the bag: a {msgtype} message on {topic}: {exc}"
             raise BagError(msg) from None
-        out[topic] = TopicScan(msgtype, np.asarray(times[topic], dtype=np.int64) * 1e-9, raws[topic], msgs)
+        stamp = np.asarray(times[topic], dtype=np.int64)
+        order = np.argsort(stamp, kind="stable")  # the writer's order; rosbags' reader sorts by log time
+        if (order != np.arange(order.size)).any():
+            stamp, raws[topic] = stamp[order], [raws[topic][i] for i in order]
+            msgs = [msgs[i] for i in order] if msgs else msgs
+        out[topic] = TopicScan(msgtype, stamp * 1e-9, raws[topic], msgs)
     return out
 
 

@@ -209,7 +209,7 @@ class JointStateCodec:
         st = msg.header.stamp
         return st.sec * 1_000_000_000 + st.nanosec, list(msg.name), list(msg.position), list(msg.velocity)
 
-    def decode_many(self, raws: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray] | None:
+    def decode_many(self, raws: Sequence[bytes | memoryview]) -> tuple[np.ndarray, np.ndarray] | None:
         """(stamps in s, positions as an ``(n, len(names))`` array) of many serialized
         JointStates of this shape, decoded as one array; None if any is not of it. A stamp is
         ``sec + nanosec * 1e-9``, the same double a message object's fields give."""
@@ -226,7 +226,7 @@ class JointStateCodec:
         return sec + nsec * 1e-9, positions
 
 
-def header_stamps(raws: Sequence[bytes]) -> np.ndarray:
+def header_stamps(raws: Sequence[bytes | memoryview]) -> np.ndarray:
     """The header stamps (s) of serialized messages whose first field is a std_msgs/Header
     (JointState, DiagnosticArray): its sec and nanosec are the body's first 8 bytes."""
     if not raws:
