@@ -1,14 +1,15 @@
 """What a user waits for after the loop: the report and the figures of a 20 s run, beside an
 earlier revision's. Prints figures.
 
-    .venv/bin/python benchmarks/bench_report.py [--against REV] [--repeats 5] [--duration 20]
+    .venv/bin/python benchmarks/bench_report.py [--against REV] [--repeats 3] [--duration 20]
 
-Records one run of the main job (``flexjoint run --rtf 0 --no-plots``, the shipped config), then
-reads its bag as ``flexjoint run`` does after the loop: the report's and the figures' imports,
-``load_run``, ``summarize``, ``format_summary`` and ``plot_run``, each time in a fresh process,
-alternating this checkout with the package at ``REV`` (default e398243, before the bulk reader,
-the envelopes and the fixed margins; a ``git worktree`` in a temporary folder, first on
-PYTHONPATH). Prints each run's seconds, split into reading the bag and drawing, and the medians.
+Runs the main job (``flexjoint run --duration 20``, the shipped config, paced lockstep) with its
+figures and with ``--no-plots``, alternated, from this checkout and from the package at ``REV``
+(default e398243, before the bulk reader, the envelopes, the fixed margins and the figure
+workers; a ``git worktree`` in a temporary folder, first on PYTHONPATH). Each run's wait after
+the loop is timed from outside, as a user sees it: from the "running" line, plus the loop's own
+wall time from the pace line, to the process's exit. The figures' cost is the median wait with
+them minus without; the target is the report and figures within 1.5 s of the loop's end.
 """
 
 from __future__ import annotations
@@ -16,81 +17,76 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent.parent
-REPORT = """
-import json, sys, time
-from pathlib import Path
-t0 = time.perf_counter()
-from flexjoint_ros.app.figures import plot_run
-from flexjoint_ros.app.report import format_summary, load_run, summarize
-run = load_run(sys.argv[1])
-text = format_summary(summarize(run))
-t1 = time.perf_counter()
-plot_run(run, Path(sys.argv[2]))
-t2 = time.perf_counter()
-print(json.dumps({"read": t1 - t0, "draw": t2 - t1, "total": t2 - t0}))
-"""
+RUN = "import sys; from flexjoint_ros.app.cli import main; sys.exit(main(sys.argv[1:]))"
+PACE = re.compile(r"pace\s+\S+ s simulated in ([\d.]+) s")
 
 
-def timed(tree: Path, bag: Path, out: Path) -> dict[str, float]:
+def one_run(tree: Path, out: Path, duration: float, plots: bool) -> dict[str, float | None]:
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    done = subprocess.run(
-        [sys.executable, "-c", REPORT, str(bag), str(out)],
-        cwd=tree,
-        env=env,
-        check=True,
-        capture_output=True,
-        text=True,
-    )
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    cmd = [sys.executable, "-c", RUN, "run", "--duration", f"{duration:g}", "--out", str(out)]
+    cmd += [] if plots else ["--no-plots"]
+    proc = subprocess.Popen(cmd, cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    running = loop = None
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if running is None and "; running" in line:
+            running = time.perf_counter()
+        if (m := PACE.search(line)) is not None:
+            loop = float(m.group(1))
+    proc.wait()
+    end = time.perf_counter()
+    if proc.returncode != 0 or running is None or loop is None:
+        raise SystemExit(f"{cmd} failed (exit {proc.returncode})")
+    summary = json.loads((out / "summary.json").read_text())
+    return {"wait": end - running - loop, "report": summary.get("report_s"), "nodes_up": summary["nodes_up_s"]}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--against", default="e398243", help="the earlier revision (default e398243)")
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--duration", type=float, default=20.0, help="the recorded run's length, s (default 20)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=20.0, help="each run's length, s (default 20)")
     args = ap.parse_args()
-    flexjoint = Path(sys.executable).with_name("flexjoint")
+    waits: dict[tuple[str, bool], list[dict[str, float | None]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        run = Path(tmp) / "run"
-        subprocess.run(
-            [str(flexjoint), "run", "--rtf", "0", "--no-plots", "--quiet", "--duration", f"{args.duration:g}",
-             "--out", str(run)],
-            check=True,
-        )  # fmt: skip
         old = Path(tmp) / "old"
         subprocess.run(["git", "-C", str(HERE), "worktree", "add", "--detach", str(old), args.against],
                        check=True, capture_output=True)  # fmt: skip
-        times: dict[str, list[dict[str, float]]] = {"this checkout": [], args.against: []}
+        trees = (("this checkout", HERE), (args.against, old))
         try:
-            print(f"bench_report: the report and figures of a {args.duration:g} s run's bag, {args.repeats} times each")
+            print(f"bench_report: the wait after a {args.duration:g} s run's loop, {args.repeats} runs each")
             for i in range(args.repeats):
-                for name, tree in (("this checkout", HERE), (args.against, old)):
-                    t = timed(tree, run / "bag", Path(tmp) / f"fig_{i}_{name.replace(' ', '_')}")
-                    times[name].append(t)
-                    print(
-                        f"  run {i + 1}: {name:<14} {t['total']:5.2f} s (reading and summary {t['read']:.2f} s, "
-                        f"figures {t['draw']:.2f} s)",
-                        flush=True,
-                    )
+                for name, tree in trees:
+                    for plots in (True, False):
+                        out = Path(tmp) / f"run_{i}_{name.replace(' ', '_')}_{plots}"
+                        t = one_run(tree, out, args.duration, plots)
+                        waits.setdefault((name, plots), []).append(t)
+                        report = f", report and figures {t['report']:.2f} s" if t["report"] is not None else ""
+                        what = "with figures" if plots else "--no-plots  "
+                        print(
+                            f"  run {i + 1}: {name:<14} {what} waited {t['wait']:5.2f} s after the loop{report} "
+                            f"(nodes up {t['nodes_up']:.2f} s)",
+                            flush=True,
+                        )
         finally:
             subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force", str(old)], check=False)
-    med = {
-        name: {k: statistics.median(t[k] for t in v) for k in ("read", "draw", "total")} for name, v in times.items()
-    }
-    new, prev = med["this checkout"], med[args.against]
-    print(
-        f"median: this checkout {new['total']:.2f} s (reading {new['read']:.2f}, figures {new['draw']:.2f}), "
-        f"{args.against} {prev['total']:.2f} s (reading {prev['read']:.2f}, figures {prev['draw']:.2f}): "
-        f"{new['total'] / prev['total']:.2f} x; target <= 1.5 s"
-    )
+    for name, _tree in trees:
+        with_, without = (statistics.median(float(t["wait"] or 0) for t in waits[(name, p)]) for p in (True, False))
+        reports = [t["report"] for t in waits[(name, True)] if t["report"] is not None]
+        rep = f"; report and figures, median {statistics.median(reports):.2f} s (target <= 1.5)" if reports else ""
+        print(
+            f"median {name}: waited {with_:.2f} s with figures, {without:.2f} s without: "
+            f"the figures cost {with_ - without:.2f} s{rep}"
+        )
     return 0
 
 

@@ -217,3 +217,20 @@ def test_the_states_figure_marks_what_one_encoder_count_is_worth(tmp_path, saved
     mean, lo, hi = moving(y, 3)  # centred, three samples
     assert list(lo) == [0.0] * 6 and list(hi) == [1.0] * 6
     assert mean[1] == pytest.approx(1 / 3) and mean[2] == pytest.approx(2 / 3)
+
+
+@pytest.mark.slow
+def test_the_figure_workers_draw_the_same_pictures_as_this_process_and_survive_a_dead_worker(tmp_path):
+    """Side by side in three processes or one after the other here: the same PNG bytes. A worker
+    killed before it draws leaves its figure to this process."""
+    run = _run()
+    here = figures.plot_run(run, tmp_path / "here")
+    with figures.FigureWorkers() as workers:
+        there = workers.plot_run(run, tmp_path / "workers")
+    assert [p.name for p in there] == list(figures.FIGURES)
+    assert [p.read_bytes() for p in there] == [p.read_bytes() for p in here]
+    with figures.FigureWorkers(workers=2) as workers:
+        workers._procs[0].kill()
+        workers._procs[0].join()
+        again = workers.plot_run(run, tmp_path / "one_dead")
+    assert [p.read_bytes() for p in again] == [p.read_bytes() for p in here]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -296,9 +298,12 @@ DRAWERS = (plot_tracking, plot_states, plot_control)
 
 
 def _warm() -> None:
-    """A worker's start: matplotlib imported, and its fonts and mathtext parser loaded by a small
-    figure drawn once (a first figure pays about half a second for them), before there is anything
-    to draw."""
+    """A worker's start: at the lowest priority, so that it takes only what the loop leaves idle
+    (after the loop nothing else runs: the figures lose nothing by it); matplotlib imported, and
+    its fonts and mathtext parser loaded by a small figure drawn once (a first figure pays about
+    half a second for them), before there is anything to draw."""
+    with contextlib.suppress(OSError):
+        os.nice(19)
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(2, 2), gridspec_kw=MARGINS)
     ax.plot([0.0, 1.0], [0.0, 1.0], label="$y_m$")
@@ -308,43 +313,68 @@ def _warm() -> None:
     plt.close(fig)
 
 
-def _ready() -> bool:
-    return True
+def _serve(tasks: Any, results: Any) -> None:
+    """A worker's loop: (index, drawer, arguments) in, (index, path) out; None for a figure that
+    raised, which the caller draws again itself, so that its error is raised where it is seen."""
+    _warm()
+    while (job := tasks.get()) is not None:
+        i, draw, args = job
+        try:
+            results.put((i, draw(*args)))
+        except Exception:
+            results.put((i, None))
 
 
 class FigureWorkers:
     """Processes that draw a run's three figures side by side, one figure each.
 
-    Started before they are needed (``flexjoint run`` starts them with the nodes, ``flexjoint
-    plot`` before it reads the bag), each has imported matplotlib by the time there is a run to
-    draw, and the three figures take the time of the slowest instead of their sum. Spawned, not
-    forked: the run's own process holds rclpy's threads. A pool that cannot start or loses a
-    worker leaves the figures to this process, drawn one after the other.
+    Started before they are needed (``flexjoint run`` starts them with the loop), each has imported
+    matplotlib by the time there is a run to draw, and the three figures take the time of the
+    slowest instead of their sum. Spawned, not forked: the run's own process holds rclpy's threads.
+    A figure that a worker did not draw (it died, or raised) is drawn by this process, so a failure
+    says what it is. Closing them terminates them: they hold nothing but a warm matplotlib.
     """
 
     def __init__(self, workers: int = 3) -> None:
         import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
 
-        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_warm)
-        for _ in range(workers):  # start them now, not at the first figure
-            self._pool.submit(_ready)
+        ctx = multiprocessing.get_context("spawn")
+        self._tasks, self._results = ctx.Queue(), ctx.Queue()
+        self._procs = [
+            ctx.Process(target=_serve, args=(self._tasks, self._results), daemon=True) for _ in range(workers)
+        ]
+        for proc in self._procs:
+            proc.start()
 
     def plot_run(self, run: RunData, out: Path) -> list[Path]:
         """:func:`plot_run`, each figure in a worker of its own."""
-        from concurrent.futures.process import BrokenProcessPool
+        import queue
 
         out.mkdir(parents=True, exist_ok=True)
         summary = summarize(run)
         light = replace(run, topics={})  # the figures need the arrays, not the bag's messages
-        try:
-            futures = [self._pool.submit(draw, light, summary, out) for draw in DRAWERS]
-            return [f.result() for f in futures]
-        except BrokenProcessPool:
-            return [draw(run, summary, out) for draw in DRAWERS]
+        for i, draw in enumerate(DRAWERS):
+            self._tasks.put((i, draw, (light, summary, out)))
+        paths: dict[int, Path | None] = {}
+        while len(paths) < len(DRAWERS):
+            try:
+                i, path = self._results.get(timeout=0.2)
+            except queue.Empty:
+                if all(p.is_alive() for p in self._procs):
+                    continue
+                break  # a worker died with a figure in hand: what is missing is drawn here
+            paths[i] = path
+        return [paths.get(i) or draw(run, summary, out) for i, draw in enumerate(DRAWERS)]
 
     def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        for proc in self._procs:
+            proc.terminate()
+        for proc in self._procs:
+            proc.join(timeout=5.0)
+        # Tasks a dead worker never took stay in the pipe: do not wait at exit to hand them over.
+        self._tasks.cancel_join_thread()
+        self._tasks.close()
+        self._results.close()
 
     def __enter__(self) -> FigureWorkers:
         return self

@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from flexjoint_ros.app import outdir
 from flexjoint_ros.app.runplan import RunPlan, default_params_file, plan_run
@@ -34,6 +34,9 @@ from flexjoint_ros.core.command import COMMAND_SHAPES
 from flexjoint_ros.core.sampled import LAWS
 from flexjoint_ros.errors import ParameterError, RunError
 from flexjoint_ros.runtime.status import plant_waiting_line
+
+if TYPE_CHECKING:
+    from flexjoint_ros.app.figures import FigureWorkers
 
 __all__ = ["RunError", "add_run_parser", "default_params_file", "final_counters", "run", "verify_done"]
 
@@ -127,6 +130,8 @@ class _Run:
     running: bool = False
     #: wall seconds from the start of the processes to the plant's start
     nodes_up_s: float | None = None
+    #: when the loop ended (time.monotonic()): the report says how long the user waited after it
+    loop_end: float = 0.0
 
     @property
     def logs(self) -> Path:
@@ -298,15 +303,24 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     failure: RunError | None = None
     monitor_cpu = 0.0
+    workers: FigureWorkers | None = None
     try:
         _start(r, args.startup_timeout)
         r.nodes_up_s = time.monotonic() - started
         say(f"  nodes up after {r.nodes_up_s:.1f} s; running")
+        # The figures' processes start with the loop, at the lowest priority, and import matplotlib
+        # while it runs: after it, the figures take the slowest one's drawing. Not beside a
+        # wall-clock loop, whose timing would count their start-up as the machine's load.
+        if plan.lockstep and not args.no_plots:
+            from flexjoint_ros.app.figures import FigureWorkers
+
+            workers = FigureWorkers()
         if plan.live:
             say(f"  live view: {r.monitor.ready['live'].get('url')} (Foxglove: Open connection; layout {LAYOUT})")
         monitor_cpu0, wall0 = _own_cpu(), time.monotonic()
         r.running = True
         _supervise(r, quiet=args.quiet, stall_timeout=args.stall_timeout)
+        r.loop_end = time.monotonic()
         r.running = False
         monitor_cpu = _own_cpu() - monitor_cpu0
         wall = time.monotonic() - wall0
@@ -316,9 +330,12 @@ def run(args: argparse.Namespace) -> int:
         failure = RunError("interrupted; the bag recorded so far is kept")
     finally:
         _stop(r)
+        if failure is not None and workers is not None:
+            workers.close()
     if failure is not None:
         raise _failed(r, failure)
-    return _report(r, args, monitor_cpu, wall, floor)
+    with workers if workers is not None else contextlib.nullcontext():
+        return _report(r, args, monitor_cpu, wall, floor, workers)
 
 
 def _recording_failure(r: _Run, plant: dict[str, Any]) -> str | None:
@@ -472,10 +489,18 @@ def _cpu_report(nodes: dict[str, dict[str, Any]], steps: int, monitor_cpu: float
     return cpu
 
 
-def _report(r: _Run, args: argparse.Namespace, monitor_cpu: float, wall: float, floor: dict[str, Any] | None) -> int:
+def _report(
+    r: _Run,
+    args: argparse.Namespace,
+    monitor_cpu: float,
+    wall: float,
+    floor: dict[str, Any] | None,
+    workers: FigureWorkers | None,
+) -> int:
     from flexjoint_ros.app.figures import plot_run
     from flexjoint_ros.app.report import format_summary, load_run, summarize
 
+    report_start = time.monotonic()
     plan, say, out, bag = r.plan, r.say, r.out, r.bag
     nodes = final_counters(r.logs)
     verify_done(r.logs, plan.expected_steps, nodes)
@@ -503,8 +528,14 @@ def _report(r: _Run, args: argparse.Namespace, monitor_cpu: float, wall: float, 
         rt, warning = real_time_report(plant, steps)
         rt["floor"] = floor
     summary["real_time"] = rt
-    figures = [] if args.no_plots else plot_run(data, out / "figures")
+    if args.no_plots:
+        figures = []
+    else:
+        figures = workers.plot_run(data, out / "figures") if workers is not None else plot_run(data, out / "figures")
     summary["figures"] = [str(p) for p in figures]
+    now = time.monotonic()
+    summary["after_loop_s"] = now - r.loop_end  # the nodes stopped, the bag read, the figures drawn
+    summary["report_s"] = now - report_start  # the bag read, the summary and the figures
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     say(format_summary(summary))
     p50, p99 = summary["latency_p50_s"], summary["latency_p99_s"]
