@@ -463,3 +463,33 @@ def test_the_links_damping_is_drawn_from_a_stream_of_its_own_and_changes_no_othe
     assert abs(b["Barm"].mean() - 0.004) < 1e-4  # uniform on [0.001, 0.007]
     with pytest.raises(ParameterError, match=r"parameter Barm: draws reach -0.001 N m s/rad, which is < 0"):
         MonteCarloStudy.from_spec({"parameters": {"Barm": {"dist": "uniform", "nominal": 0.002, "abs": 0.003}}})
+
+
+class _ClockedStudy:
+    """A study whose chunks cost ``fixed + per_run * n`` seconds of a fake clock."""
+
+    def __init__(self, runs: int, fixed: float, per_run: float, clock: list[float]) -> None:
+        self.runs, self.fixed, self.per_run, self.clock = runs, fixed, per_run, clock
+
+    def run_chunk(self, start: int, stop: int) -> dict:
+        self.clock[0] += self.fixed + self.per_run * (stop - start)
+        return {}
+
+
+def test_the_estimate_reads_a_chunks_fixed_and_per_run_cost_off_two_chunks_and_counts_rounds(monkeypatch):
+    """A chunk's fixed cost (its steps) does not shrink with the chunk; the estimate must not
+    spread it over the runs. Written out: 1000 runs in chunks of 300 on 2 workers are the rounds
+    (300, 300) and (300, 100), each as long as its longest chunk, at 10x the calibration's time."""
+    from flexjoint_ros.app import cluster
+
+    clock = [0.0]
+    monkeypatch.setattr(cluster.time, "perf_counter", lambda: clock[0])
+    short = _ClockedStudy(1000, fixed=0.05, per_run=0.0002, clock=clock)
+    est = cluster.estimate(short, calibrate=short, duration_ratio=10.0, workers=2, chunk=300, after_runs=5)
+    per_chunk = 10.0 * (0.05 + 0.0002 * 300)
+    assert est["chunks"] == 4
+    assert est["seconds_per_chunk"] == pytest.approx(per_chunk)
+    assert est["runs_seconds"] == pytest.approx(2 * per_chunk)
+    assert est["after_seconds"] == pytest.approx(10.0 * (0.05 + 0.0002 * 5))
+    line = cluster.format_estimate(est, "on 2 workers", elapsed=1.5, rest=est["after_seconds"] + 2.0)
+    assert f"about {1.5 + 2 * per_chunk + est['after_seconds'] + 2.0:.1f} s in all (1.5 s so far" in line

@@ -19,6 +19,7 @@ import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,8 +29,19 @@ from flexjoint_ros.core.montecarlo import METRICS, Study
 from flexjoint_ros.errors import ClusterError, ParameterError
 
 FloatArray = NDArray[np.float64]
+_IMPORTED = time.perf_counter()
 
-__all__ = ["Execution", "add_cluster_options", "chunk_bounds", "estimate", "execution_from_args", "run_study"]
+__all__ = [
+    "Execution",
+    "add_cluster_options",
+    "chunk_bounds",
+    "estimate",
+    "execution_from_args",
+    "format_estimate",
+    "run_study",
+    "since_process_start",
+    "started_workers",
+]
 
 #: The largest chunk by default: past about a thousand runs a batch is no faster per run.
 CHUNK_MAX = 1000
@@ -154,6 +166,27 @@ def _client(execution: Execution) -> Iterator[Any]:
         yield client
 
 
+@contextlib.contextmanager
+def started_workers(execution: Execution) -> Iterator[int]:
+    """The execution's workers started, as a study would start them (0: this process)."""
+    if execution.in_process:
+        yield 0
+        return
+    with _client(execution) as client:
+        yield _worker_count(client)
+
+
+def since_process_start() -> float:
+    """Wall seconds since this process started (Linux: /proc; elsewhere since this module's import),
+    so that an estimate of a whole command counts the interpreter's start and its imports too."""
+    try:
+        stat = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return max(0.0, uptime - int(stat[19]) / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return time.perf_counter() - _IMPORTED
+
+
 def _worker_count(client: Any) -> int:
     return max(1, len(client.scheduler_info(n_workers=-1).get("workers", {})))
 
@@ -263,37 +296,58 @@ def _distribute(
         submit()
 
 
-def estimate(study: Study, execution: Execution, *, calibrate: Study, duration_ratio: float) -> dict[str, Any]:
-    """How long the study should take: one chunk of ``calibrate`` (the same runs,
-    shorter) timed here, scaled to the study's duration and shared among the workers."""
-    workers = 1 if execution.in_process else execution.local_workers
-    if execution.scheduler is not None:
-        with _client(execution) as client:
-            workers = _worker_count(client)
-    chunk = execution.chunk_for(study.runs, workers)
-    size = min(chunk, calibrate.runs)
-    calibrate.run_chunk(0, min(size, 8))  # first call: imports and caches, not timed
-    t0 = time.perf_counter()
-    calibrate.run_chunk(0, size)
-    per_chunk = (time.perf_counter() - t0) * duration_ratio * (chunk / size)
-    chunks = math.ceil(study.runs / chunk)
-    rounds = math.ceil(chunks / workers)
+def estimate(
+    study: Study, *, calibrate: Study, duration_ratio: float, workers: int, chunk: int, after_runs: int = 0
+) -> dict[str, Any]:
+    """How long the study's runs should take on ``workers`` workers in chunks of ``chunk``.
+
+    A chunk costs a fixed part (its steps of numpy calls) and a part per run; both are read off
+    two chunks of ``calibrate`` (the same runs, shorter) timed here on one thread, as a worker
+    runs them, and scaled to the study's duration. ``after_runs``: runs simulated again here
+    afterwards (the worst runs, for a figure), at the full duration."""
+    from threadpoolctl import threadpool_limits
+
+    big = max(1, min(chunk, calibrate.runs))
+    small = max(1, min(big // 8, 32)) if big > 1 else 1
+    with threadpool_limits(limits=1):
+        calibrate.run_chunk(0, min(small, 8))  # first call: imports and caches, not timed
+        times = []
+        for n in (small, big):
+            t0 = time.perf_counter()
+            calibrate.run_chunk(0, n)
+            times.append(time.perf_counter() - t0)
+    per_run = max(0.0, (times[1] - times[0]) / (big - small)) if big > small else times[1] / big
+    fixed = max(0.0, times[1] - per_run * big)
+
+    def cost(n: int) -> float:
+        return duration_ratio * (fixed + per_run * n)
+
+    bounds = chunk_bounds(study.runs, chunk)
+    rounds = [bounds[i : i + workers] for i in range(0, len(bounds), max(1, workers))]
+    runs_s = sum(max(cost(b - a) for a, b in r) for r in rounds)
     return {
         "runs": study.runs,
         "chunk": chunk,
-        "chunks": chunks,
+        "chunks": len(bounds),
         "workers": workers,
-        "seconds_per_chunk": per_chunk,
-        "estimated_seconds": rounds * per_chunk,
-        "calibrated_on": size,
+        "seconds_per_chunk": cost(chunk),
+        "runs_seconds": runs_s,
+        "after_seconds": cost(after_runs) if after_runs else 0.0,
+        "calibrated_on": big,
     }
 
 
-def format_estimate(est: dict[str, Any], where: str) -> str:
-    secs = est["estimated_seconds"]
-    span = f"{secs / 3600:.2f} h" if secs >= 3600 else f"{secs / 60:.1f} min" if secs >= 120 else f"{secs:.1f} s"
+def format_estimate(est: dict[str, Any], where: str, *, elapsed: float, rest: float = 0.0) -> str:
+    """The estimate as a line: the whole command, from what it has taken so far (``elapsed``: the
+    start, the cluster, the calibration) to the runs, and ``rest`` (the table and the figures)."""
+
+    def span(secs: float) -> str:
+        return f"{secs / 3600:.2f} h" if secs >= 3600 else f"{secs / 60:.1f} min" if secs >= 120 else f"{secs:.1f} s"
+
+    total = elapsed + est["runs_seconds"] + rest
     return (
-        f"estimate: {est['runs']} runs in {est['chunks']} chunks of {est['chunk']}, {where}: about {span} "
-        f"({est['seconds_per_chunk']:.2f} s a chunk per worker, timed here on {est['calibrated_on']} runs; "
+        f"estimate: {est['runs']} runs in {est['chunks']} chunks of {est['chunk']}, {where}: "
+        f"about {span(total)} in all ({span(elapsed)} so far, the runs {span(est['runs_seconds'])}, then {span(rest)}; "
+        f"{est['seconds_per_chunk']:.2f} s a chunk per worker, timed here on one thread; "
         "workers slower or faster than this machine scale it)"
     )

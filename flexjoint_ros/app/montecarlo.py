@@ -29,6 +29,8 @@ from flexjoint_ros.app.cluster import (
     execution_from_args,
     format_estimate,
     run_study,
+    since_process_start,
+    started_workers,
 )
 from flexjoint_ros.core.montecarlo import METRICS, MonteCarloStudy
 from flexjoint_ros.errors import ConfigError, ParameterError
@@ -134,8 +136,10 @@ def run_montecarlo(
     plots: bool = True,
     progress: bool = True,
     log: Any = print,
+    on_start: Any = None,
 ) -> dict[str, Any]:
-    """Run the study, write the table, the summary and the figures into ``out``."""
+    """Run the study, write the table, the summary and the figures into ``out``. ``on_start(workers,
+    chunk)`` is called once the workers are up, before the first run."""
     if bound_metric not in UNITS:
         msg = f"--bound-metric must be one of {sorted(UNITS)}, got {bound_metric!r}"
         raise ParameterError(msg)
@@ -145,6 +149,8 @@ def run_montecarlo(
     t0 = time.perf_counter()
 
     def started(workers: int, chunk: int) -> None:
+        if on_start is not None:
+            on_start(workers, chunk)
         log(f"running {study.runs} runs {execution.describe(workers)}, chunks of {chunk}")
 
     table = run_study(study, execution, progress=progress, desc="montecarlo", on_start=started)
@@ -205,6 +211,27 @@ def _figures(out: Path, table: dict[str, FloatArray], study: MonteCarloStudy, su
     plt.close(fig)
 
 
+def _draw_cost() -> float:
+    """Seconds to draw one of the study's figures here: a two-panel figure of a dozen envelopes,
+    rendered and thrown away (matplotlib's import counted, as the real figures pay it)."""
+    t0 = time.perf_counter()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.linspace(0.0, 10.0, 2000)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, layout="constrained")
+    for k in range(12):
+        for ax in axes:
+            ax.plot(x, np.sin(x + k), lw=0.8, label=f"run {k}")
+    axes[0].legend(fontsize=7, ncol=3)
+    axes[1].set_xlabel("time (s)")
+    fig.canvas.draw()
+    plt.close(fig)
+    return time.perf_counter() - t0
+
+
 def _cmd(args: argparse.Namespace) -> int:
     from flexjoint_ros.app import outdir
 
@@ -216,11 +243,26 @@ def _cmd(args: argparse.Namespace) -> int:
     execution = execution_from_args(args)
     if not args.dry_run:
         outdir.check(args.out, FILES, force=args.force, command="montecarlo")  # refused before the work
-    short = replace(study, loop=replace(study.loop, duration=min(study.loop.duration, 1.0)))
-    est = estimate(study, execution, calibrate=short, duration_ratio=study.loop.duration / short.loop.duration)
     print(f"flexjoint montecarlo: {spec_path}, {study.runs} runs of {study.loop.duration:g} s, seed {study.seed}")
-    print(format_estimate(est, execution.describe(est["workers"])), flush=True)
+    worst = 0 if args.no_plots else min(args.worst, study.runs)
+
+    def say_estimate(workers: int, chunk: int) -> None:
+        short = replace(study, loop=replace(study.loop, duration=min(study.loop.duration, 1.0)))
+        est = estimate(
+            study,
+            calibrate=short,
+            duration_ratio=study.loop.duration / short.loop.duration,
+            workers=max(1, workers),
+            chunk=chunk,
+            after_runs=worst,
+        )
+        rest = est["after_seconds"] + (0.0 if args.no_plots else 2 * _draw_cost())
+        where = execution.describe(max(1, workers))
+        print(format_estimate(est, where, elapsed=since_process_start(), rest=rest), flush=True)
+
     if args.dry_run:
+        with started_workers(execution) as workers:  # the cluster's start is part of the estimate
+            say_estimate(workers, execution.chunk_for(study.runs, max(1, workers)))
         return 0
     outdir.claim(args.out, FILES, force=args.force, command="montecarlo")
     s = run_montecarlo(
@@ -232,6 +274,7 @@ def _cmd(args: argparse.Namespace) -> int:
         worst=args.worst,
         plots=not args.no_plots,
         progress=not args.quiet,
+        on_start=say_estimate,
     )
     q = s["quantiles"]["rms_tracking_error"]
     b = s["bound"]
