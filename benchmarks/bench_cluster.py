@@ -87,8 +87,9 @@ def main() -> None:
     big = study.with_runs(1_000_000)
     short = MonteCarloStudy.from_spec(load_spec(default_spec_file()), duration=1.0)
     ex = Execution(workers=2)
-    est = estimate(big, ex, calibrate=short, duration_ratio=study.loop.duration / 1.0)
-    print("  dry run of 10^6: " + format_estimate(est, ex.describe(est["workers"])))
+    chunk = ex.chunk_for(big.runs, 2)
+    est = estimate(big, calibrate=short, duration_ratio=study.loop.duration / 1.0, workers=2, chunk=chunk)
+    print("  the runs of 10^6: " + format_estimate(est, ex.describe(2), elapsed=0.0))
 
 
 if __name__ == "__main__":
