@@ -245,7 +245,9 @@ def topic_rates(topics: dict[str, TopicScan], loop_stamps: np.ndarray) -> dict[s
     (``--rtf 0``) thus reports a 1 kHz loop at 1000 Hz, and the wall clock's rate beside it."""
     wall_of_loop = None
     for topic, td in topics.items():
-        if topic.endswith(INTERNALS) and td.count == loop_stamps.size:
+        # the bench's own internals (a bag may hold several benches, each on its own clock)
+        own = topic.endswith(INTERNALS) and td.count == loop_stamps.size and td.msgtype in STAMPED
+        if own and np.array_equal(header_stamps(td.raw), loop_stamps):
             wall_of_loop = td.t
     out: dict[str, dict[str, Any]] = {}
     for topic, td in sorted(topics.items()):

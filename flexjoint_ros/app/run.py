@@ -314,7 +314,10 @@ def run(args: argparse.Namespace) -> int:
         if plan.lockstep and not args.no_plots:
             from flexjoint_ros.app.figures import FigureWorkers
 
-            workers = FigureWorkers()
+            try:
+                workers = FigureWorkers()
+            except OSError as exc:  # no processes to spare: the figures are drawn here, after the loop
+                say(f"  figures: drawn after the loop ({exc})")
         if plan.live:
             say(f"  live view: {r.monitor.ready['live'].get('url')} (Foxglove: Open connection; layout {LAYOUT})")
         monitor_cpu0, wall0 = _own_cpu(), time.monotonic()
