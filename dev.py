@@ -37,9 +37,6 @@ def _setup() -> None:
         [str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-e", f"{HERE}[test]"],
         check=True,
     )
-    # matplotlib's first import in a new environment reads and caches its fonts; done here, it is
-    # not done by the run's figure workers beside the first run's loop, where it slowed the pace.
-    subprocess.run([str(PY), "-c", "import matplotlib; matplotlib.use('Agg'); import matplotlib.pyplot"], check=True)
     STAMP.write_text(digest)
 
 
