@@ -16,11 +16,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
+from flexjoint_ros.app.agg import pyplot
 from flexjoint_ros.app.report import I_STAMP, I_UM, I_ZM, load_run, true_tip
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "figures" / "main-job.png"
@@ -34,6 +30,7 @@ def draw(bag: Path, out: Path) -> None:
     if joined is None:
         sys.exit(f"{bag}: no plant/state to draw the true tip from")
     idx, tip = joined
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 2.8), dpi=100, layout="constrained")
     ax.plot(t, it[:, I_UM], color="0.6", lw=1.0, ls="--", label="set-point u_m")
     ax.plot(t, it[:, I_ZM][:, 0], color="tab:blue", lw=1.2, label="reference model y_m")

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from flexjoint_ros.app.agg import pyplot
 from flexjoint_ros.core.command import Command
 from flexjoint_ros.core.controller import Gains, discretize_zoh
 from flexjoint_ros.core.model import (
@@ -450,10 +451,7 @@ def format_tables(report: dict[str, Any]) -> str:
 def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
     """At 40 % uncertainty, no delay: each law's tip beside its own target (dashed), and its voltage.
     A law that runs away is clipped at the axis and named in the panel's note."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     cases = [
         ("matched", "square", True),
@@ -513,10 +511,7 @@ def _envelope(t: np.ndarray, y: np.ndarray, buckets: int = 1000) -> tuple[np.nda
 
 def _bars(runs: list[dict[str, Any]], path: Path, laws: Sequence[str]) -> None:
     """RMS of the tip error per law and uncertainty, the paper's disturbance on, no delay; one panel a family."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True)
     fig.subplots_adjust(left=0.07, right=0.99, top=0.93, bottom=0.12, wspace=0.05)

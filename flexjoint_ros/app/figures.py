@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from flexjoint_ros.app.agg import pyplot
 from flexjoint_ros.app.report import (
     I_EHAT,
     I_ERR,
@@ -114,15 +115,6 @@ def _chatter(ax, t: np.ndarray, y: np.ndarray, n: int, what: str) -> None:
     _line(ax, t, mean, lw=1.0, color="tab:blue", label=f"{what}: mean over {n} ms")
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _marker(run: RunData):
     """Each live gain change as a dotted line with its value, on a panel of time since the first step."""
     t0 = run.internals[0, I_STAMP]
@@ -151,7 +143,7 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
 
 def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
     """tracking.png: the tip, y_m and the set-point, and the tracking error."""
-    plt = _pyplot()
+    plt = pyplot()
     it = run.internals
     t0 = it[0, I_STAMP]
     t = it[:, I_STAMP] - t0
@@ -202,7 +194,7 @@ def plot_states(run: RunData, summary: dict, out: Path) -> Path:
     """states.png: each phase variable's mean and band against the reference model."""
     from flexjoint_ros.core.model import QuanserParams, phase_transform
 
-    plt = _pyplot()
+    plt = pyplot()
     it = run.internals
     t = it[:, I_STAMP] - it[0, I_STAMP]
     mark, name = _marker(run), _name(run)
@@ -241,7 +233,7 @@ def plot_control(run: RunData, summary: dict, out: Path) -> Path:
     """control.png: commanded, applied and asked voltage; sigma/b4 and the UDE's estimate."""
     from flexjoint_ros.core.model import QuanserParams, phase_model
 
-    plt = _pyplot()
+    plt = pyplot()
     it = run.internals
     t0 = it[0, I_STAMP]
     t = it[:, I_STAMP] - t0
@@ -304,7 +296,7 @@ def _warm() -> None:
     half a second for them), before there is anything to draw."""
     with contextlib.suppress(OSError):
         os.nice(19)
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(2, 2), gridspec_kw=MARGINS)
     ax.plot([0.0, 1.0], [0.0, 1.0], label="$y_m$")
     ax.set_ylabel(r"$\sigma / b_4$ (rad/s$^3$)")

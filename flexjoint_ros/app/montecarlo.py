@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flexjoint_ros.app.agg import pyplot
 from flexjoint_ros.app.cluster import (
     Execution,
     add_cluster_options,
@@ -167,10 +168,7 @@ def run_montecarlo(
 
 
 def _figures(out: Path, table: dict[str, FloatArray], study: MonteCarloStudy, summary: dict[str, Any]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     shown = [m for m in METRICS if m != "stable"]
     fig, axes = plt.subplots(1, len(shown), figsize=(3.4 * len(shown), 3.6), layout="constrained")
@@ -215,10 +213,7 @@ def _draw_cost() -> float:
     """Seconds to draw one of the study's figures here: a two-panel figure of a dozen envelopes,
     rendered and thrown away (matplotlib's import counted, as the real figures pay it)."""
     t0 = time.perf_counter()
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     x = np.linspace(0.0, 10.0, 2000)
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, layout="constrained")

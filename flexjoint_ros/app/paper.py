@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from flexjoint_ros.app.agg import pyplot
 from flexjoint_ros.core.command import Command
 from flexjoint_ros.core.continuous import ContinuousLoop, ContinuousResult, simulate_exact
 from flexjoint_ros.core.model import PAPER_PLANT, PAPER_REFERENCE
@@ -57,10 +58,7 @@ def _simulate(k: float, tau: float, use_ude: bool) -> ContinuousResult:
 
 
 def _plot_case(res: ContinuousResult, k: float, tau: float, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(4, 2, figsize=(11, 11), sharex=True, layout="constrained")
     labels = ["$z_1 = y$ (rad)", "$z_2$ (rad/s)", "$z_3$ (rad/s$^2$)", "$z_4$ (rad/s$^3$)"]
@@ -92,10 +90,7 @@ def _plot_case(res: ContinuousResult, k: float, tau: float, path: Path) -> None:
 
 def _plot_without_ude(runs: dict[tuple[float, float | None], ContinuousResult], path: Path) -> None:
     """|y - y_m| and u with and without the UDE, one column per k (log scale: 2-3 decades apart)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(2, len(K_WITHOUT_UDE), figsize=(11, 7), sharex=True, squeeze=False, layout="constrained")
     for col, k in enumerate(K_WITHOUT_UDE):

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from flexjoint_ros.app.agg import pyplot
 from flexjoint_ros.app.cluster import Execution, run_study
 from flexjoint_ros.app.montecarlo import json_number, write_table
 from flexjoint_ros.core.filters import DEFAULT_CUTOFFS_HZ
@@ -99,10 +100,7 @@ def run_sweep(
 
 def _heatmap(report: dict[str, Any], ks: list[float], taus: list[float], uncs: list[float], path: Path) -> None:
     """One panel per uncertainty: RMS error per (k, tau), a red frame where the command hit the limit."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.colors import LogNorm
     from matplotlib.patches import Rectangle
 
