@@ -115,23 +115,23 @@ def _chatter(ax, t: np.ndarray, y: np.ndarray, n: int, what: str) -> None:
     _line(ax, t, mean, lw=1.0, color="tab:blue", label=f"{what}: mean over {n} ms")
 
 
-def _marker(run: RunData):
-    """Each live gain change as a dotted line with its value, on a panel of time since the first step."""
-    t0 = run.internals[0, I_STAMP]
+def _page(run: RunData) -> tuple[Any, np.ndarray, float, np.ndarray, Any, str]:
+    """What every figure of a run starts from: pyplot, the internals, the first step's stamp, time
+    since it, the marker of live gain changes, and the run's name for the title."""
+    it = run.internals
+    t0 = float(it[0, I_STAMP])
     events = [(s - t0, n, v) for s, n, v in run.gain_events]
 
     def mark(ax):
+        """Each live gain change as a dotted line with its value."""
         for s, n, v in events:
             ax.axvline(s, color="r", lw=0.8, ls=":")
             ax.annotate(
                 f"{n}={v:g}", (s, 1.0), xycoords=("data", "axes fraction"), fontsize=7, color="r", va="top", rotation=90
             )
 
-    return mark
-
-
-def _name(run: RunData) -> str:
-    return run.path.parent.name if run.path.name == "bag" else run.path.name
+    name = run.path.parent.name if run.path.name == "bag" else run.path.name
+    return pyplot(), it, t0, it[:, I_STAMP] - t0, mark, name
 
 
 def plot_run(run: RunData, out: Path) -> list[Path]:
@@ -143,11 +143,7 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
 
 def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
     """tracking.png: the tip, y_m and the set-point, and the tracking error."""
-    plt = pyplot()
-    it = run.internals
-    t0 = it[0, I_STAMP]
-    t = it[:, I_STAMP] - t0
-    mark, name = _marker(run), _name(run)
+    plt, it, t0, t, mark, name = _page(run)
     fig, axes = plt.subplots(2, 1, figsize=(10, 6.4), sharex=True, gridspec_kw=MARGINS)
     ax = axes[0]
     _line(ax, t, it[:, I_Z][:, 0], label="tip angle y (encoders)")
@@ -194,10 +190,7 @@ def plot_states(run: RunData, summary: dict, out: Path) -> Path:
     """states.png: each phase variable's mean and band against the reference model."""
     from flexjoint_ros.core.model import QuanserParams, phase_transform
 
-    plt = pyplot()
-    it = run.internals
-    t = it[:, I_STAMP] - it[0, I_STAMP]
-    mark, name = _marker(run), _name(run)
+    plt, it, _, t, mark, name = _page(run)
     # z3, z4 come from encoder counts through T and the filtered derivative: at 1 kHz
     # their quantisation swamps the comparison, so each panel shows the moving mean
     # against the model, the raw estimate as a band, and what one encoder count is worth.
@@ -233,11 +226,7 @@ def plot_control(run: RunData, summary: dict, out: Path) -> Path:
     """control.png: commanded, applied and asked voltage; sigma/b4 and the UDE's estimate."""
     from flexjoint_ros.core.model import QuanserParams, phase_model
 
-    plt = pyplot()
-    it = run.internals
-    t0 = it[0, I_STAMP]
-    t = it[:, I_STAMP] - t0
-    mark, name = _marker(run), _name(run)
+    plt, it, t0, t, mark, name = _page(run)
     limit = summary["voltage_limit"]
     fig, axes = plt.subplots(3, 1, figsize=(10, 8.4), sharex=True, gridspec_kw=MARGINS)
     if np.any(it[:, I_URAW] != it[:, I_U]):
