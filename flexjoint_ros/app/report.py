@@ -243,16 +243,17 @@ def topic_rates(topics: dict[str, TopicScan], loop_stamps: np.ndarray) -> dict[s
     message, whose receive times pair with their rows' ``loop_stamps``; without those (batched rows),
     its receive time is all there is. An unpaced run
     (``--rtf 0``) thus reports a 1 kHz loop at 1000 Hz, and the wall clock's rate beside it."""
+    stamps = {topic: _stamps(td) for topic, td in topics.items()}  # each topic's decoded once
     wall_of_loop = None
     for topic, td in topics.items():
         # the bench's own internals (a bag may hold several benches, each on its own clock)
-        own = topic.endswith(INTERNALS) and td.count == loop_stamps.size and td.msgtype in STAMPED
-        if own and np.array_equal(header_stamps(td.raw), loop_stamps):
+        own = stamps[topic]
+        if topic.endswith(INTERNALS) and own is not None and np.array_equal(own, loop_stamps):
             wall_of_loop = td.t
     out: dict[str, dict[str, Any]] = {}
     for topic, td in sorted(topics.items()):
         wall = td.t
-        sim = _stamps(td)
+        sim = stamps[topic]
         if sim is None and wall_of_loop is not None and wall.size:
             sim = np.interp(wall, wall_of_loop, loop_stamps)
         out[topic] = {
