@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 from flexjoint_ros.app.cli import build_parser
+from flexjoint_ros.parameters.reference import markdown_cell
 
 __all__ = ["cli_markdown"]
 
@@ -42,10 +43,6 @@ def _usage(action: argparse.Action) -> str:
     return f"`{flags} {action.metavar or action.dest.upper()}`"
 
 
-def _cell(text: str) -> str:
-    return text.replace("|", "\\|").replace("\n", " ")
-
-
 def cli_markdown() -> str:
     """The whole page: ``flexjoint``'s commands in the parser's order, each with its options."""
     parser = build_parser()
@@ -62,13 +59,13 @@ def cli_markdown() -> str:
         "",
         "| command | what it does |",
         "|---|---|",
-        *(f"| [`{name}`](#flexjoint-{name}) | {_cell(helps.get(name, ''))} |" for name in sub.choices),
+        *(f"| [`{name}`](#flexjoint-{name}) | {markdown_cell(helps.get(name, ''))} |" for name in sub.choices),
     ]
     for name, cmd in sub.choices.items():
-        lines += ["", f"## flexjoint {name}", "", _cell(helps.get(name, "")) + ".", ""]
+        lines += ["", f"## flexjoint {name}", "", markdown_cell(helps.get(name, "")) + ".", ""]
         lines += ["| option | default | meaning |", "|---|---|---|"]
         for action in cmd._actions:
             if isinstance(action, argparse._HelpAction):
                 continue
-            lines.append(f"| {_usage(action)} | {_default(action)} | {_cell(_help(action))} |")
+            lines.append(f"| {_usage(action)} | {_default(action)} | {markdown_cell(_help(action))} |")
     return "\n".join(lines) + "\n"

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from flexjoint_ros.parameters.schema import NODE_PARAMS, ParamSpec, Value
 
-__all__ = ["format_value", "parameters_markdown"]
+__all__ = ["format_value", "markdown_cell", "parameters_markdown"]
 
 #: What each node is, in the reference's own words (the schema says what each parameter is).
 NODE_ROLES = {
@@ -34,7 +34,7 @@ def format_value(value: Value) -> str:
     return "[" + ", ".join(format_value(v) for v in value) + "]"
 
 
-def _cell(text: str) -> str:
+def markdown_cell(text: str) -> str:
     """Text a Markdown table cell holds as written: its pipes escaped, on one line."""
     return text.replace("|", "\\|").replace("\n", " ")
 
@@ -50,7 +50,7 @@ def _row(spec: ParamSpec) -> str:
         "read-only" if spec.read_only else "live",
         spec.description,
     )
-    return "| " + " | ".join(_cell(c) for c in cells) + " |"
+    return "| " + " | ".join(markdown_cell(c) for c in cells) + " |"
 
 
 def parameters_markdown() -> str:
