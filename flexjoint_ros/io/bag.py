@@ -367,7 +367,7 @@ def _scan_mcap(path: Path, out: dict[str, tuple[str, list[int], list[Raw]]]) -> 
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, list[int], list[Raw]]] = {}
 
-    def walk(buf: bytes | memoryview, at: int, end: int) -> bool:
+    def walk(buf: bytes | memoryview, at: int, end: int) -> None:
         while at < end:
             op, n = _RECORD.unpack_from(buf, at)
             body = at + 9
@@ -402,8 +402,7 @@ def _scan_mcap(path: Path, out: dict[str, tuple[str, list[int], list[Raw]]]) -> 
                 entry = out.setdefault(topic, (msgtype, [], []))
                 channels[cid] = entry
             elif op == OP_DATA_END:
-                return True
-        return False
+                return  # the summary section follows: nothing more to read
 
     try:
         walk(data, 8, len(data) - 8)
@@ -429,9 +428,7 @@ def scan_bag(path: str | Path, *, decode: Sequence[str] = ()) -> dict[str, Topic
     A bag of MCAP files, uncompressed or zstd, is walked record by record (:func:`_scan_mcap`);
     anything else, and any file that walk does not understand, is read by rosbags' reader, which
     also gives every error its message."""
-    bag = Path(path)
-    if bag.is_file() and bag.suffix == ".mcap":
-        bag = bag.parent
+    bag = bag_directory(path)
     found: dict[str, tuple[str, list[int], list[Raw]]] = {}
     walked = (bag / "metadata.yaml").exists() and bool(files := _mcap_files(bag))
     if walked:
