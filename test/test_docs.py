@@ -36,15 +36,21 @@ def slug(title: str) -> str:
     return re.sub(r"[^\w\- ]", "", title.strip().lower()).replace(" ", "-")
 
 
-def headings(path: Path) -> list[str]:
-    """The Markdown headings of a page, outside code blocks."""
-    titles, fenced = [], False
-    for line in path.read_text(encoding="utf-8").splitlines():
+def _outside_code(text: str) -> list[str]:
+    """The lines of a Markdown text outside its fenced code blocks."""
+    keep, fenced = [], False
+    for line in text.splitlines():
         if FENCE.match(line):
             fenced = not fenced
-        elif not fenced and (m := re.match(r"^#{1,6}\s+(.+?)\s*#*\s*$", line)):
-            titles.append(m.group(1))
-    return titles
+        elif not fenced:
+            keep.append(line)
+    return keep
+
+
+def headings(path: Path) -> list[str]:
+    """The Markdown headings of a page, outside code blocks."""
+    lines = _outside_code(path.read_text(encoding="utf-8"))
+    return [m.group(1) for line in lines if (m := re.match(r"^#{1,6}\s+(.+?)\s*#*\s*$", line))]
 
 
 def _target_problem(path: Path, anchor: str | None) -> str | None:
@@ -147,16 +153,6 @@ def test_every_pointer_to_a_page_or_a_section_leads_somewhere():
                 if why := _target_problem(path, anchor or None):
                     problems.append(f"{where}: ]({target}): {why}")
     assert problems == []
-
-
-def _outside_code(text: str) -> list[str]:
-    keep, fenced = [], False
-    for line in text.splitlines():
-        if FENCE.match(line):
-            fenced = not fenced
-        elif not fenced:
-            keep.append(line)
-    return keep
 
 
 @pytest.mark.parametrize(
