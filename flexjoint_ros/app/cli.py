@@ -112,8 +112,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     outdir.check(out, FIGURES, force=args.force, command="plot")
     run = load_run(args.bag, namespace=args.namespace)
     outdir.claim(out, FIGURES, force=args.force, command="plot")
-    print(format_summary(summarize(run)), flush=True)  # the figures take longer: the summary first
-    paths = plot_run(run, out)
+    summary = summarize(run)
+    print(format_summary(summary), flush=True)  # the figures take longer: the summary first
+    paths = plot_run(run, out, summary=summary)
     print("figures: " + ", ".join(str(p) for p in paths))
     return 0
 

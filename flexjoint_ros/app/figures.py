@@ -134,10 +134,11 @@ def _page(run: RunData) -> tuple[Any, np.ndarray, float, np.ndarray, Any, str]:
     return pyplot(), it, t0, it[:, I_STAMP] - t0, mark, name
 
 
-def plot_run(run: RunData, out: Path) -> list[Path]:
-    """The three figures of a run, drawn here one after the other (:class:`FigureWorkers` draws them side by side)."""
+def plot_run(run: RunData, out: Path, *, summary: dict[str, Any] | None = None) -> list[Path]:
+    """The three figures of a run, drawn here one after the other (:class:`FigureWorkers` draws them
+    side by side); ``summary``: the run's :func:`.report.summarize`, where the caller has it."""
     out.mkdir(parents=True, exist_ok=True)
-    summary = summarize(run)
+    summary = summarize(run) if summary is None else summary
     return [draw(run, summary, out) for draw in DRAWERS]
 
 
@@ -327,12 +328,12 @@ class FigureWorkers:
         for proc in self._procs:
             proc.start()
 
-    def plot_run(self, run: RunData, out: Path) -> list[Path]:
+    def plot_run(self, run: RunData, out: Path, *, summary: dict[str, Any] | None = None) -> list[Path]:
         """:func:`plot_run`, each figure in a worker of its own."""
         import queue
 
         out.mkdir(parents=True, exist_ok=True)
-        summary = summarize(run)
+        summary = summarize(run) if summary is None else summary
         light = replace(run, topics={})  # the figures need the arrays, not the bag's messages
         for i, draw in enumerate(DRAWERS):
             self._tasks.put((i, draw, (light, summary, out)))

@@ -534,7 +534,8 @@ def _report(
     if args.no_plots:
         figures = []
     else:
-        figures = workers.plot_run(data, out / "figures") if workers is not None else plot_run(data, out / "figures")
+        draw = workers.plot_run if workers is not None else plot_run
+        figures = draw(data, out / "figures", summary=summary)  # its figures are summarize's, as plot_run draws
     summary["figures"] = [str(p) for p in figures]
     now = time.monotonic()
     summary["after_loop_s"] = now - r.loop_end  # the nodes stopped, the bag read, the figures drawn
