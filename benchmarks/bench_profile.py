@@ -1,16 +1,19 @@
 """Where each sample of the composed loop goes, call by call, beside the bare rclpy pair. Prints figures.
 
-    .venv/bin/python benchmarks/bench_profile.py [--seconds 10]
+    .venv/bin/python benchmarks/bench_profile.py [--seconds 10] [--rounds 3]
 
 The main job's process (``bench``: the plant, the controller and the recorder on one executor)
-runs here, in this process, on the parameters ``flexjoint run`` gives it (the shipped config,
-lockstep) but unpaced, for ``--seconds`` of simulated time. Hand timers wrap the calls a sample
-goes through: the executor's turn (``spin_once``), each node's callback, the runtimes inside them
-(the law, the plant's step), ``Publisher.publish`` and ``Context.ok``. A timer is inclusive: the
-executor's turn holds the callbacks it ran. The budget per sample below subtracts what is nested,
-so its rows add up to the loop's wall time per sample. The timers cost about 1 us a call, which
-is in the figures. ``benchmarks/pingpong.py pair events 5`` runs just before, in the same minutes:
-the floor, the CPU of one JointState out and one Float64 back through the same executor.
+runs in a child process on the parameters ``flexjoint run`` gives it (the shipped config,
+lockstep) but unpaced, for ``--seconds`` of simulated time. Each round runs, one after the other
+in the same minutes: ``benchmarks/pingpong.py pair events 5`` (the floor: the CPU of one
+JointState out and one Float64 back through the same executor and spin loop), the loop as it
+is (its CPU per sample: the verdict, as a ratio to that round's floor), and the loop with hand
+timers around each call a sample goes through: the executor's turn (``spin_once``), each node's
+callback, the runtimes inside them (the law, the plant's step), ``Publisher.publish`` and
+``Context.ok``. A timer is inclusive: the executor's turn holds the callbacks it ran. The budget
+per sample below subtracts what is nested, so its rows add up to the timed loop's wall time per
+sample; the timers cost about 1 us a call. This machine's speed moves from minute to minute:
+the ratio is taken within each round, and the median of the rounds is the verdict.
 """
 
 from __future__ import annotations
@@ -65,18 +68,9 @@ def params_file(tmp: Path, seconds: float) -> Path:
     return path
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of the loop (default 10)")
-    args = ap.parse_args()
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", str(200 + os.getpid() % 30))
-    pair = subprocess.run(
-        [sys.executable, str(HERE / "benchmarks" / "pingpong.py"), "pair", "events", "5"],
-        capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    floor = json.loads(pair.stdout.strip().splitlines()[-1])["cpu_us_per_cycle"]
-
+def child(seconds: float, timers: bool) -> dict[str, object]:
+    """Run the bench unpaced for ``seconds`` in this process; its CPU and wall time from its first
+    command to its last (and the timers' totals, with ``timers``)."""
     import rclpy.context
     import rclpy.publisher
 
@@ -87,63 +81,81 @@ def main() -> int:
     from flexjoint_ros.runtime.controller import ControllerRuntime
     from flexjoint_ros.runtime.plant import PlantRuntime
 
-    made = entry.make_executor
+    if timers:
+        made = entry.make_executor
 
-    class Timed:
-        """The executor the bench makes, its spin_once timed (rclpy's EventsExecutor is a C++
-        object: its methods cannot be wrapped in place)."""
+        class Timed:
+            """The executor the bench makes, its spin_once timed (rclpy's EventsExecutor is a C++
+            object: its methods cannot be wrapped in place)."""
 
-        def __init__(self, inner) -> None:
-            self._inner = inner
+            def __init__(self, inner) -> None:
+                self._inner = inner
 
-        def spin_once(self, *a, **kw):
-            t0 = time.perf_counter()
-            try:
-                return self._inner.spin_once(*a, **kw)
-            finally:
-                entry_ = TIMES["executor turn"]
-                entry_[0] += time.perf_counter() - t0
-                entry_[1] += 1
+            def spin_once(self, *a, **kw):
+                t0 = time.perf_counter()
+                try:
+                    return self._inner.spin_once(*a, **kw)
+                finally:
+                    entry_ = TIMES["executor turn"]
+                    entry_[0] += time.perf_counter() - t0
+                    entry_[1] += 1
 
-        def __getattr__(self, name):
-            return getattr(self._inner, name)
+            def __getattr__(self, name):
+                return getattr(self._inner, name)
 
-    entry.make_executor = lambda kind, context=None: Timed(made(kind, context))
-    timed(ControllerNode, "_on_joint_states", "controller callback")
-    timed(PlantNode, "_on_command", "plant callback")
-    timed(RecorderNode, "_on_message", "recorder callback")
-    timed(ControllerRuntime, "on_measurement", "the law (controller runtime)")
-    timed(rclpy.publisher.Publisher, "publish", "publish")
-    timed(rclpy.context.Context, "ok", "Context.ok")
-    expected = round(args.seconds * 1000)
+        entry.make_executor = lambda kind, context=None: Timed(made(kind, context))
+        timed(ControllerNode, "_on_joint_states", "controller callback")
+        timed(PlantNode, "_on_command", "plant callback")
+        timed(RecorderNode, "_on_message", "recorder callback")
+        timed(ControllerRuntime, "on_measurement", "the law (controller runtime)")
+        timed(rclpy.publisher.Publisher, "publish", "publish")
+        timed(rclpy.context.Context, "ok", "Context.ok")
+    expected = round(seconds * 1000)
     start: dict[str, float] = {}
     end: dict[str, object] = {}
     stepped = PlantRuntime.on_command
+    count = [0]
 
     def on_command(self, volts, now):
         # The loop's own span: from its first command to its last, the timers read at that moment;
         # then the bench is stopped as flexjoint run stops it (SIGINT), which is not measured.
+        t0 = time.perf_counter()
         if not start:
-            start.update(cpu=time.process_time(), wall=time.perf_counter())
+            start.update(cpu=time.process_time(), wall=t0)
         out = stepped(self, volts, now)
-        if TIMES["the plant (runtime, its step)"][1] + 1 == expected and not end:
+        count[0] += 1
+        if timers:
+            entry_ = TIMES["the plant (runtime, its step)"]
+            entry_[0] += time.perf_counter() - t0
+            entry_[1] += 1
+        if count[0] == expected and not end:
             end.update(cpu=time.process_time(), wall=time.perf_counter(), times={k: list(v) for k, v in TIMES.items()})
             os.kill(os.getpid(), signal.SIGINT)
         return out
 
     PlantRuntime.on_command = on_command
-    timed(PlantRuntime, "on_command", "the plant (runtime, its step)")
     with tempfile.TemporaryDirectory() as tmp:
-        path = params_file(Path(tmp), args.seconds + 1.0)
+        path = params_file(Path(tmp), seconds + 1.0)
         rc = bench_node.main(["--ros-args", "--params-file", str(path)])
     if not end:
         raise SystemExit(f"the bench exited {rc} before {expected} samples")
     cpu, wall = float(end["cpu"]) - start["cpu"], float(end["wall"]) - start["wall"]
-    times = end["times"]
-    assert isinstance(times, dict)
-    samples = times["the plant (runtime, its step)"][1]
-    us = {k: 1e6 * v[0] / samples for k, v in times.items()}
-    per = {k: v[1] / samples for k, v in times.items()}
+    return {"samples": expected, "cpu_s": cpu, "wall_s": wall, "times": end["times"]}
+
+
+def run_child(seconds: float, timers: bool) -> dict:
+    argv = [sys.executable, __file__, "--seconds", str(seconds), "--child", "timed" if timers else "plain"]
+    out = subprocess.run(argv, capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def budget(runs: list[dict]) -> None:
+    """The timed runs' budget per sample, their totals over their samples."""
+    samples = sum(r["samples"] for r in runs)
+    wall = sum(r["wall_s"] for r in runs)
+    keys = runs[0]["times"].keys()
+    us = {k: 1e6 * sum(r["times"][k][0] for r in runs) / samples for k in keys}
+    per = {k: sum(r["times"][k][1] for r in runs) / samples for k in keys}
     callbacks = us["controller callback"] + us["plant callback"] + us["recorder callback"]
     rows = [
         ("rclpy's executor: its own part of the turns", us["executor turn"] - callbacks, per["executor turn"]),
@@ -155,21 +167,45 @@ def main() -> int:
         ("publish, inside the callbacks above", us["publish"], per["publish"]),
         ("Context.ok, between the turns", us["Context.ok"], per["Context.ok"]),
     ]
-    print(
-        f"bench_profile: the composed bench, unpaced lockstep, {samples} samples in {wall:.2f} s "
-        f"(RTF {samples / 1000 / wall:.2f}), CPU {1e6 * cpu / samples:.0f} us/sample, timers included"
-    )
-    print(
-        f"  the bare composed rclpy pair, measured just before: CPU {floor:.0f} us per cycle; "
-        f"the loop: {1e6 * cpu / samples / floor:.2f} x (target <= 2)"
-    )
-    print("  per sample, in wall time (us; calls per sample):")
+    print(f"  the timed loop, per sample, in wall time (us; calls per sample), {len(runs)} runs together:")
     for label, value, calls in rows:
         tail = f"  {calls:5.2f} calls" if calls is not None else ""
         print(f"    {label:<46} {value:7.1f} us{tail}")
     outside = 1e6 * wall / samples - us["executor turn"] - us["Context.ok"]
     print(f"    {'outside the turns: poll, deadlines, the rest':<46} {outside:7.1f} us")
     print(f"    {'the sample, in all':<46} {1e6 * wall / samples:7.1f} us")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of the loop (default 10)")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of pair, loop, timed loop (default 3)")
+    ap.add_argument("--child", choices=("plain", "timed"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("ROS_DOMAIN_ID", str(200 + os.getpid() % 30))
+    if args.child:
+        print(json.dumps(child(args.seconds, args.child == "timed")))
+        return 0
+    ratios, timed_runs = [], []
+    print(f"bench_profile: the composed bench, unpaced lockstep, {args.seconds:g} s simulated, {args.rounds} rounds")
+    for i in range(args.rounds):
+        pair = subprocess.run(
+            [sys.executable, str(HERE / "benchmarks" / "pingpong.py"), "pair", "events", "5"],
+            capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        floor = json.loads(pair.stdout.strip().splitlines()[-1])["cpu_us_per_cycle"]
+        plain = run_child(args.seconds, False)
+        timed_runs.append(run_child(args.seconds, True))
+        loop_us = 1e6 * plain["cpu_s"] / plain["samples"]
+        ratios.append(loop_us / floor)
+        print(
+            f"  round {i + 1}: the bare composed pair {floor:.0f} us per cycle; the loop {loop_us:.0f} us per sample "
+            f"(RTF {plain['samples'] / 1000 / plain['wall_s']:.2f}) = {ratios[-1]:.2f} x the pair"
+        )
+    median = sorted(ratios)[len(ratios) // 2]
+    print(f"  the loop's CPU per sample, median of the rounds: {median:.2f} x the pair's per cycle (target <= 2)")
+    budget(timed_runs)
     return 0
 
 

@@ -401,3 +401,28 @@ def test_a_killed_recording_is_refused_by_the_bulk_scan_as_by_the_reader(tmp_pat
     (tmp_path / "bag" / "metadata.yaml").unlink()
     with pytest.raises(BagError, match=r"no metadata\.yaml: the recorder did not close the bag"):
         scan_bag(tmp_path / "bag")
+
+
+def test_random_batches_of_rows_built_here_are_what_rclpy_and_rosbags_read():
+    """The batched rows' encoder (BatchedRows) against rclpy's reader and its serializer's length,
+    and rosbags' reader (through cdr.deserialize, which lets it read the padding an empty batch
+    ends with, as rclpy writes it too), for any width, any number of rows and any labels."""
+    rng = np.random.default_rng(13)
+    for _ in range(200):
+        width, n = int(rng.integers(1, 20)), int(rng.integers(0, 25))
+        labels = ",".join("c" * int(rng.integers(1, 9)) + str(i) for i in range(width))
+        row_label = "r" * int(rng.integers(1, 9))
+        rows = [float(v) for v in rng.normal(size=n * width) * 10.0 ** rng.integers(-6, 6, size=n * width)]
+        want = Float64MultiArray(data=rows)
+        want.layout.dim = [
+            MultiArrayDimension(label=row_label, size=n, stride=n * width),
+            MultiArrayDimension(label=labels, size=width, stride=width),
+        ]
+        data = cdr.encode_rows(rows, width, row_label, labels)
+        assert deserialize_message(data, Float64MultiArray) == want
+        assert len(data) == len(serialize_message(want))
+        b = cdr.deserialize(data, "std_msgs/msg/Float64MultiArray")
+        assert [(d.label, d.size, d.stride) for d in b.layout.dim] == [
+            (d.label, d.size, d.stride) for d in want.layout.dim
+        ]
+        np.testing.assert_array_equal(b.data, rows)

@@ -86,6 +86,32 @@ def test_lockstep_run_equals_the_offline_simulation_to_1e_9(trigger):
     assert plant.rt.counters.commands == n and ctrl.rt.steps == n
 
 
+def test_clock_goes_out_only_while_something_subscribes_and_the_status_is_stamped_in_simulated_time():
+    """Lockstep, stepped on each sample: the controller follows no /clock (no use_sim_time), its
+    status carries the newest sample's stamp, and the plant publishes /clock once a reader is there,
+    every stamp a sample's."""
+    from rosgraph_msgs.msg import Clock
+
+    with ros_context() as (ctx, ex):
+        plant, ctrl, probe, states = _lockstep_nodes(ctx, ex, 3.0)
+        diag = Collector(probe, "/diagnostics", DiagnosticArray)
+        sent: list[bytes] = []
+        publish = plant.pub_clock.publish
+        plant.pub_clock.publish = lambda data: (sent.append(data), publish(data))
+        assert spin_until(ex, lambda: len(states.msgs) >= 500, 30.0)
+        assert sent == [] and not ctrl.get_parameter("use_sim_time").value
+        assert plant.pub_clock.get_subscription_count() == 0
+        clocks = Collector(probe, "/clock", Clock)
+        assert spin_until(ex, lambda: len(clocks.msgs) >= 200 and plant.rt.done, 30.0)
+        stamps = {round(m.data[0] * 1e9) for m in states.msgs}  # plant/state: stamp, t, ...
+        assert {m.clock.sec * 10**9 + m.clock.nanosec for m in clocks.msgs} <= stamps
+        assert len(sent) >= len(clocks.msgs)
+    ctrl_stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in diag.msgs
+                   if any(st.name == "controller" for st in m.status)]  # fmt: skip
+    started = [t for t in ctrl_stamps if t > 0.0]
+    assert started and max(started) <= 3.0  # the run's seconds, not the wall clock's 1.8e9 s
+
+
 def test_gain_change_through_the_parameter_service_takes_effect_as_the_core_predicts():
     duration = 2.0
     with ros_context() as (ctx, ex):

@@ -37,6 +37,7 @@ __all__ = [
     "encode_clock",
     "encode_diagnostics",
     "encode_float64",
+    "encode_rows",
     "header_stamps",
     "typestore",
 ]
@@ -133,6 +134,27 @@ def encode_diagnostics(
     for key, value in values:
         _cdr_string(buf, key)
         _cdr_string(buf, value)
+    return _F64_HEAD + bytes(buf)
+
+
+def encode_rows(rows: Sequence[float], width: int, row_label: str, labels: str) -> bytes:
+    """A std_msgs/Float64MultiArray of ``len(rows) // width`` rows of ``width`` columns, serialized:
+    the layout of ``BatchedRows`` (dim ``[row_label: n rows, labels: width columns]``, offset 0).
+
+    rclpy's conversion of a message's float64 list checks every element in Python: for twenty rows
+    of seventeen columns it cost more than the sample it was sent from.
+    """
+    n = len(rows) // width
+    buf = bytearray()
+    _cdr_u32(buf, 2)  # layout.dim: two dimensions
+    for label, size, stride in ((row_label, n, n * width), (labels, width, width)):
+        _cdr_string(buf, label)
+        _cdr_u32(buf, size)
+        _cdr_u32(buf, stride)
+    _cdr_u32(buf, 0)  # layout.data_offset
+    _cdr_u32(buf, len(rows))
+    buf += bytes(-len(buf) % 8)  # float64 aligned to 8 from the start of the body
+    buf += struct.pack(f"<{len(rows)}d", *rows)
     return _F64_HEAD + bytes(buf)
 
 

@@ -37,7 +37,9 @@ class ControllerNode(entry.LoopNode):
         self.binding.on_change = self._on_params
         cfg: ControllerConfig = self.binding.config
         self.cfg, self.executor_kind = cfg, cfg.executor
-        if cfg.lockstep:
+        if cfg.lockstep and cfg.trigger == "timer":  # its timer runs on simulated time (/clock). Stepped
+            # on each sample, the loop's time is the samples' own stamps: no /clock subscription, whose
+            # executor turn and callback would cost every sample (docs/benchmarks.md)
             self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         self.binding.fix_sim_time()
         self.rt = build.controller_runtime(cfg)
@@ -58,7 +60,8 @@ class ControllerNode(entry.LoopNode):
                 cfg.sample_time, lambda: self._publish(self.rt.on_timer(self.get_clock().now().nanoseconds))
             )
         self._rejected = self._reported = 0
-        self.diag, self._next_diag, self._sent = DiagnosticsPublisher(self), 0.0, False
+        stamp = (lambda: self.rt.sample_clock_ns) if cfg.lockstep and cfg.trigger != "timer" else None  # sim time
+        self.diag, self._next_diag, self._sent = DiagnosticsPublisher(self, stamp), 0.0, False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first measurement
         entry.set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(controller_banner(cfg))

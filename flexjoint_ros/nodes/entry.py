@@ -79,16 +79,26 @@ def make_executor(kind: str, context: Any = None) -> Any:
     return SingleThreadedExecutor(context=context)
 
 
-def poll_step(executor: Any, nodes: Sequence[Any], idle_s: float = 0.1) -> None:
+#: Between their deadlines, the nodes' polls run at most this often (seconds). The turns of one
+#: sample (a message to each of its readers) need the polls once, not after each turn: polling the
+#: plant and the controller after every turn cost about a sixth of an unpaced sample
+#: (benchmarks/bench_profile.py). What is due sooner says so in its ``poll_timeout()``.
+POLL_PERIOD_S = 0.001
+
+
+def poll_step(executor: Any, nodes: Sequence[Any], idle_s: float = 0.1, *, since: float | None = None) -> float:
     """One turn of the loop: spin until the next event or the nearest deadline of
     ``nodes`` (their ``poll_timeout()``, at most ``idle_s``), then run each ``poll()``.
+    Returns when the polls last ran (``time.monotonic()``).
 
     A node with ``poll_timeout()`` (seconds until its next deadline) and ``poll()``
     runs its own schedule this way instead of on rclpy timers: the plant's sample
-    deadlines and the controller's supervision. A node whose ``hold_until()``
+    deadlines and the controller's supervision. With ``since`` (when the polls last
+    ran) a turn that an event ended before any deadline polls only once
+    :data:`POLL_PERIOD_S` has passed since then. A node whose ``hold_until()``
     gives a wall time (``time.monotonic()``) has a sample that nothing can
-    precede (paced lockstep: the loop waits for it): the turn sleeps to it,
-    because a plain sleep wakes within tens of microseconds and the executor's
+    precede (paced lockstep: the loop waits for it): the turn sleeps to it and
+    polls, because a plain sleep wakes within tens of microseconds and the executor's
     timed wait about a millisecond late, past Ts/2 (measured here: 0.99 ms for
     a 0.8 ms wait).
     """
@@ -100,10 +110,15 @@ def poll_step(executor: Any, nodes: Sequence[Any], idle_s: float = 0.1) -> None:
     else:
         timeout = min([idle_s, *(n.poll_timeout() for n in nodes if hasattr(n, "poll_timeout"))])
         if timeout > 0.0:
+            begun = time.monotonic()
             executor.spin_once(timeout_sec=timeout)
+            now = time.monotonic()
+            if since is not None and now - begun < timeout and now - since < POLL_PERIOD_S:
+                return since  # an event, before any deadline and soon after the last polls
     for n in nodes:
         if hasattr(n, "poll"):
             n.poll()
+    return time.monotonic()
 
 
 def _never() -> None:
@@ -111,11 +126,22 @@ def _never() -> None:
 
 
 def spin_loop(executor: Any, nodes: Node | Sequence[Node], stop: threading.Event, *, idle_s: float = 0.1) -> None:
-    """Run :func:`poll_step` until shutdown, ``stop`` or a node's ``stop_requested``."""
+    """Run :func:`poll_step` until shutdown, ``stop`` or a node's ``stop_requested``, which are
+    looked at when the polls run (at least every :data:`POLL_PERIOD_S` while events come)."""
     nodes = [nodes] if isinstance(nodes, Node) else list(nodes)
     ctx = nodes[0].context
-    while ctx.ok() and not stop.is_set() and not any(getattr(n, "stop_requested", False) for n in nodes):
-        poll_step(executor, nodes, idle_s)
+
+    def running() -> bool:
+        return ctx.ok() and not stop.is_set() and not any(getattr(n, "stop_requested", False) for n in nodes)
+
+    if not running():
+        return
+    since: float | None = None
+    while True:
+        polled = poll_step(executor, nodes, idle_s, since=since)
+        if polled != since and not running():
+            return
+        since = polled
 
 
 #: The recorder's drain at shutdown: what its subscriptions had queued takes well under a second

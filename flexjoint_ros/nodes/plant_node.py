@@ -120,12 +120,12 @@ class PlantNode(entry.LoopNode):
                 self.get_logger().info(f"duration reached: {self.rt.sim.steps} samples, t = {self.rt.sim.t:.3f} s")
                 self._send_status()
             return
-        sec, nsec = divmod(s.stamp_ns, 1_000_000_000)
-        if self.pub_clock is not None:
+        # /clock only while something listens (use_sim_time, a recorder): the count costs far less
+        if self.pub_clock is not None and self.pub_clock.get_subscription_count():
             self.pub_clock.publish(encode_clock(s.stamp_ns))  # serialized: no conversion (io/cdr.py)
         if self.cfg.publish_velocities:
             j = self._joint
-            j.header.stamp.sec, j.header.stamp.nanosec = sec, nsec
+            j.header.stamp.sec, j.header.stamp.nanosec = divmod(s.stamp_ns, 1_000_000_000)
             j.position, j.velocity = list(s.positions), [s.state[2], s.state[3]]
             self.pub_joint.publish(j)
         else:  # serialized from a template: cheaper than rclpy's conversion (io/cdr.py)

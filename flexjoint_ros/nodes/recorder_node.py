@@ -46,16 +46,16 @@ class RecorderNode(Node):
             ).open()
         except BagError as exc:
             raise ConfigError(f"recorder: {exc}") from None
-        self.path = Path(out)
-        self.received: dict[str, int] = {}
+        self.path, self.received = Path(out), dict[str, int]()
         self._subs: dict[str, Subscription | None] = {}
         self._types: dict[str, str] = {}
         self.activity = 0  # messages taken: the drain at shutdown watches it
+        sim = self.get_parameter("use_sim_time").value  # fixed: no parameter services. The system clock
+        self._now = (lambda: self.get_clock().now().nanoseconds) if sim else time.time_ns  # without Clock.now()
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first message
         self.failed = ""  # why recording stopped, if a write failed
         self.stop_requested, self._up = False, time.monotonic()  # read by the spin loop; the start
-        self.diag = DiagnosticsPublisher(self)
-        self._last: dict[str, object] = {}  # the last status sent
+        self.diag, self._last = DiagnosticsPublisher(self), dict[str, object]()  # the last status sent
         self.create_timer(0.2, self._discover)
         self.create_timer(1.0, self._send_status)
         # A quiet topic still reaches the disk: close the open chunk once it is old.
@@ -98,7 +98,7 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {topic} [{msgtype}] ({'reliable' if reliable else 'best effort'})")
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        now = self.get_clock().now().nanoseconds
+        now = self._now()
         if self._cpu0 is None:
             self._cpu0 = (time.process_time(), time.monotonic())
         if not self.bag.has_topic(topic):  # with the first message: the offered QoS is in the graph now

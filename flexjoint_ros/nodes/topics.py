@@ -15,9 +15,10 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.validate_topic_name import validate_topic_name
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from std_msgs.msg import Empty, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Empty, Float64MultiArray
 
 from flexjoint_ros.errors import ConfigError
+from flexjoint_ros.io.cdr import encode_rows
 from flexjoint_ros.io.diagnostics import status_values
 from flexjoint_ros.parameters.files import join_name
 from flexjoint_ros.runtime.senders import SenderWatch
@@ -95,14 +96,8 @@ class BatchedRows:
             return
         if not self._rows or not self.node.context.ok():
             return
-        n = len(self._rows) // self.width
-        msg = Float64MultiArray(data=self._rows)
-        msg.layout.dim = [
-            MultiArrayDimension(label=self.row_label, size=n, stride=n * self.width),
-            MultiArrayDimension(label=self.labels, size=self.width, stride=self.width),
-        ]
-        self._rows = []
-        self.pub.publish(msg)
+        rows, self._rows = self._rows, []
+        self.pub.publish(encode_rows(rows, self.width, self.row_label, self.labels))  # serialized (io/cdr.py)
 
 
 class SingleSource:

@@ -257,18 +257,23 @@ class ControllerRuntime:
     def _parse(
         self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float]
     ) -> tuple[np.ndarray, np.ndarray | None] | None:
-        names = list(names)
-        missing = [n for n in self.joint_names if n not in names]
-        if missing or len(set(names)) != len(names):
-            why = f"no joint {missing}" if missing else "a joint named twice"
-            self._reject("joint_names", f"{why} in joint names {names[:6]} (joint_names: {list(self.joint_names)})")
-            return None
+        if tuple(names) == self.joint_names:  # the plant's own order, every message of the loop: no search
+            idx: Sequence[int] = range(len(names))
+        else:
+            names = list(names)
+            missing = [n for n in self.joint_names if n not in names]
+            if missing or len(set(names)) != len(names):
+                why = f"no joint {missing}" if missing else "a joint named twice"
+                joints = list(self.joint_names)
+                self._reject("joint_names", f"{why} in joint names {names[:6]} (joint_names: {joints})")
+                return None
+            idx = [names.index(n) for n in self.joint_names]
         if len(positions) != len(names):
             self._reject("lengths", f"{len(positions)} positions for {len(names)} joints")
             return None
-        idx = [names.index(n) for n in self.joint_names]
-        pos = np.array([positions[i] for i in idx], dtype=np.float64)
-        if not np.all(np.isfinite(pos)):
+        taken = [positions[i] for i in idx]
+        pos = np.array(taken, dtype=np.float64)
+        if not all(map(math.isfinite, taken)):
             self._reject("non_finite", "non-finite position")
             return None
         vel = None
@@ -278,8 +283,9 @@ class ControllerRuntime:
                     "lengths", f"{len(velocities)} velocities for {len(names)} joints (velocity_source: message)"
                 )
                 return None
-            vel = np.array([velocities[i] for i in idx], dtype=np.float64)
-            if not np.all(np.isfinite(vel)):
+            taken = [velocities[i] for i in idx]
+            vel = np.array(taken, dtype=np.float64)
+            if not all(map(math.isfinite, taken)):
                 self._reject("non_finite", "non-finite velocity")
                 return None
         return pos, vel
@@ -665,6 +671,12 @@ class ControllerRuntime:
                     self._next_timer += self.sample_time
                 return self._step(*self._latest)
         return None
+
+    @property
+    def sample_clock_ns(self) -> int:
+        """The stamp of the newest sample taken (0 before the first): the loop's simulated time in
+        lockstep, which the controller's status is stamped with."""
+        return self._last_stamp or 0
 
     def diagnostics(self) -> dict[str, object]:
         return {
