@@ -1,6 +1,6 @@
 """Where each sample of the composed loop goes, call by call, beside the bare rclpy pair. Prints figures.
 
-    .venv/bin/python benchmarks/bench_profile.py [--seconds 10] [--rounds 3]
+    .venv/bin/python benchmarks/bench_profile.py [--seconds 10] [--rounds 3] [--against REV]
 
 The main job's process (``bench``: the plant, the controller and the recorder on one executor)
 runs in a child process on the parameters ``flexjoint run`` gives it (the shipped config,
@@ -13,7 +13,9 @@ callback, the runtimes inside them (the law, the plant's step), ``Publisher.publ
 ``Context.ok``. A timer is inclusive: the executor's turn holds the callbacks it ran. The budget
 per sample below subtracts what is nested, so its rows add up to the timed loop's wall time per
 sample; the timers cost about 1 us a call. This machine's speed moves from minute to minute:
-the ratio is taken within each round, and the median of the rounds is the verdict.
+the ratio is taken within each round, and the median of the rounds is the verdict. With
+``--against REV`` each round also runs the loop of an earlier revision (a ``git worktree`` in a
+temporary folder, first on PYTHONPATH), beside the same floor.
 """
 
 from __future__ import annotations
@@ -143,9 +145,11 @@ def child(seconds: float, timers: bool) -> dict[str, object]:
     return {"samples": expected, "cpu_s": cpu, "wall_s": wall, "times": end["times"]}
 
 
-def run_child(seconds: float, timers: bool) -> dict:
+def run_child(seconds: float, timers: bool, tree: Path | None = None) -> dict:
+    """A child run; with ``tree`` (an earlier checkout), on that checkout's package (first on PYTHONPATH)."""
     argv = [sys.executable, __file__, "--seconds", str(seconds), "--child", "timed" if timers else "plain"]
-    out = subprocess.run(argv, capture_output=True, text=True, check=True).stdout
+    env = {**os.environ, "PYTHONPATH": str(tree)} if tree is not None else None
+    out = subprocess.run(argv, capture_output=True, text=True, check=True, env=env).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -176,18 +180,10 @@ def budget(runs: list[dict]) -> None:
     print(f"    {'the sample, in all':<46} {1e6 * wall / samples:7.1f} us")
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of the loop (default 10)")
-    ap.add_argument("--rounds", type=int, default=3, help="rounds of pair, loop, timed loop (default 3)")
-    ap.add_argument("--child", choices=("plain", "timed"), help=argparse.SUPPRESS)
-    args = ap.parse_args()
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", str(200 + os.getpid() % 30))
-    if args.child:
-        print(json.dumps(child(args.seconds, args.child == "timed")))
-        return 0
-    ratios, timed_runs = [], []
+def rounds(args: argparse.Namespace, old: Path | None) -> list[dict]:
+    """The rounds, each printed as it ends; the timed runs, for the budget."""
+    ratios: dict[str, list[float]] = {}
+    timed_runs = []
     print(f"bench_profile: the composed bench, unpaced lockstep, {args.seconds:g} s simulated, {args.rounds} rounds")
     for i in range(args.rounds):
         pair = subprocess.run(
@@ -195,16 +191,47 @@ def main() -> int:
             capture_output=True, text=True, check=True,
         )  # fmt: skip
         floor = json.loads(pair.stdout.strip().splitlines()[-1])["cpu_us_per_cycle"]
-        plain = run_child(args.seconds, False)
+        loops = {"this checkout": run_child(args.seconds, False)}
+        if old is not None:
+            loops[args.against] = run_child(args.seconds, False, old)
         timed_runs.append(run_child(args.seconds, True))
-        loop_us = 1e6 * plain["cpu_s"] / plain["samples"]
-        ratios.append(loop_us / floor)
-        print(
-            f"  round {i + 1}: the bare composed pair {floor:.0f} us per cycle; the loop {loop_us:.0f} us per sample "
-            f"(RTF {plain['samples'] / 1000 / plain['wall_s']:.2f}) = {ratios[-1]:.2f} x the pair"
-        )
-    median = sorted(ratios)[len(ratios) // 2]
-    print(f"  the loop's CPU per sample, median of the rounds: {median:.2f} x the pair's per cycle (target <= 2)")
+        line = [f"  round {i + 1}: the bare composed pair {floor:.0f} us per cycle"]
+        for name, plain in loops.items():
+            loop_us = 1e6 * plain["cpu_s"] / plain["samples"]
+            ratios.setdefault(name, []).append(loop_us / floor)
+            rtf = plain["samples"] / 1000 / plain["wall_s"]
+            line.append(f"{name}: the loop {loop_us:.0f} us per sample (RTF {rtf:.2f}) = {ratios[name][-1]:.2f} x")
+        print("; ".join(line), flush=True)
+    for name, values in ratios.items():
+        median = sorted(values)[len(values) // 2]
+        print(f"  {name}: the loop's CPU per sample, median of the rounds, {median:.2f} x the pair's (target <= 2)")
+    return timed_runs
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of the loop (default 10)")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of pair, loop, timed loop (default 3)")
+    ap.add_argument(
+        "--against", metavar="REV", help="also run the loop of this revision in each round (a git worktree)"
+    )
+    ap.add_argument("--child", choices=("plain", "timed"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("ROS_DOMAIN_ID", str(200 + os.getpid() % 30))
+    if args.child:
+        print(json.dumps(child(args.seconds, args.child == "timed")))
+        return 0
+    with tempfile.TemporaryDirectory() as tmp:
+        old = Path(tmp) / "old" if args.against else None
+        if old is not None:
+            subprocess.run(["git", "-C", str(HERE), "worktree", "add", "--detach", str(old), args.against],
+                           check=True, capture_output=True)  # fmt: skip
+        try:
+            timed_runs = rounds(args, old)
+        finally:
+            if old is not None:
+                subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force", str(old)], check=False)
     budget(timed_runs)
     return 0
 
