@@ -239,7 +239,8 @@ def _three_topic_bag(path, compression: str) -> bytes:
 
 
 @pytest.mark.parametrize("compression", ["none", "zstd"])
-def test_the_fast_chunk_close_writes_the_same_bytes_as_rosbags_own(tmp_path, monkeypatch, compression):
+@pytest.mark.parametrize("theirs", ["close_chunk", "close_chunk and write"])
+def test_the_fast_chunk_close_and_write_write_the_same_bytes_as_rosbags_own(tmp_path, monkeypatch, compression, theirs):
     from rosbags.rosbag2.storage_mcap import McapWriter
 
     from flexjoint_ros.io import bag as bagmodule
@@ -252,6 +253,13 @@ def test_the_fast_chunk_close_writes_the_same_bytes_as_rosbags_own(tmp_path, mon
         self.bio.flush()
 
     monkeypatch.setattr(bagmodule._FlushingMcapWriter, "close_chunk", rosbags_close)
+    if "write" in theirs:
+
+        def rosbags_write(self, connection, timestamp, data):
+            McapWriter.write(self, connection, timestamp, data)
+            self.close_chunk_if_due()
+
+        monkeypatch.setattr(bagmodule._FlushingMcapWriter, "write", rosbags_write)
     theirs = _three_topic_bag(tmp_path / "b" / "bag", compression)
     assert ours == theirs and len(ours) > 20_000  # many chunks, each with its three message indexes
 

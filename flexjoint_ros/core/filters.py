@@ -113,7 +113,9 @@ class FilteredDerivative:
         y = b[:, 0] * p + w[..., 0]
         w1 = b[:, 1] * p - a[:, 1] * y + w[..., 1]
         w2 = b[:, 2] * p - a[:, 2] * y
-        self._w = np.stack([w1, w2], axis=-1)
+        w = np.empty((*y.shape, 2))  # np.stack's result, without its generality (a sample's cost)
+        w[..., 0], w[..., 1] = w1, w2
+        self._w = w
         return y
 
 

@@ -164,7 +164,8 @@ class PlantSimulator:
         v = np.asarray(v, dtype=np.float64)
         if self.voltage_limit is None:
             return v
-        clipped: FloatArray = np.clip(v, -self.voltage_limit, self.voltage_limit)
+        # np.clip's own: max then min (np.clip's dispatch costs more than the loop's sample of it)
+        clipped: FloatArray = np.minimum(np.maximum(v, -self.voltage_limit), self.voltage_limit)
         return clipped
 
     def step(self, v: ArrayLike) -> FloatArray:

@@ -62,6 +62,10 @@ def _record(bio: Any, opcode: int, *parts: bytes) -> None:
         bio.write(part)
 
 
+#: A message record as written: the opcode, the record's length, then the fields _MESSAGE reads
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")
+
+
 class _FlushingMcapWriter(McapWriter):
     """rosbags' MCAP storage, with a configurable chunk size and a flush per chunk."""
 
@@ -113,7 +117,21 @@ class _FlushingMcapWriter(McapWriter):
             self.close_chunk()
 
     def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
-        super().write(connection, timestamp, data)
+        """rosbags' message write, byte for byte, its record header packed at once (rosbags writes
+        it field by field through a buffer of its own: a tenth of a sample's time, twice a sample).
+        ``test_cdr.py`` checks the file against rosbags' own ``write``."""
+        chunk = self.chunk
+        self.message_start_time = min(timestamp, self.message_start_time)
+        self.message_end_time = max(timestamp, self.message_end_time)
+        self.channel_stats[connection.id] += 1
+        chunk.message_start_time = min(timestamp, chunk.message_start_time)
+        chunk.message_end_time = max(timestamp, chunk.message_end_time)
+        chunk.msgs[connection.id].append((timestamp, chunk.bio.tell()))
+        # Message record (op 0x05): channel id, sequence 0, log time, publish time, the data
+        chunk.bio.write(_MESSAGE_RECORD.pack(0x05, 22 + len(data), connection.id, 0, timestamp, timestamp))
+        chunk.bio.write(data)
+        if chunk.bio.tell() > 2**20:  # rosbags' own limit, as its write has it
+            self.close_chunk()
         self.close_chunk_if_due()
 
 
