@@ -108,6 +108,28 @@ def _fill(ax, t: np.ndarray, lo: np.ndarray, hi: np.ndarray, **kwargs):
     return ax.fill_between(*_band(t, lo, hi), **kwargs)
 
 
+#: Where :func:`_legend` may put a legend, in matplotlib's order of preference for ``loc="best"``,
+#: as (x, y) of the corner the legend sits in, in axes fractions.
+CORNERS = {"upper right": (1.0, 1.0), "upper left": (0.0, 1.0), "lower left": (0.0, 0.0), "lower right": (1.0, 0.0)}
+
+
+def _legend(ax, **kwargs) -> None:
+    """A legend in the corner that covers the fewest of the drawn points (the lines' and the bands'
+    vertices). matplotlib's ``loc="best"`` tries every vertex against every place one by one: a
+    third of a figure's time; this counts them at once, over the four corners."""
+    labels = len(ax.get_legend_handles_labels()[1])
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    parts = [line.get_xydata() for line in ax.get_lines()]
+    parts += [path.vertices for c in ax.collections for path in c.get_paths()]
+    xy = np.concatenate([p for p in parts if len(p)] or [np.empty((0, 2))])
+    fx, fy = (xy[:, 0] - x0) / ((x1 - x0) or 1.0), (xy[:, 1] - y0) / ((y1 - y0) or 1.0)
+    w, h = 0.5, 0.05 + 0.07 * labels  # about the legend's size at fontsize 7-8, in axes fractions
+    covered = {
+        loc: int(np.count_nonzero((np.abs(fx - cx) <= w) & (np.abs(fy - cy) <= h))) for loc, (cx, cy) in CORNERS.items()
+    }
+    ax.legend(loc=min(CORNERS, key=lambda loc: covered[loc]), **kwargs)  # ties: the first (dict order)
+
+
 def _chatter(ax, t: np.ndarray, y: np.ndarray, n: int, what: str) -> None:
     """A 1 kHz chattering signal as its moving mean inside its moving min-max band."""
     mean, lo, hi = moving(y, n)
@@ -165,7 +187,7 @@ def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
             ax.plot([true_t[j]], [tip_now[j]], "v", color="tab:red", ms=8, label=f"largest excursion, t = {at:.2f} s")
     ax.set_title(title, fontsize=9)
     ax.set_ylabel("tip angle (rad)")
-    ax.legend(loc="best", fontsize=8)
+    _legend(ax, fontsize=8)
     mark(ax)
     _line(axes[1], t, it[:, I_ERR], lw=0.8, label="y from the encoders (what the controller sees)")
     joined_tip = true_tip(run)
@@ -176,7 +198,7 @@ def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
     axes[1].set_xlabel("t (s)")
     rms, source = summary["rms_tracking_error"], summary["tracking_error_source"]
     axes[1].set_title(f"tracking error: RMS {rms:.4g} rad ({source})", fontsize=9)
-    axes[1].legend(loc="best", fontsize=8)
+    _legend(axes[1], fontsize=8)
     mark(axes[1])
     for a in axes:
         a.grid(True, alpha=0.3)
@@ -211,7 +233,7 @@ def plot_states(run: RunData, summary: dict, out: Path) -> Path:
         where = (f"one encoder count moves $z_{i + 1}$ by {step:.2g} {units[i]}" if step > 0
                  else f"$z_{i + 1}$ from the filtered derivative of the encoders")  # fmt: skip
         ax.set_title(where, fontsize=8)
-        ax.legend(fontsize=7, loc="best")
+        _legend(ax, fontsize=7)
         ax.grid(True, alpha=0.3)
         mark(ax)
     for ax in axes[1]:

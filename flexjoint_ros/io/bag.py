@@ -385,17 +385,26 @@ def _scan_mcap(path: Path, out: dict[str, tuple[str, list[int], list[Raw]]]) -> 
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, list[int], list[Raw]]] = {}
 
+    def messages(buf: bytes | memoryview, at: int, end: int) -> int:
+        """The message records from ``at`` on, each read in one unpack (a chunk holds nothing else);
+        where the first other record starts, or ``end``."""
+        unpack = _MESSAGE_RECORD.unpack_from
+        while at + _MESSAGE_RECORD.size <= end:
+            op, n, cid, _seq, log_time, _pub = unpack(buf, at)
+            if op != OP_MESSAGE:
+                return at
+            _, times, raws = channels[cid]
+            times.append(log_time)
+            raws.append(buf[at + 31 : at + 9 + n])  # after the opcode, the length and 22 bytes of fields
+            at += 9 + n
+        return at
+
     def walk(buf: bytes | memoryview, at: int, end: int) -> None:
-        while at < end:
+        while (at := messages(buf, at, end)) < end:
             op, n = _RECORD.unpack_from(buf, at)
             body = at + 9
             at = body + n
-            if op == OP_MESSAGE:
-                cid, _seq, log_time, _pub = _MESSAGE.unpack_from(buf, body)
-                _, times, raws = channels[cid]
-                times.append(log_time)
-                raws.append(buf[body + 22 : at])
-            elif op == OP_CHUNK:
+            if op == OP_CHUNK:
                 _start, _end, size, _crc = _CHUNK.unpack_from(buf, body)
                 compression, k = _read_string(buf, body + 28)
                 length = _U64.unpack_from(buf, k)[0]
