@@ -47,7 +47,8 @@ def one_run(tree: Path, out: Path, duration: float, plots: bool) -> dict[str, fl
     if proc.returncode != 0 or running is None or loop is None:
         raise SystemExit(f"{cmd} failed (exit {proc.returncode})")
     summary = json.loads((out / "summary.json").read_text())
-    return {"wait": end - running - loop, "report": summary.get("report_s"), "nodes_up": summary["nodes_up_s"]}
+    parts = summary.get("report_parts_s") or {}
+    return {"wait": end - running - loop, "report": summary.get("report_s"), "nodes_up": summary["nodes_up_s"], **parts}
 
 
 def main() -> int:
@@ -71,6 +72,8 @@ def main() -> int:
                         t = one_run(tree, out, args.duration, plots)
                         waits.setdefault((name, plots), []).append(t)
                         report = f", report and figures {t['report']:.2f} s" if t["report"] is not None else ""
+                        if t.get("bag") is not None:
+                            report += f" (bag {t['bag']:.2f}, summary {t['summary']:.2f}, figures {t['figures']:.2f})"
                         what = "with figures" if plots else "--no-plots  "
                         print(
                             f"  run {i + 1}: {name:<14} {what} waited {t['wait']:5.2f} s after the loop{report} "

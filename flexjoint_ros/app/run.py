@@ -508,6 +508,7 @@ def _report(
     nodes = final_counters(r.logs)
     verify_done(r.logs, plan.expected_steps, nodes)
     data = load_run(bag, namespace=plan.namespace)
+    read_s = time.monotonic() - report_start
     summary = summarize(data)
     plant = summary.get("plant") or {}
     if (seat := seat_counters(nodes)) is not None:  # complete, where the last diagnostics may be older
@@ -531,6 +532,7 @@ def _report(
         rt, warning = real_time_report(plant, steps)
         rt["floor"] = floor
     summary["real_time"] = rt
+    figures_start = time.monotonic()
     if args.no_plots:
         figures = []
     else:
@@ -540,6 +542,8 @@ def _report(
     now = time.monotonic()
     summary["after_loop_s"] = now - r.loop_end  # the nodes stopped, the bag read, the figures drawn
     summary["report_s"] = now - report_start  # the bag read, the summary and the figures
+    summary["report_parts_s"] = {"bag": read_s, "summary": figures_start - report_start - read_s,
+                                 "figures": now - figures_start}  # fmt: skip
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     say(format_summary(summary))
     p50, p99 = summary["latency_p50_s"], summary["latency_p99_s"]
