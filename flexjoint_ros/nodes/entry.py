@@ -151,6 +151,10 @@ def spin_loop(executor: Any, nodes: Node | Sequence[Node], stop: threading.Event
 DRAIN_LIMIT_S = 2.0
 
 
+#: The recorder's quiet before it closes, composed with the loop (seconds).
+COMPOSED_QUIET_S = 0.1
+
+
 def _drain(executor: Any, node: Node, *, quiet_s: float = 0.5, limit_s: float = DRAIN_LIMIT_S) -> bool:
     """Spin until no callback has run for ``quiet_s``, at most ``limit_s``; False: cut at the limit."""
     deadline = time.monotonic() + limit_s
@@ -257,10 +261,14 @@ def _close(nodes: Sequence[Node], executor: Any, rc: int) -> int:
             node.closed = True
     for node in reversed(others):
         rc = _close_one(node, rc)
+    # Composed with the loop, the recorder's last messages from it are queued already (delivered
+    # within the process as they were published): a short quiet is enough. Alone, the loop's last
+    # messages may still be on their way from the other processes.
+    quiet_s = COMPOSED_QUIET_S if any(isinstance(n, LoopNode) for n in others) else 0.5
     if executor is not None:
         for rec in recorders:
             with contextlib.suppress(Exception):  # a context already gone: nothing left to take
-                if not _drain(executor, rec):
+                if not _drain(executor, rec, quiet_s=quiet_s):
                     rec.get_logger().warn(
                         f"messages still coming {DRAIN_LIMIT_S:g} s after the stop (a publisher outside the run on "
                         "its topics?): the bag is closed with what came until then"
