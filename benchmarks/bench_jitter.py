@@ -86,7 +86,9 @@ def real(runs: int) -> None:
     print(f"\nreal runs beside one busy process: flexjoint run --free-running [--separate] --duration 6 ({runs} each)")
     print(
         f"{'mode':>10} {'source':>9} {'run':>4} {'past %':>7} {'@lim s':>7} {'max|u|':>7} {'asked':>7} {'on time %':>9}"
+        f" {'RMS rad':>8}"
     )
+    tally: dict[tuple[str, str], list[tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for mode in ("composed", "separate"):
             for i in range(runs):
@@ -104,12 +106,19 @@ def real(runs: int) -> None:
                         print(f"{mode:>10} {source:>9} {i:4d}   no summary (the run failed)")
                         continue
                     on_time = s["real_time"].get("on_time_fraction")
+                    past, rms = 100 * s["tip_past_set_point_fraction"], s["rms_tracking_error"]
+                    tally.setdefault((mode, source), []).append((past, rms))
                     print(
-                        f"{mode:>10} {source:>9} {i:4d} {100 * s['tip_past_set_point_fraction']:7.1f} "
+                        f"{mode:>10} {source:>9} {i:4d} {past:7.1f} "
                         f"{s['time_at_voltage_limit_s']:7.3f} {s['max_abs_voltage']:7.2f} {s['max_abs_demand']:7.2f} "
-                        f"{100 * on_time if on_time is not None else float('nan'):9.1f}",
+                        f"{100 * on_time if on_time is not None else float('nan'):9.1f} {rms:8.5f}",
                         flush=True,
                     )
+    for (mode, source), rows in tally.items():
+        held = sorted(r for p, r in rows if p <= 20.0)
+        rms = f"; RMS of those {held[0]:.4f}-{held[-1]:.4f} rad" if held else ""
+        away = sum(p > 20.0 for p, _ in rows)
+        print(f"  {mode} {source}: {away} of {len(rows)} ran away (more than 20 % past the set-point){rms}")
 
 
 def params_file(tmp: str, source: str) -> Path:
