@@ -185,7 +185,11 @@ _JOINT_NAMES_SPEC = _p(
 
 PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p("rate_hz", 1000.0, "simulation and encoder sample rate, Hz", range=(1.0, 20000.0)),
-    _p("lockstep", False, "drive simulated time: publish /clock, advance one sample per command"),
+    _p(
+        "lockstep",
+        False,
+        "drive simulated time: advance one sample per command, publishing /clock while something subscribes",
+    ),
     _p(
         "real_time_factor",
         1.0,
