@@ -18,6 +18,7 @@ from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rosutil import next_domain_id, ros_context, spin_until, statuses
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from flexjoint_ros.app.launch import node_command
@@ -138,7 +139,12 @@ def test_a_burst_of_10000_commands_in_a_second_keeps_the_plant_rate_and_is_count
         node = rclpy.create_node("burst", context=ctx)
         ex.add_node(node)
         pub = node.create_publisher(Float64, "motor_voltage", CONTROL_QOS)
-        assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 30.0)
+        samples: list[object] = []
+        node.create_subscription(JointState, "joint_states", samples.append, CONTROL_QOS)
+        # The plant starts once its graph lists this publisher, which can come after this side
+        # sees its subscription: its samples say it has (a loaded run once sent the whole burst
+        # before the plant had started, and it stepped none).
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0 and len(samples) > 0, 30.0)
         t0 = time.monotonic()
         for i in range(10_000):
             pub.publish(Float64(data=values[i % 5]))
