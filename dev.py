@@ -51,8 +51,11 @@ def main(argv: list[str]) -> int:
     else:
         # on every core, at most four (pytest-xdist; the ROS domains are split in four bands,
         # test/conftest.py); a test that asserts wall-clock timing takes the machine alone.
+        # Work stealing: an idle worker takes queued tests from a busy one, so that the suite's
+        # 10-20 s tests do not end it on one core (5 min 1 s against 5 min 23 s, one run each).
         # Options given replace these: `dev.py test -m "not ros and not slow"`.
-        cmd = [str(PY), "-m", "pytest", *(rest or ["-q", "-n", "auto", "--maxprocesses", "4"])]
+        default = ["-q", "-n", "auto", "--maxprocesses", "4", "--dist", "worksteal"]
+        cmd = [str(PY), "-m", "pytest", *(rest or default)]
     return subprocess.call(cmd, cwd=HERE)
 
 
