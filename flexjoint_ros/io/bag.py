@@ -62,10 +62,6 @@ def _record(bio: Any, opcode: int, *parts: bytes) -> None:
         bio.write(part)
 
 
-#: A message record as written: the opcode, the record's length, then the fields _MESSAGE reads
-_MESSAGE_RECORD = struct.Struct("<BQHIQQ")
-
-
 class _FlushingMcapWriter(McapWriter):
     """rosbags' MCAP storage, with a configurable chunk size and a flush per chunk."""
 
@@ -127,8 +123,8 @@ class _FlushingMcapWriter(McapWriter):
         chunk.message_start_time = min(timestamp, chunk.message_start_time)
         chunk.message_end_time = max(timestamp, chunk.message_end_time)
         chunk.msgs[connection.id].append((timestamp, chunk.bio.tell()))
-        # Message record (op 0x05): channel id, sequence 0, log time, publish time, the data
-        chunk.bio.write(_MESSAGE_RECORD.pack(0x05, 22 + len(data), connection.id, 0, timestamp, timestamp))
+        size = _MESSAGE_FIELDS + len(data)  # channel id, sequence 0, log time, publish time, the data
+        chunk.bio.write(_MESSAGE_RECORD.pack(OP_MESSAGE, size, connection.id, 0, timestamp, timestamp))
         chunk.bio.write(data)
         if chunk.bio.tell() > 2**20:  # rosbags' own limit, as its write has it
             self.close_chunk()
@@ -359,7 +355,10 @@ class TopicScan:
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _RECORD = struct.Struct("<BQ")
-_MESSAGE = struct.Struct("<HIQQ")
+#: A message record whole: the opcode and the record's length (_RECORD), then channel id, sequence,
+#: log time and publish time; the data follows. Written and read alike.
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIELDS = _MESSAGE_RECORD.size - _RECORD.size
 _CHUNK = struct.Struct("<QQQI")
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_DATA_END = 0x03, 0x04, 0x05, 0x06, 0x0F
@@ -395,8 +394,8 @@ def _scan_mcap(path: Path, out: dict[str, tuple[str, list[int], list[Raw]]]) -> 
                 return at
             _, times, raws = channels[cid]
             times.append(log_time)
-            raws.append(buf[at + 31 : at + 9 + n])  # after the opcode, the length and 22 bytes of fields
-            at += 9 + n
+            raws.append(buf[at + _MESSAGE_RECORD.size : at + _RECORD.size + n])
+            at += _RECORD.size + n
         return at
 
     def walk(buf: bytes | memoryview, at: int, end: int) -> None:

@@ -37,9 +37,9 @@ class ControllerNode(entry.LoopNode):
         self.binding.on_change = self._on_params
         cfg: ControllerConfig = self.binding.config
         self.cfg, self.executor_kind = cfg, cfg.executor
-        if cfg.lockstep and cfg.trigger == "timer":  # its timer runs on simulated time (/clock). Stepped
-            # on each sample, the loop's time is the samples' own stamps: no /clock subscription, whose
-            # executor turn and callback would cost every sample (docs/benchmarks.md)
+        # Only a lockstep timer needs /clock; stepped on each sample, time is the samples' stamps (docs/benchmarks.md)
+        on_clock = cfg.lockstep and cfg.trigger == "timer"
+        if on_clock:
             self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         self.binding.fix_sim_time()
         self.rt = build.controller_runtime(cfg)
@@ -55,12 +55,12 @@ class ControllerNode(entry.LoopNode):
         topics.watch_plant_hold(self, self.rt.on_plant_hold)  # 0 V held against the commands: frozen
         ref_qos = topics.control_qos("best_effort")  # matches a publisher of either reliability (a script)
         self.create_subscription(Float64, "reference", self._on_reference, ref_qos)
-        if cfg.lockstep and cfg.trigger == "timer":  # on the node's clock, /clock: a timer on simulated time
+        if on_clock:
             self.create_timer(
                 cfg.sample_time, lambda: self._publish(self.rt.on_timer(self.get_clock().now().nanoseconds))
             )
         self._rejected = self._reported = 0
-        stamp = (lambda: self.rt.sample_clock_ns) if cfg.lockstep and cfg.trigger != "timer" else None  # sim time
+        stamp = (lambda: self.rt.sample_clock_ns) if cfg.lockstep and not on_clock else None  # simulated time
         self.diag, self._next_diag, self._sent = DiagnosticsPublisher(self, stamp), 0.0, False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first measurement
         entry.set_realtime(self, cfg.realtime_priority)

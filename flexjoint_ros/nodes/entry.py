@@ -151,11 +151,11 @@ def spin_loop(executor: Any, nodes: Node | Sequence[Node], stop: threading.Event
 DRAIN_LIMIT_S = 2.0
 
 
-#: The recorder's quiet before it closes, composed with the loop (seconds).
-COMPOSED_QUIET_S = 0.1
+#: The recorder's quiet before it closes (seconds): alone, and composed with the loop.
+DRAIN_QUIET_S, COMPOSED_QUIET_S = 0.5, 0.1
 
 
-def _drain(executor: Any, node: Node, *, quiet_s: float = 0.5, limit_s: float = DRAIN_LIMIT_S) -> bool:
+def _drain(executor: Any, node: Node, *, quiet_s: float = DRAIN_QUIET_S, limit_s: float = DRAIN_LIMIT_S) -> bool:
     """Spin until no callback has run for ``quiet_s``, at most ``limit_s``; False: cut at the limit."""
     deadline = time.monotonic() + limit_s
     last = time.monotonic()
@@ -264,7 +264,7 @@ def _close(nodes: Sequence[Node], executor: Any, rc: int) -> int:
     # Composed with the loop, the recorder's last messages from it are queued already (delivered
     # within the process as they were published): a short quiet is enough. Alone, the loop's last
     # messages may still be on their way from the other processes.
-    quiet_s = COMPOSED_QUIET_S if any(isinstance(n, LoopNode) for n in others) else 0.5
+    quiet_s = COMPOSED_QUIET_S if any(isinstance(n, LoopNode) for n in others) else DRAIN_QUIET_S
     if executor is not None:
         for rec in recorders:
             with contextlib.suppress(Exception):  # a context already gone: nothing left to take

@@ -67,6 +67,12 @@ REASONS = (
 SHARED_CLOCK_SKEW = 0.005
 
 
+def _finite(values: Sequence[float], idx: Sequence[int]) -> np.ndarray | None:
+    """``values`` at ``idx`` as an array, or None where one of them is not finite."""
+    taken = [values[i] for i in idx]
+    return np.array(taken, dtype=np.float64) if all(map(math.isfinite, taken)) else None
+
+
 @dataclass(frozen=True, slots=True)
 class ControlOutput:
     """The command to publish, and the internals row (``INTERNALS_LABELS``)."""
@@ -271,9 +277,8 @@ class ControllerRuntime:
         if len(positions) != len(names):
             self._reject("lengths", f"{len(positions)} positions for {len(names)} joints")
             return None
-        taken = [positions[i] for i in idx]
-        pos = np.array(taken, dtype=np.float64)
-        if not all(map(math.isfinite, taken)):
+        pos = _finite(positions, idx)
+        if pos is None:
             self._reject("non_finite", "non-finite position")
             return None
         vel = None
@@ -283,9 +288,8 @@ class ControllerRuntime:
                     "lengths", f"{len(velocities)} velocities for {len(names)} joints (velocity_source: message)"
                 )
                 return None
-            taken = [velocities[i] for i in idx]
-            vel = np.array(taken, dtype=np.float64)
-            if not all(map(math.isfinite, taken)):
+            vel = _finite(velocities, idx)
+            if vel is None:
                 self._reject("non_finite", "non-finite velocity")
                 return None
         return pos, vel
