@@ -451,6 +451,8 @@ def format_tables(report: dict[str, Any]) -> str:
 def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
     """At 40 % uncertainty, no delay: each law's tip beside its own target (dashed), and its voltage.
     A law that runs away is clipped at the axis and named in the panel's note."""
+    from flexjoint_ros.app.figures import envelope  # a chattering voltage by its min/max envelope
+
     plt = pyplot()
 
     cases = [
@@ -479,7 +481,7 @@ def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
             t = tr["t"][::4]  # the tip and its target are smooth: every 4th of 8000 samples is 2000 a panel
             row[0].plot(t, np.clip(y, ylo, yhi)[::4], lw=1.0, color=colors[law], label=LAW_NAMES[law])
             row[0].plot(t, np.degrees(tr["target"])[::4], lw=0.8, ls="--", color=colors[law])
-            row[1].plot(*_envelope(tr["t"], tr["u"]), lw=0.6, alpha=0.6, color=colors[law], label=LAW_NAMES[law])
+            row[1].plot(*envelope(tr["t"], tr["u"]), lw=0.6, alpha=0.6, color=colors[law], label=LAW_NAMES[law])
         row[0].plot(tr["t"][::4], np.degrees(tr["r"])[::4], "k:", lw=0.8, label="set-point")
         row[0].set_ylim(ylo, yhi)
         if away:
@@ -496,17 +498,6 @@ def _trajectories(traces: dict, path: Path, laws: Sequence[str]) -> None:
         ax.set_xlabel("time (s)")
     fig.savefig(path, dpi=80)
     plt.close(fig)
-
-
-def _envelope(t: np.ndarray, y: np.ndarray, buckets: int = 1000) -> tuple[np.ndarray, np.ndarray]:
-    """A chattering signal drawn with no more points than a panel shows: each bucket's minimum and
-    maximum, in turn (min/max decimation keeps the band a voltage chatters in)."""
-    n = len(y) // buckets * buckets
-    if n < 2 * buckets:
-        return t, y
-    yb = y[:n].reshape(buckets, -1)
-    tb = t[:n].reshape(buckets, -1)[:, 0]
-    return np.repeat(tb, 2), np.column_stack([yb.min(axis=1), yb.max(axis=1)]).ravel()
 
 
 def _bars(runs: list[dict[str, Any]], path: Path, laws: Sequence[str]) -> None:
