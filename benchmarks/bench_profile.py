@@ -121,21 +121,18 @@ def child(seconds: float, timers: bool) -> dict[str, object]:
     def on_command(self, volts, now):
         # The loop's own span: from its first command to its last, the timers read at that moment;
         # then the bench is stopped as flexjoint run stops it (SIGINT), which is not measured.
-        t0 = time.perf_counter()
         if not start:
-            start.update(cpu=time.process_time(), wall=t0)
+            start.update(cpu=time.process_time(), wall=time.perf_counter())
         out = stepped(self, volts, now)
         count[0] += 1
-        if timers:
-            entry_ = TIMES["the plant (runtime, its step)"]
-            entry_[0] += time.perf_counter() - t0
-            entry_[1] += 1
         if count[0] == expected and not end:
             end.update(cpu=time.process_time(), wall=time.perf_counter(), times={k: list(v) for k, v in TIMES.items()})
             os.kill(os.getpid(), signal.SIGINT)
         return out
 
     PlantRuntime.on_command = on_command
+    if timers:  # around the count: the last sample's step is read before its timer adds it (1 in 10 000)
+        timed(PlantRuntime, "on_command", "the plant (runtime, its step)")
     with tempfile.TemporaryDirectory() as tmp:
         path = params_file(Path(tmp), seconds + 1.0)
         rc = bench_node.main(["--ros-args", "--params-file", str(path)])
