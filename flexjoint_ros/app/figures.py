@@ -46,6 +46,12 @@ POINTS = 2000
 #: (test_figures.py reviews that every text stays on the canvas).
 MARGINS = {"left": 0.08, "right": 0.98, "bottom": 0.07, "top": 0.9, "hspace": 0.28}
 
+#: The figures' resolution (dots per inch).
+DPI = 90
+
+#: The phase variables' units, z1 to z4.
+UNITS = ("rad", "rad/s", "rad/s$^2$", "rad/s$^3$")
+
 #: Moving windows (samples at 1 kHz): chatter's mean and band, and the states' mean.
 CHATTER_WINDOW = 50
 STATE_WINDOW = 20
@@ -156,6 +162,76 @@ def _page(run: RunData) -> tuple[Any, np.ndarray, float, np.ndarray, Any, str]:
     return pyplot(), it, t0, it[:, I_STAMP] - t0, mark, name
 
 
+def _axes_of(rows: int, cols: int, size: tuple[float, float], **grid: float) -> Any:
+    fig, axes = pyplot().subplots(rows, cols, figsize=size, sharex=True, gridspec_kw={**MARGINS, **grid})
+    for ax in axes.flat:
+        ax.grid(True, alpha=0.3)
+    return fig, axes
+
+
+def _tracking_sheet() -> Any:
+    fig, axes = _axes_of(2, 1, (10, 6.4))
+    axes[0].set_ylabel("tip angle (rad)")
+    axes[1].set_ylabel("$y - y_m$ (rad)")
+    axes[1].set_xlabel("t (s)")
+    return fig, axes
+
+
+def _states_sheet() -> Any:
+    fig, axes = _axes_of(2, 2, (11, 7.4), wspace=0.22)
+    for i, ax in enumerate(axes.flat):
+        ax.set_ylabel(f"$z_{i + 1}$ ({UNITS[i]})")
+    for ax in axes[1]:
+        ax.set_xlabel("t (s)")
+    return fig, axes
+
+
+def _control_sheet() -> Any:
+    fig, axes = _axes_of(3, 1, (10, 8.4))
+    axes[0].set_ylabel("u (V)")
+    axes[1].set_ylabel(r"$\sigma / b_4$ (rad/s$^3$)")
+    axes[2].set_ylabel(r"$\hat e$ (V)")
+    axes[2].set_xlabel("t (s)")
+    return fig, axes
+
+
+#: Each figure's sheet: its size, its panels and what on them does not depend on the run.
+SHEETS = {"tracking": _tracking_sheet, "states": _states_sheet, "control": _control_sheet}
+
+#: Sheets drawn once already (:func:`_warm_sheets`), by name: one use each.
+_WARM: dict[str, Any] = {}
+
+
+def _sheet(name: str) -> Any:
+    """A figure's sheet: the one this process warmed, where it has it, else a new one."""
+    warm = _WARM.pop(name, None)
+    return warm if warm is not None else SHEETS[name]()
+
+
+def _warm_sheets() -> None:
+    """Each sheet drawn once with a stand-in line, which is then taken off: matplotlib makes an
+    axis's ticks and lays out its fixed texts at a figure's first draw, about a third of its cost,
+    and keeps them for the next. A warmed sheet draws the same pixels as a new one
+    (test_figures.py compares the PNG bytes)."""
+    import io
+
+    from matplotlib.transforms import Bbox
+
+    for name, make in SHEETS.items():
+        fig, axes = make()
+        for ax in axes.flat:
+            ax.plot([0.0, 20.0], [-1.0, 1.0])
+        fig.savefig(io.BytesIO(), dpi=DPI)
+        for ax in axes.flat:
+            for line in list(ax.lines):
+                line.remove()
+            # as Axes.clear leaves them: the next artists set the limits afresh, from the first colour
+            ax.dataLim.set(Bbox.null())
+            ax.ignore_existing_data_limits = True
+            ax.set_prop_cycle(None)
+        _WARM[name] = (fig, axes)
+
+
 def plot_run(run: RunData, out: Path, *, summary: dict[str, Any] | None = None) -> list[Path]:
     """The three figures of a run, drawn here one after the other (:class:`FigureWorkers` draws them
     side by side); ``summary``: the run's :func:`.report.summarize`, where the caller has it."""
@@ -167,7 +243,7 @@ def plot_run(run: RunData, out: Path, *, summary: dict[str, Any] | None = None) 
 def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
     """tracking.png: the tip, y_m and the set-point, and the tracking error."""
     plt, it, t0, t, mark, name = _page(run)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6.4), sharex=True, gridspec_kw=MARGINS)
+    fig, axes = _sheet("tracking")
     ax = axes[0]
     _line(ax, t, it[:, I_Z][:, 0], label="tip angle y (encoders)")
     true_t = tip_now = None
@@ -186,7 +262,6 @@ def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
             j = int(np.argmin(np.abs(true_t - at)))
             ax.plot([true_t[j]], [tip_now[j]], "v", color="tab:red", ms=8, label=f"largest excursion, t = {at:.2f} s")
     ax.set_title(title, fontsize=9)
-    ax.set_ylabel("tip angle (rad)")
     _legend(ax, fontsize=8)
     mark(ax)
     _line(axes[1], t, it[:, I_ERR], lw=0.8, label="y from the encoders (what the controller sees)")
@@ -194,17 +269,13 @@ def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
     if joined_tip is not None:  # the summary's RMS is of this one
         rows, tip = joined_tip
         _line(axes[1], t[rows], tip - it[rows, I_ZM][:, 0], lw=0.8, label="y true (plant/state)")
-    axes[1].set_ylabel("$y - y_m$ (rad)")
-    axes[1].set_xlabel("t (s)")
     rms, source = summary["rms_tracking_error"], summary["tracking_error_source"]
     axes[1].set_title(f"tracking error: RMS {rms:.4g} rad ({source})", fontsize=9)
     _legend(axes[1], fontsize=8)
     mark(axes[1])
-    for a in axes:
-        a.grid(True, alpha=0.3)
     fig.suptitle(f"Tracking: {name}")
     path = out / "tracking.png"
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
 
@@ -220,27 +291,22 @@ def plot_states(run: RunData, summary: dict, out: Path) -> Path:
     T = phase_transform(QuanserParams())
     counts = int((run.diagnostics or {}).get("counts_per_rev", 4096) or 4096)
     q = 2 * np.pi / counts
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7.4), sharex=True, gridspec_kw={**MARGINS, "wspace": 0.22})
-    units = ["rad", "rad/s", "rad/s$^2$", "rad/s$^3$"]
+    fig, axes = _sheet("states")
     for i, ax in enumerate(axes.flat):
         z = it[:, I_Z][:, i]
         mean, lo, hi = moving(z, STATE_WINDOW)
         _fill(ax, t, lo, hi, color="tab:blue", alpha=0.2, lw=0, label=f"estimate: band over {STATE_WINDOW} ms")
         _line(ax, t, mean, lw=0.9, color="tab:blue", label=f"estimate: mean over {STATE_WINDOW} ms")
         _line(ax, t, it[:, I_ZM][:, i], "--", color="tab:orange", label="reference model")
-        ax.set_ylabel(f"$z_{i + 1}$ ({units[i]})")
         step = q * max(abs(T[i, 0]), abs(T[i, 1]))
-        where = (f"one encoder count moves $z_{i + 1}$ by {step:.2g} {units[i]}" if step > 0
+        where = (f"one encoder count moves $z_{i + 1}$ by {step:.2g} {UNITS[i]}" if step > 0
                  else f"$z_{i + 1}$ from the filtered derivative of the encoders")  # fmt: skip
         ax.set_title(where, fontsize=8)
         _legend(ax, fontsize=7)
-        ax.grid(True, alpha=0.3)
         mark(ax)
-    for ax in axes[1]:
-        ax.set_xlabel("t (s)")
     fig.suptitle(f"Phase-variable states against the reference model: {name}")
     path = out / "states.png"
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
 
@@ -251,7 +317,7 @@ def plot_control(run: RunData, summary: dict, out: Path) -> Path:
 
     plt, it, t0, t, mark, name = _page(run)
     limit = summary["voltage_limit"]
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8.4), sharex=True, gridspec_kw=MARGINS)
+    fig, axes = _sheet("control")
     if np.any(it[:, I_URAW] != it[:, I_U]):
         _line(axes[0], t, it[:, I_URAW], lw=0.6, color="0.6", label="asked by the law (before the limit)")
     if run.state is not None:
@@ -271,7 +337,6 @@ def plot_control(run: RunData, summary: dict, out: Path) -> Path:
     _line(axes[0], t, it[:, I_U], lw=0.8, color="tab:blue", label="commanded")
     for sgn in (1, -1):
         axes[0].axhline(sgn * limit, color="r", ls=":", lw=1, label="limit" if sgn > 0 else None)
-    axes[0].set_ylabel("u (V)")
     axes[0].set_title(
         f"voltage: max |u| {summary['max_abs_voltage']:.3g} V, at the +/-{limit:g} V limit "
         f"{summary['time_at_voltage_limit_s']:.3f} s",
@@ -281,18 +346,14 @@ def plot_control(run: RunData, summary: dict, out: Path) -> Path:
     # sigma = b'z + zeta carries a factor b4: sigma/b4 is in rad/s^3, a phase-variable rate
     b4 = phase_model(QuanserParams()).b4
     _chatter(axes[1], t, it[:, I_SIGMA] / b4, CHATTER_WINDOW, r"$\sigma / b_4$")
-    axes[1].set_ylabel(r"$\sigma / b_4$ (rad/s$^3$)")
     axes[1].legend(fontsize=8, loc="upper right")
     _chatter(axes[2], t, it[:, I_EHAT], CHATTER_WINDOW, r"$\hat e$")
-    axes[2].set_ylabel(r"$\hat e$ (V)")
-    axes[2].set_xlabel("t (s)")
     axes[2].legend(fontsize=8, loc="upper right")
     for ax in axes:
-        ax.grid(True, alpha=0.3)
         mark(ax)
     fig.suptitle(f"Control voltage, sliding variable and UDE estimate: {name}")
     path = out / "control.png"
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
 
@@ -303,18 +364,13 @@ DRAWERS = (plot_tracking, plot_states, plot_control)
 
 def _warm() -> None:
     """A worker's start: at the lowest priority, so that it takes only what the loop leaves idle
-    (after the loop nothing else runs: the figures lose nothing by it); matplotlib imported, and
-    its fonts and mathtext parser loaded by a small figure drawn once (a first figure pays about
-    half a second for them), before there is anything to draw."""
+    (after the loop nothing else runs: the figures lose nothing by it); matplotlib and scipy's
+    filters imported (0.2 s), and each figure's sheet drawn once (:func:`_warm_sheets`), which
+    loads the fonts and the mathtext parser too, before there is anything to draw."""
     with contextlib.suppress(OSError):
         os.nice(19)
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(2, 2), gridspec_kw=MARGINS)
-    ax.plot([0.0, 1.0], [0.0, 1.0], label="$y_m$")
-    ax.set_ylabel(r"$\sigma / b_4$ (rad/s$^3$)")
-    ax.legend(loc="best", fontsize=8)
-    fig.canvas.draw()
-    plt.close(fig)
+    moving(np.zeros(3), 2)
+    _warm_sheets()
 
 
 def _serve(tasks: Any, results: Any) -> None:

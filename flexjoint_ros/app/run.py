@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import gc
 import json
 import math
 import os
@@ -318,6 +319,10 @@ def run(args: argparse.Namespace) -> int:
                 workers = FigureWorkers()
             except OSError as exc:  # no processes to spare: the figures are drawn here, after the loop
                 say(f"  figures: drawn after the loop ({exc})")
+        if plan.lockstep:
+            from flexjoint_ros.io.cdr import typestore
+
+            typestore()  # rosbags' type store, which the report reads the bag with: 0.1-0.25 s to build
         if plan.live:
             say(f"  live view: {r.monitor.ready['live'].get('url')} (Foxglove: Open connection; layout {LAYOUT})")
         monitor_cpu0, wall0 = _own_cpu(), time.monotonic()
@@ -504,6 +509,10 @@ def _report(
     from flexjoint_ros.app.report import format_summary, load_run, summarize
 
     report_start = time.monotonic()
+    # What this process loaded (rclpy, scipy, rosbags' types: some 130 000 objects) stays for its
+    # life. Frozen, the collector's passes, which the report's memoryview per message sets off,
+    # skip them: the bag and the summary take half the time.
+    gc.freeze()
     plan, say, out, bag = r.plan, r.say, r.out, r.bag
     nodes = final_counters(r.logs)
     verify_done(r.logs, plan.expected_steps, nodes)

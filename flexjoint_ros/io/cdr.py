@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import struct
 from collections.abc import Sequence
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -236,9 +237,10 @@ class JointStateCodec:
         JointStates of this shape, decoded as one array; None if any is not of it. A stamp is
         ``sec + nanosec * 1e-9``, the same double a message object's fields give."""
         n = len(raws)
-        if any(len(r) < self.size for r in raws):
+        if n and min(map(len, raws)) < self.size:
             return None
-        rows = np.frombuffer(b"".join(r[: self.size] for r in raws), dtype=np.uint8).reshape(n, self.size)
+        # map and itemgetter slice in C: a generator's Python step per message was most of the time
+        rows = np.frombuffer(b"".join(map(itemgetter(slice(0, self.size)), raws)), dtype=np.uint8).reshape(n, self.size)
         for start, run in self._fixed:
             if not (rows[:, start : start + len(run)] == np.frombuffer(run, dtype=np.uint8)).all():
                 return None
@@ -253,10 +255,10 @@ def header_stamps(raws: Sequence[bytes | memoryview]) -> np.ndarray:
     (JointState, DiagnosticArray): its sec and nanosec are the body's first 8 bytes."""
     if not raws:
         return np.zeros(0)
-    if any(len(r) < 12 for r in raws):
+    if min(map(len, raws)) < 12:
         msg = "a message shorter than a header"
         raise MessageError(msg)
-    head = np.frombuffer(b"".join(r[4:12] for r in raws), dtype=np.uint8).reshape(-1, 8)
+    head = np.frombuffer(b"".join(map(itemgetter(slice(4, 12)), raws)), dtype=np.uint8).reshape(-1, 8)
     sec = head[:, :4].copy().view("<i4")[:, 0].astype(np.float64)
     nsec = head[:, 4:].copy().view("<u4")[:, 0].astype(np.float64)
     return sec + nsec * 1e-9
