@@ -10,6 +10,11 @@ workers; a ``git worktree`` in a temporary folder, first on PYTHONPATH). Each ru
 the loop is timed from outside, as a user sees it: from the "running" line, plus the loop's own
 wall time from the pace line, to the process's exit. The figures' cost is the median wait with
 them minus without; the target is the report and figures within 1.5 s of the loop's end.
+
+Then, in a process of its own that has imported what ``flexjoint run``'s has, on the first run's
+bag: the bag read and summarized with the collector as it is and frozen (``gc.freeze()``, as the
+run does), and the three figures drawn one after the other on new sheets and on sheets a worker
+has warmed (``figures._warm_sheets``), alternated, ``--repeats`` times each.
 """
 
 from __future__ import annotations
@@ -27,6 +32,46 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent.parent
 RUN = "import sys; from flexjoint_ros.app.cli import main; sys.exit(main(sys.argv[1:]))"
+PARTS = """
+import gc, sys, time
+from pathlib import Path
+import rclpy  # noqa: F401  (the run's process holds rclpy, scipy and rosbags' types)
+from flexjoint_ros.app import cli, figures  # noqa: F401
+from flexjoint_ros.app.report import load_run, summarize
+from flexjoint_ros.io.cdr import typestore
+
+bag, repeats = Path(sys.argv[1]), int(sys.argv[2])
+typestore()
+print(f"  in one process, {len(gc.get_objects())} objects held, on {bag}:")
+for i in range(repeats):
+    for frozen in (False, True):
+        if frozen:
+            gc.freeze()
+        t = time.perf_counter()
+        data = load_run(bag)
+        t1 = time.perf_counter()
+        summary = summarize(data)
+        t2 = time.perf_counter()
+        gc.unfreeze()
+        what = "frozen   " if frozen else "as it is "
+        print(f"    {i + 1}: the collector {what}: bag {t1 - t:.3f} s, summary {t2 - t1:.3f} s", flush=True)
+figures._warm_sheets()  # the fonts, mathtext and scipy loaded for both (not figures._warm: no nice 19 here)
+out = bag.parent / "parts"
+out.mkdir(exist_ok=True)
+for i in range(repeats):
+    for warm in (False, True):
+        figures._WARM.clear()
+        if warm:
+            figures._warm_sheets()
+        times = []
+        for draw in figures.DRAWERS:
+            t = time.perf_counter()
+            draw(data, summary, out)
+            times.append(time.perf_counter() - t)
+        what = "warmed sheets" if warm else "new sheets   "
+        each = ", ".join(f"{d.__name__[5:]} {x:.3f}" for d, x in zip(figures.DRAWERS, times))
+        print(f"    {i + 1}: figures on {what}: drawn in {sum(times):.3f} s ({each})", flush=True)
+"""
 PACE = re.compile(r"pace\s+\S+ s simulated in ([\d.]+) s")
 
 
@@ -48,7 +93,8 @@ def one_run(tree: Path, out: Path, duration: float, plots: bool) -> dict[str, fl
         raise SystemExit(f"{cmd} failed (exit {proc.returncode})")
     summary = json.loads((out / "summary.json").read_text())
     parts = summary.get("report_parts_s") or {}
-    return {"wait": end - running - loop, "report": summary.get("report_s"), "nodes_up": summary["nodes_up_s"], **parts}
+    return {"wait": end - running - loop, "report": summary.get("report_s"), "after_loop": summary.get("after_loop_s"),
+            "nodes_up": summary["nodes_up_s"], **parts}  # fmt: skip
 
 
 def main() -> int:
@@ -72,6 +118,8 @@ def main() -> int:
                         t = one_run(tree, out, args.duration, plots)
                         waits.setdefault((name, plots), []).append(t)
                         report = f", report and figures {t['report']:.2f} s" if t["report"] is not None else ""
+                        if t.get("after_loop") is not None:
+                            report += f", summary printed {t['after_loop']:.2f} s after the loop"
                         if t.get("bag") is not None:
                             report += f" (bag {t['bag']:.2f}, summary {t['summary']:.2f}, figures {t['figures']:.2f})"
                         what = "with figures" if plots else "--no-plots  "
@@ -80,6 +128,8 @@ def main() -> int:
                             f"(nodes up {t['nodes_up']:.2f} s)",
                             flush=True,
                         )
+            first = Path(tmp) / "run_0_this_checkout_True" / "bag"
+            subprocess.run([sys.executable, "-c", PARTS, str(first), str(args.repeats)], cwd=HERE, check=True)
         finally:
             subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force", str(old)], check=False)
     for name, _tree in trees:

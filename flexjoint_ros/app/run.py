@@ -307,7 +307,8 @@ def run(args: argparse.Namespace) -> int:
     workers: FigureWorkers | None = None
     try:
         _start(r, args.startup_timeout)
-        r.nodes_up_s = time.monotonic() - started
+        wall0 = time.monotonic()  # the plant is started: the loop's wall time counts from here
+        r.nodes_up_s = wall0 - started
         say(f"  nodes up after {r.nodes_up_s:.1f} s; running")
         # The figures' processes start with the loop, at the lowest priority, and import matplotlib
         # while it runs: after it, the figures take the slowest one's drawing. Not beside a
@@ -325,7 +326,7 @@ def run(args: argparse.Namespace) -> int:
             typestore()  # rosbags' type store, which the report reads the bag with: 0.1-0.25 s to build
         if plan.live:
             say(f"  live view: {r.monitor.ready['live'].get('url')} (Foxglove: Open connection; layout {LAYOUT})")
-        monitor_cpu0, wall0 = _own_cpu(), time.monotonic()
+        monitor_cpu0 = _own_cpu()  # the monitor's own, without the workers' start and the type store
         r.running = True
         _supervise(r, quiet=args.quiet, stall_timeout=args.stall_timeout)
         r.loop_end = time.monotonic()
@@ -509,9 +510,9 @@ def _report(
     from flexjoint_ros.app.report import format_summary, load_run, summarize
 
     report_start = time.monotonic()
-    # What this process loaded (rclpy, scipy, rosbags' types: some 130 000 objects) stays for its
+    # What this process loaded (rclpy, scipy, rosbags' types: some 67 000 objects) stays for its
     # life. Frozen, the collector's passes, which the report's memoryview per message sets off,
-    # skip them: the bag and the summary take half the time.
+    # skip them (benchmarks/bench_report.py times the bag and the summary both ways).
     gc.freeze()
     plan, say, out, bag = r.plan, r.say, r.out, r.bag
     nodes = final_counters(r.logs)
