@@ -208,7 +208,7 @@ def _sheet(name: str) -> Any:
     return warm if warm is not None else SHEETS[name]()
 
 
-def _warm_sheets() -> None:
+def _warm_sheets(names: tuple[str, ...] = tuple(SHEETS)) -> None:
     """Each sheet drawn once with a stand-in line, which is then taken off: matplotlib makes an
     axis's ticks and lays out its fixed texts at a figure's first draw, about a third of its cost,
     and keeps them for the next. A warmed sheet draws the same pixels as a new one
@@ -217,8 +217,8 @@ def _warm_sheets() -> None:
 
     from matplotlib.transforms import Bbox
 
-    for name, make in SHEETS.items():
-        fig, axes = make()
+    for name in names:
+        fig, axes = SHEETS[name]()
         for ax in axes.flat:
             ax.plot([0.0, 20.0], [-1.0, 1.0])
         fig.savefig(io.BytesIO(), dpi=DPI)
@@ -362,7 +362,7 @@ def plot_control(run: RunData, summary: dict, out: Path) -> Path:
 DRAWERS = (plot_tracking, plot_states, plot_control)
 
 
-def _warm() -> None:
+def _warm(sheets: tuple[str, ...] = tuple(SHEETS)) -> None:
     """A worker's start: at the lowest priority, so that it takes only what the loop leaves idle
     (after the loop nothing else runs: the figures lose nothing by it); matplotlib and scipy's
     filters imported (0.2 s), and each figure's sheet drawn once (:func:`_warm_sheets`), which
@@ -370,13 +370,14 @@ def _warm() -> None:
     with contextlib.suppress(OSError):
         os.nice(19)
     moving(np.zeros(3), 2)
-    _warm_sheets()
+    _warm_sheets(sheets)
 
 
-def _serve(tasks: Any, results: Any) -> None:
-    """A worker's loop: (index, drawer, arguments) in, (index, path) out; None for a figure that
-    raised, which the caller draws again itself, so that its error is raised where it is seen."""
-    _warm()
+def _serve(tasks: Any, results: Any, sheets: tuple[str, ...]) -> None:
+    """A worker's loop, its figures' ``sheets`` warmed: (index, drawer, arguments) in, (index,
+    path) out; None for a figure that raised, which the caller draws again itself, so that its
+    error is raised where it is seen."""
+    _warm(sheets)
     while (job := tasks.get()) is not None:
         i, draw, args = job
         try:
@@ -386,7 +387,8 @@ def _serve(tasks: Any, results: Any) -> None:
 
 
 class FigureWorkers:
-    """Processes that draw a run's three figures side by side, one figure each.
+    """Processes that draw a run's three figures side by side: figure i by worker i (modulo their
+    number), which warms that figure's sheet only.
 
     Started before they are needed (``flexjoint run`` starts them with the loop), each has imported
     matplotlib by the time there is a run to draw, and the three figures take the time of the
@@ -399,9 +401,12 @@ class FigureWorkers:
         import multiprocessing
 
         ctx = multiprocessing.get_context("spawn")
-        self._tasks, self._results = ctx.Queue(), ctx.Queue()
+        self._results = ctx.Queue()
+        self._tasks = [ctx.Queue() for _ in range(workers)]
+        sheets = list(SHEETS)
         self._procs = [
-            ctx.Process(target=_serve, args=(self._tasks, self._results), daemon=True) for _ in range(workers)
+            ctx.Process(target=_serve, args=(tasks, self._results, tuple(sheets[w::workers])), daemon=True)
+            for w, tasks in enumerate(self._tasks)
         ]
         for proc in self._procs:
             proc.start()
@@ -414,7 +419,7 @@ class FigureWorkers:
         summary = summarize(run) if summary is None else summary
         light = replace(run, topics={})  # the figures need the arrays, not the bag's messages
         for i, draw in enumerate(DRAWERS):
-            self._tasks.put((i, draw, (light, summary, out)))
+            self._tasks[i % len(self._tasks)].put((i, draw, (light, summary, out)))
         paths: dict[int, Path | None] = {}
         while len(paths) < len(DRAWERS):
             try:
@@ -432,8 +437,9 @@ class FigureWorkers:
         for proc in self._procs:
             proc.join(timeout=5.0)
         # Tasks a dead worker never took stay in the pipe: do not wait at exit to hand them over.
-        self._tasks.cancel_join_thread()
-        self._tasks.close()
+        for tasks in self._tasks:
+            tasks.cancel_join_thread()
+            tasks.close()
         self._results.close()
 
     def __enter__(self) -> FigureWorkers:
