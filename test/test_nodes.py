@@ -389,6 +389,46 @@ def test_a_second_voltage_sender_is_held_within_50_ms_of_its_first_messages_and_
         assert plant.source.watch.episodes >= 1 and time.monotonic() - quiet < 1.0
 
 
+@pytest.mark.parametrize("rate_hz", [50, 200, 1000])
+def test_a_second_voltage_sender_beside_a_composed_controller_is_held_at_its_first_message_at_any_rate(rate_hz):
+    """Composed, the plant knows its own controller's commands (topics.OwnPublisher): one that is
+    not among them is another sender's, however slowly it sends and however late the controller
+    answers."""
+    with ros_context() as (ctx, ex):
+        state = [Parameter("publish_true_state", value=True), Parameter("state_batch", value=1)]
+        plant = PlantNode(context=ctx, parameter_overrides=state)
+        ctrl = ControllerNode(context=ctx)
+        intruder = plant.__class__.__mro__[1]("intruder", context=ctx)
+        second = intruder.create_publisher(Float64, "motor_voltage", 50)
+        states = Collector(intruder, "plant/state")
+        for n in (plant, ctrl, intruder):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: len(states.msgs) > 300 and second.get_subscription_count() > 0, 10.0)
+        assert not plant.rt.exclusive_hold and plant.source.own.episodes == 0  # its own controller: one sender
+        every = 1000 // rate_hz
+        sent: list[float] = []
+
+        def fight(k: int) -> None:
+            if k % every == 0:
+                sent.append(time.monotonic())
+                second.publish(Float64(data=10.0))
+
+        seen = len(states.msgs)
+        _send(ex, [fight], 0.3)
+        assert plant.rt.exclusive_hold
+        # held at its first message: no later one was sent before the hold began
+        assert plant.source.own.since is not None and plant.source.own.since < sent[1], (plant.source.own.since, sent)
+        during = [m.data[6] for m in states.msgs[seen:]]
+        assert 10.0 not in during and plant.source.own.episodes == 1  # none of its reached the amplifier
+        assert plant.source.own.foreign == len(sent)  # each of its messages told, none of the controller's
+        assert spin_until(ex, lambda: not plant.rt.exclusive_hold, 1.0)  # it stopped: released
+        quiet = len(states.msgs)
+        assert spin_until(ex, lambda: len(states.msgs) > quiet + 200, 5.0)
+        after = [m.data[6] for m in states.msgs[quiet:]]
+        # obeyed again: the controller's resume (which may brake at the limit) is its own, not a second sender
+        assert not plant.rt.exclusive_hold and plant.source.own.episodes == 1 and any(v != 0.0 for v in after)
+
+
 def test_the_controller_freezes_while_its_plant_says_it_holds_and_no_other_plant_can_say_it():
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 

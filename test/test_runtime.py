@@ -1027,3 +1027,54 @@ def test_changing_the_reference_model_while_running_is_bumpless_and_the_new_mode
     tip = rows[:, 9]
     edge = 5000
     assert np.all(np.abs(tip[edge + 400 : 6000] - u_m[edge + 400 : 6000]) < 0.02 * 0.7)
+
+
+def _own_and_foreign(rate_hz: float, seconds: float, *, lost_every: int = 0, in_flight: int = 1):
+    """A 1 kHz own sender (its messages distinct values, every ``lost_every``-th lost, up to
+    ``in_flight`` sent ahead of the one arriving) and a second sender at ``rate_hz`` from 0.2 s to
+    0.2 s + ``seconds``: the arrivals as (time, data, is_foreign), and the own sender's queue."""
+    from collections import deque
+
+    sent: deque[bytes] = deque()
+    own = [(k * 1e-3, f"own {k}".encode()) for k in range(int((0.6 + seconds) * 1000))]
+    sent.extend(data for _, data in own[:in_flight])  # sent before the first arrives
+    foreign = [(0.2 + j / rate_hz + 1e-4, b"second") for j in range(int(seconds * rate_hz))]
+    arrivals = sorted([(t, d, False) for k, (t, d) in enumerate(own) if not (lost_every and k % lost_every == 0)]
+                      + [(t, d, True) for t, d in foreign])  # fmt: skip
+    return own, arrivals, sent
+
+
+@pytest.mark.parametrize("rate_hz", [5, 50, 200, 1000])
+@pytest.mark.parametrize(("lost_every", "in_flight"), [(0, 1), (7, 1), (0, 5)])
+def test_a_message_not_among_the_own_senders_is_a_second_sender_from_its_first_at_any_rate(
+    rate_hz, lost_every, in_flight
+):
+    from flexjoint_ros.runtime.senders import OwnSenderWatch
+
+    own, arrivals, sent = _own_and_foreign(rate_hz, 0.6, lost_every=lost_every, in_flight=in_flight)
+    w = OwnSenderWatch(0.25)
+    k, first, last = in_flight, None, None
+    for t, data, is_foreign in arrivals:
+        while k < len(own) and own[k][0] <= t + (in_flight - 1) * 1e-3:  # in_flight sent ahead
+            sent.append(own[k][1])
+            k += 1
+        several = w.arrived(t, data, sent)
+        if is_foreign:
+            first, last = first or t, t
+            assert several  # each of its messages is caught as it arrives
+        elif last is None:
+            assert not several, t  # the own sender's messages, lost ones and all, are not a second sender
+        else:
+            assert several == (t - last < 0.25), (t, last)  # held until 0.25 s after its last
+    assert w.foreign == sum(f for *_, f in arrivals) and w.episodes == 1 and w.since == first
+
+
+def test_a_second_senders_message_equal_to_one_in_flight_is_seen_when_the_own_one_arrives():
+    from collections import deque
+
+    from flexjoint_ros.runtime.senders import OwnSenderWatch
+
+    w = OwnSenderWatch(0.25)
+    sent = deque([b"10 V"])
+    assert not w.arrived(0.0, b"10 V", sent)  # the second sender's copy passes for the own one
+    assert w.arrived(0.001, b"10 V", sent) and w.foreign == 1  # the own one then is not found

@@ -44,7 +44,7 @@ class ControllerNode(entry.LoopNode):
         self.binding.fix_sim_time()
         self.rt = build.controller_runtime(cfg)
         qos = topics.control_qos(cfg.qos_reliability)
-        self.pub_u = topics.control_publisher(self, Float64, "motor_voltage", qos)
+        self.pub_u = topics.OwnPublisher(self, Float64, "motor_voltage", qos)  # a plant beside it knows it
         self.internals = topics.BatchedRows(self, "controller/internals", "step", INTERNALS_LABELS, cfg.internals_batch)
         # Depth 1: after a stall the reader holds only the newest sample, so the
         # controller never works through a backlog of history.

@@ -61,7 +61,7 @@ class PlantNode(entry.LoopNode):
         if self.closed or self.rt.done:  # the loop or the run is over (entry.run_nodes): a command
             return  # still queued, or a stray 0 V of a controller timing out, steps nor judges anything
         refused, volts, now = self.rt.counters.refused_nonfinite, decode_float64(data), time.monotonic()
-        self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.published)  # two: 0 V
+        self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.published, data=data)  # two: 0 V
         sample = self.rt.on_command(volts, now)
         if (n := self.rt.counters.refused_nonfinite) != refused:
             self.get_logger().warn(f"refused a non-finite command ({volts}); 0 V ({n} so far)", throttle_duration_sec=1)

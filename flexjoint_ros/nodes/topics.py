@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import importlib
 import threading
+import weakref
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -21,11 +23,13 @@ from flexjoint_ros.errors import ConfigError
 from flexjoint_ros.io.cdr import encode_rows
 from flexjoint_ros.io.diagnostics import status_values
 from flexjoint_ros.parameters.files import join_name
-from flexjoint_ros.runtime.senders import SenderWatch
+from flexjoint_ros.runtime.senders import OwnSenderWatch, SenderWatch
 
 __all__ = [
     "CONTROL_QOS",
+    "SENT",
     "BatchedRows",
+    "OwnPublisher",
     "SingleSource",
     "control_publisher",
     "control_qos",
@@ -66,6 +70,33 @@ def control_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile = C
     return node.create_publisher(
         msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)
     )
+
+
+#: What this process's own senders published and no subscriber here has taken yet (serialized),
+#: by rclpy context, then by fully qualified topic (:class:`OwnPublisher`): the nodes of one
+#: context are one composition, a test's its own. Longer than the topics' queues, so that nothing
+#: still in flight falls off.
+SENT: weakref.WeakKeyDictionary[Any, dict[str, deque[bytes]]] = weakref.WeakKeyDictionary()
+SENT_KEPT = 4 * CONTROL_QOS.depth
+
+#: How long a composed plant holds after the last command that was not its own controller's, s.
+OWN_HOLD_S = 0.25
+
+
+class OwnPublisher:
+    """A control publisher of serialized messages that keeps what it sends in :data:`SENT`, so that
+    a subscriber composed in the same process (the plant, under its controller) tells another
+    sender's messages from its own sender's at the first one, however slowly it sends
+    (:class:`~flexjoint_ros.runtime.senders.OwnSenderWatch`). The message is kept before it goes
+    out; the process's one executor thread takes it only after."""
+
+    def __init__(self, node: Node, msg_type: Any, topic: str, qos: QoSProfile = CONTROL_QOS) -> None:
+        self.pub = control_publisher(node, msg_type, topic, qos)
+        self._sent = SENT.setdefault(node.context, {}).setdefault(self.pub.topic_name, deque(maxlen=SENT_KEPT))
+
+    def publish(self, data: bytes) -> None:
+        self._sent.append(data)
+        self.pub.publish(data)
 
 
 class BatchedRows:
@@ -115,25 +146,41 @@ class SingleSource:
     def __init__(self, node: Node, topic: str, sample_time: float, *, exclusive: bool, answers: bool = False) -> None:
         self.node, self.topic, self.exclusive = node, topic, exclusive
         self.watch = SenderWatch(sample_time, answers=answers)
+        # A sender in this process (OwnPublisher): what arrives is looked for among what it sent.
+        self.own = OwnSenderWatch(OWN_HOLD_S)
+        self.fqn, self._sent = node.resolve_topic_name(topic), SENT.setdefault(node.context, {})
 
-    def arrived(self, now: float, stamp_ns: int | None = None, *, samples: int = 0) -> bool:
-        """A message at ``now`` (its sample stamp; answers: the samples published so far)."""
-        before = self.watch.several
-        if self.watch.arrived(now, stamp_ns, samples=samples) != before:
+    def arrived(self, now: float, stamp_ns: int | None = None, *, samples: int = 0, data: bytes | None = None) -> bool:
+        """A message at ``now`` (its sample stamp; answers: the samples published so far; ``data``:
+        the message, serialized, judged against an own sender's where this process has one)."""
+        before = self.several
+        self.watch.arrived(now, stamp_ns, samples=samples)
+        if data is not None and (sent := self._sent.get(self.fqn)) is not None:
+            self.own.arrived(now, data, sent)
+        if self.several != before:
             self._said()
         return self.holding
 
     def check(self, now: float, *, samples: int | None = None) -> bool:
-        before = self.watch.several
-        if self.watch.update(now, samples=samples) != before:
+        before = self.several
+        self.watch.update(now, samples=samples)
+        self.own.update(now)
+        if self.several != before:
             self._said()
         return self.holding
 
+    @property
+    def several(self) -> bool:
+        """Two senders, by either count."""
+        return self.watch.several or self.own.several
+
     def _said(self) -> None:
-        if self.watch.several:
+        if self.several:
             hold = "; holding 0 V until one is left (exclusive_command)" if self.exclusive else ""
             w = self.watch
-            if w.answers:  # one sender flooding the topic looks the same as two
+            if self.own.several:
+                what = f"a message on {self.topic} that this process's own sender did not send: a second sender"
+            elif w.answers:  # one sender flooding the topic looks the same as two
                 what = f"more commands than samples on {self.topic}: a second sender, or one flooding"
             else:
                 what = f"two senders on {self.topic}: {w.odd} sample stamps out of sequence in {1e3 * w.window:.0f} ms"
@@ -156,12 +203,12 @@ class SingleSource:
     @property
     def senders(self) -> int:
         """2 while two are sending, else 1 (as of the last message or check)."""
-        return 2 if self.watch.several else 1
+        return 2 if self.several else 1
 
     @property
     def holding(self) -> bool:
         """Two senders and ``exclusive``: the loop holds 0 V."""
-        return self.exclusive and self.watch.several
+        return self.exclusive and self.several
 
 
 def watch_plant_hold(node: Node, on_change: Callable[[bool], None], *, plant: str = "plant") -> None:

@@ -32,7 +32,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-__all__ = ["SenderWatch"]
+__all__ = ["OwnSenderWatch", "SenderWatch"]
 
 
 @dataclass
@@ -130,3 +130,47 @@ class SenderWatch:
     def odd(self) -> int:
         """Stamps out of sequence in the window, as of the last call."""
         return len(self._odd)
+
+
+@dataclass
+class OwnSenderWatch:
+    """Whether another sender sends beside one whose messages were seen going out (a controller
+    composed in the plant's process): each message that arrives is looked for among the ones sent
+    and not yet arrived, oldest first (one writer's messages arrive in order; those skipped were
+    lost). One that is not there is another sender's, at its first message and at any rate. Only a
+    message equal to the byte to one of the own sender's still in flight passes for its own, and
+    that own one, arriving after, then does not: another sender is seen one message later.
+
+    :attr:`several` from that message until ``hold_for`` seconds pass without another.
+    """
+
+    hold_for: float = 0.25
+    several: bool = False
+    #: when :attr:`several` last became True (the clock of :meth:`arrived`), and how often
+    since: float | None = None
+    episodes: int = 0
+    #: messages that were not the own sender's
+    foreign: int = 0
+    _last: float = float("-inf")
+
+    def arrived(self, now: float, data: bytes, sent: deque[bytes]) -> bool:
+        """A message ``data`` came at ``now``; ``sent``: the own sender's not yet arrived, oldest
+        first (the ones up to this one are taken off it). Returns :attr:`several`."""
+        try:
+            i = sent.index(data)
+        except ValueError:
+            self.foreign += 1
+            self._last = now
+            if not self.several:
+                self.several, self.since = True, now
+                self.episodes += 1
+        else:
+            for _ in range(i + 1):
+                sent.popleft()
+        return self.update(now)
+
+    def update(self, now: float) -> bool:
+        """Release once ``hold_for`` has passed since the last foreign message; returns :attr:`several`."""
+        if self.several and now - self._last >= self.hold_for:
+            self.several = False
+        return self.several
