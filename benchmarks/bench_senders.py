@@ -69,7 +69,7 @@ def one(mode: str, rate: int, out: Path, domain: int, busy: bool) -> str:
         subprocess.run([sys.executable, "-c", INTRUDER, str(rate), str(VOLTS)], env=env, timeout=60, check=False)
         run.wait(timeout=180)
     plant_log = log.read_text()
-    holds = plant_log.count("more commands than samples")
+    holds = plant_log.count("more commands than samples") + plant_log.count("own sender did not send")
     data = load_run(out / "bag")
     volts = read_bag(out / "bag", topics=["/motor_voltage"])["/motor_voltage"]
     theirs = [t for t, m in zip(volts.t, volts.msgs) if m.data == VOLTS]

@@ -19,6 +19,11 @@ samples: one sender's commands never outnumber them, however late they come --
 a burst of held-back commands only makes up what was owed, so it never rises
 above the surplus of the last second -- while a second sender's add up.
 
+Where the sender is composed in the listener's own process (the controller beside its plant),
+what it sent is known: a message that is not among the ones it sent is another sender's, at the
+first one and whatever its rate (:class:`OwnSenderWatch`). Counting remains for a sender in another
+process.
+
 Where the messages carry a sample stamp (``joint_states``) the stamps tell
 too, and more surely: one plant's stamps advance by whole samples from one
 start (one phase of the sample clock), so a stamp that does not advance or
