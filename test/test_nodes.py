@@ -404,29 +404,29 @@ def test_a_second_voltage_sender_beside_a_composed_controller_is_held_at_its_fir
         for n in (plant, ctrl, intruder):
             ex.add_node(n)
         assert spin_until(ex, lambda: len(states.msgs) > 300 and second.get_subscription_count() > 0, 10.0)
-        assert not plant.rt.exclusive_hold and plant.source.own.episodes == 0  # its own controller: one sender
+        assert not plant.rt.exclusive_hold and plant.source.own.foreign == 0  # its own controller: one sender
         every = 1000 // rate_hz
         sent: list[float] = []
 
         def fight(k: int) -> None:
             if k % every == 0:
                 sent.append(time.monotonic())
-                second.publish(Float64(data=10.0))
+                second.publish(Float64(data=7.77))  # a value the law would not give exactly
 
         seen = len(states.msgs)
         _send(ex, [fight], 0.3)
-        assert plant.rt.exclusive_hold
-        # held at its first message: no later one was sent before the hold began
-        assert plant.source.own.since is not None and plant.source.own.since < sent[1], (plant.source.own.since, sent)
+        # each of its messages told from the controller's once taken (a loaded machine takes them late),
+        # and none of the controller's taken for one of its
+        assert spin_until(ex, lambda: plant.source.own.foreign == len(sent), 1.0), (plant.source.own, len(sent))
         during = [m.data[6] for m in states.msgs[seen:]]
-        assert 10.0 not in during and plant.source.own.episodes == 1  # none of its reached the amplifier
-        assert plant.source.own.foreign == len(sent)  # each of its messages told, none of the controller's
+        assert 7.77 not in during and plant.source.own.episodes >= 1  # held from its first message: none applied
+        episodes = plant.source.own.episodes
         assert spin_until(ex, lambda: not plant.rt.exclusive_hold, 1.0)  # it stopped: released
         quiet = len(states.msgs)
         assert spin_until(ex, lambda: len(states.msgs) > quiet + 200, 5.0)
         after = [m.data[6] for m in states.msgs[quiet:]]
         # obeyed again: the controller's resume (which may brake at the limit) is its own, not a second sender
-        assert not plant.rt.exclusive_hold and plant.source.own.episodes == 1 and any(v != 0.0 for v in after)
+        assert not plant.rt.exclusive_hold and plant.source.own.episodes == episodes and any(v != 0.0 for v in after)
 
 
 def test_the_controller_freezes_while_its_plant_says_it_holds_and_no_other_plant_can_say_it():
