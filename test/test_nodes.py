@@ -418,6 +418,7 @@ def test_a_second_voltage_sender_beside_a_composed_controller_is_held_at_its_fir
         # each of its messages told from the controller's once taken (a loaded machine takes them late),
         # and none of the controller's taken for one of its
         assert spin_until(ex, lambda: plant.source.own.foreign == len(sent), 1.0), (plant.source.own, len(sent))
+        assert plant.diagnostics()["command_not_own"] == len(sent)  # on /diagnostics too
         during = [m.data[6] for m in states.msgs[seen:]]
         assert 7.77 not in during and plant.source.own.episodes >= 1  # held from its first message: none applied
         episodes = plant.source.own.episodes

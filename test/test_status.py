@@ -37,8 +37,16 @@ def test_levels_read_alike_from_rclpy_bytes_and_rosbags_ints(level, name):
                 "(3 publishers in the graph): holding 0 V until one command per sample remains",
             ),
         ),
+        (
+            {"exclusive_hold": True, "command_not_own_hold": True, "command_publishers": 2},
+            (
+                ERROR,
+                "a command on motor_voltage that the controller in this process did not send: a second sender "
+                "(2 publishers in the graph): holding 0 V until 0.25 s after its last",
+            ),
+        ),
     ],
-    ids=["waiting", "running", "done", "late", "watchdog", "non-finite", "two masters over the watchdog"],
+    ids=["waiting", "running", "done", "late", "watchdog", "non-finite", "two masters over the watchdog", "not own"],
 )
 def test_the_plant_status_follows_its_state_worst_first(diag, expect):
     assert plant_status(diag, command_timeout=0.05) == expect

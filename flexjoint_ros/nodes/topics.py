@@ -23,7 +23,7 @@ from flexjoint_ros.errors import ConfigError
 from flexjoint_ros.io.cdr import encode_rows
 from flexjoint_ros.io.diagnostics import status_values
 from flexjoint_ros.parameters.files import join_name
-from flexjoint_ros.runtime.senders import OwnSenderWatch, SenderWatch
+from flexjoint_ros.runtime.senders import OWN_HOLD_S, OwnSenderWatch, SenderWatch
 
 __all__ = [
     "CONTROL_QOS",
@@ -79,9 +79,6 @@ def control_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile = C
 SENT: weakref.WeakKeyDictionary[Any, dict[str, deque[bytes]]] = weakref.WeakKeyDictionary()
 SENT_KEPT = 4 * CONTROL_QOS.depth
 
-#: How long a composed plant holds after the last command that was not its own controller's, s.
-OWN_HOLD_S = 0.25
-
 
 class OwnPublisher:
     """A control publisher of serialized messages that keeps what it sends in :data:`SENT`, so that
@@ -136,7 +133,9 @@ class SingleSource:
 
     Judged by what arrives (:class:`~flexjoint_ros.runtime.senders.SenderWatch`):
     :meth:`arrived` at each message returns True while two senders are sending
-    and ``exclusive`` is set -- the node then holds 0 V. A publisher that sends
+    and ``exclusive`` is set -- the node then holds 0 V. Where the topic's sender is composed in
+    this process (:class:`OwnPublisher`), each message is also looked up among what it sent
+    (:class:`~flexjoint_ros.runtime.senders.OwnSenderWatch`): one that is not there is another's. A publisher that sends
     nothing, or a killed one the graph still lists, changes nothing; the graph's
     count is information (:meth:`publishers`). :meth:`check` between messages
     ends a hold once the second sender has gone quiet. It logs once at each
@@ -179,7 +178,7 @@ class SingleSource:
             hold = "; holding 0 V until one is left (exclusive_command)" if self.exclusive else ""
             w = self.watch
             if self.own.several:
-                what = f"a message on {self.topic} that this process's own sender did not send: a second sender"
+                what = f"a message on {self.topic} that its sender in this process did not send: a second sender"
             elif w.answers:  # one sender flooding the topic looks the same as two
                 what = f"more commands than samples on {self.topic}: a second sender, or one flooding"
             else:
@@ -193,11 +192,15 @@ class SingleSource:
         return self.node.count_publishers(self.topic)
 
     def diagnostics(self, what: str) -> dict[str, object]:
-        """``<what>_sources`` (senders), ``<what>_publishers`` (the graph's count) and ``exclusive_hold``."""
+        """``<what>_sources`` (senders), ``<what>_publishers`` (the graph's count), ``exclusive_hold``,
+        and, judged against a sender in this process, ``<what>_not_own`` (the messages it did not
+        send) and ``<what>_not_own_hold`` (the hold is for them)."""
         return {
             f"{what}_sources": self.senders,
             f"{what}_publishers": self.publishers(),
             "exclusive_hold": self.holding,
+            f"{what}_not_own": self.own.foreign,
+            f"{what}_not_own_hold": self.own.several,
         }
 
     @property

@@ -37,7 +37,10 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-__all__ = ["OwnSenderWatch", "SenderWatch"]
+__all__ = ["OWN_HOLD_S", "OwnSenderWatch", "SenderWatch"]
+
+#: How long a watch against an own sender holds after the last message it did not send, s.
+OWN_HOLD_S = 0.25
 
 
 @dataclass
@@ -149,7 +152,7 @@ class OwnSenderWatch:
     :attr:`several` from that message until ``hold_for`` seconds pass without another.
     """
 
-    hold_for: float = 0.25
+    hold_for: float = OWN_HOLD_S
     several: bool = False
     #: when :attr:`several` last became True (the clock of :meth:`arrived`), and how often
     since: float | None = None

@@ -19,6 +19,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from flexjoint_ros.runtime.senders import OWN_HOLD_S
+
 __all__ = [
     "ERROR",
     "OK",
@@ -100,11 +102,19 @@ def plant_waiting_line(d: Mapping[str, Any]) -> str:
 MORE_COMMANDS = "more commands than samples on motor_voltage: a second sender, or one flooding"
 
 
+#: What a plant composed with its controller says when a command came that the controller did not
+#: send (runtime/senders.OwnSenderWatch): that is another sender's, whatever its rate.
+NOT_OWN = "a command on motor_voltage that the controller in this process did not send: a second sender"
+
+
 def plant_status(d: Mapping[str, Any], *, command_timeout: float) -> tuple[int, str]:
     """The plant's level and line from its diagnostics (:meth:`PlantRuntime.diagnostics`).
 
     In lockstep the pace (samples on time against the wall clock) is
     information, never a warning: a late sample changes no result there."""
+    if d.get("exclusive_hold") and d.get("command_not_own_hold"):
+        return ERROR, (f"{NOT_OWN} ({d.get('command_publishers')} publishers in the graph): "
+                       f"holding 0 V until {OWN_HOLD_S:g} s after its last")  # fmt: skip
     if d.get("exclusive_hold"):
         return ERROR, (f"{MORE_COMMANDS} ({d.get('command_publishers')} publishers in the graph): "
                        "holding 0 V until one command per sample remains")  # fmt: skip
