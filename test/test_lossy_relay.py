@@ -25,6 +25,7 @@ from flexjoint_ros.nodes import topics
 from flexjoint_ros.nodes.controller_node import ControllerNode
 from flexjoint_ros.nodes.plant_node import PlantNode
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig, offline_scenario
+from flexjoint_ros.runtime.status import ON_TIME_REQUIRED, WARN, plant_status
 
 pytestmark = [pytest.mark.ros]
 
@@ -102,4 +103,11 @@ def test_a_lossy_link_between_the_nodes_is_caught_up_over_without_a_trip_or_a_re
         ).rms_tracking_error
     )
     rms = float(np.sqrt(np.mean(e**2)))
-    assert rms <= 1.5 * bound + math.pi / 4096, (rms, bound, ctrl, plant)
+    # Where the plant held real time. Where it did not, the filtered loop can ring on the wall clock
+    # (docs/explanation/real-time.md#late-messages-and-the-velocity-source), as in test_nodes.py's
+    # free-running test, and the plant must say that its run is not representative.
+    if plant["on_time_fraction"] >= ON_TIME_REQUIRED:
+        assert rms <= 1.5 * bound + math.pi / 4096, (rms, bound, ctrl, plant)
+    else:
+        level, line = plant_status(plant, command_timeout=0.05)
+        assert level == WARN and line.startswith("real time not held"), (level, line, rms, plant)
