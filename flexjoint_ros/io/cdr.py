@@ -236,32 +236,46 @@ class JointStateCodec:
         """(stamps in s, positions as an ``(n, len(names))`` array) of many serialized
         JointStates of this shape, decoded as one array; None if any is not of it. A stamp is
         ``sec + nanosec * 1e-9``, the same double a message object's fields give."""
-        n = len(raws)
-        if n and min(map(len, raws)) < self.size:
+        rows = _leading_bytes(raws, self.size)
+        if rows is None:
             return None
-        # map and itemgetter slice in C: a generator's Python step per message was most of the time
-        rows = np.frombuffer(b"".join(map(itemgetter(slice(0, self.size)), raws)), dtype=np.uint8).reshape(n, self.size)
         for start, run in self._fixed:
             if not (rows[:, start : start + len(run)] == np.frombuffer(run, dtype=np.uint8)).all():
                 return None
-        sec = rows[:, 4:8].copy().view("<i4")[:, 0].astype(np.float64)
-        nsec = rows[:, 8:12].copy().view("<u4")[:, 0].astype(np.float64)
         positions = rows[:, self._pos_at : self._end].copy().view("<f8")
-        return sec + nsec * 1e-9, positions
+        return _stamps_of(rows), positions
+
+
+#: The end of a std_msgs/Header's stamp in a serialized message: its sec and nanosec are the
+#: body's first 8 bytes, after the 4-byte encapsulation header.
+_STAMP_END = 12
+
+
+def _leading_bytes(raws: Sequence[bytes | memoryview], size: int) -> np.ndarray | None:
+    """The first ``size`` bytes of each serialized message, as an ``(n, size)`` uint8 array; None
+    if any is shorter."""
+    if raws and min(map(len, raws)) < size:
+        return None
+    # map and itemgetter slice in C: a generator's Python step per message was most of the time
+    joined = b"".join(map(itemgetter(slice(0, size)), raws))
+    return np.frombuffer(joined, dtype=np.uint8).reshape(len(raws), size)
+
+
+def _stamps_of(rows: np.ndarray) -> np.ndarray:
+    """The header stamps (s) of :func:`_leading_bytes` rows of messages that begin with a header."""
+    sec = rows[:, 4:8].copy().view("<i4")[:, 0].astype(np.float64)
+    nsec = rows[:, 8:_STAMP_END].copy().view("<u4")[:, 0].astype(np.float64)
+    return sec + nsec * 1e-9
 
 
 def header_stamps(raws: Sequence[bytes | memoryview]) -> np.ndarray:
     """The header stamps (s) of serialized messages whose first field is a std_msgs/Header
     (JointState, DiagnosticArray): its sec and nanosec are the body's first 8 bytes."""
-    if not raws:
-        return np.zeros(0)
-    if min(map(len, raws)) < 12:
+    rows = _leading_bytes(raws, _STAMP_END)
+    if rows is None:
         msg = "a message shorter than a header"
         raise MessageError(msg)
-    head = np.frombuffer(b"".join(map(itemgetter(slice(4, 12)), raws)), dtype=np.uint8).reshape(-1, 8)
-    sec = head[:, :4].copy().view("<i4")[:, 0].astype(np.float64)
-    nsec = head[:, 4:].copy().view("<u4")[:, 0].astype(np.float64)
-    return sec + nsec * 1e-9
+    return _stamps_of(rows)
 
 
 def decode_rows(data: bytes | memoryview) -> tuple[str, Any]:
