@@ -133,10 +133,11 @@ class SingleSource:
 
     Judged by what arrives (:class:`~flexjoint_ros.runtime.senders.SenderWatch`):
     :meth:`arrived` at each message returns True while two senders are sending
-    and ``exclusive`` is set -- the node then holds 0 V. Where the topic's sender is composed in
-    this process (:class:`OwnPublisher`), each message is also looked up among what it sent
-    (:class:`~flexjoint_ros.runtime.senders.OwnSenderWatch`): one that is not there is another's. A publisher that sends
-    nothing, or a killed one the graph still lists, changes nothing; the graph's
+    and ``exclusive`` is set -- the node then holds 0 V. Where the topic's sender is composed
+    in this process (:class:`OwnPublisher`), each message is also looked up among what it
+    sent (:class:`~flexjoint_ros.runtime.senders.OwnSenderWatch`): one that is not there is
+    another's. A publisher that sends nothing, or a killed one the graph still lists, changes
+    nothing; the graph's
     count is information (:meth:`publishers`). :meth:`check` between messages
     ends a hold once the second sender has gone quiet. It logs once at each
     change, naming the topic.
@@ -193,15 +194,16 @@ class SingleSource:
 
     def diagnostics(self, what: str) -> dict[str, object]:
         """``<what>_sources`` (senders), ``<what>_publishers`` (the graph's count), ``exclusive_hold``,
-        and, judged against a sender in this process, ``<what>_not_own`` (the messages it did not
-        send) and ``<what>_not_own_hold`` (the hold is for them)."""
-        return {
+        and, where the topic's sender is in this process, ``<what>_not_own`` (the messages it did
+        not send) and ``<what>_not_own_hold`` (the hold is for them)."""
+        d: dict[str, object] = {
             f"{what}_sources": self.senders,
             f"{what}_publishers": self.publishers(),
             "exclusive_hold": self.holding,
-            f"{what}_not_own": self.own.foreign,
-            f"{what}_not_own_hold": self.own.several,
         }
+        if self.fqn in self._sent:  # judged against its own sender too
+            d |= {f"{what}_not_own": self.own.foreign, f"{what}_not_own_hold": self.own.several}
+        return d
 
     @property
     def senders(self) -> int:

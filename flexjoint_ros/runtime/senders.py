@@ -146,8 +146,8 @@ class OwnSenderWatch:
     composed in the plant's process): each message that arrives is looked for among the ones sent
     and not yet arrived, oldest first (one writer's messages arrive in order; those skipped were
     lost). One that is not there is another sender's, at its first message and at any rate. Only a
-    message equal to the byte to one of the own sender's still in flight passes for its own, and
-    that own one, arriving after, then does not: another sender is seen one message later.
+    message equal byte for byte to one of the own sender's still in flight passes for its own,
+    and that own one, arriving after, then does not: another sender is seen one message later.
 
     :attr:`several` from that message until ``hold_for`` seconds pass without another.
     """
