@@ -46,6 +46,11 @@ POINTS = 2000
 #: (test_figures.py reviews that every text stays on the canvas).
 MARGINS = {"left": 0.08, "right": 0.98, "bottom": 0.07, "top": 0.9, "hspace": 0.28}
 
+#: Where a panel's title sits (axes fraction), given: where matplotlib places it itself, it measures
+#: every tick label of the panel at each draw to keep the title clear of them, a fifth of the states
+#: figure's time, and none of these panels has tick labels at its top.
+TITLE_Y = 1.0
+
 #: The figures' resolution (dots per inch).
 DPI = 90
 
@@ -261,7 +266,7 @@ def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
         if at is not None and true_t is not None and tip_now is not None:
             j = int(np.argmin(np.abs(true_t - at)))
             ax.plot([true_t[j]], [tip_now[j]], "v", color="tab:red", ms=8, label=f"largest excursion, t = {at:.2f} s")
-    ax.set_title(title, fontsize=9)
+    ax.set_title(title, fontsize=9, y=TITLE_Y)
     _legend(ax, fontsize=8)
     mark(ax)
     _line(axes[1], t, it[:, I_ERR], lw=0.8, label="y from the encoders (what the controller sees)")
@@ -270,7 +275,7 @@ def plot_tracking(run: RunData, summary: dict, out: Path) -> Path:
         rows, tip = joined_tip
         _line(axes[1], t[rows], tip - it[rows, I_ZM][:, 0], lw=0.8, label="y true (plant/state)")
     rms, source = summary["rms_tracking_error"], summary["tracking_error_source"]
-    axes[1].set_title(f"tracking error: RMS {rms:.4g} rad ({source})", fontsize=9)
+    axes[1].set_title(f"tracking error: RMS {rms:.4g} rad ({source})", fontsize=9, y=TITLE_Y)
     _legend(axes[1], fontsize=8)
     mark(axes[1])
     fig.suptitle(f"Tracking: {name}")
@@ -301,7 +306,7 @@ def plot_states(run: RunData, summary: dict, out: Path) -> Path:
         step = q * max(abs(T[i, 0]), abs(T[i, 1]))
         where = (f"one encoder count moves $z_{i + 1}$ by {step:.2g} {UNITS[i]}" if step > 0
                  else f"$z_{i + 1}$ from the filtered derivative of the encoders")  # fmt: skip
-        ax.set_title(where, fontsize=8)
+        ax.set_title(where, fontsize=8, y=TITLE_Y)
         _legend(ax, fontsize=7)
         mark(ax)
     fig.suptitle(f"Phase-variable states against the reference model: {name}")
@@ -341,6 +346,7 @@ def plot_control(run: RunData, summary: dict, out: Path) -> Path:
         f"voltage: max |u| {summary['max_abs_voltage']:.3g} V, at the +/-{limit:g} V limit "
         f"{summary['time_at_voltage_limit_s']:.3f} s",
         fontsize=9,
+        y=TITLE_Y,
     )
     axes[0].legend(fontsize=8, loc="upper right")
     # sigma = b'z + zeta carries a factor b4: sigma/b4 is in rad/s^3, a phase-variable rate

@@ -23,7 +23,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -237,11 +237,14 @@ def _supervise(r: _Run, *, quiet: bool, stall_timeout: float) -> None:
 
 
 def _stop(r: _Run) -> None:
+    """Every process stopped, the recorder's last; back as soon as the recorder's last log line
+    says its bag is closed. Its process may still be exiting then (rclpy's teardown, 0.1-0.2 s):
+    the report reads the bag meanwhile, and ``r.procs.close()`` waits for the exit after it."""
     recording = r.plan.host("recorder")  # its own process, or the bench with the loop in it
     r.procs.stop(tuple(p for p in r.plan.processes if p != recording))
     # The recorder takes what is queued for it before it closes the bag.
-    r.procs.stop((recording,), grace=60.0)
-    r.procs.close()
+    log = r.log_of("recorder")
+    r.procs.stop((recording,), grace=60.0, until=lambda: _has_final_line(log, FINAL_MARKERS["recorder"]))
     r.monitor.close()
 
 
@@ -338,13 +341,35 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         failure = RunError("interrupted; the bag recorded so far is kept")
     finally:
-        _stop(r)
-        if failure is not None and workers is not None:
-            workers.close()
+        try:
+            _stop(r)
+        finally:
+            if failure is not None:
+                if workers is not None:
+                    workers.close()
+                r.procs.close()
     if failure is not None:
         raise _failed(r, failure)
-    with workers if workers is not None else contextlib.nullcontext():
-        return _report(r, args, monitor_cpu, wall, floor, workers)
+    try:
+        with workers if workers is not None else contextlib.nullcontext(), _collector_off():
+            return _report(r, args, monitor_cpu, wall, floor, workers)
+    finally:
+        r.procs.close()  # the processes' exit, which the report did not wait for
+
+
+@contextlib.contextmanager
+def _collector_off() -> Iterator[None]:
+    """The report with the garbage collector out of its way. What this process loaded (rclpy,
+    scipy, rosbags' types: some 67 000 objects) stays for its life, frozen; the bag's messages, a
+    memoryview each (100 000 in a 20 s run), live until the report is written and hold no cycles:
+    the collector's passes, which they would set off, would find nothing
+    (benchmarks/bench_report.py times the bag and the summary as they are, frozen and off)."""
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
 
 
 def _recording_failure(r: _Run, plant: dict[str, Any]) -> str | None:
@@ -377,6 +402,16 @@ def _log_lines(log: Path) -> list[str]:
 def _after_last(lines: Sequence[str], marker: str) -> str | None:
     """What follows ``marker`` on the last of ``lines`` that has it, else None."""
     return next((line.split(marker, 1)[1] for line in reversed(lines) if marker in line), None)
+
+
+def _has_final_line(log: Path, marker: str) -> bool:
+    """``marker`` on a whole line of ``log`` (written to its end): the node's last counters are in."""
+    try:
+        text = log.read_text(errors="replace")
+    except OSError:
+        return False
+    at = text.rfind(marker)
+    return at >= 0 and "\n" in text[at:]
 
 
 def _plant_done(log: Path) -> bool:
@@ -510,10 +545,6 @@ def _report(
     from flexjoint_ros.app.report import format_summary, load_run, summarize
 
     report_start = time.monotonic()
-    # What this process loaded (rclpy, scipy, rosbags' types: some 67 000 objects) stays for its
-    # life. Frozen, the collector's passes, which the report's memoryview per message sets off,
-    # skip them (benchmarks/bench_report.py times the bag and the summary both ways).
-    gc.freeze()
     plan, say, out, bag = r.plan, r.say, r.out, r.bag
     nodes = final_counters(r.logs)
     verify_done(r.logs, plan.expected_steps, nodes)

@@ -25,6 +25,8 @@ from flexjoint_ros.parameters.files import namespace_prefix
 __all__ = ["DIAGNOSTICS", "GRACE_S", "Monitor", "Processes"]
 
 GRACE_S = 5.0
+#: how often a stopping process is looked at (seconds)
+POLL_S = 0.02
 DIAGNOSTICS = "/diagnostics"
 #: the names of the nodes that publish on /diagnostics, in any namespace
 OWN_NAMES = ("plant", "controller", "recorder", "live", "hardware")
@@ -43,6 +45,8 @@ class Processes:
         self.logs, self.env, self.params, self.ros_args = logs, env, params, list(ros_args)
         self.procs: dict[str, subprocess.Popen] = {}
         self._files: list[Any] = []
+        #: processes sent SIGINT that may still be exiting, with the end of their grace
+        self._signalled: dict[subprocess.Popen, float] = {}
 
     def start(self, node: str) -> None:
         log = (self.logs / f"{node}.log").open("w")
@@ -68,21 +72,39 @@ class Processes:
             + _tail(self.logs / f"{node}.log")
         )
 
-    def stop(self, nodes: tuple[str, ...], *, grace: float = GRACE_S) -> None:
-        """SIGINT, then SIGTERM after a grace period, then SIGKILL."""
+    def stop(self, nodes: tuple[str, ...], *, grace: float = GRACE_S, until: Callable[[], bool] | None = None) -> None:
+        """SIGINT, then SIGTERM after a grace period, then SIGKILL. ``until``: done as soon as it
+        holds, within the grace; what is still exiting then is waited for, and escalated, by
+        :meth:`close`, never signalled twice."""
         live = [self.procs[n] for n in nodes if n in self.procs and self.procs[n].poll() is None]
-        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, GRACE_S), (signal.SIGKILL, 2.0)):
+        for p in live:
+            p.send_signal(signal.SIGINT)
+        self._signalled.update((p, time.monotonic() + grace) for p in live)
+        if until is not None:
+            deadline = time.monotonic() + grace
+            while time.monotonic() < deadline and any(p.poll() is None for p in live) and not until():
+                time.sleep(POLL_S)
+            if until():
+                return
+        self._finish(live)
+
+    def _finish(self, live: list[subprocess.Popen]) -> None:
+        """Wait out each one's grace after its SIGINT, then SIGTERM, then SIGKILL."""
+        deadline = max((self._signalled.pop(p, 0.0) for p in live), default=0.0)
+        for sig, wait in ((None, 0.0), (signal.SIGTERM, GRACE_S), (signal.SIGKILL, 2.0)):
             for p in live:
-                if p.poll() is None:
+                if sig is not None and p.poll() is None:
                     p.send_signal(sig)
-            deadline = time.monotonic() + wait
+            deadline = deadline if sig is None else time.monotonic() + wait
             while time.monotonic() < deadline and any(p.poll() is None for p in live):
-                time.sleep(0.05)
+                time.sleep(POLL_S)
             live = [p for p in live if p.poll() is None]
             if not live:
                 break
 
     def close(self) -> None:
+        """Every process stopped, those signalled already given the rest of their grace."""
+        self._finish(list(self._signalled))
         self.stop(tuple(self.procs))
         for f in self._files:
             f.close()

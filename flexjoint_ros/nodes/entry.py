@@ -152,7 +152,7 @@ DRAIN_LIMIT_S = 2.0
 
 
 #: The recorder's quiet before it closes (seconds): alone, and composed with the loop.
-DRAIN_QUIET_S, COMPOSED_QUIET_S = 0.5, 0.1
+DRAIN_QUIET_S, COMPOSED_QUIET_S = 0.5, 0.05
 
 
 def _drain(executor: Any, node: Node, *, quiet_s: float = DRAIN_QUIET_S, limit_s: float = DRAIN_LIMIT_S) -> bool:
