@@ -12,9 +12,10 @@ wall time from the pace line, to the process's exit. The figures' cost is the me
 them minus without; the target is the report and figures within 1.5 s of the loop's end.
 
 Then, in a process of its own that has imported what ``flexjoint run``'s has, on the first run's
-bag: the bag read and summarized with the collector as it is and frozen (``gc.freeze()``, as the
-run does), and the three figures drawn one after the other on new sheets and on sheets a worker
-has warmed (``figures._warm_sheets``), alternated, ``--repeats`` times each.
+bag: the bag read and summarized with the collector as it is, frozen (``gc.freeze()``), and frozen
+and off (``gc.disable()`` too, as the run does); and the three figures drawn one after the other
+on new sheets and on sheets a worker has warmed (``figures._warm_sheets``), alternated,
+``--repeats`` times each.
 """
 
 from __future__ import annotations
@@ -44,16 +45,18 @@ bag, repeats = Path(sys.argv[1]), int(sys.argv[2])
 typestore()
 print(f"  in one process, {len(gc.get_objects())} objects held, on {bag}:")
 for i in range(repeats):
-    for frozen in (False, True):
-        if frozen:
+    for what in ("as it is       ", "frozen         ", "frozen and off "):
+        if what != "as it is       ":
             gc.freeze()
+        if what == "frozen and off ":
+            gc.disable()  # as flexjoint run's report does
         t = time.perf_counter()
         data = load_run(bag)
         t1 = time.perf_counter()
         summary = summarize(data)
         t2 = time.perf_counter()
+        gc.enable()
         gc.unfreeze()
-        what = "frozen   " if frozen else "as it is "
         print(f"    {i + 1}: the collector {what}: bag {t1 - t:.3f} s, summary {t2 - t1:.3f} s", flush=True)
 figures._warm_sheets()  # the fonts, mathtext and scipy loaded for both (not figures._warm: no nice 19 here)
 out = bag.parent / "parts"
@@ -135,7 +138,12 @@ def main() -> int:
     for name, _tree in trees:
         with_, without = (statistics.median(float(t["wait"] or 0) for t in waits[(name, p)]) for p in (True, False))
         reports = [t["report"] for t in waits[(name, True)] if t["report"] is not None]
-        rep = f"; report and figures, median {statistics.median(reports):.2f} s (target <= 1.5)" if reports else ""
+        rep = f"; report and figures, median {statistics.median(reports):.2f} s" if reports else ""
+        if after := [float(t["after_loop"]) for t in waits[(name, True)] if t.get("after_loop") is not None]:
+            rep += (
+                f"; figures and summary {statistics.median(after):.2f} s after the loop's end, median "
+                f"({max(after):.2f} s at most; target <= 1.5)"
+            )
         print(
             f"median {name}: waited {with_:.2f} s with figures, {without:.2f} s without: "
             f"the figures cost {with_ - without:.2f} s{rep}"
