@@ -79,7 +79,9 @@ def _start(env_extra: dict[str, str], *params: str) -> tuple[subprocess.Popen, i
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_gives_zero_volts_within_one_sample_then_the_board_is_stopped_and_closed(tmp_path, sig):
     record = tmp_path / "fake.json"
-    proc, domain = _start({"FLEXJOINT_FAKE_RECORD": str(record)}, "command_timeout:=1.0")
+    # The board's watchdog at 0.5 s, not 0.1: this test is about the signal, and a 0.1 s stall of
+    # this machine once expired the watchdog before the first sample reached the test.
+    proc, domain = _start({"FLEXJOINT_FAKE_RECORD": str(record)}, "command_timeout:=1.0", "watchdog_timeout:=0.5")
     try:
         with ros_context(domain_id=domain) as (ctx, ex):
             from rclpy.node import Node
