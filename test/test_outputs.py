@@ -33,6 +33,33 @@ def _bag(path, rows: int = 300):
     return path
 
 
+def test_plot_of_a_bag_without_the_controller_topic_names_it_and_the_topics_it_has(tmp_path, capsys):
+    """A bag of the measurement and the command only, as a recorder started without the controller
+    writes it."""
+    store = typestore()
+    JointState, Float64 = store.types["sensor_msgs/msg/JointState"], store.types["std_msgs/msg/Float64"]
+    Header, Time = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+    with BagWriter(tmp_path / "bag") as bag:
+        bag.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        bag.add_topic("/motor_voltage", "std_msgs/msg/Float64")
+        for i in range(10):
+            js = JointState(
+                header=Header(stamp=Time(sec=100, nanosec=i * 1_000_000), frame_id=""),
+                name=["servo", "arm"],
+                position=np.array([i * 1e-3, -i * 2e-3]),
+                velocity=np.array([], dtype=np.float64),
+                effort=np.array([], dtype=np.float64),
+            )
+            bag.write("/joint_states", i * 1_000_000, store.serialize_cdr(js, "sensor_msgs/msg/JointState"))
+            u = store.serialize_cdr(Float64(data=0.5 * i), "std_msgs/msg/Float64")
+            bag.write("/motor_voltage", i * 1_000_000, u)
+    assert cli(["plot", str(tmp_path / "bag")]) == 2
+    err = capsys.readouterr().err
+    assert "no /controller/internals messages to plot (recorded topics: " in err, err
+    assert "/joint_states" in err and "/motor_voltage" in err and "Traceback" not in err
+    assert not (tmp_path / "bag_figures").exists() or not any((tmp_path / "bag_figures").iterdir())
+
+
 def test_plot_of_a_directory_that_is_not_a_bag_says_so_and_does_not_send_to_recover(tmp_path, capsys):
     (tmp_path / "paper.json").write_text("{}")
     assert cli(["plot", str(tmp_path)]) == 2

@@ -169,17 +169,6 @@ def test_plot_of_a_missing_bag_says_so(tmp_path, capsys):
     assert "no such bag" in capsys.readouterr().err
 
 
-def test_plot_of_a_bag_without_the_controller_topic_names_it(tmp_path, capsys):
-    bag = tmp_path / "bag"
-    domain = next_domain_id()
-    proc = _start_recorder(bag, domain)
-    _publish(domain, 10)
-    _stop(proc, signal.SIGINT)
-    assert cli(["plot", str(bag)]) == 2
-    err = capsys.readouterr().err
-    assert "no /controller/internals messages" in err and "Traceback" not in err
-
-
 def test_plot_of_an_empty_bag_says_it_is_empty(tmp_path, capsys):
     bag = tmp_path / "bag"
     proc = _start_recorder(bag, next_domain_id())

@@ -207,7 +207,7 @@ def test_a_stalled_plant_is_reported_as_real_time_not_held_and_strict_fails_the_
     import signal
     import time
 
-    proc, out = _stepping_run(tmp_path, "--duration", "4", "--strict", "--free-running", "--separate", "--no-plots")
+    proc, out = _stepping_run(tmp_path, "--duration", "2.5", "--strict", "--free-running", "--separate", "--no-plots")
     params = str(out / "params.yaml")
     pid = next(
         int(d)
