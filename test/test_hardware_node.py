@@ -181,7 +181,9 @@ def test_flexjoint_run_on_the_fake_board_records_the_shipped_loop_end_to_end(tmp
     from flexjoint_ros.app.report import load_run
 
     out = tmp_path / "run"
-    assert main(["run", "--hardware", "fake", "--duration", "3", "--out", str(out), "--quiet"]) == 0
+    # no figures: drawn after the loop, in this process, they would hold the machine (this test has it
+    # to itself) for 2 s; test_figures.py draws them from the same topics (internals, plant/state)
+    assert main(["run", "--hardware", "fake", "--duration", "3", "--out", str(out), "--quiet", "--no-plots"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["plant"]["card"] == "fake 0" and summary["plant"]["steps"] >= 3000
     assert summary["tracking_error_source"].startswith("measured tip angle (the hardware node's encoders")
@@ -190,4 +192,4 @@ def test_flexjoint_run_on_the_fake_board_records_the_shipped_loop_end_to_end(tmp
     # simulated plant publishes no skipped sample), the last batch included
     plant = summary["plant"]
     assert run.state is not None and abs(len(run.state) - (plant["samples_on_time"] + plant["samples_late"])) <= 1
-    assert (out / "figures" / "tracking.png").exists()
+    assert summary["figures"] == [] and not (out / "figures").exists()

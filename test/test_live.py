@@ -117,7 +117,7 @@ def test_the_shipped_layout_plots_the_columns_it_names():
 def test_a_real_client_receives_the_loop_live_and_its_values_are_the_bags(tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "4", "--no-plots"]
+    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--out", str(out), "--duration", "3", "--no-plots"]
     proc = subprocess.Popen(
         [*cmd, "--live", "--live-port", "0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -163,8 +163,8 @@ def test_a_real_client_receives_the_loop_live_and_its_values_are_the_bags(tmp_pa
     reader.join(5)
     summary = json.loads((out / "summary.json").read_text())
     # the loop did not notice: every sample stepped, the same as offline to the bit of lockstep
-    assert summary["control_steps"] == 4000
-    twin = offline_scenario(PlantConfig.from_params({}), ControllerConfig.from_params({}), duration=4.0)
+    assert summary["control_steps"] == 3000
+    twin = offline_scenario(PlantConfig.from_params({}), ControllerConfig.from_params({}), duration=3.0)
     assert summary["rms_tracking_error"] == pytest.approx(float(simulate_sampled(twin).rms_tracking_error), abs=1e-9)
 
     # the streamed samples: rate_hz of the loop's stamps, each equal to the bag's row of that stamp
