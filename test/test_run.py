@@ -129,8 +129,8 @@ def test_the_default_run_is_paced_lockstep_composed_equals_offline_and_is_health
 
 @pytest.mark.wallclock
 def test_a_free_running_run_tracks_and_prints_its_on_time_share_beside_the_machines_floor(tmp_path):
-    proc = _run(tmp_path, "--duration", "3", "--free-running", "--no-plots")
-    summary = _check(tmp_path, proc, 3.0, figures=False)
+    proc = _run(tmp_path, "--duration", "2", "--free-running", "--no-plots")
+    summary = _check(tmp_path, proc, 2.0, figures=False)
     assert summary["mode"] == "free-running"
     assert summary["achieved_control_rate_hz"] > 500
     floor = summary["real_time"]["floor"]
@@ -142,7 +142,7 @@ def test_a_free_running_run_tracks_and_prints_its_on_time_share_beside_the_machi
     # docs/explanation/real-time.md#late-messages-and-the-velocity-source measures), and the run must
     # say that its results are not representative.
     if summary["real_time"]["held"]:
-        assert summary["rms_tracking_error"] <= 1.5 * _offline(3.0, 1) + math.pi / 4096
+        assert summary["rms_tracking_error"] <= 1.5 * _offline(2.0, 1) + math.pi / 4096
     else:
         assert "WARNING: real time not held" in proc.stderr and "results are not representative" in proc.stderr
 
