@@ -1,6 +1,8 @@
 """Faults on the loop runtimes, shipped configuration: prints figures, asserts nothing.
 
-    python benchmarks/bench_faults.py
+    python benchmarks/bench_faults.py [--write-docs]
+
+With ``--write-docs`` the figures also go into docs/reference/faults.md (its "harness" block).
 
 The plant and the controller built as the nodes build them (nodes/build.py) from
 config/flexjoint.yaml, free-running (where a stall is a stall), on one injected
@@ -38,6 +40,8 @@ from flexjoint_ros.parameters import ControllerConfig, PlantConfig, load_params_
 from flexjoint_ros.runtime.inject import run_with_fault
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
+#: the page whose block ``--write-docs`` writes
+FAULTS_PAGE = Path(__file__).resolve().parent.parent / "docs" / "reference" / "faults.md"
 STEPS = 10_000
 
 
@@ -136,8 +140,30 @@ def starvation() -> None:
         print(f"{stop:>8} / {period} ms        {cells[0]}        {cells[1]}")
 
 
+def main() -> None:
+    import argparse
+    import contextlib
+    import io
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--write-docs", action="store_true", help=f"also write the figures into {FAULTS_PAGE.name}")
+    args = ap.parse_args()
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        stalls()
+        resumes()
+        holds()
+        starvation()
+    print(printed.getvalue(), end="")
+    if args.write_docs:
+        from docblock import write_block  # (benchmarks/ is on the path: these run as scripts)
+
+        body = (
+            "The deterministic harness (the runtimes on one injected wall clock, the shipped configuration): "
+            "the same figures on every machine, whatever its load.\n\n```\n" + printed.getvalue().strip("\n") + "\n```"
+        )
+        write_block(FAULTS_PAGE, "harness", "python benchmarks/bench_faults.py --write-docs", body)
+
+
 if __name__ == "__main__":
-    stalls()
-    resumes()
-    holds()
-    starvation()
+    main()

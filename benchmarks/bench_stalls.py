@@ -4,6 +4,7 @@
     python benchmarks/bench_stalls.py --runs 3          # about 1 min a run
     python benchmarks/bench_stalls.py --runs 3 --busy   # each beside one busy process
     python benchmarks/bench_stalls.py --velocity-source filter   # the filtered derivative
+    python benchmarks/bench_stalls.py --runs 3 --write-docs      # and into docs/reference/faults.md
 
 Each run is ``flexjoint run --free-running --separate --duration 8 --period 10`` (the shipped
 config; the set-point steps from +0.35 to -0.35 rad at 5 s). When its progress bar says 5.1 s
@@ -22,6 +23,7 @@ The deterministic harness's figures for the same stalls come from ``benchmarks/b
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import signal
@@ -84,10 +86,13 @@ def one(who: str, seconds: float, out: Path, pf: Path) -> str:
     settle = (stamps[outside[-1]] - resume) if len(outside) else 0.0
     first_s = (it[:, I_STAMP] >= resume) & (it[:, I_STAMP] < resume + 1.0)
     u = it[first_s, I_U]
+    on_time = json.loads((out / "summary.json").read_text()).get("real_time", {}).get("on_time_fraction")
+    share = f"{100 * on_time:5.1f} %" if isinstance(on_time, float) else "  n/a"
     return (
         f"{who:>10} {seconds:.1f} s: gap {gaps[k - 1] * 1e3:6.0f} ms, past at resume {at_resume:6.1f} %, "
         f"most after {most:6.1f} %, within 5 % after {settle:5.2f} s, max |u| {np.max(np.abs(u)):5.2f} V, "
-        f"largest step {np.max(np.abs(np.diff(u))):5.2f} V, at the limit {np.sum(np.abs(u) >= 9.999)} samples"
+        f"largest step {np.max(np.abs(np.diff(u))):5.2f} V, at the limit {np.sum(np.abs(u) >= 9.999)} samples; "
+        f"samples on time {share}"
     )
 
 
@@ -98,18 +103,27 @@ def main() -> None:
     ap.add_argument("--velocity-source", default="observer", choices=("filter", "observer"),
                     help="the controller's velocity_source (default observer: the filtered loop rings on its own "
                     "in separate free-running runs here, docs/explanation/real-time.md)")  # fmt: skip
+    ap.add_argument("--write-docs", action="store_true", help="also write the lines into docs/reference/faults.md")
     a = ap.parse_args()
-    busy = ", beside one busy process" if a.busy else ""
-    print(f"stalls mid-move, flexjoint run --free-running --separate, velocity_source {a.velocity_source}{busy}")
+    busy = ", beside one busy process (python3 -c 'while True: pass')" if a.busy else ", no other load"
+    lines = [f"stalls mid-move, flexjoint run --free-running --separate, velocity_source {a.velocity_source}{busy}"]
+    print(lines[0], flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         pf = params_file(tmp, a.velocity_source)
         for i in range(a.runs):
             for who, seconds in STALLS:
                 with Busy(a.busy):
                     try:
-                        print(one(who, seconds, Path(tmp) / f"{who}_{seconds}_{i}", pf), flush=True)
+                        lines.append(one(who, seconds, Path(tmp) / f"{who}_{seconds}_{i}", pf))
                     except Exception as exc:
-                        print(f"{who:>10} {seconds:.1f} s: the run failed: {exc}", flush=True)
+                        lines.append(f"{who:>10} {seconds:.1f} s: the run failed: {exc}")
+                print(lines[-1], flush=True)
+    if a.write_docs:
+        from docblock import DOCS, write_block
+
+        command = " ".join(["python benchmarks/bench_stalls.py", *sys.argv[1:]])
+        name = f"real-{a.velocity_source}-{'busy' if a.busy else 'quiet'}"
+        write_block(DOCS / "reference" / "faults.md", name, command, "```\n" + "\n".join(lines) + "\n```")
 
 
 if __name__ == "__main__":
