@@ -30,6 +30,7 @@ from bench_nodes import Busy  # (benchmarks/ is on the path: these run as script
 
 from flexjoint_ros.app.report import S_STAMP, S_V, load_run
 from flexjoint_ros.io.bag import read_bag
+from flexjoint_ros.nodes.topics import NOT_OWN_SAID
 
 VOLTS = 7.77
 INTRUDER = """
@@ -69,7 +70,7 @@ def one(mode: str, rate: int, out: Path, domain: int, busy: bool) -> str:
         subprocess.run([sys.executable, "-c", INTRUDER, str(rate), str(VOLTS)], env=env, timeout=60, check=False)
         run.wait(timeout=180)
     plant_log = log.read_text()
-    holds = plant_log.count("more commands than samples") + plant_log.count("own sender did not send")
+    holds = plant_log.count("more commands than samples") + plant_log.count(NOT_OWN_SAID)
     data = load_run(out / "bag")
     volts = read_bag(out / "bag", topics=["/motor_voltage"])["/motor_voltage"]
     theirs = [t for t, m in zip(volts.t, volts.msgs) if m.data == VOLTS]

@@ -27,6 +27,7 @@ from flexjoint_ros.runtime.senders import OWN_HOLD_S, OwnSenderWatch, SenderWatc
 
 __all__ = [
     "CONTROL_QOS",
+    "NOT_OWN_SAID",
     "SENT",
     "BatchedRows",
     "OwnPublisher",
@@ -71,6 +72,10 @@ def control_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile = C
         msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)
     )
 
+
+#: What :class:`SingleSource` logs after the topic's name for a message its sender in this process
+#: did not send (benchmarks/bench_senders.py counts the holds by it).
+NOT_OWN_SAID = "that its sender in this process did not send: a second sender"
 
 #: What this process's own senders published and no subscriber here has taken yet (serialized),
 #: by rclpy context, then by fully qualified topic (:class:`OwnPublisher`): the nodes of one
@@ -179,7 +184,7 @@ class SingleSource:
             hold = "; holding 0 V until one is left (exclusive_command)" if self.exclusive else ""
             w = self.watch
             if self.own.several:
-                what = f"a message on {self.topic} that its sender in this process did not send: a second sender"
+                what = f"a message on {self.topic} {NOT_OWN_SAID}"
             elif w.answers:  # one sender flooding the topic looks the same as two
                 what = f"more commands than samples on {self.topic}: a second sender, or one flooding"
             else:
