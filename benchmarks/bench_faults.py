@@ -30,18 +30,20 @@ mid-move and the next edge is 5 s away.
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import io
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from docblock import FAULTS_PAGE, write_block  # (benchmarks/ is on the path: these run as scripts)
 
 from flexjoint_ros.nodes.build import controller_runtime, plant_runtime
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig, load_params_file
 from flexjoint_ros.runtime.inject import run_with_fault
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "flexjoint.yaml"
-#: the page whose block ``--write-docs`` writes
-FAULTS_PAGE = Path(__file__).resolve().parent.parent / "docs" / "reference" / "faults.md"
 STEPS = 10_000
 
 
@@ -141,10 +143,6 @@ def starvation() -> None:
 
 
 def main() -> None:
-    import argparse
-    import contextlib
-    import io
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--write-docs", action="store_true", help=f"also write the figures into {FAULTS_PAGE.name}")
     args = ap.parse_args()
@@ -156,8 +154,6 @@ def main() -> None:
         starvation()
     print(printed.getvalue(), end="")
     if args.write_docs:
-        from docblock import write_block  # (benchmarks/ is on the path: these run as scripts)
-
         body = (
             "The deterministic harness (the runtimes on one injected wall clock, the shipped configuration): "
             "the same figures on every machine, whatever its load.\n\n```\n" + printed.getvalue().strip("\n") + "\n```"

@@ -45,11 +45,12 @@ bag, repeats = Path(sys.argv[1]), int(sys.argv[2])
 typestore()
 print(f"  in one process, {len(gc.get_objects())} objects held, on {bag}:")
 for i in range(repeats):
-    for what in ("as it is       ", "frozen         ", "frozen and off "):
-        if what != "as it is       ":
+    for what, frozen, off in (("as it is       ", False, False), ("frozen         ", True, False),
+                              ("frozen and off ", True, True)):  # the last as flexjoint run's report does
+        if frozen:
             gc.freeze()
-        if what == "frozen and off ":
-            gc.disable()  # as flexjoint run's report does
+        if off:
+            gc.disable()
         t = time.perf_counter()
         data = load_run(bag)
         t1 = time.perf_counter()

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 from bench_jitter import params_file  # (benchmarks/ is on the path: these run as scripts)
 from bench_nodes import Busy
+from docblock import FAULTS_PAGE, write_block
 
 from flexjoint_ros.app.report import I_STAMP, I_U, S_ALPHA, S_STAMP, S_THETA, load_run
 
@@ -119,11 +120,9 @@ def main() -> None:
                         lines.append(f"{who:>10} {seconds:.1f} s: the run failed: {exc}")
                 print(lines[-1], flush=True)
     if a.write_docs:
-        from docblock import DOCS, write_block
-
         command = " ".join(["python benchmarks/bench_stalls.py", *sys.argv[1:]])
         name = f"real-{a.velocity_source}-{'busy' if a.busy else 'quiet'}"
-        write_block(DOCS / "reference" / "faults.md", name, command, "```\n" + "\n".join(lines) + "\n```")
+        write_block(FAULTS_PAGE, name, command, "```\n" + "\n".join(lines) + "\n```")
 
 
 if __name__ == "__main__":

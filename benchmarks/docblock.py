@@ -15,6 +15,8 @@ import re
 from pathlib import Path
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
+#: the fault page, whose "Measured" blocks bench_faults.py and bench_stalls.py write
+FAULTS_PAGE = DOCS / "reference" / "faults.md"
 
 
 def _begin(name: str, command: str) -> str:

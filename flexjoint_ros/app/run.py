@@ -341,20 +341,16 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         failure = RunError("interrupted; the bag recorded so far is kept")
     finally:
-        try:
-            _stop(r)
-        finally:
-            if failure is not None:
-                if workers is not None:
-                    workers.close()
-                r.procs.close()
-    if failure is not None:
-        raise _failed(r, failure)
+        _stop(r)
+        if failure is not None and workers is not None:
+            workers.close()
     try:
+        if failure is not None:
+            raise _failed(r, failure)
         with workers if workers is not None else contextlib.nullcontext(), _collector_off():
             return _report(r, args, monitor_cpu, wall, floor, workers)
     finally:
-        r.procs.close()  # the processes' exit, which the report did not wait for
+        r.procs.close()  # the processes' exit, which _stop left to finish while the report ran
 
 
 @contextlib.contextmanager
@@ -392,11 +388,16 @@ def _recording_failure(r: _Run, plant: dict[str, Any]) -> str | None:
     )
 
 
-def _log_lines(log: Path) -> list[str]:
+def _log_text(log: Path) -> str:
+    """What a process has written to its log so far ("" before it exists)."""
     try:
-        return log.read_text(errors="replace").splitlines()
+        return log.read_text(errors="replace")
     except OSError:
-        return []
+        return ""
+
+
+def _log_lines(log: Path) -> list[str]:
+    return _log_text(log).splitlines()
 
 
 def _after_last(lines: Sequence[str], marker: str) -> str | None:
@@ -406,19 +407,13 @@ def _after_last(lines: Sequence[str], marker: str) -> str | None:
 
 def _has_final_line(log: Path, marker: str) -> bool:
     """``marker`` on a whole line of ``log`` (written to its end): the node's last counters are in."""
-    try:
-        text = log.read_text(errors="replace")
-    except OSError:
-        return False
+    text = _log_text(log)
     at = text.rfind(marker)
     return at >= 0 and "\n" in text[at:]
 
 
 def _plant_done(log: Path) -> bool:
-    try:
-        return DONE_MARKER in log.read_text(errors="replace")
-    except OSError:
-        return False
+    return DONE_MARKER in _log_text(log)
 
 
 def verify_done(logs: Path, expected_steps: int, nodes: dict[str, dict[str, Any]] | None = None) -> None:

@@ -40,6 +40,15 @@ def _tail(path: Path, n: int = 15) -> str:
     return "\n".join("    " + line for line in lines[-n:]) or "    (empty log)"
 
 
+def _wait(
+    procs: list[subprocess.Popen], deadline: float, done: Callable[[], bool] = lambda: False
+) -> list[subprocess.Popen]:
+    """Until every one of ``procs`` has exited, ``done()`` holds, or ``deadline``; those still running."""
+    while time.monotonic() < deadline and any(p.poll() is None for p in procs) and not done():
+        time.sleep(POLL_S)
+    return [p for p in procs if p.poll() is None]
+
+
 class Processes:
     def __init__(self, logs: Path, env: dict[str, str], params: Path, ros_args: Sequence[str] = ()) -> None:
         self.logs, self.env, self.params, self.ros_args = logs, env, params, list(ros_args)
@@ -81,9 +90,7 @@ class Processes:
             p.send_signal(signal.SIGINT)
         self._signalled.update((p, time.monotonic() + grace) for p in live)
         if until is not None:
-            deadline = time.monotonic() + grace
-            while time.monotonic() < deadline and any(p.poll() is None for p in live) and not until():
-                time.sleep(POLL_S)
+            _wait(live, time.monotonic() + grace, until)
             if until():
                 return
         self._finish(live)
@@ -91,16 +98,13 @@ class Processes:
     def _finish(self, live: list[subprocess.Popen]) -> None:
         """Wait out each one's grace after its SIGINT, then SIGTERM, then SIGKILL."""
         deadline = max((self._signalled.pop(p, 0.0) for p in live), default=0.0)
-        for sig, wait in ((None, 0.0), (signal.SIGTERM, GRACE_S), (signal.SIGKILL, 2.0)):
+        for sig, wait in ((signal.SIGTERM, GRACE_S), (signal.SIGKILL, 2.0)):
+            if not (live := _wait(live, deadline)):
+                return
             for p in live:
-                if sig is not None and p.poll() is None:
-                    p.send_signal(sig)
-            deadline = deadline if sig is None else time.monotonic() + wait
-            while time.monotonic() < deadline and any(p.poll() is None for p in live):
-                time.sleep(POLL_S)
-            live = [p for p in live if p.poll() is None]
-            if not live:
-                break
+                p.send_signal(sig)
+            deadline = time.monotonic() + wait
+        _wait(live, deadline)
 
     def close(self) -> None:
         """Every process stopped, those signalled already given the rest of their grace."""
