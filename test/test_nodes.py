@@ -430,6 +430,59 @@ def test_a_second_voltage_sender_beside_a_composed_controller_is_held_at_its_fir
         assert not plant.rt.exclusive_hold and plant.source.own.episodes == episodes and any(v != 0.0 for v in after)
 
 
+@pytest.mark.parametrize("rate_hz", [50, 200, 1000])
+def test_a_second_voltage_sender_beside_a_controller_in_another_process_is_held_at_its_first_message(rate_hz):
+    """In a context of its own (what the plant knows of a controller in another process: nothing it
+    sent), the controller tags each command with the sample it answers, and a command that answers
+    none of the plant's samples is another sender's, however slowly it sends."""
+    import threading
+
+    from flexjoint_ros.nodes.entry import spin_loop
+
+    with ros_context() as (ctx, ex), ros_context(domain_id=ctx.get_domain_id()) as (ctx2, ex2):
+        state = [Parameter("publish_true_state", value=True), Parameter("state_batch", value=1)]
+        plant = PlantNode(context=ctx, parameter_overrides=state)
+        ctrl = ControllerNode(context=ctx2)
+        ex2.add_node(ctrl)
+        stop = threading.Event()
+        apart = threading.Thread(target=spin_loop, args=(ex2, ctrl, stop), daemon=True)
+        apart.start()
+        try:
+            intruder = plant.__class__.__mro__[1]("intruder", context=ctx)
+            second = intruder.create_publisher(Float64, "motor_voltage", 50)
+            states = Collector(intruder, "plant/state")
+            for n in (plant, intruder):
+                ex.add_node(n)
+            assert spin_until(ex, lambda: len(states.msgs) > 300 and second.get_subscription_count() > 0, 10.0)
+            d = plant.diagnostics()
+            assert d["command_tagged"] and d["command_not_own"] == 0 and not plant.rt.exclusive_hold
+            every = 1000 // rate_hz
+            sent: list[float] = []
+
+            def fight(k: int) -> None:
+                if k % every == 0:
+                    sent.append(time.monotonic())
+                    second.publish(Float64(data=7.77))
+
+            seen = len(states.msgs)
+            _send(ex, [fight], 0.3)
+            assert spin_until(ex, lambda: plant.source.foreign == len(sent), 1.0), (plant.source.foreign, len(sent))
+            during = [m.data[6] for m in states.msgs[seen:]]
+            assert 7.77 not in during and plant.source.tags.episodes >= 1  # held from its first: none applied
+            assert plant.diagnostics()["command_not_own"] == len(sent)
+            episodes = plant.source.tags.episodes
+            assert spin_until(ex, lambda: not plant.rt.exclusive_hold, 1.0)  # it stopped: released
+            quiet = len(states.msgs)
+            assert spin_until(ex, lambda: len(states.msgs) > quiet + 200, 5.0)
+            after = [m.data[6] for m in states.msgs[quiet:]]
+            # obeyed again, and none of the controller's commands taken for another's
+            assert not plant.rt.exclusive_hold and plant.source.tags.episodes == episodes
+            assert any(v != 0.0 for v in after) and plant.source.foreign == len(sent)
+        finally:
+            stop.set()
+            apart.join(5.0)
+
+
 def test_the_controller_freezes_while_its_plant_says_it_holds_and_no_other_plant_can_say_it():
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 

@@ -176,3 +176,23 @@ def test_a_runs_draws_depend_on_the_seed_and_its_index_only_for_any_range(seed, 
     whole, part = st_.draw(0, 3 * BLOCK), st_.draw(start, stop)
     for name in whole:
         assert np.array_equal(part[name], whole[name][start:stop]), name
+
+
+@settings(max_examples=500, deadline=None)
+@given(volts=st.floats(allow_nan=False, allow_infinity=False, width=64), stamp=st.integers(0, 2**63 - 1))
+def test_a_tagged_command_is_the_same_command_within_2_to_the_minus_32_never_larger_and_says_its_sample(volts, stamp):
+    import math
+    import struct
+
+    from flexjoint_ros.runtime.senders import TAG_BITS, command_tag, stamp_tag, tag_command
+
+    tagged = tag_command(volts, stamp)
+    assert math.copysign(1.0, tagged) == math.copysign(1.0, volts)  # the sign is kept
+    low = struct.unpack("<Q", struct.pack("<d", tagged))[0] & ((1 << TAG_BITS) - 1)  # the bits, read here
+    if abs(volts) >= 1e-300:  # any voltage: the tag is read back, the value barely moved
+        assert abs(tagged) <= abs(volts) and abs(tagged - volts) <= abs(volts) * 2.0 ** (TAG_BITS - 52)
+        assert command_tag(tagged) == low == stamp_tag(stamp) != 0
+    else:  # 0 V, or as good as: it stays 0 V to any amplifier
+        assert abs(tagged) < 1e-299
+        if volts == 0.0:  # the controller's 0 V carries its tag; another's exact 0 V, none
+            assert command_tag(tagged) == low == stamp_tag(stamp) and command_tag(0.0) is None

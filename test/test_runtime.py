@@ -1078,3 +1078,110 @@ def test_a_second_senders_message_equal_to_one_in_flight_is_seen_when_the_own_on
     sent = deque([b"10 V"])
     assert not w.arrived(0.0, b"10 V", sent)  # the second sender's copy passes for the own one
     assert w.arrived(0.001, b"10 V", sent) and w.foreign == 1  # the own one then is not found
+
+
+# --------------------------------------------------------------- tagged commands, any process
+
+TAG_TS_NS = 1_000_000
+
+
+def _tagged_loop(
+    seconds: float, *, answer_delay: int = 1, lost_every: int = 0, stall: tuple[float, float] | None = None
+):
+    """(time, stamp) of a 1 kHz plant's samples and (time, volts) of a tagging controller's commands,
+    each answering the sample ``answer_delay`` samples before it arrives, every ``lost_every``-th
+    lost; ``stall`` = (start, length): the plant publishes nothing then, and the commands in flight
+    arrive after it."""
+    from flexjoint_ros.runtime.senders import tag_command
+
+    rng = np.random.default_rng(3)
+    samples, commands = [], []
+    t0 = 1_797_000_000_000_000_000  # a wall-clock stamp, as a free-running plant's
+    for k in range(int(seconds * 1000)):
+        t = k * 1e-3
+        if stall and stall[0] <= t < stall[0] + stall[1]:
+            continue
+        samples.append((t, t0 + k * TAG_TS_NS))
+    for j, (t, stamp) in enumerate(samples):
+        if lost_every and j % lost_every == 0:
+            continue
+        arrives = t + answer_delay * 1e-3 - 1e-5
+        if stall and stall[0] <= arrives < stall[0] + stall[1]:
+            arrives = stall[0] + stall[1] + 1e-5 * (j % 50)  # read after the stall, in order
+        commands.append((arrives, tag_command(float(rng.uniform(-10, 10)), stamp)))
+    return samples, commands
+
+
+def _judge(samples, commands, foreign, hold_for=0.25):
+    """Feed a TagWatch the samples and the commands (own, and foreign = [(time, volts)]) in time
+    order; returns [(time, is_foreign, several)] per command."""
+    from flexjoint_ros.runtime.senders import TagWatch
+
+    w = TagWatch(hold_for)
+    events = sorted(
+        [(t, 0, s) for t, s in samples] + [(t, 1, v) for t, v in commands] + [(t, 2, v) for t, v in foreign]
+    )
+    out = []
+    for t, kind, x in events:
+        if kind == 0:
+            w.published(x)
+        else:
+            out.append((t, kind == 2, w.arrived(t, x)))
+    return w, out
+
+
+INTRUDERS = {
+    "7.77 V": lambda j: 7.77,  # ros2 topic pub -r N motor_voltage std_msgs/Float64 "data: 7.77"
+    "round": lambda j: float(1 + j % 3),  # 1.0, 2.0, 3.0: no low bits at all
+    "a sweep": lambda j: 10.0 * math.sin(0.37 * j + 0.5),  # another controller's, untagged
+}
+
+
+@pytest.mark.parametrize("rate_hz", [5, 50, 200, 1000])
+@pytest.mark.parametrize("intruder", sorted(INTRUDERS))
+@pytest.mark.parametrize(("answer_delay", "lost_every"), [(1, 0), (3, 7), (30, 0)])
+def test_a_command_that_answers_no_sample_is_a_second_sender_from_its_first_at_any_rate(
+    rate_hz, intruder, answer_delay, lost_every
+):
+    samples, commands = _tagged_loop(2.0, answer_delay=answer_delay, lost_every=lost_every)
+    values = INTRUDERS[intruder]
+    foreign = [(0.5 + j / rate_hz + 3e-4, values(j)) for j in range(int(0.6 * rate_hz))]
+    w, out = _judge(samples, commands, foreign)
+    last = None
+    for t, is_foreign, several in out:
+        if is_foreign:
+            last = t
+            assert several, t  # each of its messages is caught as it arrives
+        elif last is None:
+            assert not several, t  # the controller's own, late, lost and all, are not a second sender
+        else:
+            assert several == (t - last < 0.25), (t, last)  # held until 0.25 s after its last
+    assert w.foreign == len(foreign) and w.episodes == 1 and w.since == foreign[0][0]
+
+
+def test_commands_read_after_a_plant_stall_answer_the_samples_before_it():
+    samples, commands = _tagged_loop(2.0, answer_delay=2, stall=(0.8, 0.3))
+    w, out = _judge(samples, commands, [])
+    assert len(out) > 1500 and not any(several for *_, several in out) and w.foreign == 0
+
+
+def test_a_sender_alone_that_does_not_tag_is_never_held_nor_is_zero_volts_from_anyone():
+    samples, _ = _tagged_loop(10.0)
+    rng = np.random.default_rng(5)
+    untagged = [(t + 5e-4, float(rng.uniform(-10, 10))) for t, _ in samples]  # a user's own controller
+    w, out = _judge(samples, [], untagged)
+    assert not any(several for *_, several in out) and w.foreign == 0 and not w.tagged
+    tagged_samples, commands = _tagged_loop(1.0)
+    zeros = [(0.3 + j * 1e-3 + 2e-4, 0.0) for j in range(300)]  # another's 0 V: the hold's own voltage
+    w, out = _judge(tagged_samples, commands, zeros)
+    assert w.tagged and w.foreign == 0 and not any(several for *_, several in out)
+
+
+def test_an_untagged_sender_left_alone_is_the_sender_within_half_a_second():
+    samples, commands = _tagged_loop(3.0)
+    commands = [(t, v) for t, v in commands if t < 1.0]  # the tagging controller stops at 1 s
+    other = [(0.9 + j * 1e-3 + 4e-4, 1.5 + 0.001 * j) for j in range(2000)]  # another takes over at 0.9 s
+    _, out = _judge(samples, commands, other)
+    held = [t for t, is_foreign, several in out if is_foreign and several]
+    assert held and held[0] == pytest.approx(0.9004) and max(held) < 1.0 + 0.25 + 0.25
+    assert not any(several for t, _, several in out if t > 1.5)  # then it alone commands the amplifier

@@ -41,7 +41,7 @@ def test_levels_read_alike_from_rclpy_bytes_and_rosbags_ints(level, name):
             {"exclusive_hold": True, "command_not_own_hold": True, "command_publishers": 2},
             (
                 ERROR,
-                "a command on motor_voltage that the controller in this process did not send: a second sender "
+                "a command on motor_voltage that the loop's controller did not send: a second sender "
                 "(2 publishers in the graph): holding 0 V until 0.25 s after its last",
             ),
         ),

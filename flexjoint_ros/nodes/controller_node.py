@@ -23,6 +23,7 @@ from flexjoint_ros.nodes import binding, build, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.parameters import CONTROLLER_PARAMS, ControllerConfig, gain_descriptors
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControlOutput
+from flexjoint_ros.runtime.senders import tag_command
 from flexjoint_ros.runtime.status import controller_banner, controller_status
 
 __all__ = ["INTERNALS_LABELS", "ControllerNode", "main"]
@@ -107,7 +108,8 @@ class ControllerNode(entry.LoopNode):
     def _publish(self, out: ControlOutput | None) -> None:
         if out is None:
             return
-        self.pub_u.publish(encode_float64(out.u))
+        # tagged with the sample it answers: the plant tells it from another sender's (runtime/senders.py)
+        self.pub_u.publish(encode_float64(tag_command(out.u, self.rt.sample_clock_ns)))
         self._sent = True
         if out.internals:
             self.internals.add(out.internals)

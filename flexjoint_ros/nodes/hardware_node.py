@@ -77,9 +77,9 @@ class HardwareNode(entry.LoopNode):
     def _on_command(self, data: bytes) -> None:
         if self.closed:
             return
-        now = time.monotonic()
-        self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.samples)
-        self.rt.on_command(decode_float64(data), now)
+        now, volts = time.monotonic(), decode_float64(data)
+        self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.samples, value=volts)
+        self.rt.on_command(volts, now)
 
     def _on_clear(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self.rt.clear_fault()
@@ -123,6 +123,7 @@ class HardwareNode(entry.LoopNode):
             self.diag.publish(*hardware_status(self.rt), d)
 
     def _publish(self, s: HardwareSample) -> None:
+        self.source.published(s.stamp_ns)  # a command that answers it is the controller's (runtime/senders.py)
         self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions))
         if self.cfg.publish_true_state:
             prev, ts = self._prev, self.cfg.sample_time

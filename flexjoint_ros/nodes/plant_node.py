@@ -61,7 +61,7 @@ class PlantNode(entry.LoopNode):
         if self.closed or self.rt.done:  # the loop or the run is over (entry.run_nodes): a command
             return  # still queued, or a stray 0 V of a controller timing out, steps nor judges anything
         refused, volts, now = self.rt.counters.refused_nonfinite, decode_float64(data), time.monotonic()
-        self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.published, data=data)  # two: 0 V
+        self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.published, data=data, value=volts)
         sample = self.rt.on_command(volts, now)
         if (n := self.rt.counters.refused_nonfinite) != refused:
             self.get_logger().warn(f"refused a non-finite command ({volts}); 0 V ({n} so far)", throttle_duration_sec=1)
@@ -120,6 +120,7 @@ class PlantNode(entry.LoopNode):
                 self.get_logger().info(f"duration reached: {self.rt.sim.steps} samples, t = {self.rt.sim.t:.3f} s")
                 self._send_status()
             return
+        self.source.published(s.stamp_ns)  # a command that answers it is the controller's (runtime/senders.py)
         # /clock only while something listens (use_sim_time, a recorder): the count costs far less
         if self.pub_clock is not None and self.pub_clock.get_subscription_count():
             self.pub_clock.publish(encode_clock(s.stamp_ns))  # serialized: no conversion (io/cdr.py)

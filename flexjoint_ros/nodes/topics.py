@@ -23,7 +23,7 @@ from flexjoint_ros.errors import ConfigError
 from flexjoint_ros.io.cdr import encode_rows
 from flexjoint_ros.io.diagnostics import status_values
 from flexjoint_ros.parameters.files import join_name
-from flexjoint_ros.runtime.senders import OWN_HOLD_S, OwnSenderWatch, SenderWatch
+from flexjoint_ros.runtime.senders import OWN_HOLD_S, OwnSenderWatch, SenderWatch, TagWatch
 
 __all__ = [
     "CONTROL_QOS",
@@ -73,9 +73,10 @@ def control_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile = C
     )
 
 
-#: What :class:`SingleSource` logs after the topic's name for a message its sender in this process
-#: did not send (benchmarks/bench_senders.py counts the holds by it).
-NOT_OWN_SAID = "that its sender in this process did not send: a second sender"
+#: What :class:`SingleSource` logs after the topic's name for a message the loop's own sender did
+#: not send: not among what its sender in this process sent, or answering none of the samples
+#: (benchmarks/bench_senders.py counts the holds by it).
+NOT_OWN_SAID = "that the loop's own sender did not send: a second sender"
 
 #: What this process's own senders published and no subscriber here has taken yet (serialized),
 #: by rclpy context, then by fully qualified topic (:class:`OwnPublisher`): the nodes of one
@@ -141,7 +142,9 @@ class SingleSource:
     and ``exclusive`` is set -- the node then holds 0 V. Where the topic's sender is composed
     in this process (:class:`OwnPublisher`), each message is also looked up among what it
     sent (:class:`~flexjoint_ros.runtime.senders.OwnSenderWatch`): one that is not there is
-    another's. A publisher that sends nothing, or a killed one the graph still lists, changes
+    another's. Commands (``answers``) are also looked up by the sample they answer, which a tagging
+    controller in any process writes into them (:class:`~flexjoint_ros.runtime.senders.TagWatch`;
+    :meth:`published` at each sample). A publisher that sends nothing, or a killed one the graph still lists, changes
     nothing; the graph's
     count is information (:meth:`publishers`). :meth:`check` between messages
     ends a hold once the second sender has gone quiet. It logs once at each
@@ -153,15 +156,38 @@ class SingleSource:
         self.watch = SenderWatch(sample_time, answers=answers)
         # A sender in this process (OwnPublisher): what arrives is looked for among what it sent.
         self.own = OwnSenderWatch(OWN_HOLD_S)
+        self.tags = TagWatch(OWN_HOLD_S) if answers else None
         self.fqn, self._sent = node.resolve_topic_name(topic), SENT.setdefault(node.context, {})
+        #: messages the own sender did not send, by either look-up (each counted once)
+        self.foreign = 0
 
-    def arrived(self, now: float, stamp_ns: int | None = None, *, samples: int = 0, data: bytes | None = None) -> bool:
+    def published(self, stamp_ns: int) -> None:
+        """The sample stamped ``stamp_ns`` went out: a command may answer it."""
+        if self.tags is not None:
+            self.tags.published(stamp_ns)
+
+    def arrived(
+        self,
+        now: float,
+        stamp_ns: int | None = None,
+        *,
+        samples: int = 0,
+        data: bytes | None = None,
+        value: float | None = None,
+    ) -> bool:
         """A message at ``now`` (its sample stamp; answers: the samples published so far; ``data``:
-        the message, serialized, judged against an own sender's where this process has one)."""
+        the message, serialized, judged against an own sender's where this process has one;
+        ``value``: a command, judged by the sample it answers)."""
         before = self.several
         self.watch.arrived(now, stamp_ns, samples=samples)
+        foreign = False
         if data is not None and (sent := self._sent.get(self.fqn)) is not None:
+            before_own = self.own.foreign
             self.own.arrived(now, data, sent)
+            foreign = self.own.foreign != before_own
+        if value is not None and self.tags is not None:
+            foreign = self.tags.is_foreign(now, value) or foreign
+        self.foreign += foreign
         if self.several != before:
             self._said()
         return self.holding
@@ -170,20 +196,27 @@ class SingleSource:
         before = self.several
         self.watch.update(now, samples=samples)
         self.own.update(now)
+        if self.tags is not None:
+            self.tags.update(now)
         if self.several != before:
             self._said()
         return self.holding
 
     @property
     def several(self) -> bool:
-        """Two senders, by either count."""
-        return self.watch.several or self.own.several
+        """Two senders, by any count."""
+        return self.watch.several or self.own.several or (self.tags is not None and self.tags.several)
+
+    @property
+    def not_own(self) -> bool:
+        """The hold is for messages the own sender did not send (either look-up)."""
+        return self.own.several or (self.tags is not None and self.tags.several)
 
     def _said(self) -> None:
         if self.several:
             hold = "; holding 0 V until one is left (exclusive_command)" if self.exclusive else ""
             w = self.watch
-            if self.own.several:
+            if self.not_own:
                 what = f"a message on {self.topic} {NOT_OWN_SAID}"
             elif w.answers:  # one sender flooding the topic looks the same as two
                 what = f"more commands than samples on {self.topic}: a second sender, or one flooding"
@@ -199,15 +232,18 @@ class SingleSource:
 
     def diagnostics(self, what: str) -> dict[str, object]:
         """``<what>_sources`` (senders), ``<what>_publishers`` (the graph's count), ``exclusive_hold``,
-        and, where the topic's sender is in this process, ``<what>_not_own`` (the messages it did
-        not send) and ``<what>_not_own_hold`` (the hold is for them)."""
+        and, where the topic's sender is in this process or the messages answer samples,
+        ``<what>_not_own`` (the messages the own sender did not send), ``<what>_not_own_hold`` (the
+        hold is for them) and, for answers, ``<what>_tagged`` (a tagging sender shows)."""
         d: dict[str, object] = {
             f"{what}_sources": self.senders,
             f"{what}_publishers": self.publishers(),
             "exclusive_hold": self.holding,
         }
-        if self.fqn in self._sent:  # judged against its own sender too
-            d |= {f"{what}_not_own": self.own.foreign, f"{what}_not_own_hold": self.own.several}
+        if self.fqn in self._sent or self.tags is not None:  # judged against its own sender too
+            d |= {f"{what}_not_own": self.foreign, f"{what}_not_own_hold": self.not_own}
+        if self.tags is not None:
+            d[f"{what}_tagged"] = self.tags.tagged
         return d
 
     @property

@@ -24,6 +24,17 @@ what it sent is known: a message that is not among the ones it sent is another s
 first one and whatever its rate (:class:`OwnSenderWatch`). Counting remains for a sender in another
 process.
 
+Where the sender is in another process, its commands say whom they answer: the controller
+writes a tag of the sample each command answers (a hash of its stamp) into the lowest
+:data:`TAG_BITS` bits of the double (:func:`tag_command`; at most 2**-32 of the value, under
+2 nV at 10 V, far below any amplifier's resolution), and the plant looks the tag up among its
+last :data:`TAG_SAMPLES` samples (:class:`TagWatch`). A command whose tag answers none of them is
+another sender's, at its first message and whatever its rate, once the tagged sender has shown
+itself; a plain Float64 from a script or another controller carries no such tag. This needs no
+message info, which rclpy 7.1.6's EventsExecutor does not give; its single-threaded executor,
+which does (publication sequence numbers), cost the separate plant 2.4 times the CPU per sample
+here (743 against 314 us).
+
 Where the messages carry a sample stamp (``joint_states``) the stamps tell
 too, and more surely: one plant's stamps advance by whole samples from one
 start (one phase of the sample clock), so a stamp that does not advance or
@@ -34,13 +45,74 @@ message, however many of them a depth-1 reader drops.
 
 from __future__ import annotations
 
+import struct
 from collections import deque
 from dataclasses import dataclass, field
 
-__all__ = ["OWN_HOLD_S", "OwnSenderWatch", "SenderWatch"]
+__all__ = [
+    "OWN_HOLD_S",
+    "TAG_BITS",
+    "TAG_SAMPLES",
+    "OwnSenderWatch",
+    "SenderWatch",
+    "TagWatch",
+    "command_tag",
+    "stamp_tag",
+    "tag_command",
+]
 
 #: How long a watch against an own sender holds after the last message it did not send, s.
 OWN_HOLD_S = 0.25
+
+#: The low mantissa bits of a command that carry the tag of the sample it answers: a change of at
+#: most 2**(TAG_BITS - 52) of the value.
+TAG_BITS = 20
+_TAG_MASK = (1 << TAG_BITS) - 1
+#: The plant's samples a tag may answer: the newest ones it published, however long ago (a stalled
+#: plant publishes none, and the commands it reads on resume answer the samples before the stall).
+TAG_SAMPLES = 500
+#: Tagged commands in a row that show a tagging sender (a random double's low bits answer one of
+#: the last 500 samples about once in 2000; three in a row, once in 8e9).
+TAG_ADOPT = 3
+_BITS = struct.Struct("<Q")
+_DOUBLE = struct.Struct("<d")
+
+
+def stamp_tag(stamp_ns: int) -> int:
+    """The tag of the sample stamped ``stamp_ns``: its top :data:`TAG_BITS` bits after a
+    multiplicative (Fibonacci) hash, so that consecutive samples' tags differ in many bits; never 0."""
+    tag = ((stamp_ns * 0x9E3779B97F4A7C15) & 0xFFFFFFFFFFFFFFFF) >> (64 - TAG_BITS)
+    return tag or 1  # 0 is what every round value (1.0, 2.5, a script's) carries: it answers no sample
+
+
+def _bits(value: float) -> int:
+    bits: int = _BITS.unpack(_DOUBLE.pack(value))[0]
+    return bits
+
+
+def tag_command(volts: float, stamp_ns: int) -> float:
+    """``volts`` with the tag of the sample stamped ``stamp_ns`` in its lowest :data:`TAG_BITS`
+    bits, never larger in magnitude (a command at the limit stays within it): the bits of a
+    positive double order as its values do, so the tagged magnitude is taken one tag step down
+    where setting the bits would have raised it. 0 V becomes a subnormal, still 0 V to any
+    amplifier."""
+    if volts != volts or volts in (float("inf"), float("-inf")):
+        return volts  # not a command the plant takes (it refuses it): nothing to say
+    bits = _bits(volts)
+    sign, mag = bits & (1 << 63), bits & ~(1 << 63)
+    tagged = (mag & ~_TAG_MASK) | stamp_tag(stamp_ns)
+    if tagged > mag and mag > _TAG_MASK:
+        tagged -= _TAG_MASK + 1
+    out: float = _DOUBLE.unpack(_BITS.pack(sign | tagged))[0]
+    return out
+
+
+def command_tag(volts: float) -> int | None:
+    """The tag a command carries, or None for an exact 0 V: another sender's 0 V is the hold's own
+    voltage (a tagged 0 V is a subnormal, and carries its tag)."""
+    if volts == 0.0:
+        return None
+    return _bits(volts) & _TAG_MASK
 
 
 @dataclass
@@ -180,5 +252,83 @@ class OwnSenderWatch:
     def update(self, now: float) -> bool:
         """Release once ``hold_for`` has passed since the last foreign message; returns :attr:`several`."""
         if self.several and now - self._last >= self.hold_for:
+            self.several = False
+        return self.several
+
+
+@dataclass
+class TagWatch:
+    """Whether another sender sends beside a controller that tags its commands
+    (:func:`tag_command`), judged in a process of its own: :meth:`published` at each sample, with
+    its stamp; :meth:`arrived` at each command. A command is the tagging sender's where its tag
+    answers one of the last :data:`TAG_SAMPLES` samples; :data:`TAG_ADOPT` of them in a row show
+    that sender, until ``hold_for`` seconds pass without one. While it shows, a command whose tag
+    answers none of them is another sender's (:attr:`foreign`), at its first message: :attr:`several`
+    from it until ``hold_for`` seconds pass without another. An exact 0 V is nobody's
+    (:func:`command_tag`); the controller's own 0 V, tagged, is its own (a controller frozen by the
+    hold answers each sample with it, and stays the sender it is).
+
+    A sender alone, tagged or not, is never held: a controller that does not tag is judged by
+    :class:`SenderWatch`'s count, and once the tagged one has stopped it is the one sender.
+    """
+
+    hold_for: float = OWN_HOLD_S
+    several: bool = False
+    since: float | None = None
+    episodes: int = 0
+    foreign: int = 0
+    _tags: dict[int, int] = field(default_factory=dict)
+    _order: deque[int] = field(default_factory=deque)
+    _run: int = 0
+    _last_own: float = float("-inf")
+    _last_foreign: float = float("-inf")
+
+    def published(self, stamp_ns: int) -> None:
+        """The plant published the sample stamped ``stamp_ns``."""
+        tag = stamp_tag(stamp_ns)
+        self._order.append(tag)
+        self._tags[tag] = self._tags.get(tag, 0) + 1
+        if len(self._order) > TAG_SAMPLES:
+            old = self._order.popleft()
+            if (n := self._tags[old] - 1) == 0:
+                del self._tags[old]
+            else:
+                self._tags[old] = n
+
+    @property
+    def tagged(self) -> bool:
+        """A tagging sender shows (as of the last call)."""
+        return self._run >= TAG_ADOPT
+
+    def is_foreign(self, now: float, volts: float) -> bool:
+        """Judge a command that came at ``now``; True: another sender's (counted, and held)."""
+        self.update(now)
+        tag = command_tag(volts)
+        if tag is None:
+            return False
+        if tag in self._tags:
+            self._run, self._last_own = self._run + 1, now
+            return False
+        if not self.tagged:
+            self._run = 0
+            return False
+        self.foreign += 1
+        self._last_foreign = now
+        if not self.several:
+            self.several, self.since = True, now
+            self.episodes += 1
+        return True
+
+    def arrived(self, now: float, volts: float) -> bool:
+        """A command ``volts`` came at ``now``; returns :attr:`several`."""
+        self.is_foreign(now, volts)
+        return self.several
+
+    def update(self, now: float) -> bool:
+        """Forget a tagging sender silent for ``hold_for``; release ``hold_for`` after the last
+        foreign command; returns :attr:`several`."""
+        if self._run and now - self._last_own >= self.hold_for:
+            self._run = 0
+        if self.several and now - self._last_foreign >= self.hold_for:
             self.several = False
         return self.several

@@ -102,9 +102,11 @@ def plant_waiting_line(d: Mapping[str, Any]) -> str:
 MORE_COMMANDS = "more commands than samples on motor_voltage: a second sender, or one flooding"
 
 
-#: What a plant composed with its controller says when a command came that the controller did not
-#: send (runtime/senders.OwnSenderWatch): that is another sender's, whatever its rate.
-NOT_OWN = "a command on motor_voltage that the controller in this process did not send: a second sender"
+#: What a plant says when a command came that its controller did not send: not among what the
+#: controller in its process sent (runtime/senders.OwnSenderWatch), or, from any process, answering
+#: none of its samples once a tagging controller shows (runtime/senders.TagWatch). That is another
+#: sender's, whatever its rate.
+NOT_OWN = "a command on motor_voltage that the loop's controller did not send: a second sender"
 
 
 def plant_status(d: Mapping[str, Any], *, command_timeout: float) -> tuple[int, str]:
