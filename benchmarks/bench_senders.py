@@ -3,6 +3,7 @@ its commands reached the amplifier first. Prints figures, asserts nothing.
 
     python benchmarks/bench_senders.py --runs 2            # composed and separate, 50/200/1000 Hz
     python benchmarks/bench_senders.py --runs 2 --no-busy  # without the busy process beside each run
+    python benchmarks/bench_senders.py --runs 1 --write-docs  # and into docs/reference/faults.md
 
 Each run is ``flexjoint run --free-running [--separate] --duration 8 --no-plots`` on a domain of the
 benchmark's choosing, beside one busy process (``python3 -c "while True: pass"``) unless
@@ -11,13 +12,16 @@ benchmark's choosing, beside one busy process (``python3 -c "while True: pass"``
 ``ros2 topic pub -r``). From the bag: the intruder's first message (its receive time), the plant's
 samples that applied 7.77 V (its ``plant/state`` rows: what reached the amplifier), and the time from
 its first message to the last such sample; and whether the plant let go of the hold once it stopped
-(the controller's voltage applied again in the run's last second); and how many holds the plant
-logged (one is the intruder's: more are false alarms on the one controller).
+(the controller's voltage applied again in the run's last second); how many holds the plant
+logged (one is the intruder's: more are false alarms on the one controller); the UDE's largest
+|e_hat| in the second after the intruder's first message against the second before it (the
+controller frozen through the hold does not wind up); and the run's share of samples on time.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -27,8 +31,9 @@ from pathlib import Path
 
 import numpy as np
 from bench_nodes import Busy  # (benchmarks/ is on the path: these run as scripts)
+from docblock import FAULTS_PAGE, write_block
 
-from flexjoint_ros.app.report import S_STAMP, S_V, load_run
+from flexjoint_ros.app.report import I_EHAT, I_STAMP, S_STAMP, S_V, load_run
 from flexjoint_ros.io.bag import read_bag
 from flexjoint_ros.nodes.topics import NOT_OWN_SAID
 
@@ -81,9 +86,16 @@ def one(mode: str, rate: int, out: Path, domain: int, busy: bool) -> str:
     span = (reached.max() - theirs[0]) * 1e3 if len(reached) else 0.0
     last = st[st[:, S_STAMP] > st[-1, S_STAMP] - 1.0, S_V]
     released = bool(np.any(np.abs(last) > 0.0) and not np.any(np.isclose(last, VOLTS)))
+    it = data.internals
+    e_hat = np.abs(it[:, I_EHAT])
+    before = float(np.max(e_hat[(it[:, I_STAMP] >= theirs[0] - 1.0) & (it[:, I_STAMP] < theirs[0])], initial=0.0))
+    during = float(np.max(e_hat[(it[:, I_STAMP] >= theirs[0]) & (it[:, I_STAMP] < theirs[0] + 1.0)], initial=0.0))
+    on_time = json.loads((out / "summary.json").read_text()).get("real_time", {}).get("on_time_fraction")
+    share = f"{100 * on_time:5.1f} %" if isinstance(on_time, float) else "  n/a"
     return (
         f"{mode:>9} {rate:5d} Hz: {len(theirs):4d} of its messages recorded; {len(reached):3d} samples applied its "
-        f"7.77 V, the last {span:6.1f} ms after its first message; released after: {released}; holds said {holds}"
+        f"7.77 V, the last {span:6.1f} ms after its first message; released after: {released}; holds said {holds}; "
+        f"max |e_hat| {before:4.2f} V the second before, {during:4.2f} V the second after; samples on time {share}"
     )
 
 
@@ -91,8 +103,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1, help="runs of each case (default 1)")
     ap.add_argument("--no-busy", action="store_true", help="no busy process beside the runs")
+    ap.add_argument("--write-docs", action="store_true", help="also write the lines into docs/reference/faults.md")
     a = ap.parse_args()
-    print(f"a second sender at 7.77 V for 1 s, free-running{'' if a.no_busy else ', beside one busy process'}")
+    load = ", no other load" if a.no_busy else ", beside one busy process (python3 -c 'while True: pass')"
+    lines = [f"a second sender at 7.77 V for 1 s, flexjoint run --free-running [--separate]{load}"]
+    print(lines[0], flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         n = 0
         for i in range(a.runs):
@@ -104,6 +119,11 @@ def main() -> None:
                     except Exception as exc:  # a failed run is a figure too
                         line = f"{mode:>9} {rate:5d} Hz: the run failed: {exc}"
                     print(line, flush=True)
+                    lines.append(line)
+    if a.write_docs:
+        command = " ".join(["python benchmarks/bench_senders.py", *sys.argv[1:]])
+        name = f"real-senders-{'quiet' if a.no_busy else 'busy'}"
+        write_block(FAULTS_PAGE, name, command, "```\n" + "\n".join(lines) + "\n```")
 
 
 if __name__ == "__main__":

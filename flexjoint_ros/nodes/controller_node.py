@@ -100,16 +100,13 @@ class ControllerNode(entry.LoopNode):
             self._publish(out)
         elif sum(self.rt.rejected.values()) != self._rejected:
             self._rejected = sum(self.rt.rejected.values())
-            self.get_logger().warn(
-                f"ignored a measurement: {self.rt.last_reason} ({self._rejected} ignored so far)",
-                throttle_duration_sec=1.0,
-            )
+            why = f"ignored a measurement: {self.rt.last_reason} ({self._rejected} ignored so far)"
+            self.get_logger().warn(why, throttle_duration_sec=1.0)
 
     def _publish(self, out: ControlOutput | None) -> None:
         if out is None:
             return
-        # tagged with the sample it answers: the plant tells it from another sender's (runtime/senders.py)
-        self.pub_u.publish(encode_float64(tag_command(out.u, self.rt.sample_clock_ns)))
+        self.pub_u.publish(encode_float64(tag_command(out.u, self.rt.sample_clock_ns)))  # its sample (senders.py)
         self._sent = True
         if out.internals:
             self.internals.add(out.internals)

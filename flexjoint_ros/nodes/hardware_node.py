@@ -61,10 +61,9 @@ class HardwareNode(entry.LoopNode):
         self._codec = JointStateCodec(cfg.joint_names)
         self._prev: HardwareSample | None = None
         self._close_errors: list[str] = []
-        self._next_diag = time.monotonic()
+        self._next_diag, self.stop_requested = time.monotonic(), False
         self._reported: tuple[str | None, str | None] = (None, None)
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started, as the plant's
-        self.stop_requested = False
         entry.set_realtime(self, cfg.realtime_priority)
         self.get_logger().info(hardware_banner(cfg))
 

@@ -43,8 +43,7 @@ class PlantNode(entry.LoopNode):
         self.start = topics.latched_trigger(self, "plant/start", already=not cfg.wait_for_start)
         exclusive = cfg.exclusive_command
         self.source = topics.SingleSource(self, "motor_voltage", cfg.sample_time, exclusive=exclusive, answers=True)
-        self._joint = JointState(name=list(cfg.joint_names))
-        self._codec = JointStateCodec(cfg.joint_names)
+        self._joint, self._codec = JointState(name=list(cfg.joint_names)), JointStateCodec(cfg.joint_names)
         self._next_check = self._next_diag = time.monotonic()
         self._watchdog, self._missing, self._done_logged, self._held = entry.Edge(self), entry.Edge(self), False, False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started
