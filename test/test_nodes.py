@@ -611,8 +611,9 @@ def test_bad_measurements_from_a_second_publisher_are_each_rejected_and_are_not_
             ex.add_node(n)
         assert spin_until(ex, lambda: a.get_subscription_count() > 0 and b.get_subscription_count() > 0, 5.0)
         good, junk = JointState(name=["servo", "arm"], position=[0.0, 0.0]), JointState(**bad)
-        # the forger's first message may go before the controller's reader has matched it: one through first
-        assert spin_until(ex, lambda: b.publish(junk) or ctrl.rt.rejected[reason] > 0, 5.0)
+        # the forger's first message may go before the controller's reader has matched it: one through
+        # first, each taken (or lost before the match) before the next, so that none is still queued
+        assert any(b.publish(junk) or spin_until(ex, lambda: ctrl.rt.rejected[reason] > 0, 0.05) for _ in range(100))
         base = ctrl.rt.rejected[reason]
         t0 = time.time_ns()
         sent = [base]
@@ -638,3 +639,63 @@ def test_bad_measurements_from_a_second_publisher_are_each_rejected_and_are_not_
         assert ctrl.source.watch.episodes == 0 and not ctrl.source.holding
         assert ctrl.rt.reinitialisations == 0 and ctrl.rt.steps + ctrl.rt.missed > 200
         assert len(volts.msgs) >= ctrl.rt.steps  # a command for every good sample
+
+
+@pytest.mark.parametrize("bad", [{"name": ["motor", "link"], "position": [0.0, 0.0]}], ids=["wrong-names"])
+def test_bad_measurements_sent_between_the_plants_samples_push_none_of_them_out(bad):
+    """A second publisher at the plant's rate, its messages queued beside the plant's before the
+    controller takes any: every sample of the plant is stepped on (none missed, none caught up over)
+    and every bad message rejected. With a reader one deep, each bad message took a sample's place."""
+    from sensor_msgs.msg import JointState
+
+    with ros_context() as (ctx, ex):
+        ctrl = ControllerNode(context=ctx)
+        probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
+        volts = Collector(probe, "motor_voltage", Float64)
+        a = probe.create_publisher(JointState, "joint_states", 50)
+        b = probe.create_publisher(JointState, "joint_states", 50)
+        for n in (ctrl, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: a.get_subscription_count() > 0 and b.get_subscription_count() > 0, 5.0)
+        good, junk = JointState(name=["servo", "arm"], position=[0.0, 0.0]), JointState(**bad)
+        t0, n = time.time_ns(), 200
+        for k in range(n):  # a sample and a bad message in each turn, and the next turn 1 ms later
+            _plant_sample(a, t0 + k * 1_000_000, good)
+            _plant_sample(b, t0 + k * 1_000_000 + 500_000, junk)
+            taken = lambda k=k: ctrl.rt.steps + ctrl.rt.missed >= k + 1 and ctrl.rt.rejected["joint_names"] >= k + 1  # noqa: E731
+            assert spin_until(ex, taken, 1.0), (k, ctrl.rt.steps, ctrl.rt.missed, dict(ctrl.rt.rejected))
+            while time.time_ns() < t0 + (k + 1) * 1_000_000:  # the sample clock: stamps are judged against it
+                poll_step(ex, list(ex.get_nodes()), 0.0002)
+        assert ctrl.rt.rejected["joint_names"] == n and ctrl.rt.missed == 0, (ctrl.rt.missed, dict(ctrl.rt.rejected))
+        assert ctrl.rt.steps == n and ctrl.rt.reinitialisations == 0 and not ctrl.source.holding
+        assert spin_until(ex, lambda: len(volts.msgs) >= n, 2.0)  # a command for every sample
+
+
+def test_a_thousand_bad_measurements_call_the_logger_once_not_a_thousand_times():
+    """rclpy's own throttle finds its caller's frame before it looks at the time (about 500 us a
+    call here, said or not): the node's warnings for bad messages look at the time first."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    with ros_context() as (ctx, _ex):
+        ctrl = ControllerNode(context=ctx)
+        calls: list[str] = []
+        real = ctrl.get_logger()
+
+        class Counting:
+            def __getattr__(self, name):
+                return getattr(real, name)
+
+            def warn(self, text, **kwargs):
+                calls.append(text)
+
+        ctrl.get_logger = lambda: Counting()  # type: ignore[method-assign]
+        bad = serialize_message(JointState(name=["motor", "link"], position=[0.0, 0.0]))
+        t0 = time.monotonic()
+        for _ in range(1000):
+            ctrl._on_joint_states(bad)
+        seconds = time.monotonic() - t0
+        assert ctrl.rt.rejected["joint_names"] == 1000  # each one counted
+        assert 1 <= len(calls) <= 1 + int(seconds), (len(calls), seconds)  # and said once a second at most
+        assert calls[0].startswith("ignored a measurement: no joint ['servo', 'arm'] in joint names")
+        ctrl.destroy_node()

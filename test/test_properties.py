@@ -192,7 +192,7 @@ def test_a_tagged_command_is_the_same_command_within_2_to_the_minus_32_never_lar
     if abs(volts) >= 1e-300:  # any voltage: the tag is read back, the value barely moved
         assert abs(tagged) <= abs(volts) and abs(tagged - volts) <= abs(volts) * 2.0 ** (TAG_BITS - 52)
         assert command_tag(tagged) == low == stamp_tag(stamp) != 0
-    else:  # 0 V, or as good as: it stays 0 V to any amplifier
+    elif volts == 0.0:  # 0 V stays exactly 0 V (what a script compares with), and carries no tag
+        assert tagged == 0.0 and command_tag(tagged) is None
+    else:  # as good as 0 V: it stays so to any amplifier
         assert abs(tagged) < 1e-299
-        if volts == 0.0:  # the controller's 0 V carries its tag; another's exact 0 V, none
-            assert command_tag(tagged) == low == stamp_tag(stamp) and command_tag(0.0) is None

@@ -1185,3 +1185,14 @@ def test_an_untagged_sender_left_alone_is_the_sender_within_half_a_second():
     held = [t for t, is_foreign, several in out if is_foreign and several]
     assert held and held[0] == pytest.approx(0.9004) and max(held) < 1.0 + 0.25 + 0.25
     assert not any(several for t, _, several in out if t > 1.5)  # then it alone commands the amplifier
+
+
+def test_a_controller_frozen_at_0_volts_through_a_long_hold_stays_the_sender_and_the_intruder_foreign():
+    samples, commands = _tagged_loop(4.0)
+    # the plant holds from 0.5 s: the controller, told, answers each sample with 0 V until it is released
+    commands = [(t, 0.0 if 0.5 <= t < 3.0 else v) for t, v in commands]
+    foreign = [(0.5 + j / 20 + 3e-4, 7.77) for j in range(40)]  # 20 Hz for 2 s
+    w, out = _judge(samples, commands, foreign)
+    assert all(several for t, is_foreign, several in out if is_foreign)  # every one of its 40 held
+    assert w.foreign == 40 and w.episodes == 1 and w.tagged
+    assert not any(several for t, _, several in out if t > 2.5 + 0.3)  # released after its last

@@ -94,10 +94,10 @@ def tag_command(volts: float, stamp_ns: int) -> float:
     """``volts`` with the tag of the sample stamped ``stamp_ns`` in its lowest :data:`TAG_BITS`
     bits, never larger in magnitude (a command at the limit stays within it): the bits of a
     positive double order as its values do, so the tagged magnitude is taken one tag step down
-    where setting the bits would have raised it. 0 V becomes a subnormal, still 0 V to any
-    amplifier."""
-    if volts != volts or volts in (float("inf"), float("-inf")):
-        return volts  # not a command the plant takes (it refuses it): nothing to say
+    where setting the bits would have raised it. 0 V stays exactly 0 V (what a script compares
+    with, and the hold's own voltage from any sender: :class:`TagWatch` judges it nobody's)."""
+    if volts == 0.0 or volts != volts or volts in (float("inf"), float("-inf")):
+        return volts  # 0 V, or not a command the plant takes (it refuses it): nothing to say
     bits = _bits(volts)
     sign, mag = bits & (1 << 63), bits & ~(1 << 63)
     tagged = (mag & ~_TAG_MASK) | stamp_tag(stamp_ns)
@@ -108,8 +108,7 @@ def tag_command(volts: float, stamp_ns: int) -> float:
 
 
 def command_tag(volts: float) -> int | None:
-    """The tag a command carries, or None for an exact 0 V: another sender's 0 V is the hold's own
-    voltage (a tagged 0 V is a subnormal, and carries its tag)."""
+    """The tag a command carries, or None for 0 V, which carries none."""
     if volts == 0.0:
         return None
     return _bits(volts) & _TAG_MASK
@@ -264,9 +263,9 @@ class TagWatch:
     answers one of the last :data:`TAG_SAMPLES` samples; :data:`TAG_ADOPT` of them in a row show
     that sender, until ``hold_for`` seconds pass without one. While it shows, a command whose tag
     answers none of them is another sender's (:attr:`foreign`), at its first message: :attr:`several`
-    from it until ``hold_for`` seconds pass without another. An exact 0 V is nobody's
-    (:func:`command_tag`); the controller's own 0 V, tagged, is its own (a controller frozen by the
-    hold answers each sample with it, and stays the sender it is).
+    from it until ``hold_for`` seconds pass without another. 0 V is nobody's (:func:`command_tag`),
+    but it keeps a tagging sender shown: a controller frozen by the hold answers each sample with
+    0 V, and stays the sender it is for as long as it does.
 
     A sender alone, tagged or not, is never held: a controller that does not tag is judged by
     :class:`SenderWatch`'s count, and once the tagged one has stopped it is the one sender.
@@ -305,6 +304,8 @@ class TagWatch:
         self.update(now)
         tag = command_tag(volts)
         if tag is None:
+            if self._run:
+                self._last_own = now  # (the frozen controller's 0 V, or another's: not foreign either way)
             return False
         if tag in self._tags:
             self._run, self._last_own = self._run + 1, now
@@ -325,8 +326,8 @@ class TagWatch:
         return self.several
 
     def update(self, now: float) -> bool:
-        """Forget a tagging sender silent for ``hold_for``; release ``hold_for`` after the last
-        foreign command; returns :attr:`several`."""
+        """Forget a tagging sender silent (no tagged command, no 0 V) for ``hold_for``; release
+        ``hold_for`` after the last foreign command; returns :attr:`several`."""
         if self._run and now - self._last_own >= self.hold_for:
             self._run = 0
         if self.several and now - self._last_foreign >= self.hold_for:
