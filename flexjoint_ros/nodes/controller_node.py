@@ -47,9 +47,8 @@ class ControllerNode(entry.LoopNode):
         qos = topics.control_qos(cfg.qos_reliability)
         self.pub_u = topics.OwnPublisher(self, Float64, "motor_voltage", qos)  # a plant beside it knows it
         self.internals = topics.BatchedRows(self, "controller/internals", "step", INTERNALS_LABELS, cfg.internals_batch)
-        # Depth 1: after a stall the reader holds only the newest sample, so the
-        # controller never works through a backlog of history.
-        newest = QoSProfile(depth=1, reliability=qos.reliability, durability=qos.durability)
+        # A short queue (topics.MEASUREMENT_DEPTH): a second publisher's messages do not push the plant's out
+        newest = QoSProfile(depth=topics.MEASUREMENT_DEPTH, reliability=qos.reliability, durability=qos.durability)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, newest, raw=True)
         self._codec = JointStateCodec(cfg.joint_names)
         self.source = topics.SingleSource(self, "joint_states", cfg.sample_time, exclusive=cfg.exclusive_command)
@@ -61,6 +60,7 @@ class ControllerNode(entry.LoopNode):
                 cfg.sample_time, lambda: self._publish(self.rt.on_timer(self.get_clock().now().nanoseconds))
             )
         self._rejected = self._reported = 0
+        self._warn_rejected, self._warn_reference = entry.Throttle(self), entry.Throttle(self)
         stamp = (lambda: self.rt.sample_clock_ns) if cfg.lockstep and not on_clock else None  # simulated time
         self.diag, self._next_diag, self._sent = DiagnosticsPublisher(self, stamp), 0.0, False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first measurement
@@ -82,7 +82,7 @@ class ControllerNode(entry.LoopNode):
 
     def _on_reference(self, msg: Float64) -> None:
         if not self.rt.on_reference(msg.data):
-            self.get_logger().warn(f"ignored a non-finite reference ({msg.data})", throttle_duration_sec=1.0)
+            self._warn_reference.warn(lambda: f"ignored a non-finite reference ({msg.data})")
 
     def _on_joint_states(self, data: bytes) -> None:
         if self.closed:
@@ -100,8 +100,8 @@ class ControllerNode(entry.LoopNode):
             self._publish(out)
         elif sum(self.rt.rejected.values()) != self._rejected:
             self._rejected = sum(self.rt.rejected.values())
-            why = f"ignored a measurement: {self.rt.last_reason} ({self._rejected} ignored so far)"
-            self.get_logger().warn(why, throttle_duration_sec=1.0)
+            n, why = self._rejected, self.rt.last_reason
+            self._warn_rejected.warn(lambda: f"ignored a measurement: {why} ({n} ignored so far)")
 
     def _publish(self, out: ControlOutput | None) -> None:
         if out is None:

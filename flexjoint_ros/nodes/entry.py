@@ -24,7 +24,9 @@ from flexjoint_ros.parameters.files import check_ros_args
 
 __all__ = [
     "EXECUTORS",
+    "Edge",
     "LoopNode",
+    "Throttle",
     "cpu_usage",
     "final_log",
     "make_executor",
@@ -334,3 +336,26 @@ class Edge:
         if on != self.on:
             self.on = on
             log_change(self.node, on, warning() if on else "", back() if not on else "")
+
+
+class Throttle:
+    """A warning at most once every ``period`` seconds, its text formatted only then.
+
+    rclpy's own ``throttle_duration_sec`` finds its caller's frame and file (``inspect``, ``realpath``)
+    before it looks at the time: about 500 us per call here, throttled or not, so a second publisher
+    sending bad messages at 1 kHz cost the controller half a core in warnings it never printed, and
+    the loop ran away (benchmarks/bench_badmsgs.py). Checked here first, a call costs a clock read.
+    """
+
+    def __init__(self, node: Node, period: float = 1.0) -> None:
+        self.node, self.period, self._next = node, period, float("-inf")
+
+    def warn(self, text: str | Callable[[], str]) -> bool:
+        """Warn ``text`` (or ``text()``, formatted only if it is said) if ``period`` has passed since
+        the last; True if it did."""
+        now = time.monotonic()
+        if now < self._next:
+            return False
+        self._next = now + self.period
+        self.node.get_logger().warn(text if isinstance(text, str) else text())
+        return True

@@ -37,7 +37,7 @@ class PlantNode(entry.LoopNode):
         qos = topics.control_qos(cfg.qos_reliability)
         self.pub_joint = topics.control_publisher(self, JointState, "joint_states", qos)
         self.state = topics.BatchedRows(self, "plant/state", "sample", STATE_LABELS, cfg.state_batch)
-        self.diag = DiagnosticsPublisher(self)
+        self.diag, self._refused = DiagnosticsPublisher(self), entry.Throttle(self)  # a warning a second at most
         self.pub_clock = topics.control_publisher(self, Clock, "/clock") if cfg.lockstep else None
         self.create_subscription(Float64, "motor_voltage", self._on_command, qos, raw=True)
         self.start = topics.latched_trigger(self, "plant/start", already=not cfg.wait_for_start)
@@ -63,7 +63,7 @@ class PlantNode(entry.LoopNode):
         self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.published, data=data, value=volts)
         sample = self.rt.on_command(volts, now)
         if (n := self.rt.counters.refused_nonfinite) != refused:
-            self.get_logger().warn(f"refused a non-finite command ({volts}); 0 V ({n} so far)", throttle_duration_sec=1)
+            self._refused.warn(lambda: f"refused a non-finite command ({volts}); 0 V ({n} so far)")
         if self.cfg.lockstep:
             self._publish(sample)
 

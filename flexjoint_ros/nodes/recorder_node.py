@@ -53,7 +53,7 @@ class RecorderNode(Node):
         sim = self.get_parameter("use_sim_time").value  # fixed: no parameter services. The system clock
         self._now = (lambda: self.get_clock().now().nanoseconds) if sim else time.time_ns  # without Clock.now()
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) at the first message
-        self.failed = ""  # why recording stopped, if a write failed
+        self.failed, self._warn = "", entry.Throttle(self, 5.0)  # why recording stopped; what it could not record
         self.stop_requested, self._up = False, time.monotonic()  # read by the spin loop; the start
         self.diag, self._last = DiagnosticsPublisher(self), dict[str, object]()  # the last status sent
         self.create_timer(0.2, self._discover)
@@ -106,7 +106,7 @@ class RecorderNode(Node):
             try:
                 self.bag.add_topic(topic, self._types[topic], offered_qos=offered, first=data)
             except BagError as exc:
-                self.get_logger().warn(f"not recording {topic}: {exc}", throttle_duration_sec=5.0)
+                self._warn.warn(f"not recording {topic}: {exc}")
                 return
         if self.failed:
             return  # the disk said no: what is on it is kept, nothing more is taken
@@ -119,7 +119,7 @@ class RecorderNode(Node):
         try:
             write(*args)
         except MessageError as exc:  # one unreadable batch of rows: the others are still written
-            self.get_logger().warn(f"not recorded on {args[0]}: {exc}", throttle_duration_sec=5.0)
+            self._warn.warn(f"not recorded on {args[0]}: {exc}")
         except BagError as exc:
             if not self.failed:
                 self.failed = str(exc)

@@ -27,6 +27,7 @@ from flexjoint_ros.runtime.senders import OWN_HOLD_S, OwnSenderWatch, SenderWatc
 
 __all__ = [
     "CONTROL_QOS",
+    "MEASUREMENT_DEPTH",
     "NOT_OWN_SAID",
     "SENT",
     "BatchedRows",
@@ -48,6 +49,15 @@ CONTROL_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+
+#: The controller's queue of joint_states. With one, as it was, each message of a second publisher
+#: (a NaN, wrongly named or one-joint JointState at 1 kHz) took the place of one of the plant's
+#: samples, which the controller then never saw: it caught up over half the samples, sent half the
+#: commands, and the loop went 114-366 % past the set-point (benchmarks/bench_badmsgs.py). Ten hold
+#: the plant's samples of a few late turns beside another's; after a stall they are at most ten
+#: samples of history, which the runtime steps without a command (a backlog) or drops as stale.
+MEASUREMENT_DEPTH = 10
 
 
 def control_qos(reliability: str = "reliable") -> QoSProfile:
