@@ -4,6 +4,7 @@ prints figures, asserts nothing.
     python benchmarks/bench_jitter.py                 # the deterministic harness only (about 1 min)
     python benchmarks/bench_jitter.py --real 10       # and 10 real runs of each kind beside a busy process
     python benchmarks/bench_jitter.py --no-harness --shipped   # the shipped lockstep run with each source
+    python benchmarks/bench_jitter.py --real 5 --write-docs    # and into docs/reference/faults.md
 
 **Harness** (``runtime/inject.run_jittered``, the shipped configuration free-running, seeded): every
 message delayed ``base`` each way, and a ``fraction`` of them late by 2-10 ms more (the ones behind
@@ -33,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from bench_nodes import Busy  # (benchmarks/ is on the path: these run as scripts)
+from docblock import Tee, write_lines
 
 from flexjoint_ros.nodes.build import controller_runtime, plant_runtime
 from flexjoint_ros.parameters import ControllerConfig, PlantConfig, load_params_file
@@ -155,13 +157,17 @@ def main() -> None:
     ap.add_argument("--real", type=int, default=0, metavar="N", help="also N real runs of each kind (default 0)")
     ap.add_argument("--shipped", action="store_true", help="also the shipped lockstep run with each source")
     ap.add_argument("--no-harness", action="store_true", help="the real runs only")
+    ap.add_argument("--write-docs", action="store_true", help="also write the output into docs/reference/faults.md")
     a = ap.parse_args()
-    if not a.no_harness:
-        harness()
-    if a.shipped:
-        shipped_runs()
-    if a.real:
-        real(a.real)
+    with Tee() as lines:
+        if not a.no_harness:
+            harness()
+        if a.shipped:
+            shipped_runs()
+        if a.real:
+            real(a.real)
+    if a.write_docs:
+        write_lines("jitter" + ("-real" if a.no_harness else ""), lines)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 Prints figures, asserts nothing.
 
     python benchmarks/bench_restart.py --runs 3
+    python benchmarks/bench_restart.py --runs 3 --write-docs   # and into docs/reference/faults.md
 
 The nodes started as a user starts them, one process each (``python -m flexjoint_ros.nodes.<node>_node``,
 free-running: ``-p lockstep:=false``), with a recorder. After 3 s of stepping the plant is killed
@@ -22,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from docblock import Tee, write_lines  # (benchmarks/ is on the path: these run as scripts)
 
 from flexjoint_ros.io.bag import read_bag
 
@@ -79,14 +81,18 @@ def one(tmp: Path, domain: int, keep: Path | None = None) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--write-docs", action="store_true", help="also write the output into docs/reference/faults.md")
     a = ap.parse_args()
-    print("a plant killed and restarted by hand under a running controller (free-running, one process each)")
-    for i in range(a.runs):
-        with tempfile.TemporaryDirectory() as tmp:
-            try:
-                print(one(Path(tmp), 120 + i), flush=True)
-            except Exception as exc:  # a failed run is a figure too
-                print(f"the run failed: {exc}", flush=True)
+    with Tee() as lines:
+        print("a plant killed and restarted by hand under a running controller (free-running, one process each)")
+        for i in range(a.runs):
+            with tempfile.TemporaryDirectory() as tmp:
+                try:
+                    print(one(Path(tmp), 120 + i), flush=True)
+                except Exception as exc:  # a failed run is a figure too
+                    print(f"the run failed: {exc}", flush=True)
+    if a.write_docs:
+        write_lines("real-restart", lines)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_nodes import Busy  # (benchmarks/ is on the path: these run as scripts)
-from docblock import FAULTS_PAGE, write_block
+from docblock import write_lines
 
 from flexjoint_ros.app.report import I_EHAT, I_STAMP, S_STAMP, S_V, load_run
 from flexjoint_ros.io.bag import read_bag
@@ -121,9 +121,8 @@ def main() -> None:
                     print(line, flush=True)
                     lines.append(line)
     if a.write_docs:
-        command = " ".join(["python benchmarks/bench_senders.py", *sys.argv[1:]])
         name = f"real-senders-{'quiet' if a.no_busy else 'busy'}"
-        write_block(FAULTS_PAGE, name, command, "```\n" + "\n".join(lines) + "\n```")
+        write_lines(name, lines)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 from bench_jitter import params_file  # (benchmarks/ is on the path: these run as scripts)
 from bench_nodes import Busy
-from docblock import FAULTS_PAGE, write_block
+from docblock import write_lines
 
 from flexjoint_ros.app.report import I_STAMP, I_U, S_ALPHA, S_STAMP, S_THETA, load_run
 
@@ -120,9 +120,8 @@ def main() -> None:
                         lines.append(f"{who:>10} {seconds:.1f} s: the run failed: {exc}")
                 print(lines[-1], flush=True)
     if a.write_docs:
-        command = " ".join(["python benchmarks/bench_stalls.py", *sys.argv[1:]])
         name = f"real-{a.velocity_source}-{'busy' if a.busy else 'quiet'}"
-        write_block(FAULTS_PAGE, name, command, "```\n" + "\n".join(lines) + "\n```")
+        write_lines(name, lines)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,9 @@ A page without the block gets it appended; everything outside the markers is lef
 from __future__ import annotations
 
 import datetime
+import io
 import re
+import sys
 from pathlib import Path
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
@@ -35,3 +37,38 @@ def write_block(page: Path, name: str, command: str, body: str) -> None:
         text = text.rstrip("\n") + "\n\n" + block + "\n"
     page.write_text(text, encoding="utf-8")
     print(f"wrote block {name} of {page}")
+
+
+def write_lines(name: str, lines: list[str], *, page: Path = FAULTS_PAGE) -> None:
+    """Write ``lines`` (a benchmark's printed output) as block ``name`` of ``page``, in a code block, headed
+    by the command that printed them: this script with the arguments it was given."""
+    command = " ".join([f"python benchmarks/{Path(sys.argv[0]).name}", *sys.argv[1:]])
+    write_block(page, name, command, "```\n" + "\n".join(lines) + "\n```")
+
+
+class Tee(io.TextIOBase):
+    """``with Tee() as lines:`` what is printed goes on to the terminal and into ``lines``, line by line."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self._partial = ""
+        self._out = sys.stdout
+
+    def write(self, text: str) -> int:
+        self._out.write(text)
+        self._partial += text
+        *done, self._partial = self._partial.split("\n")
+        self.lines += done
+        return len(text)
+
+    def flush(self) -> None:
+        self._out.flush()
+
+    def __enter__(self) -> list[str]:  # type: ignore[override]
+        sys.stdout = self
+        return self.lines
+
+    def __exit__(self, *exc: object) -> None:
+        sys.stdout = self._out
+        if self._partial:
+            self.lines.append(self._partial)
