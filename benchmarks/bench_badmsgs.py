@@ -18,18 +18,14 @@ tracking error and the tip past the set-point against the clean run's, and the s
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import subprocess
-import sys
 import tempfile
-import time
+from functools import partial
 from pathlib import Path
 
 from bench_jitter import params_file
-from bench_nodes import Busy  # (benchmarks/ is on the path: these run as scripts)
 from docblock import write_lines
+from realruns import LOAD, arguments, cases, on_time_share, run_beside
 
 #: kind: (the JointState's fields as Python source, the controller's reason for rejecting it)
 KINDS = {
@@ -65,34 +61,20 @@ rclpy.try_shutdown(context=ctx)
 
 
 def one(mode: str, kind: str | None, out: Path, domain: int, busy: bool, pf: Path) -> str:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--free-running", "--duration", "8", "--no-plots"]
-    cmd += ["--quiet", "--out", str(out), "--params-file", str(pf)] + (["--separate"] if mode == "separate" else [])
-    log = out / "logs" / ("plant.log" if mode == "separate" else "bench.log")
-    sent = 0
-    with Busy(busy):
-        run = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        if kind is not None:
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline and not (
-                log.exists() and "controller found: starting" in log.read_text()
-            ):
-                time.sleep(0.05)  # polling a file another process writes
-            time.sleep(2.0)
-            fields = KINDS[kind][0]
-            forger = subprocess.run(
-                [sys.executable, "-c", FORGER % fields], env=env, capture_output=True, text=True, timeout=60
-            )
-            sent = int(forger.stdout.split()[-1]) if forger.stdout.split() else 0
-        run.wait(timeout=180)
+    extra = ["--params-file", str(pf)]
+    if kind is None:  # the clean run beside it: no second process
+        run_beside(mode, out, domain, busy, "pass", [], after=0.0, extra=extra)
+        sent = 0
+    else:
+        printed = run_beside(mode, out, domain, busy, FORGER % KINDS[kind][0], [], after=2.0, extra=extra)
+        sent = int(printed.split()[-1]) if printed.split() else 0
     s = json.loads((out / "summary.json").read_text())
     ctrl_log = (out / "logs" / ("controller.log" if mode == "separate" else "bench.log")).read_text()
     two = ctrl_log.count("two senders on joint_states")  # SingleSource's line: a second plant, held
     c = s["controller"]
     rejected = c["rejected"].get(KINDS[kind][1], 0) if kind else sum(c["rejected"].values())
     others = {k: v for k, v in c["rejected"].items() if not kind or k != KINDS[kind][1]}  # any other reason
-    on_time = s.get("real_time", {}).get("on_time_fraction")
-    share = f"{100 * on_time:5.1f} %" if isinstance(on_time, float) else "  n/a"
+    share = on_time_share(out)
     what = f"{kind:>11}: sent {sent:4d}, rejected {rejected:4d}" if kind else f"{'clean':>11}: {'':>22}"
     what += f" (and {others})" if others else ""
     return (
@@ -104,30 +86,24 @@ def one(mode: str, kind: str | None, out: Path, domain: int, busy: bool, pf: Pat
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=1, help="runs of each case (default 1)")
-    ap.add_argument("--no-busy", action="store_true", help="no busy process beside the runs")
+    ap = arguments(__doc__)
     ap.add_argument("--velocity-source", default="filter", choices=("filter", "observer"),
                     help="the controller's velocity_source (default filter, the shipped one)")  # fmt: skip
-    ap.add_argument("--write-docs", action="store_true", help="also write the lines into docs/reference/faults.md")
     a = ap.parse_args()
-    load = ", no other load" if a.no_busy else ", beside one busy process (python3 -c 'while True: pass')"
     head = "3 s of bad joint_states at 1 kHz from a second publisher, flexjoint run --free-running [--separate]"
-    lines = [f"{head}, velocity_source {a.velocity_source}{load}"]
+    lines = [f"{head}, velocity_source {a.velocity_source}{LOAD[not a.no_busy]}"]
     print(lines[0], flush=True)
     with tempfile.TemporaryDirectory() as tmp:
-        pf, n = params_file(tmp, a.velocity_source), 0
-        for i in range(a.runs):
-            for mode in ("composed", "separate"):
-                for kind in (None, *KINDS):
-                    n += 1
-                    try:
-                        out = Path(tmp) / f"{mode}_{kind}_{i}"
-                        line = one(mode, kind, out, 120 + n % 30, not a.no_busy, pf)
-                    except Exception as exc:  # a failed run is a figure too
-                        line = f"{mode:>9} {kind or 'clean':>11}: the run failed: {exc}"
-                    print(line, flush=True)
-                    lines.append(line)
+        pf = params_file(tmp, a.velocity_source)
+        each = [(mode, kind, i) for i in range(a.runs) for mode in ("composed", "separate") for kind in (None, *KINDS)]
+        runs = [
+            (
+                f"{m:>9} {k or 'clean':>11}",
+                partial(one, m, k, Path(tmp) / f"{m}_{k}_{i}", 120 + n % 30, not a.no_busy, pf),
+            )
+            for n, (m, k, i) in enumerate(each)
+        ]
+        cases(runs, lines)
     if a.write_docs:
         name = f"real-badmsgs-{a.velocity_source}-{'quiet' if a.no_busy else 'busy'}"
         write_lines(name, lines)

@@ -20,18 +20,13 @@ controller frozen through the hold does not wind up); and the run's share of sam
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import subprocess
-import sys
 import tempfile
-import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
-from bench_nodes import Busy  # (benchmarks/ is on the path: these run as scripts)
-from docblock import write_lines
+from docblock import write_lines  # (benchmarks/ is on the path: these run as scripts)
+from realruns import LOAD, arguments, cases, on_time_share, run_beside
 
 from flexjoint_ros.app.report import I_EHAT, I_STAMP, S_STAMP, S_V, load_run
 from flexjoint_ros.io.bag import read_bag
@@ -62,18 +57,8 @@ rclpy.try_shutdown(context=ctx)
 
 
 def one(mode: str, rate: int, out: Path, domain: int, busy: bool) -> str:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--free-running", "--duration", "8", "--no-plots"]
-    cmd += ["--quiet", "--out", str(out)] + (["--separate"] if mode == "separate" else [])
+    run_beside(mode, out, domain, busy, INTRUDER, [str(rate), str(VOLTS)], after=1.5, extra=[])
     log = out / "logs" / ("plant.log" if mode == "separate" else "bench.log")
-    with Busy(busy):
-        run = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not (log.exists() and "controller found: starting" in log.read_text()):
-            time.sleep(0.05)  # polling a file another process writes
-        time.sleep(1.5)
-        subprocess.run([sys.executable, "-c", INTRUDER, str(rate), str(VOLTS)], env=env, timeout=60, check=False)
-        run.wait(timeout=180)
     plant_log = log.read_text()
     holds = plant_log.count("more commands than samples") + plant_log.count(NOT_OWN_SAID)
     data = load_run(out / "bag")
@@ -90,8 +75,7 @@ def one(mode: str, rate: int, out: Path, domain: int, busy: bool) -> str:
     e_hat = np.abs(it[:, I_EHAT])
     before = float(np.max(e_hat[(it[:, I_STAMP] >= theirs[0] - 1.0) & (it[:, I_STAMP] < theirs[0])], initial=0.0))
     during = float(np.max(e_hat[(it[:, I_STAMP] >= theirs[0]) & (it[:, I_STAMP] < theirs[0] + 1.0)], initial=0.0))
-    on_time = json.loads((out / "summary.json").read_text()).get("real_time", {}).get("on_time_fraction")
-    share = f"{100 * on_time:5.1f} %" if isinstance(on_time, float) else "  n/a"
+    share = on_time_share(out)
     return (
         f"{mode:>9} {rate:5d} Hz: {len(theirs):4d} of its messages recorded; {len(reached):3d} samples applied its "
         f"7.77 V, the last {span:6.1f} ms after its first message; released after: {released}; holds said {holds}; "
@@ -100,26 +84,17 @@ def one(mode: str, rate: int, out: Path, domain: int, busy: bool) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=1, help="runs of each case (default 1)")
-    ap.add_argument("--no-busy", action="store_true", help="no busy process beside the runs")
-    ap.add_argument("--write-docs", action="store_true", help="also write the lines into docs/reference/faults.md")
+    ap = arguments(__doc__)
     a = ap.parse_args()
-    load = ", no other load" if a.no_busy else ", beside one busy process (python3 -c 'while True: pass')"
-    lines = [f"a second sender at 7.77 V for 1 s, flexjoint run --free-running [--separate]{load}"]
+    lines = [f"a second sender at 7.77 V for 1 s, flexjoint run --free-running [--separate]{LOAD[not a.no_busy]}"]
     print(lines[0], flush=True)
     with tempfile.TemporaryDirectory() as tmp:
-        n = 0
-        for i in range(a.runs):
-            for mode in ("composed", "separate"):
-                for rate in (50, 200, 1000):
-                    n += 1
-                    try:
-                        line = one(mode, rate, Path(tmp) / f"{mode}_{rate}_{i}", 150 + n % 50, not a.no_busy)
-                    except Exception as exc:  # a failed run is a figure too
-                        line = f"{mode:>9} {rate:5d} Hz: the run failed: {exc}"
-                    print(line, flush=True)
-                    lines.append(line)
+        each = [(mode, rate, i) for i in range(a.runs) for mode in ("composed", "separate") for rate in (50, 200, 1000)]
+        runs = [
+            (f"{m:>9} {r:5d} Hz", partial(one, m, r, Path(tmp) / f"{m}_{r}_{i}", 150 + n % 50, not a.no_busy))
+            for n, (m, r, i) in enumerate(each)
+        ]
+        cases(runs, lines)
     if a.write_docs:
         name = f"real-senders-{'quiet' if a.no_busy else 'busy'}"
         write_lines(name, lines)

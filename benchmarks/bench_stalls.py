@@ -23,7 +23,6 @@ The deterministic harness's figures for the same stalls come from ``benchmarks/b
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import signal
@@ -37,6 +36,7 @@ import numpy as np
 from bench_jitter import params_file  # (benchmarks/ is on the path: these run as scripts)
 from bench_nodes import Busy
 from docblock import write_lines
+from realruns import on_time_share
 
 from flexjoint_ros.app.report import I_STAMP, I_U, S_ALPHA, S_STAMP, S_THETA, load_run
 
@@ -87,8 +87,7 @@ def one(who: str, seconds: float, out: Path, pf: Path) -> str:
     settle = (stamps[outside[-1]] - resume) if len(outside) else 0.0
     first_s = (it[:, I_STAMP] >= resume) & (it[:, I_STAMP] < resume + 1.0)
     u = it[first_s, I_U]
-    on_time = json.loads((out / "summary.json").read_text()).get("real_time", {}).get("on_time_fraction")
-    share = f"{100 * on_time:5.1f} %" if isinstance(on_time, float) else "  n/a"
+    share = on_time_share(out)
     return (
         f"{who:>10} {seconds:.1f} s: gap {gaps[k - 1] * 1e3:6.0f} ms, past at resume {at_resume:6.1f} %, "
         f"most after {most:6.1f} %, within 5 % after {settle:5.2f} s, max |u| {np.max(np.abs(u)):5.2f} V, "

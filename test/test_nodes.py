@@ -588,6 +588,22 @@ def test_a_double_array_set_through_the_parameter_service_is_taken_as_a_list():
         assert ctrl.cfg.reference_poles == [10.0, 1.0, 20.0, 30.0]
 
 
+def _controller_beside_a_plant_and_a_forger(ctx, ex, bad: dict):
+    """A controller; a probe collecting its commands; two publishers on joint_states, each with its
+    message: the plant's good one, the forger's ``bad`` JointState."""
+    from sensor_msgs.msg import JointState
+
+    ctrl = ControllerNode(context=ctx)
+    probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
+    volts = Collector(probe, "motor_voltage", Float64)
+    a = probe.create_publisher(JointState, "joint_states", 50)
+    b = probe.create_publisher(JointState, "joint_states", 50)
+    for n in (ctrl, probe):
+        ex.add_node(n)
+    assert spin_until(ex, lambda: a.get_subscription_count() > 0 and b.get_subscription_count() > 0, 5.0)
+    return ctrl, volts, (a, JointState(name=["servo", "arm"], position=[0.0, 0.0])), (b, JointState(**bad))
+
+
 @pytest.mark.parametrize(
     ("bad", "reason"),
     [
@@ -599,18 +615,9 @@ def test_a_double_array_set_through_the_parameter_service_is_taken_as_a_list():
 )
 @pytest.mark.wallclock
 def test_bad_measurements_from_a_second_publisher_are_each_rejected_and_are_not_a_second_sender(bad, reason):
-    from sensor_msgs.msg import JointState
 
     with ros_context() as (ctx, ex):
-        ctrl = ControllerNode(context=ctx)
-        probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
-        volts = Collector(probe, "motor_voltage", Float64)
-        a = probe.create_publisher(JointState, "joint_states", 50)
-        b = probe.create_publisher(JointState, "joint_states", 50)
-        for n in (ctrl, probe):
-            ex.add_node(n)
-        assert spin_until(ex, lambda: a.get_subscription_count() > 0 and b.get_subscription_count() > 0, 5.0)
-        good, junk = JointState(name=["servo", "arm"], position=[0.0, 0.0]), JointState(**bad)
+        ctrl, volts, (a, good), (b, junk) = _controller_beside_a_plant_and_a_forger(ctx, ex, bad)
         # the forger's first message may go before the controller's reader has matched it: one through
         # first, each taken (or lost before the match) before the next, so that none is still queued
         assert any(b.publish(junk) or spin_until(ex, lambda: ctrl.rt.rejected[reason] > 0, 0.05) for _ in range(100))
@@ -646,18 +653,9 @@ def test_bad_measurements_sent_between_the_plants_samples_push_none_of_them_out(
     """A second publisher at the plant's rate, its messages queued beside the plant's before the
     controller takes any: every sample of the plant is stepped on (none missed, none caught up over)
     and every bad message rejected. With a reader one deep, each bad message took a sample's place."""
-    from sensor_msgs.msg import JointState
 
     with ros_context() as (ctx, ex):
-        ctrl = ControllerNode(context=ctx)
-        probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
-        volts = Collector(probe, "motor_voltage", Float64)
-        a = probe.create_publisher(JointState, "joint_states", 50)
-        b = probe.create_publisher(JointState, "joint_states", 50)
-        for n in (ctrl, probe):
-            ex.add_node(n)
-        assert spin_until(ex, lambda: a.get_subscription_count() > 0 and b.get_subscription_count() > 0, 5.0)
-        good, junk = JointState(name=["servo", "arm"], position=[0.0, 0.0]), JointState(**bad)
+        ctrl, volts, (a, good), (b, junk) = _controller_beside_a_plant_and_a_forger(ctx, ex, bad)
         t0, n = time.time_ns(), 200
         for k in range(n):  # a sample and a bad message in each turn, and the next turn 1 ms later
             _plant_sample(a, t0 + k * 1_000_000, good)
