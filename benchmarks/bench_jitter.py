@@ -5,6 +5,7 @@ prints figures, asserts nothing.
     python benchmarks/bench_jitter.py --real 10       # and 10 real runs of each kind beside a busy process
     python benchmarks/bench_jitter.py --no-harness --shipped   # the shipped lockstep run with each source
     python benchmarks/bench_jitter.py --real 5 --write-docs    # and into docs/reference/faults.md
+    python benchmarks/bench_jitter.py --no-harness --real 4 --busy 2   # beside two busy processes
 
 **Harness** (``runtime/inject.run_jittered``, the shipped configuration free-running, seeded): every
 message delayed ``base`` each way, and a ``fraction`` of them late by 2-10 ms more (the ones behind
@@ -23,6 +24,7 @@ samples on time (the load it ran beside).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import subprocess
 import sys
@@ -84,8 +86,9 @@ def harness() -> None:
         print(f"{name:>28}   {out[2 * n]:>48}   {out[2 * n + 1]:>50}")
 
 
-def real(runs: int) -> None:
-    print(f"\nreal runs beside one busy process: flexjoint run --free-running [--separate] --duration 6 ({runs} each)")
+def real(runs: int, busy: int = 1) -> None:
+    beside = "one busy process" if busy == 1 else f"{busy} busy processes"
+    print(f"\nreal runs beside {beside}: flexjoint run --free-running [--separate] --duration 6 ({runs} each)")
     print(
         f"{'mode':>10} {'source':>9} {'run':>4} {'past %':>7} {'@lim s':>7} {'max|u|':>7} {'asked':>7} {'on time %':>9}"
         f" {'RMS rad':>8}"
@@ -100,7 +103,9 @@ def real(runs: int) -> None:
                     cmd = [sys.executable, "-m", "flexjoint_ros.app.cli", "run", "--free-running", "--duration", "6"]
                     cmd += ["--no-plots", "--quiet", "--params-file", str(pf), "--out", str(out)]
                     cmd += ["--separate"] if mode == "separate" else []
-                    with Busy(True):
+                    with contextlib.ExitStack() as load:
+                        for _ in range(busy):
+                            load.enter_context(Busy(True))
                         subprocess.run(cmd, capture_output=True, timeout=180, check=False)
                     try:
                         s = json.loads((out / "summary.json").read_text())
@@ -157,6 +162,7 @@ def main() -> None:
     ap.add_argument("--real", type=int, default=0, metavar="N", help="also N real runs of each kind (default 0)")
     ap.add_argument("--shipped", action="store_true", help="also the shipped lockstep run with each source")
     ap.add_argument("--no-harness", action="store_true", help="the real runs only")
+    ap.add_argument("--busy", type=int, default=1, metavar="N", help="real runs beside N busy processes (default 1)")
     ap.add_argument("--write-docs", action="store_true", help="also write the output into docs/reference/faults.md")
     a = ap.parse_args()
     with Tee() as lines:
@@ -165,9 +171,9 @@ def main() -> None:
         if a.shipped:
             shipped_runs()
         if a.real:
-            real(a.real)
+            real(a.real, a.busy)
     if a.write_docs:
-        write_lines("jitter" + ("-real" if a.no_harness else ""), lines)
+        write_lines("jitter" + ("-real" if a.no_harness else "") + (f"-busy{a.busy}" if a.busy != 1 else ""), lines)
 
 
 if __name__ == "__main__":
