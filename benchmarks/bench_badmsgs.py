@@ -14,12 +14,16 @@ publisher. From each run's summary: the messages the second process sent, the co
 rejections under the kind's reason (its reader keeps the newest message only, so one overtaken
 before it was taken is neither stepped on nor rejected), holds and re-initialisations, the RMS
 tracking error and the tip past the set-point against the clean run's, and the samples on time.
+First, in this process, what one bad message costs the controller's callback, beside one call of
+rclpy's own throttled warning.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import tempfile
+import time
 from functools import partial
 from pathlib import Path
 
@@ -27,21 +31,21 @@ from bench_jitter import params_file
 from docblock import write_lines
 from realruns import LOAD, arguments, cases, on_time_share, run_beside
 
-#: kind: (the JointState's fields as Python source, the controller's reason for rejecting it)
-KINDS = {
-    "nan": ("name=['servo', 'arm'], position=[float('nan'), 0.0]", "non_finite"),
-    "wrong-names": ("name=['motor', 'link'], position=[0.0, 0.0]", "joint_names"),
-    "one-joint": ("name=['servo'], position=[0.0]", "joint_names"),
+#: kind: (the JointState's fields, the controller's reason for rejecting it)
+KINDS: dict[str, tuple[dict[str, list], str]] = {
+    "nan": ({"name": ["servo", "arm"], "position": [math.nan, 0.0]}, "non_finite"),
+    "wrong-names": ({"name": ["motor", "link"], "position": [0.0, 0.0]}, "joint_names"),
+    "one-joint": ({"name": ["servo"], "position": [0.0]}, "joint_names"),
 }
 FORGER = """
-import sys, time, rclpy
+import json, sys, time, rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 ctx = Context(); rclpy.init(context=ctx)
 node = rclpy.create_node("forger", context=ctx)
 pub = node.create_publisher(JointState, "joint_states", 10)
-msg = JointState(%s)
+msg = JointState(**json.loads(sys.argv[1]))  # (json reads NaN back)
 ex = SingleThreadedExecutor(context=ctx)
 ex.add_node(node)
 deadline = time.monotonic() + 5.0
@@ -66,7 +70,7 @@ def one(mode: str, kind: str | None, out: Path, domain: int, busy: bool, pf: Pat
         run_beside(mode, out, domain, busy, "pass", [], after=0.0, extra=extra)
         sent = 0
     else:
-        printed = run_beside(mode, out, domain, busy, FORGER % KINDS[kind][0], [], after=2.0, extra=extra)
+        printed = run_beside(mode, out, domain, busy, FORGER, [json.dumps(KINDS[kind][0])], after=2.0, extra=extra)
         sent = int(printed.split()[-1]) if printed.split() else 0
     s = json.loads((out / "summary.json").read_text())
     ctrl_log = (out / "logs" / ("controller.log" if mode == "separate" else "bench.log")).read_text()
@@ -85,6 +89,38 @@ def one(mode: str, kind: str | None, out: Path, domain: int, busy: bool, pf: Pat
     )
 
 
+def callback_cost(n: int = 3000) -> str:
+    """In this process, no DDS traffic: the controller node's callback on one bad message, and one
+    call of rclpy's own throttled warning (what the callback called before), each per call."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from flexjoint_ros.nodes.controller_node import ControllerNode  # (imports rclpy: only when measured)
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=199)
+    try:
+        node = ControllerNode(context=ctx)
+        costs = []
+        for fields, _ in KINDS.values():
+            data = serialize_message(JointState(**fields))  # the forger's message, as it sends it
+            t0 = time.perf_counter()
+            for _ in range(n):
+                node._on_joint_states(data)
+            costs.append((time.perf_counter() - t0) / n * 1e6)
+        logger, t0 = node.get_logger(), time.perf_counter()
+        for _ in range(n):
+            logger.warn("ignored a measurement", throttle_duration_sec=1.0)
+        rclpy_us = (time.perf_counter() - t0) / n * 1e6
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    each = ", ".join(f"{k} {c:.1f} us" for k, c in zip(KINDS, costs))
+    return f"the controller's callback on a bad message: {each}; one throttled rclpy warning: {rclpy_us:.0f} us"
+
+
 def main() -> None:
     ap = arguments(__doc__)
     ap.add_argument("--velocity-source", default="filter", choices=("filter", "observer"),
@@ -93,6 +129,8 @@ def main() -> None:
     head = "3 s of bad joint_states at 1 kHz from a second publisher, flexjoint run --free-running [--separate]"
     lines = [f"{head}, velocity_source {a.velocity_source}{LOAD[not a.no_busy]}"]
     print(lines[0], flush=True)
+    lines.append(callback_cost())
+    print(lines[-1], flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         pf = params_file(tmp, a.velocity_source)
         each = [(mode, kind, i) for i in range(a.runs) for mode in ("composed", "separate") for kind in (None, *KINDS)]

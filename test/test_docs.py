@@ -248,3 +248,25 @@ def test_a_benchmark_block_is_replaced_in_place_and_appended_where_it_is_missing
     assert "first" not in text and text.count("second") == 1 and text.count("other") == 1
     assert text.index("second") < text.index("other")  # in place, not appended again
     assert [m[0] for m in BLOCK.findall(text)] == ["one", "two"]
+
+
+def test_what_a_benchmark_prints_is_what_its_block_holds(tmp_path, capsys, monkeypatch):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from docblock import Tee, write_lines
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    with Tee() as lines:
+        print("first line")
+        print("second", end="")
+        print(" line, in two writes")
+        print("last, unfinished", end="")
+    assert capsys.readouterr().out == "first line\nsecond line, in two writes\nlast, unfinished"  # passed on
+    assert lines == ["first line", "second line, in two writes", "last, unfinished"]
+    page = tmp_path / "page.md"
+    page.write_text("# Page\n", encoding="utf-8")
+    monkeypatch.setattr(sys, "argv", ["benchmarks/bench_x.py", "--runs", "2"])
+    write_lines("x", lines, page=page)
+    found = BLOCK.findall(page.read_text(encoding="utf-8"))
+    assert found and found[0][0] == "x" and "python benchmarks/bench_x.py --runs 2" in page.read_text()
+    assert "```\nfirst line\nsecond line, in two writes\nlast, unfinished\n```" in page.read_text()

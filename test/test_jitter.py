@@ -56,11 +56,13 @@ def test_the_observer_holds_a_4_ms_round_trip_that_makes_the_filtered_loop_run_a
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("source", ["filter", "observer"])
 @pytest.mark.parametrize(("fraction", "seed"), [(0.1, 0), (0.01, 1)])
-def test_late_and_bunched_messages_leave_the_observer_loop_on_its_set_point(fraction, seed):
-    plant, c = shipped("observer")
+def test_late_and_bunched_messages_leave_the_loop_on_its_set_point_with_either_source(fraction, seed, source):
+    """The filter (the default) as the observer: 1 % and 10 % of the messages late by 2-10 ms."""
+    plant, c = shipped(source)
     clean = run_jittered(plant, c, STEPS, Jitter(seed=seed, fraction=0.0))
-    plant, c = shipped("observer")
+    plant, c = shipped(source)
     run = run_jittered(plant, c, STEPS, Jitter(seed=seed, fraction=fraction, gaps_ms=(2, 10)))
     assert c.backlogs > 0  # some came more than 5 samples late (a bunch)
     assert past_set_point(run.tip) <= 20
