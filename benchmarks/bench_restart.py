@@ -7,7 +7,8 @@ Prints figures, asserts nothing.
 The nodes started as a user starts them, one process each (``python -m flexjoint_ros.nodes.<node>_node``,
 free-running: ``-p lockstep:=false``), with a recorder. After 3 s of stepping the plant is killed
 (SIGKILL), and 1 s later a new one is started, at rest; 3 s after that everything is stopped (SIGINT).
-From the bag: the largest |u| and the samples at +/-10 V in the first second of the new plant, beside
+From the bag's controller/internals (what the controller commanded, by the stamp of the sample it
+answered): the largest |u| and the samples at +/-10 V in the first second of the new plant, beside
 the same figures for the first second of the run (the start: a joint at rest 0.35 rad from its set-point).
 """
 
@@ -63,18 +64,19 @@ def one(tmp: Path, domain: int, keep: Path | None = None) -> str:
             p.wait(timeout=30)
         except subprocess.TimeoutExpired:
             p.kill()
-    data = read_bag(bag, topics=["/motor_voltage", "/joint_states"])
-    t_u = np.array(data["/motor_voltage"].t)
-    u = np.array([m.data for m in data["/motor_voltage"].msgs])
-    t_j = np.array(data["/joint_states"].t)
-    gap = int(np.argmax(np.diff(t_j))) + 1  # the new plant's first sample: after the longest silence
-    nonzero = t_u[np.abs(u) > 0]
-    start = float(nonzero[0]) if len(nonzero) else float(t_u[0])
-    first = _first_second(t_u, u, start)
-    again = _first_second(t_u, u, float(t_j[gap]))
+    # What the controller commanded, by the stamp of the sample it answered (controller/internals): the
+    # recorder, a process of its own, may discover the new plant's participant seconds after the
+    # controller does (a missed announcement), so the bag's joint_states can start late.
+    msgs = read_bag(bag, topics=["/controller/internals"])["/controller/internals"].msgs
+    t = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
+    u = np.array([m.position[list(m.name).index("u")] for m in msgs])
+    gap = int(np.argmax(np.diff(t))) + 1  # the new plant's first sample stepped: after the longest silence
+    first = _first_second(t, u, float(t[0]))
+    again = _first_second(t, u, float(t[gap]))
     return (
         f"start: max |u| {first[0]:5.2f} V, {first[1]} samples at the limit in its first second; "
-        f"restarted plant (after {np.diff(t_j)[gap - 1]:.2f} s): max |u| {again[0]:5.2f} V, {again[1]} at the limit"
+        f"restarted plant (stepped {np.diff(t)[gap - 1]:.2f} s after the last): max |u| {again[0]:5.2f} V, "
+        f"{again[1]} at the limit"
     )
 
 

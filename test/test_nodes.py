@@ -244,6 +244,28 @@ def _plant_alone(ctx, ex, **overrides):
     return plant, pub, states
 
 
+def test_the_plant_starts_stepping_for_a_controller_its_reader_is_matched_with_not_one_the_graph_lists():
+    """A publisher the plant's reader cannot take from (best effort, against its reliable reader) is in
+    the graph, as a restarted plant's controller is before discovery matches the two: stepping then
+    ran the new plant at 0 V under a controller that was already commanding (and winding up)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    with ros_context() as (ctx, ex):
+        plant = PlantNode(context=ctx, parameter_overrides=[Parameter("wait_for_subscribers", value=0)])
+        probe = plant.__class__.__mro__[1]("probe", context=ctx)
+        unmatched = probe.create_publisher(
+            Float64, "motor_voltage", QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        )
+        for n in (plant, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: plant.count_publishers("motor_voltage") == 1, 5.0)  # listed in the graph
+        assert unmatched.get_subscription_count() == 0  # and never matched (QoS): no command can come through
+        spin_until(ex, lambda: plant.rt.started, 0.5)
+        assert not plant.rt.started  # it waits
+        matched = probe.create_publisher(Float64, "motor_voltage", 50)
+        assert spin_until(ex, lambda: plant.rt.started, 5.0) and matched.get_subscription_count() == 1
+
+
 def test_the_plant_reports_its_status_and_counters_on_diagnostics():
     with ros_context() as (ctx, ex):
         plant, pub, _ = _plant_alone(ctx, ex)
@@ -588,12 +610,12 @@ def test_a_double_array_set_through_the_parameter_service_is_taken_as_a_list():
         assert ctrl.cfg.reference_poles == [10.0, 1.0, 20.0, 30.0]
 
 
-def _controller_beside_a_plant_and_a_forger(ctx, ex, bad: dict):
-    """A controller; a probe collecting its commands; two publishers on joint_states, each with its
-    message: the plant's good one, the forger's ``bad`` JointState."""
+def _controller_beside_a_plant_and_a_forger(ctx, ex, bad: dict, **overrides):
+    """A controller (with parameter ``overrides``); a probe collecting its commands; two publishers on
+    joint_states, each with its message: the plant's good one, the forger's ``bad`` JointState."""
     from sensor_msgs.msg import JointState
 
-    ctrl = ControllerNode(context=ctx)
+    ctrl = ControllerNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
     probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
     volts = Collector(probe, "motor_voltage", Float64)
     a = probe.create_publisher(JointState, "joint_states", 50)
@@ -652,18 +674,17 @@ def test_bad_measurements_from_a_second_publisher_are_each_rejected_and_are_not_
 def test_bad_measurements_sent_between_the_plants_samples_push_none_of_them_out(bad):
     """A second publisher at the plant's rate, its messages queued beside the plant's before the
     controller takes any: every sample of the plant is stepped on (none missed, none caught up over)
-    and every bad message rejected. With a reader one deep, each bad message took a sample's place."""
+    and every bad message rejected. With a reader one deep, each bad message took a sample's place.
+    (Lockstep: the samples are judged by their stamps only, not by the wall clock of this test loop.)"""
 
     with ros_context() as (ctx, ex):
-        ctrl, volts, (a, good), (b, junk) = _controller_beside_a_plant_and_a_forger(ctx, ex, bad)
-        t0, n = time.time_ns(), 200
-        for k in range(n):  # a sample and a bad message in each turn, and the next turn 1 ms later
+        ctrl, volts, (a, good), (b, junk) = _controller_beside_a_plant_and_a_forger(ctx, ex, bad, lockstep=True)
+        t0, n = 1_000_000_000, 200
+        for k in range(n):  # a sample and a bad message in each turn, both queued before the controller takes any
             _plant_sample(a, t0 + k * 1_000_000, good)
             _plant_sample(b, t0 + k * 1_000_000 + 500_000, junk)
             taken = lambda k=k: ctrl.rt.steps + ctrl.rt.missed >= k + 1 and ctrl.rt.rejected["joint_names"] >= k + 1  # noqa: E731
             assert spin_until(ex, taken, 1.0), (k, ctrl.rt.steps, ctrl.rt.missed, dict(ctrl.rt.rejected))
-            while time.time_ns() < t0 + (k + 1) * 1_000_000:  # the sample clock: stamps are judged against it
-                poll_step(ex, list(ex.get_nodes()), 0.0002)
         assert ctrl.rt.rejected["joint_names"] == n and ctrl.rt.missed == 0, (ctrl.rt.missed, dict(ctrl.rt.rejected))
         assert ctrl.rt.steps == n and ctrl.rt.reinitialisations == 0 and not ctrl.source.holding
         assert spin_until(ex, lambda: len(volts.msgs) >= n, 2.0)  # a command for every sample

@@ -39,7 +39,7 @@ class PlantNode(entry.LoopNode):
         self.state = topics.BatchedRows(self, "plant/state", "sample", STATE_LABELS, cfg.state_batch)
         self.diag, self._refused = DiagnosticsPublisher(self), entry.Throttle(self)  # a warning a second at most
         self.pub_clock = topics.control_publisher(self, Clock, "/clock") if cfg.lockstep else None
-        self.create_subscription(Float64, "motor_voltage", self._on_command, qos, raw=True)
+        self._commands = self.create_subscription(Float64, "motor_voltage", self._on_command, qos, raw=True)
         self.start = topics.latched_trigger(self, "plant/start", already=not cfg.wait_for_start)
         exclusive = cfg.exclusive_command
         self.source = topics.SingleSource(self, "motor_voltage", cfg.sample_time, exclusive=exclusive, answers=True)
@@ -70,11 +70,10 @@ class PlantNode(entry.LoopNode):
     def _ready(self) -> bool:
         """The start trigger, the controller and (wait_for_subscribers) every reader are there."""
         n, c = self.cfg.wait_for_subscribers, self.cfg
-        if not self.start.is_set():
-            return False
-        if not (c.lockstep or c.wait_for_controller):
-            return True
-        controller = self.count_publishers("motor_voltage") > 0 and self.count_subscribers("motor_voltage") >= n
+        if not self.start.is_set() or not (c.lockstep or c.wait_for_controller):
+            return self.start.is_set()
+        # matched to its own reader, not the graph's count (a restarted plant's matched 0.8 s later: 0 V meanwhile)
+        controller = self._commands.get_publisher_count() > 0 and self.count_subscribers("motor_voltage") >= n
         return controller and self.pub_joint.get_subscription_count() >= max(n, 1 if c.lockstep else 0)
 
     def poll_timeout(self) -> float:
