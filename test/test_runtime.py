@@ -1224,3 +1224,15 @@ def test_a_free_running_plant_waits_at_sample_0_until_its_first_command_and_send
     q = make_plant()
     q.start(t0, stamp0)
     assert q.tick(t0 + 1e-3 + 1e-6).index == 1  # type: ignore[union-attr]
+
+
+def test_a_first_sample_delivered_late_does_not_make_the_next_ones_ahead_of_the_clock():
+    """A new plant's first sample can come 0.1 s late while discovery completes; the ones after it
+    come at once. On one wall clock they cannot be ahead of now, so the first delivery was the late
+    one: none is rejected, nothing re-synchronised or re-initialised. A stamp ahead of now still is."""
+    c = make_controller()
+    assert feed(c, T0, T0 + 0.135) is not None  # 135 ms late
+    outs = [feed(c, T0 + i * TS, T0 + i * TS + 3e-4) for i in range(1, 200)]  # then on time
+    assert all(o is not None for o in outs) and not any(c.rejected.values()), dict(c.rejected)
+    assert c.resyncs == 0 and c.reinitialisations == 0
+    assert feed(c, T0 + 0.5, T0 + 0.2) is None and c.rejected["stamp_in_future"] == 1  # 0.3 s ahead of now
