@@ -1216,7 +1216,9 @@ def test_a_free_running_plant_waits_at_sample_0_until_its_first_command_and_send
     assert [s.stamp_ns - stamp0 for s in sent] == [0, 100_000_000, 200_000_000, 300_000_000]  # one grid
     assert all(s.state == first.state for s in sent)  # where it was: no drift under the disturbance
     assert p.counters.first_sample_repeats == 3 and p.counters.commands == 0
+    assert p.backlog_window(t0 + 0.3001)  # what comes while it waits is the controller's backlog
     p.on_command(1.0, t0 + 0.3002)  # the answer to the last one
+    assert p.clock_started == t0 + 0.3002 and p.backlog_window(t0 + 0.35) and not p.backlog_window(t0 + 0.41)
     after = [s for i in range(1, 20) if (s := p.tick(t0 + 0.300 + i * 1e-3 + 1e-6)) is not None]
     assert [s.index for s in after] == list(range(1, 20))  # the clock runs from the sample answered
     assert after[0].stamp_ns - stamp0 == 301_000_000 and p.counters.watchdog_trips == 0

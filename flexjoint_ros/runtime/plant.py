@@ -102,6 +102,8 @@ class PlantRuntime:
     #: again (on its own sample grid) every ``first_command_period`` s until one does
     await_first_command: bool = False
     first_command_period: float = 0.1
+    #: when the first command came (wall time), if the clock waited for it
+    clock_started: float | None = None
     counters: PlantCounters = field(default_factory=PlantCounters)
     latency: Percentiles = field(default_factory=Percentiles)
     lateness: Percentiles = field(default_factory=Percentiles)
@@ -166,6 +168,15 @@ class PlantRuntime:
         answers to sample 0 are lost, answers it again when it goes out again."""
         return self.await_first_command and self._last_command is None and not self.lockstep
 
+    def backlog_window(self, now: float) -> bool:
+        """Waiting for the first command, or within ``first_command_period`` of it: what comes now is the
+        controller's backlog, its answers to the repeated sample 0 and its 0 V at each timeout
+        between them, delivered at once when its writer matched this plant's reader. They are not
+        a second sender's surplus (the count of commands against samples, runtime/senders.py)."""
+        if self._awaiting:
+            return True
+        return self.clock_started is not None and now - self.clock_started < self.first_command_period
+
     def pending_due(self) -> float | None:
         """Paced lockstep: the wall time of the stepped sample waiting for its time, else None."""
         return self._pace_time() if self._due and not self.done else None
@@ -209,6 +220,8 @@ class PlantRuntime:
         elif abs(v) > self.voltage_limit:
             c.saturated_commands += 1
         self._arrivals.append((now, v))
+        if self._awaiting:
+            self.clock_started = now  # the first command: the clock runs from the sample it answers
         self._last_command = now
         self.watchdog_active = False
         if self.lockstep and self._waiting and not self.done:
