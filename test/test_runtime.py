@@ -1218,7 +1218,7 @@ def test_a_free_running_plant_waits_at_sample_0_until_its_first_command_and_send
     assert p.counters.first_sample_repeats == 3 and p.counters.commands == 0
     assert p.backlog_window(t0 + 0.3001)  # what comes while it waits is the controller's backlog
     p.on_command(1.0, t0 + 0.3002)  # the answer to the last one
-    assert p.clock_started == t0 + 0.3002 and p.backlog_window(t0 + 0.35) and not p.backlog_window(t0 + 0.41)
+    assert p.clock_started == t0 + 0.3002 and p.backlog_window(t0 + 0.31) and not p.backlog_window(t0 + 0.33)
     after = [s for i in range(1, 20) if (s := p.tick(t0 + 0.300 + i * 1e-3 + 1e-6)) is not None]
     assert [s.index for s in after] == list(range(1, 20))  # the clock runs from the sample answered
     assert after[0].stamp_ns - stamp0 == 301_000_000 and p.counters.watchdog_trips == 0

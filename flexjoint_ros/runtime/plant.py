@@ -82,6 +82,11 @@ class PlantCounters:
     first_sample_repeats: int = 0
 
 
+#: How long after the first command the commands are a backlog delivered at once (s): the window of
+#: the count of commands against samples, which a burst delivered in one go falls within.
+BACKLOG_S = 0.02
+
+
 @dataclass
 class PlantRuntime:
     """The plant loop. ``sim`` is advanced in place; ``max_steps`` ends the run."""
@@ -169,13 +174,13 @@ class PlantRuntime:
         return self.await_first_command and self._last_command is None and not self.lockstep
 
     def backlog_window(self, now: float) -> bool:
-        """Waiting for the first command, or within ``first_command_period`` of it: what comes now is the
+        """Waiting for the first command, or within :data:`BACKLOG_S` of it: what comes now is the
         controller's backlog, its answers to the repeated sample 0 and its 0 V at each timeout
         between them, delivered at once when its writer matched this plant's reader. They are not
         a second sender's surplus (the count of commands against samples, runtime/senders.py)."""
         if self._awaiting:
             return True
-        return self.clock_started is not None and now - self.clock_started < self.first_command_period
+        return self.clock_started is not None and now - self.clock_started < BACKLOG_S
 
     def pending_due(self) -> float | None:
         """Paced lockstep: the wall time of the stepped sample waiting for its time, else None."""
