@@ -227,15 +227,12 @@ def test_when_the_controller_dies_the_plant_watchdog_holds_zero_volts(tmp_path):
 
 
 @pytest.mark.wallclock
-def test_a_killed_and_restarted_plant_is_controlled_again_though_the_graph_still_lists_the_dead_one(
+def test_a_killed_and_restarted_plant_is_controlled_again_at_once_though_the_graph_still_lists_the_dead_one(
     tmp_path,
 ):
     """SIGKILL leaves the dead plant in the DDS graph for its participant's lease (about 20 s); judged by
     the graph, the controller held 0 V all that while. Judged by what arrives, the new plant's samples
-    are the only ones: the controller steps it as soon as its commands reach it, well within the lease.
-    (Discovery can match the new plant's reader to the controller's writer before that writer has matched
-    the reader; the plant's clock then waits at sample 0, sent again every 0.1 s, until a command comes:
-    0.1-4.7 s here, by Fast DDS's announcements.)"""
+    are the only ones: it is stepping within 0.5 s of its first sample."""
     from sensor_msgs.msg import JointState
 
     domain = next_domain_id()
@@ -270,7 +267,7 @@ def test_a_killed_and_restarted_plant_is_controlled_again_though_the_graph_still
         at = time.monotonic()
         graph = ctrl.source.publishers()
     assert stepping, ctrl.diagnostics()
-    assert at - first[0] <= 10.0, at - first[0]  # the lease is 20 s
+    assert at - first[0] <= 0.5 + 0.1 + 0.05, at - first[0]  # 100 steps take 0.1 s; one poll turn
     print(f"restarted plant: stepping {at - first[0] - 0.1:.3f} s after its first sample; graph lists {graph}")
     assert ctrl.source.watch.episodes == 0
     assert graph == 2  # the premise: the dead plant is still in the graph (its lease), and changed nothing

@@ -1198,36 +1198,6 @@ def test_a_controller_frozen_at_0_volts_through_a_long_hold_stays_the_sender_and
     assert not any(several for t, _, several in out if t > 2.5 + 0.3)  # released after its last
 
 
-def test_a_free_running_plant_waits_at_sample_0_until_its_first_command_and_sends_it_again_meanwhile():
-    """Its reader matched to the controller's writer before that writer has matched it (a restarted
-    plant), no command comes for a while: the joint does not drift under the disturbance at 0 V, and
-    sample 0 goes out again every 0.1 s, on its own sample grid, until the controller's answer comes."""
-    p = make_plant()
-    p.await_first_command = True
-    t0, stamp0 = 100.0, 1_797_000_000_000_000_000
-    first = p.start(t0, stamp0)
-    assert first is not None and first.index == 0
-    sent = [first]
-    for i in range(1, 301):  # 0.3 s of polls every ms, no command
-        s = p.tick(t0 + i * 1e-3 + 1e-6)
-        if s is not None:
-            sent.append(s)
-    assert [s.index for s in sent] == [0, 0, 0, 0] and p.sim.steps == 0 and p.sim.t == 0.0
-    assert [s.stamp_ns - stamp0 for s in sent] == [0, 100_000_000, 200_000_000, 300_000_000]  # one grid
-    assert all(s.state == first.state for s in sent)  # where it was: no drift under the disturbance
-    assert p.counters.first_sample_repeats == 3 and p.counters.commands == 0
-    assert p.backlog_window(t0 + 0.3001)  # what comes while it waits is the controller's backlog
-    p.on_command(1.0, t0 + 0.3002)  # the answer to the last one
-    assert p.clock_started == t0 + 0.3002 and p.backlog_window(t0 + 0.31) and not p.backlog_window(t0 + 0.33)
-    after = [s for i in range(1, 20) if (s := p.tick(t0 + 0.300 + i * 1e-3 + 1e-6)) is not None]
-    assert [s.index for s in after] == list(range(1, 20))  # the clock runs from the sample answered
-    assert after[0].stamp_ns - stamp0 == 301_000_000 and p.counters.watchdog_trips == 0
-    # without the wait (a plant started by a test, or wait_for_controller false) it steps at 0 V at once
-    q = make_plant()
-    q.start(t0, stamp0)
-    assert q.tick(t0 + 1e-3 + 1e-6).index == 1  # type: ignore[union-attr]
-
-
 def test_a_first_sample_delivered_late_does_not_make_the_next_ones_ahead_of_the_clock():
     """A new plant's first sample can come 0.1 s late while discovery completes; the ones after it
     come at once. On one wall clock they cannot be ahead of now, so the first delivery was the late

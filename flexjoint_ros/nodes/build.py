@@ -35,7 +35,6 @@ def plant_runtime(cfg: PlantConfig) -> PlantRuntime:
         max_steps=round(cfg.duration * cfg.rate_hz) or None,
         real_time_factor=cfg.real_time_factor,
         stall_timeout=cfg.stall_timeout,
-        await_first_command=cfg.wait_for_controller,  # free-running: the clock starts with the commands
     )
 
 

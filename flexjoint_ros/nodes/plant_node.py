@@ -59,11 +59,10 @@ class PlantNode(entry.LoopNode):
     def _on_command(self, data: bytes) -> None:
         if self.closed or self.rt.done:  # the loop or the run is over (entry.run_nodes): a command
             return  # still queued, or a stray 0 V of a controller timing out, steps nor judges anything
-        c, volts, now = self.rt.counters, decode_float64(data), time.monotonic()
-        refused, count = c.refused_nonfinite, not self.rt.backlog_window(now)  # a backlog at the match: not counted
-        self.rt.exclusive_hold = self.source.arrived(now, samples=c.published, data=data, value=volts, count=count)
+        refused, volts, now = self.rt.counters.refused_nonfinite, decode_float64(data), time.monotonic()
+        self.rt.exclusive_hold = self.source.arrived(now, samples=self.rt.counters.published, data=data, value=volts)
         sample = self.rt.on_command(volts, now)
-        if (n := c.refused_nonfinite) != refused:
+        if (n := self.rt.counters.refused_nonfinite) != refused:
             self._refused.warn(lambda: f"refused a non-finite command ({volts}); 0 V ({n} so far)")
         if self.cfg.lockstep:
             self._publish(sample)

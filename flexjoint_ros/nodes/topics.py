@@ -184,15 +184,12 @@ class SingleSource:
         samples: int = 0,
         data: bytes | None = None,
         value: float | None = None,
-        count: bool = True,
     ) -> bool:
         """A message at ``now`` (its sample stamp; answers: the samples published so far; ``data``:
         the message, serialized, judged against an own sender's where this process has one;
-        ``value``: a command, judged by the sample it answers; not ``count``: not counted against the
-        samples, as a backlog delivered at once)."""
+        ``value``: a command, judged by the sample it answers)."""
         before = self.several
-        if count:
-            self.watch.arrived(now, stamp_ns, samples=samples)
+        self.watch.arrived(now, stamp_ns, samples=samples)
         foreign = False
         if data is not None and (sent := self._sent.get(self.fqn)) is not None:
             before_own = self.own.foreign

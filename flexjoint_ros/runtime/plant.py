@@ -78,13 +78,6 @@ class PlantCounters:
     #: lockstep: times the controller was missing for stall_timeout, and the longest wait, s
     command_stalls: int = 0
     longest_wait: float = 0.0
-    #: free-running, awaiting the first command: times sample 0 went out again
-    first_sample_repeats: int = 0
-
-
-#: How long after the first command the commands are a backlog delivered at once (s): the window of
-#: the count of commands against samples, which a burst delivered in one go falls within.
-BACKLOG_S = 0.02
 
 
 @dataclass
@@ -103,12 +96,6 @@ class PlantRuntime:
     stall_timeout: float = 1.0
     #: lockstep: waiting longer than stall_timeout for a command (the controller is gone or stalled)
     peer_missing: bool = False
-    #: free-running: the clock waits at sample 0 until the first command has arrived, sending sample 0
-    #: again (on its own sample grid) every ``first_command_period`` s until one does
-    await_first_command: bool = False
-    first_command_period: float = 0.1
-    #: when the first command came (wall time), if the clock waited for it
-    clock_started: float | None = None
     counters: PlantCounters = field(default_factory=PlantCounters)
     latency: Percentiles = field(default_factory=Percentiles)
     lateness: Percentiles = field(default_factory=Percentiles)
@@ -156,31 +143,7 @@ class PlantRuntime:
             return None
         if self.lockstep:
             return self._pace_time() if self._due else None
-        if self._awaiting:
-            return self._t0_wall + self.first_command_period
         return self._t0_wall + (self.sim.steps + 1) * self.sample_time
-
-    @property
-    def _awaiting(self) -> bool:
-        """Free-running, started, and no command yet: the clock waits at sample 0.
-
-        A plant's reader can be matched to the controller's writer (so the plant starts) before that
-        writer has matched the reader: a restarted plant's commands then did not arrive for 0.1-0.8 s
-        while the controller answered every sample. Stepping meanwhile, the joint drifted under the
-        disturbance at 0 V, the controller's disturbance estimate took the joint's silence for a
-        disturbance, and the first commands to come through were at the limit for 176-395 samples
-        (benchmarks/bench_restart.py). Waiting, the joint is where it was, and the controller, whose
-        answers to sample 0 are lost, answers it again when it goes out again."""
-        return self.await_first_command and self._last_command is None and not self.lockstep
-
-    def backlog_window(self, now: float) -> bool:
-        """Waiting for the first command, or within :data:`BACKLOG_S` of it: what comes now is the
-        controller's backlog, its answers to the repeated sample 0 and its 0 V at each timeout
-        between them, delivered at once when its writer matched this plant's reader. They are not
-        a second sender's surplus (the count of commands against samples, runtime/senders.py)."""
-        if self._awaiting:
-            return True
-        return self.clock_started is not None and now - self.clock_started < BACKLOG_S
 
     def pending_due(self) -> float | None:
         """Paced lockstep: the wall time of the stepped sample waiting for its time, else None."""
@@ -225,8 +188,6 @@ class PlantRuntime:
         elif abs(v) > self.voltage_limit:
             c.saturated_commands += 1
         self._arrivals.append((now, v))
-        if self._awaiting:
-            self.clock_started = now  # the first command: the clock runs from the sample it answers
         self._last_command = now
         self.watchdog_active = False
         if self.lockstep and self._waiting and not self.done:
@@ -248,14 +209,12 @@ class PlantRuntime:
         """True when 0 V must be held: no command yet, or the watchdog has tripped."""
         if self._last_command is None or self.exclusive_hold:
             return True  # the watchdog is armed by the first command; two masters: neither
-        return self._trip_if(now - self._last_command > self.command_timeout)
-
-    def _trip_if(self, silent: bool) -> bool:
-        """The watchdog trips (once) if the commands have been ``silent`` too long; returns ``silent``."""
-        if silent and not self.watchdog_active:
-            self.watchdog_active = True
-            self.counters.watchdog_trips += 1
-        return silent
+        if now - self._last_command > self.command_timeout:
+            if not self.watchdog_active:
+                self.watchdog_active = True
+                self.counters.watchdog_trips += 1
+            return True
+        return False
 
     # ------------------------------------------------------------------ stepping
 
@@ -275,12 +234,6 @@ class PlantRuntime:
         if deadline is None or now < deadline:
             return None
         Ts = self.sample_time
-        if self._awaiting:  # sample 0 again, at the sample of now on its own grid (one plant's phase)
-            k = int((now - self._t0_wall) / Ts + 1e-9)
-            self._t0_wall += k * Ts
-            self._t0_ns += k * round(Ts * 1e9)
-            self.counters.first_sample_repeats += 1
-            return self._publish(now)
         due = int((now - self._t0_wall) / Ts + 1e-9)
         if self.max_steps is not None:
             due = min(due, self.max_steps)
@@ -385,7 +338,6 @@ class PlantRuntime:
             "real_time_factor": self.real_time_factor if self.lockstep else None,
             "command_stalls": c.command_stalls,
             "longest_wait_s": c.longest_wait,
-            "first_sample_repeats": c.first_sample_repeats,
             "peer_missing": self.peer_missing,
             "waiting_s": self.waiting_for(),
             "done": self.done,
