@@ -27,7 +27,9 @@ process.
 Where the sender is in another process, its commands say whom they answer: the controller
 writes a tag of the sample each command answers (a hash of its stamp) into the lowest
 :data:`TAG_BITS` bits of the double (:func:`tag_command`; at most 2**-32 of the value, under
-2 nV at 10 V, far below any amplifier's resolution), and the plant looks the tag up among its
+2 nV at 10 V, far below any amplifier's resolution; a lockstep run then differs from the offline
+loop, which has no tags, by up to 7.4e-10 rad over a minute, against 3e-11 without them:
+benchmarks/bench_nodes.py), and the plant looks the tag up among its
 last :data:`TAG_SAMPLES` samples (:class:`TagWatch`). A command whose tag answers none of them is
 another sender's, at its first message and whatever its rate, once the tagged sender has shown
 itself; a plain Float64 from a script or another controller carries no such tag. This needs no
