@@ -48,8 +48,8 @@ class ControllerNode(entry.LoopNode):
         self.pub_u = topics.OwnPublisher(self, Float64, "motor_voltage", qos)  # a plant beside it knows it
         self.internals = topics.BatchedRows(self, "controller/internals", "step", INTERNALS_LABELS, cfg.internals_batch)
         # A short queue (topics.MEASUREMENT_DEPTH): a second publisher's messages do not push the plant's out
-        newest = QoSProfile(depth=topics.MEASUREMENT_DEPTH, reliability=qos.reliability, durability=qos.durability)
-        self.create_subscription(JointState, "joint_states", self._on_joint_states, newest, raw=True)
+        queue = QoSProfile(depth=topics.MEASUREMENT_DEPTH, reliability=qos.reliability, durability=qos.durability)
+        self.create_subscription(JointState, "joint_states", self._on_joint_states, queue, raw=True)
         self._codec = JointStateCodec(cfg.joint_names)
         self.source = topics.SingleSource(self, "joint_states", cfg.sample_time, exclusive=cfg.exclusive_command)
         topics.watch_plant_hold(self, self.rt.on_plant_hold)  # 0 V held against the commands: frozen
@@ -98,9 +98,8 @@ class ControllerNode(entry.LoopNode):
         out = parsed and self.rt.on_measurement(stamp, names, positions, velocities, time.time(), parsed=parsed)
         if out is not None:
             self._publish(out)
-        elif sum(self.rt.rejected.values()) != self._rejected:
-            self._rejected = sum(self.rt.rejected.values())
-            n, why = self._rejected, self.rt.last_reason
+        elif (n := sum(self.rt.rejected.values())) != self._rejected:
+            self._rejected, why = n, self.rt.last_reason
             self._warn_rejected.warn(lambda: f"ignored a measurement: {why} ({n} ignored so far)")
 
     def _publish(self, out: ControlOutput | None) -> None:

@@ -72,7 +72,7 @@ class PlantNode(entry.LoopNode):
         n, c = self.cfg.wait_for_subscribers, self.cfg
         if not self.start.is_set() or not (c.lockstep or c.wait_for_controller):
             return self.start.is_set()
-        # matched to its own reader, not the graph's count (a restarted plant's matched 0.8 s later: 0 V meanwhile)
+        # a writer matched to its own reader: the graph lists a controller's before discovery matches the two
         controller = self._commands.get_publisher_count() > 0 and self.count_subscribers("motor_voltage") >= n
         return controller and self.pub_joint.get_subscription_count() >= max(n, 1 if c.lockstep else 0)
 

@@ -304,14 +304,12 @@ class ControllerRuntime:
         # Ahead: impossible on one sample clock, so a few samples. Behind: a
         # loaded machine delays delivery by milliseconds; a sample older than
         # measurement_timeout would have timed out anyway, so it is stale.
-        # Ahead of an offset that a late first delivery set, and no younger than now on a shared clock
-        # (the nodes stamp with the wall clock): the earlier deliveries were the late ones. A new
-        # plant's first sample can come 0.1 s late while discovery completes, and its every sample
-        # after was "ahead": 20 rejected, then a re-sync and a re-initialisation mid-start (with
-        # 6-8 samples at the limit in the first second, benchmarks/bench_restart.py).
-        if dev > tol and offset >= -SHARED_CLOCK_SKEW:
-            dev = 0.0
-        if -max(tol, self.measurement_timeout) <= dev <= tol:
+        on_clock = -max(tol, self.measurement_timeout) <= dev <= tol
+        # Ahead of an offset that a late first delivery set, but not of now on a shared clock (the
+        # nodes stamp with the wall clock): the earlier deliveries were the late ones. A new plant's
+        # first sample can come 0.1 s late while discovery completes, and every sample after it was
+        # "ahead": 20 rejected, then a re-sync and a re-initialisation mid-start.
+        if on_clock or (dev > tol and offset >= -SHARED_CLOCK_SKEW):
             self._suspect.clear()
             # Track the least-delayed delivery: the offset drifts down to it.
             if offset < self._offset:

@@ -42,7 +42,7 @@ too, and more surely: one plant's stamps advance by whole samples from one
 start (one phase of the sample clock), so a stamp that does not advance or
 comes at another phase is out of sequence. A restarted plant makes one such
 step and then keeps to its new clock; two plants make one at nearly every
-message, however many of them a depth-1 reader drops.
+message, however many of them a short reader queue drops.
 """
 
 from __future__ import annotations
