@@ -206,14 +206,17 @@ def test_when_the_controller_dies_the_plant_watchdog_holds_zero_volts(tmp_path):
     with ros_context(domain_id=domain) as (ctx, ex):
         node = rclpy.create_node("probe", context=ctx)
         ex.add_node(node)
+        # (the sample's own stamp, on the wall clock the free-running plant stamps with, and its voltage:
+        # judged by when it was received, a sample from before the kill taken late by a loaded probe
+        # looked like one after it)
         volts: list[tuple[float, float]] = []
         node.create_subscription(
-            Float64MultiArray, "plant/state", lambda m: volts.append((time.monotonic(), m.data[6])), 10_000
+            Float64MultiArray, "plant/state", lambda m: volts.append((m.data[0], m.data[6])), 10_000
         )
         assert spin_until(ex, lambda: len(volts) > 1000, 60.0)
         ctrl.send_signal(signal.SIGKILL)
         ctrl.wait(10)
-        killed = time.monotonic()
+        killed = time.time()
         assert spin_until(ex, lambda: volts[-1][0] > killed + 0.5, 5.0)
     plant.send_signal(signal.SIGINT)
     d = _final_json(plant.communicate(timeout=30)[0], "plant stopped: ")
