@@ -15,6 +15,7 @@ the same figures for the first second of the run (the start: a joint at rest 0.3
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -40,6 +41,12 @@ def _node(name: str, env: dict[str, str], log: Path) -> subprocess.Popen:
 def _first_second(t: np.ndarray, u: np.ndarray, start: float) -> tuple[float, int]:
     sel = (t >= start) & (t < start + 1.0)
     return float(np.max(np.abs(u[sel]))), int(np.sum(np.abs(u[sel]) >= 10.0 - 1e-9))
+
+
+def _controller_said(log: Path) -> dict:
+    """The controller's diagnostics in its last line ("controller stopped: {...}"), {} if none."""
+    lines = [ln for ln in log.read_text(errors="replace").splitlines() if "controller stopped: " in ln]
+    return json.loads(lines[-1].split("controller stopped: ", 1)[1]) if lines else {}
 
 
 def one(tmp: Path, domain: int, keep: Path | None = None) -> str:
@@ -73,10 +80,12 @@ def one(tmp: Path, domain: int, keep: Path | None = None) -> str:
     gap = int(np.argmax(np.diff(t))) + 1  # the new plant's first sample stepped: after the longest silence
     first = _first_second(t, u, float(t[0]))
     again = _first_second(t, u, float(t[gap]))
+    said = _controller_said(tmp / "controller.log")
     return (
         f"start: max |u| {first[0]:5.2f} V, {first[1]} samples at the limit in its first second; "
         f"restarted plant (stepped {np.diff(t)[gap - 1]:.2f} s after the last): max |u| {again[0]:5.2f} V, "
-        f"{again[1]} at the limit"
+        f"{again[1]} at the limit; steps before a plant had applied a command "
+        f"{said.get('unconfirmed_steps', '?')} in all"
     )
 
 

@@ -95,6 +95,11 @@
     # publish_velocities); 'observer': a Kalman observer on the nominal model with an input-disturbance state, driven
     # by the voltage sent, predicting each sample to when its command lands (free-running: from its stamp's age)
     velocity_source: "filter"
+    # free-running: the servo's effort in joint_states is the voltage the plant applied (the package's plant and
+    # hardware nodes say it): until it reports one other than 0 V after a start or a re-initialisation, none of the
+    # commands has reached the motor, and the law starts afresh at each sample; false for a plant whose effort means
+    # something else
+    applied_from_effort: true
     # velocity_source 'observer': the input disturbance's random-walk intensity, V/sqrt(s) (larger: a faster, noisier
     # estimate)
     observer_disturbance_rate: 10.0

@@ -44,7 +44,31 @@ def test_a_joint_state_rclpy_wrote_is_read_on_the_fast_path_and_equal(names, mon
         raise AssertionError("the template did not match")
 
     monkeypatch.setattr(cdr, "deserialize", full_decoder)
-    assert codec.decode(data) == (3_000_000_007, tuple(names), tuple(positions), ())
+    assert codec.decode(data) == (3_000_000_007, tuple(names), tuple(positions), (), ())
+
+
+@pytest.mark.parametrize("names", [["servo", "arm"], ["a"], ["theta", "alpha", "x"], ["joint_with_a_long_name", "b"]])
+def test_a_joint_state_with_efforts_is_what_rclpy_reads_and_rclpys_is_read_on_the_fast_path(names, monkeypatch):
+    codec = JointStateCodec(names, effort=True)
+    positions = [float(i) * 0.1 - 0.3 for i in range(len(names))]
+    efforts = [2.5 - float(i) for i in range(len(names))]
+    sent = JointState(header=Header(stamp=Time(sec=3, nanosec=7)), name=names, position=positions, effort=efforts)
+    data = bytes(serialize_message(sent))
+    msg = deserialize_message(codec.encode(3_000_000_007, positions, efforts), JointState)
+    assert list(msg.position) == positions and list(msg.effort) == efforts and list(msg.velocity) == []
+
+    def full_decoder(*_args):
+        raise AssertionError("the template did not match")
+
+    monkeypatch.setattr(cdr, "deserialize", full_decoder)
+    assert codec.decode(data) == (3_000_000_007, tuple(names), tuple(positions), (), tuple(efforts))
+
+
+def test_efforts_go_with_a_codec_made_for_them_only():
+    with pytest.raises(MessageError, match=r"efforts are for a codec made with effort=True"):
+        JointStateCodec(["servo", "arm"]).encode(1, [0.0, 0.0], [1.0, 0.0])
+    with pytest.raises(MessageError, match=r"efforts are for a codec made with effort=True, and required"):
+        JointStateCodec(["servo", "arm"], effort=True).encode(1, [0.0, 0.0])
 
 
 def test_the_padding_a_serializer_leaves_unset_does_not_leave_the_fast_path(monkeypatch):
@@ -53,7 +77,7 @@ def test_the_padding_a_serializer_leaves_unset_does_not_leave_the_fast_path(monk
     # after the empty frame_id (length at 12, its NUL at 16) come three bytes of padding
     data[17:20] = b"\xab\xcd\xef"
     monkeypatch.setattr(cdr, "deserialize", None)
-    assert codec.decode(bytes(data)) == (5, ("servo", "arm"), (1.0, 2.0), ())
+    assert codec.decode(bytes(data)) == (5, ("servo", "arm"), (1.0, 2.0), (), ())
     data[16] = 1  # a frame_id of one character: not the template's message
     monkeypatch.undo()
     with pytest.raises(MessageError):
@@ -68,9 +92,9 @@ def test_a_joint_state_off_the_template_is_still_read_in_full():
         position=[1.0, 2.0, 3.0],
         velocity=[4.0, 5.0, 6.0],
     )
-    stamp, names, pos, vel = codec.decode(bytes(serialize_message(sent)))
+    stamp, names, pos, vel, eff = codec.decode(bytes(serialize_message(sent)))
     assert (stamp, list(names)) == (1_000_000_002, ["arm", "servo", "extra"])
-    assert (list(pos), list(vel)) == ([1, 2, 3], [4, 5, 6])
+    assert (list(pos), list(vel), list(eff)) == ([1, 2, 3], [4, 5, 6], [])
 
 
 def test_garbage_is_refused_with_the_type_named():
@@ -204,7 +228,7 @@ def test_random_joint_states_rclpy_wrote_are_read_exactly_on_either_path():
             header=Header(stamp=Time(sec=int(rng.integers(0, 2**31)), nanosec=int(rng.integers(0, 10**9)))),
             name=names, position=values, velocity=velocity,
         )  # fmt: skip
-        stamp, got_names, pos, vel = codec.decode(bytes(serialize_message(sent)))
+        stamp, got_names, pos, vel, _ = codec.decode(bytes(serialize_message(sent)))
         assert stamp == sent.header.stamp.sec * 10**9 + sent.header.stamp.nanosec
         assert list(got_names) == names and list(vel) == velocity
         np.testing.assert_array_equal(np.asarray(pos, dtype=float), values)

@@ -86,6 +86,23 @@ def test_lockstep_run_equals_the_offline_simulation_to_1e_9(trigger):
     assert plant.rt.counters.commands == n and ctrl.rt.steps == n
 
 
+def test_joint_states_carry_the_voltage_the_plant_applied_as_the_servos_effort():
+    """What the controller reads to know its commands act (applied_from_effort): in every sample the
+    servo's effort is the voltage plant/state says was applied over the sample before, the arm's 0."""
+    from sensor_msgs.msg import JointState
+
+    with ros_context() as (ctx, ex):
+        plant, _, probe, states = _lockstep_nodes(ctx, ex, 1.0)
+        joints = Collector(probe, "joint_states", JointState)
+        assert spin_until(ex, lambda: plant.rt.done and len(states.msgs) >= 1000 and len(joints.msgs) >= 1000, 60.0)
+    applied = {round(m.data[0] * 1e9): m.data[6] for m in states.msgs}  # stamp, t, 4 states, voltage
+    efforts = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: list(m.effort) for m in joints.msgs}
+    both = sorted(set(applied) & set(efforts))
+    assert len(both) >= 990
+    assert [efforts[t] for t in both] == [[applied[t], 0.0] for t in both]
+    assert sum(applied[t] != 0.0 for t in both) >= 980  # the controller's commands, not an idle 0 V
+
+
 def test_clock_goes_out_only_while_something_subscribes_and_the_status_is_stamped_in_simulated_time():
     """Lockstep, stepped on each sample: the controller follows no /clock (no use_sim_time), its
     status carries the newest sample's stamp, and the plant publishes /clock once a reader is there,

@@ -44,16 +44,19 @@ def test_any_joint_state_rclpy_writes_is_read_back_exactly(names, data, stamp, f
     n = len(names)
     position = data.draw(st.lists(floats_st, min_size=n, max_size=n))
     velocity = data.draw(st.one_of(st.just([]), st.lists(floats_st, min_size=n, max_size=n)))
+    effort = data.draw(st.one_of(st.just([]), st.lists(floats_st, min_size=n, max_size=n)))
     sent = JointState(
         header=Header(stamp=Time(sec=stamp[0], nanosec=stamp[1]), frame_id=frame),
-        name=names, position=position, velocity=velocity,
+        name=names, position=position, velocity=velocity, effort=effort,
     )  # fmt: skip
-    # a codec whose template is other names, or these names: either path reads it the same
+    # a codec whose template is other names, or these names, with efforts or without: any path reads it the same
     for codec_names in (template, names or template):
-        got_stamp, got_names, pos, vel = JointStateCodec(codec_names).decode(bytes(serialize_message(sent)))
-        assert got_stamp == stamp[0] * 10**9 + stamp[1]
-        assert list(got_names) == names
-        assert _same(list(pos), position) and _same(list(vel), velocity)
+        for with_effort in (False, True):
+            codec = JointStateCodec(codec_names, effort=with_effort)
+            got_stamp, got_names, pos, vel, eff = codec.decode(bytes(serialize_message(sent)))
+            assert got_stamp == stamp[0] * 10**9 + stamp[1]
+            assert list(got_names) == names
+            assert _same(list(pos), position) and _same(list(vel), velocity) and _same(list(eff), effort)
 
 
 @settings(max_examples=300, deadline=None)

@@ -619,6 +619,35 @@ def test_a_plant_restarted_at_rest_is_started_afresh_as_at_the_start_not_slammed
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("deaf", [300, 800])
+def test_a_restarted_plant_that_gets_no_command_for_a_while_is_not_slammed_when_they_come(deaf):
+    """A new plant started by hand whose reader discovery has matched, but not the controller's writer
+    to it: for ``deaf`` samples the commands do not reach it, while the controller answers every sample.
+    The plant says what it applied (0 V) in each sample: the law starts afresh until it has applied
+    one, so no sample is at the limit in the second after they come through and the disturbance estimate
+    stays what it is at rest. Told nothing (applied_from_effort false), the UDE takes the missing
+    commands for a disturbance and the first ones through are at the limit for hundreds of samples."""
+    runs = {}
+    for told_applied in (True, False):
+        c = make_controller(reference="unit_dc", command=Command("square", 0.35, 10.0))
+        c.applied_from_effort = told_applied
+        run = run_with_fault(
+            make_plant(), c, 3000 + deaf + 1500, fault="plant", first=2000, samples=1000,
+            restart_at=3000, restarted=make_plant, told=True, deaf=deaf,
+        )  # fmt: skip
+        runs[told_applied] = (run, c)
+    run, c = runs[True]
+    window = slice(3000, 3000 + deaf + 1000)  # the deaf spell and the second after it
+    assert c.rest_starts == 1 and deaf - 20 <= c.unconfirmed_steps <= deaf + 5
+    assert np.nansum(np.abs(run.u[window]) >= 10.0 - 1e-9) == 0
+    start_estimate = np.nanmax(np.abs(run.e_hat[500:2000]))  # the disturbance, estimated at rest before
+    assert np.nanmax(np.abs(run.e_hat[window])) <= 1.5 * start_estimate
+    blind = runs[False][0]
+    assert np.nanmax(np.abs(blind.e_hat[window])) > 2 * start_estimate
+    assert deaf < 500 or np.nansum(np.abs(blind.u[window]) >= 10.0 - 1e-9) > 100
+
+
+@pytest.mark.slow
 def test_a_restarted_plant_is_taken_up_with_one_reinitialisation_and_no_catch_up():
     c, p = make_controller(), make_plant()
     rows, steps, _ = free_running(c, p, 3000, stall=(1000, 500), restart_at=1200)

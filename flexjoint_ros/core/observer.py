@@ -161,6 +161,11 @@ class KalmanObserver:
             c.pop()
         c.append((at, float(volts)))
 
+    def held(self, volts: float) -> None:
+        """The plant says it has held ``volts`` since the last corrected sample (a plant that has
+        applied none of the commands: 0 V): the commands sent before are forgotten, not predicted over."""
+        self._commands = deque([(-math.inf, float(volts))], maxlen=256)
+
     def _segment(self, h: float) -> tuple[FloatArray, FloatArray]:
         key = round(h * 1e5)  # 10 us: a cache of at most a few thousand small exponentials
         if (m := self._segments.get(key)) is None:

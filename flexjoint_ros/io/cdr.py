@@ -167,14 +167,16 @@ def _align(buf: bytearray, n: int, pads: list[int]) -> None:
 
 
 class JointStateCodec:
-    """sensor_msgs/JointState with ``names`` and one position per name, no velocity or effort."""
+    """sensor_msgs/JointState with ``names`` and one position per name, no velocity; with
+    ``effort``, one effort per name too (the plant's: the voltage it applied), else none."""
 
-    def __init__(self, names: Sequence[str]) -> None:
+    def __init__(self, names: Sequence[str], *, effort: bool = False) -> None:
         self.names = tuple(names)
+        self.effort = effort
         n = len(self.names)
         # The template in CDR (little endian; alignment from the start of the body,
         # padding zeroed): header {stamp {sec, nanosec}, frame_id ""}, name[],
-        # position[], velocity[] (empty), effort[] (empty).
+        # position[], velocity[] (empty), effort[] (empty, or one per name).
         pads: list[int] = []
         body = bytearray(_STAMP.pack(0, 0))
         body += struct.pack("<I", 1) + b"\0"
@@ -190,14 +192,20 @@ class JointStateCodec:
         self._pos = struct.Struct(f"<{n}d")
         body += bytes(self._pos.size)
         self._end = 4 + len(body)
-        body += struct.pack("<II", 0, 0)
+        body += struct.pack("<II", 0, n if effort else 0)
+        if effort:
+            _align(body, 8, pads)
+        self._eff_at = 4 + len(body)
+        body += bytes(self._pos.size if effort else 0)
+        self._eff_end = 4 + len(body)
         self._stamp_at = 4
         self._template = bytearray(_F64_HEAD + body)  # the same CDR_LE encapsulation header
         self.size = len(self._template)
         # The bytes a message of this shape must share with the template: all but the
-        # stamp, the positions and the padding (rclpy's serializer leaves padding as
-        # it finds it in memory), as (start, bytes) runs.
-        fixed = [i for i in range(self.size) if not (4 <= i < 12 or self._pos_at <= i < self._end or i in pads)]
+        # stamp, the positions, the efforts and the padding (rclpy's serializer leaves
+        # padding as it finds it in memory), as (start, bytes) runs.
+        free = set(range(4, 12)) | set(range(self._pos_at, self._end)) | set(range(self._eff_at, self._eff_end))
+        fixed = [i for i in range(self.size) if i not in free and i not in pads]
         self._fixed: list[tuple[int, bytes]] = []
         for i in fixed:
             if self._fixed and self._fixed[-1][0] + len(self._fixed[-1][1]) == i:
@@ -205,32 +213,42 @@ class JointStateCodec:
                 self._fixed[-1] = (start, run + self._template[i : i + 1])
             else:
                 self._fixed.append((i, bytes(self._template[i : i + 1])))
-        check = deserialize(self.encode(1_000_000_123, [float(i) + 0.5 for i in range(n)]), JOINT_STATE)
+        values = [float(i) + 0.5 for i in range(n)]
+        check = deserialize(self.encode(1_000_000_123, values, [-v for v in values] if effort else None), JOINT_STATE)
         if (
             tuple(check.name) != self.names
-            or list(check.position) != [float(i) + 0.5 for i in range(n)]
+            or list(check.position) != values
+            or list(check.effort) != ([-v for v in values] if effort else [])
             or (check.header.stamp.sec, check.header.stamp.nanosec) != (1, 123)
         ):
             msg = "the JointState template does not deserialize to itself"
             raise MessageError(msg)
 
-    def encode(self, stamp_ns: int, positions: Sequence[float]) -> bytes:
+    def encode(self, stamp_ns: int, positions: Sequence[float], efforts: Sequence[float] | None = None) -> bytes:
+        """The message; ``efforts`` one per name, for a codec with ``effort`` (and only then)."""
+        if (efforts is not None) != self.effort:
+            msg = "efforts are for a codec made with effort=True, and required by it"
+            raise MessageError(msg)
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
         buf = self._template
         _STAMP.pack_into(buf, self._stamp_at, sec, nsec)
         self._pos.pack_into(buf, self._pos_at, *positions)
+        if efforts is not None:
+            self._pos.pack_into(buf, self._eff_at, *efforts)
         return bytes(buf)
 
-    def decode(self, data: bytes) -> tuple[int, Sequence[str], Sequence[float], Sequence[float]]:
-        """(stamp ns, names, positions, velocities) of a serialized JointState."""
+    def decode(self, data: bytes) -> tuple[int, Sequence[str], Sequence[float], Sequence[float], Sequence[float]]:
+        """(stamp ns, names, positions, velocities, efforts) of a serialized JointState."""
         # The shape fixes every length, so the message ends at ``size``; rclpy's
         # serializer may append alignment bytes after it.
         if len(data) >= self.size and all(data[i : i + len(run)] == run for i, run in self._fixed):
             sec, nsec = _STAMP.unpack_from(data, self._stamp_at)
-            return sec * 1_000_000_000 + nsec, self.names, self._pos.unpack_from(data, self._pos_at), ()
+            eff = self._pos.unpack_from(data, self._eff_at) if self.effort else ()
+            return sec * 1_000_000_000 + nsec, self.names, self._pos.unpack_from(data, self._pos_at), (), eff
         msg = deserialize(data, JOINT_STATE)
         st = msg.header.stamp
-        return st.sec * 1_000_000_000 + st.nanosec, list(msg.name), list(msg.position), list(msg.velocity)
+        stamp = st.sec * 1_000_000_000 + st.nanosec
+        return stamp, list(msg.name), list(msg.position), list(msg.velocity), list(msg.effort)
 
     def decode_many(self, raws: Sequence[bytes | memoryview]) -> tuple[np.ndarray, np.ndarray] | None:
         """(stamps in s, positions as an ``(n, len(names))`` array) of many serialized

@@ -74,6 +74,7 @@ def controller_runtime(cfg: ControllerConfig) -> ControllerRuntime:
         cfg.measurement_timeout,
         lockstep=cfg.lockstep,
         velocities_from_message=cfg.velocity_source == "message",
+        applied_from_effort=cfg.applied_from_effort,
         timer_trigger=cfg.trigger == "timer",
         joint_names=tuple(cfg.joint_names),
     )

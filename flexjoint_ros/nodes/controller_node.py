@@ -50,7 +50,7 @@ class ControllerNode(entry.LoopNode):
         # A short queue (topics.MEASUREMENT_DEPTH): a second publisher's messages do not push the plant's out
         queue = QoSProfile(depth=topics.MEASUREMENT_DEPTH, reliability=qos.reliability, durability=qos.durability)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, queue, raw=True)
-        self._codec = JointStateCodec(cfg.joint_names)
+        self._codec = JointStateCodec(cfg.joint_names, effort=True)  # the plant's shape (its applied voltage)
         self.source = topics.SingleSource(self, "joint_states", cfg.sample_time, exclusive=cfg.exclusive_command)
         topics.watch_plant_hold(self, self.rt.on_plant_hold)  # 0 V held against the commands: frozen
         ref_qos = topics.control_qos("best_effort")  # matches a publisher of either reliability (a script)
@@ -89,13 +89,14 @@ class ControllerNode(entry.LoopNode):
             return  # the loop is over: what was still queued is not a step (entry.run_nodes)
         if self._cpu0 is None:
             self._cpu0 = (time.process_time(), time.monotonic())
-        stamp, names, positions, velocities = self._codec.decode(data)  # from the bytes (io/cdr.py)
+        stamp, names, positions, velocities, efforts = self._codec.decode(data)  # from the bytes (io/cdr.py)
         parsed = self.rt.accept(names, positions, velocities)  # a bad message: counted, and not a plant
         if parsed is not None and self.source.arrived(time.monotonic(), stamp):  # two plants: re-init after
             self.rt.stale = True
             self.pub_u.publish(encode_float64(0.0))
             return
-        out = parsed and self.rt.on_measurement(stamp, names, positions, velocities, time.time(), parsed=parsed)
+        now, rt = time.time(), self.rt
+        out = parsed and rt.on_measurement(stamp, names, positions, velocities, now, parsed=parsed, efforts=efforts)
         if out is not None:
             self._publish(out)
         elif (n := sum(self.rt.rejected.values())) != self._rejected:

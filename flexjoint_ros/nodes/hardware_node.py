@@ -58,7 +58,7 @@ class HardwareNode(entry.LoopNode):
         self.start = topics.latched_trigger(self, "plant/start", already=not cfg.wait_for_start)
         exclusive = cfg.exclusive_command  # judged as the plant judges it: more commands than samples is two
         self.source = topics.SingleSource(self, "motor_voltage", cfg.sample_time, exclusive=exclusive, answers=True)
-        self._codec = JointStateCodec(cfg.joint_names)
+        self._codec = JointStateCodec(cfg.joint_names, effort=True)  # the servo's: the voltage held
         self._prev: HardwareSample | None = None
         self._close_errors: list[str] = []
         self._next_diag, self.stop_requested = time.monotonic(), False
@@ -123,7 +123,7 @@ class HardwareNode(entry.LoopNode):
 
     def _publish(self, s: HardwareSample) -> None:
         self.source.published(s.stamp_ns)  # a command that answers it is the controller's (runtime/senders.py)
-        self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions))
+        self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions, (s.applied, 0.0)))
         if self.cfg.publish_true_state:
             prev, ts = self._prev, self.cfg.sample_time
             dt = ts if prev is None else (s.index - prev.index) * ts

@@ -1,9 +1,9 @@
 """``plant``: the simulated Quanser rotary flexible joint with its encoders.
 
-Publishes ``joint_states`` (``servo`` = theta, ``arm`` = alpha, quantised like
-the encoders), ``plant/state`` (true state and applied voltage, batched rows)
-and its status on ``/diagnostics`` (1 Hz); takes ``motor_voltage`` (V). The loop
--- deadlines, sub-steps, watchdog, accounting -- is :class:`PlantRuntime`.
+Publishes ``joint_states`` (``servo`` = theta, ``arm`` = alpha, quantised like the encoders;
+the servo's effort is the voltage applied over the sample, V), ``plant/state`` (true state and
+applied voltage, batched rows) and its status on ``/diagnostics`` (1 Hz); takes ``motor_voltage``
+(V). The loop -- deadlines, sub-steps, watchdog, accounting -- is :class:`PlantRuntime`.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ class PlantNode(entry.LoopNode):
         self.start = topics.latched_trigger(self, "plant/start", already=not cfg.wait_for_start)
         exclusive = cfg.exclusive_command
         self.source = topics.SingleSource(self, "motor_voltage", cfg.sample_time, exclusive=exclusive, answers=True)
-        self._joint, self._codec = JointState(name=list(cfg.joint_names)), JointStateCodec(cfg.joint_names)
+        self._joint, self._codec = JointState(name=list(cfg.joint_names)), JointStateCodec(cfg.joint_names, effort=True)
         self._next_check = self._next_diag = time.monotonic()
         self._watchdog, self._missing, self._done_logged, self._held = entry.Edge(self), entry.Edge(self), False, False
         self._cpu0: tuple[float, float] | None = None  # (CPU, wall) when the loop started
@@ -125,10 +125,10 @@ class PlantNode(entry.LoopNode):
         if self.cfg.publish_velocities:
             j = self._joint
             j.header.stamp.sec, j.header.stamp.nanosec = divmod(s.stamp_ns, 1_000_000_000)
-            j.position, j.velocity = list(s.positions), [s.state[2], s.state[3]]
+            j.position, j.velocity, j.effort = list(s.positions), [s.state[2], s.state[3]], [s.applied, 0.0]
             self.pub_joint.publish(j)
         else:  # serialized from a template: cheaper than rclpy's conversion (io/cdr.py)
-            self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions))
+            self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions, (s.applied, 0.0)))
         if self.cfg.publish_true_state:
             self.state.add((s.stamp_ns * 1e-9, s.t, *s.state, s.applied))
 

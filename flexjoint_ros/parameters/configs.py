@@ -309,6 +309,7 @@ class ControllerConfig:
     command_amplitude: float
     command_period: float
     velocity_source: str
+    applied_from_effort: bool
     observer_disturbance_rate: float
     filter_cutoffs_hz: list[float]
     filter_damping: float

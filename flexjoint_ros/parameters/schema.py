@@ -331,6 +331,14 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         "voltage sent, predicting each sample to when its command lands (free-running: from its stamp's age)",
     ),
     _p(
+        "applied_from_effort",
+        True,
+        "free-running: the servo's effort in joint_states is the voltage the plant applied (the package's "
+        "plant and hardware nodes say it): until it reports one other than 0 V after a start or a "
+        "re-initialisation, none of the commands has reached the motor, and the law starts afresh at each "
+        "sample; false for a plant whose effort means something else",
+    ),
+    _p(
         "observer_disturbance_rate",
         10.0,
         "velocity_source 'observer': the input disturbance's random-walk intensity, V/sqrt(s) (larger: a faster, "

@@ -179,6 +179,24 @@ class ControllerRuntime:
     _full_limit: float | None = None
     #: the wall time of the call being handled (the observer's clock: _observer_times)
     _now: float = 0.0
+    #: Free-running: the voltage the plant says it applied over the sample that led to the newest
+    #: one (its joint_states' effort of the first joint), None where the message says none.
+    _report: float | None = None
+    #: Free-running: take the first joint's effort in joint_states for the voltage the plant applied
+    #: (parameter applied_from_effort: the package's plant and hardware nodes say it there).
+    applied_from_effort: bool = True
+    #: Free-running: the plant has reported a voltage other than 0 V since the last (re)start. Until
+    #: then it has applied none of the commands (a plant holds exactly 0 V without them): a new plant
+    #: whose reader the controller's writer has not matched yet, for 0.1-0.8 s after a restart by
+    #: hand. Meanwhile the law starts afresh at each sample, from the joint's state, as it was last
+    #: (re)started (at the start: the model from the joint; after a gap: the recovery, the ramp from
+    #: 0 V), and the observer forgets the commands it was sent: else the UDE takes the missing commands
+    #: for a disturbance and the first ones to come through are at the limit (176-395 samples, in 1
+    #: hand-started restart in 5).
+    _confirmed: bool = False
+    unconfirmed_steps: int = 0
+    #: how the law was last (re)started: ``reset``'s keep_estimate and recover, repeated while unconfirmed
+    _restart: tuple[bool, float | None] = (False, None)
 
     def __post_init__(self) -> None:
         # the last estimates (a hold rewinds to the oldest) and |u| (a release's cap), bounded
@@ -294,6 +312,25 @@ class ControllerRuntime:
                 return None
         return pos, vel
 
+    def _applied_report(self, names: Sequence[str], efforts: Sequence[float]) -> float | None:
+        """The voltage the plant says it applied (the first joint's effort), or None: lockstep (the
+        plant steps on each command: it always applied it), no efforts, or not a finite number."""
+        if self.lockstep or not self.applied_from_effort or len(efforts) != len(names) or not efforts:
+            return None
+        first = 0 if tuple(names) == self.joint_names else list(names).index(self.joint_names[0])
+        v = float(efforts[first])
+        return v if math.isfinite(v) else None
+
+    def _acting(self) -> float | None:
+        """The voltage to take for the one acting over the next sample, where it is not the command:
+        what the plant reports, until it has applied one of the commands since the (re)start."""
+        if self._report is None or self._confirmed:
+            return None
+        if self._report != 0.0:
+            self._confirmed = True
+            return None
+        return self._report
+
     def _time_base_ok(self, stamp: int, now: float) -> bool:
         """Free-running: is ``stamp`` where the sample clock should be at ``now``?"""
         if self.lockstep or self._offset is None:
@@ -353,8 +390,13 @@ class ControllerRuntime:
         now: float,
         *,
         parsed: tuple[np.ndarray, np.ndarray | None] | None = None,
+        efforts: Sequence[float] = (),
     ) -> ControlOutput | None:
-        """A measurement; ``parsed``: what :meth:`accept` made of it already (not parsed again)."""
+        """A measurement; ``parsed``: what :meth:`accept` made of it already (not parsed again).
+
+        ``efforts``: the message's; the first joint's is the voltage the plant applied over the
+        sample that led to this one (the package's plant and hardware nodes say it). A message
+        without them (another plant) leaves the law to take its own commands as applied."""
         self._now = now
         if parsed is None:
             parsed = self._parse(names, positions, velocities)
@@ -372,6 +414,7 @@ class ControllerRuntime:
             )
             return None
         pos, vel = parsed
+        self._report = self._applied_report(names, efforts)
         previous, last = self._last_stamp, self._latest
         self._last_stamp = stamp_ns
         self._last_good = now
@@ -495,6 +538,7 @@ class ControllerRuntime:
     def _initialise(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> None:
         """At the start (the plant at rest): at once. After a gap: through a warm-up."""
         self._reset_estimate(pos, stamp)
+        self._confirmed = False  # a new plant, or one that held 0 V meanwhile, has applied nothing yet
         if self.started:
             self.reinitialisations += 1
             self._warming = self.warmup_samples if vel is None else 0
@@ -502,6 +546,7 @@ class ControllerRuntime:
             self._t0_ns = stamp
         if not self._warming:
             self.controller.reset(self._estimate(pos, np.zeros(2) if vel is None else vel, stamp))
+            self._restart = (False, None)
         self.started, self.stale = True, False
 
     def _warm_up(self, pos: np.ndarray, vel: np.ndarray | None) -> ControlOutput:
@@ -522,6 +567,7 @@ class ControllerRuntime:
                 recover = None
                 self.rest_starts += 1
             self.controller.reset(z, keep_estimate=not fresh, recover=recover)
+            self._restart = (not fresh, recover)
             limited = self._full_limit is not None or self.controller.voltage_limit is not None
             if self.release_slew > 0 and limited and (recover is not None or fresh):  # the limit ramps from 0 V
                 if self._full_limit is None:
@@ -583,6 +629,9 @@ class ControllerRuntime:
     def _step(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> ControlOutput:
         if self.plant_holding:
             return self._sent(ControlOutput(0.0, []))  # the timer triggers: frozen as on a measurement
+        acting = self._acting()
+        if acting is not None and isinstance(self.estimator, KalmanObserver):
+            self.estimator.held(acting)  # what it was sent did not act: not predicted over
         z = self._estimate(pos, vel, stamp)
         u_m = self._u_m(stamp)
         if self._next_law is not None:
@@ -599,6 +648,13 @@ class ControllerRuntime:
             self.controller.voltage_limit = self._ramp
             if self._ramp >= full:  # the ramp is over: the amplifier's limit from the next step on
                 self._ramp = None
+        if acting is not None:
+            self.unconfirmed_steps += 1
+            if isinstance(self.controller, UdeSlidingModeController):
+                keep, recover = self._restart  # nothing it commanded has acted: its first step, again
+                self.controller.reset(z, keep_estimate=keep, recover=None if recover is None else float(u_m))
+                if self._ramp is not None:
+                    self._ramp = 0.0
         out: ControlStep = self.controller.step(z, u_m)
         if self._ramp is None and self._full_limit is not None:
             self.controller.voltage_limit, self._full_limit = self._full_limit, None
@@ -709,4 +765,5 @@ class ControllerRuntime:
             "soft_releases": self.soft_releases,
             "rest_starts": self.rest_starts,
             "held_samples": self.held_samples,
+            "unconfirmed_steps": self.unconfirmed_steps,
         }

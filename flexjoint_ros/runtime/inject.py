@@ -69,6 +69,7 @@ def run_with_fault(
     period: int = 0,
     restart_at: int | None = None,
     restarted: Callable[[], PlantRuntime] | None = None,
+    deaf: int = 0,
     delay: float = 3e-4,
     t0: float = 1000.0,
 ) -> FaultRun:
@@ -87,8 +88,11 @@ def run_with_fault(
     ``/diagnostics``, or when it runs again if it is stopped then.
 
     At sample ``restart_at`` the plant is replaced by ``restarted()``, started on its own
-    sample clock on the same wall clock (a plant restarted), whatever the fault. The
-    controller answers each sample ``delay`` seconds after its tick.
+    sample clock on the same wall clock (a plant restarted), whatever the fault; the commands
+    do not reach the new plant for its first ``deaf`` samples (discovery has matched its reader
+    to the controller's writer, not yet the writer to it). The controller answers each sample
+    ``delay`` seconds after its tick, and is told the voltage each one applied (its effort, as
+    the plant node says it).
     """
     if fault not in FAULTS:
         msg = f"fault={fault!r} is not one of {list(FAULTS)}"
@@ -99,6 +103,7 @@ def run_with_fault(
     queue: list[PlantSample] = []
     status: list[tuple[int, bool]] = []  # told: (sample it reaches the controller at, holding)
     said = False
+    deaf_until = 0
     rows: list[list[float]] = []
     row_samples: list[int] = []
     tip, e_hat, u = np.full(steps - 1, math.nan), np.full(steps - 1, math.nan), np.full(steps - 1, math.nan)
@@ -114,6 +119,7 @@ def run_with_fault(
             assert restarted is not None
             plant = restarted()
             plant.start(now - 5e-6, round((now - 5e-6) * 1e9))
+            deaf_until = i + deaf
             s = None
         else:
             s = None if fault == "plant" and stopped else plant.tick(now)
@@ -121,16 +127,18 @@ def run_with_fault(
             queue.append(s)
         if not (fault in ("controller", "starve") and stopped):
             for s in queue:
-                out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now + delay)
+                applied = (s.applied, 0.0)
+                out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now + delay, efforts=applied)
                 if out is not None:
-                    plant.on_command(out.u, now + delay)
+                    if i >= deaf_until:
+                        plant.on_command(out.u, now + delay)
                     u[i - 1] = out.u
                     if out.internals:  # (a warm-up after a gap commands 0 V and has none)
                         e_hat[i - 1] = out.internals[_E_HAT]
                         rows.append(out.internals)
                         row_samples.append(i)
             queue.clear()
-            if (stop := controller.tick(now + delay)) is not None:
+            if (stop := controller.tick(now + delay)) is not None and i >= deaf_until:
                 plant.on_command(stop.u, now + delay)
         if told:
             if plant.holding != said:
@@ -196,7 +204,7 @@ def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int,
             to_ctrl.append((at, s))
         while to_ctrl and to_ctrl[0][0] <= now:
             _, s = to_ctrl.pop(0)
-            out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now)
+            out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now, efforts=(s.applied, 0.0))
             if out is not None:
                 to_plant.append((max(now + latency("commands"), to_plant[-1][0] if to_plant else 0.0), out.u))
                 u[s.index - 1] = out.u
