@@ -10,8 +10,11 @@ benchmark's choosing, beside one busy process (``python3 -c "while True: pass"``
 ``--no-busy``. Two seconds after the plant starts stepping, a second process publishes 3 s of bad
 ``sensor_msgs/JointState`` at 1 kHz, stamped on the wall clock as a plant's: a NaN angle, the wrong
 joint names, or one joint only. Beside each, in the same minutes, a clean run with no second
-publisher. From each run's summary: the messages the second process sent, the controller's
-rejections under the kind's reason (its reader keeps the newest message only, so one overtaken
+publisher. The second publisher keeps 1000 messages for a slow reader, as the package's own
+loop topics do: with ROS's usual 10, a reliable writer drops its oldest unacknowledged message
+once ten are outstanding, and what a loaded controller never got from it could not be counted.
+From each run's summary: the messages the second process sent, the controller's rejections under
+the kind's reason (a message overtaken in the controller's queue, topics.MEASUREMENT_DEPTH deep,
 before it was taken is neither stepped on nor rejected), holds and re-initialisations, the RMS
 tracking error and the tip past the set-point against the clean run's, and the samples on time.
 First, in this process, what one bad message costs the controller's callback, beside one call of
@@ -44,7 +47,7 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 ctx = Context(); rclpy.init(context=ctx)
 node = rclpy.create_node("forger", context=ctx)
-pub = node.create_publisher(JointState, "joint_states", 10)
+pub = node.create_publisher(JointState, "joint_states", 1000)  # (its own history drops none: see the doc)
 msg = JointState(**json.loads(sys.argv[1]))  # (json reads NaN back)
 ex = SingleThreadedExecutor(context=ctx)
 ex.add_node(node)
