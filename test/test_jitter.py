@@ -47,12 +47,30 @@ def at_limit(u: np.ndarray) -> int:
 def test_the_observer_holds_a_4_ms_round_trip_that_makes_the_filtered_loop_run_away():
     jitter = Jitter(seed=0, fraction=0.0, base=2e-3)  # every message 2 ms late, both ways
     plant, c = shipped("filter")
+    c.detune_age = 0.0  # the paper's gains whatever the delay
     filt = run_jittered(plant, c, STEPS, jitter)
     assert past_set_point(filt.tip) > 100 and at_limit(filt.u) > 500  # the runaway the observer removes
     plant, c = shipped("observer")
     obs = run_jittered(plant, c, STEPS, jitter)
     assert past_set_point(obs.tip) <= 20
     assert at_limit(obs.u) == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("base", [2e-3, 4e-3])
+def test_the_filtered_loop_detuned_by_its_samples_age_holds_a_round_trip_that_ran_it_away(base):
+    """Every message ``base`` late each way: with the paper's gains the filtered loop ran away
+    (601 and 818 % past the set-point); its samples' typical age slows the UDE and the surface
+    down, as a starved loop's, and it stays within 20 % of the step, never at the limit."""
+    plant, c = shipped("filter")
+    run = run_jittered(plant, c, STEPS, Jitter(seed=0, fraction=0.0, base=base))
+    assert c.detune_episodes == 1 and c.diagnostics()["detune_level"] == (2 if base < 3e-3 else 3)
+    assert past_set_point(run.tip) <= 20
+    assert at_limit(run.u) == 0
+    # and a quiet loop keeps the paper's gains
+    plant, c = shipped("filter")
+    run_jittered(plant, c, STEPS, Jitter(seed=0, fraction=0.0))
+    assert c.detune_episodes == 0 and c.controller.gains == c.controller.gains.__class__(5.0, 0.01, 1e-3)
 
 
 @pytest.mark.slow

@@ -66,6 +66,9 @@ REASONS = (
 #: this host's wall clock (a local delivery takes well under a millisecond).
 SHARED_CLOCK_SKEW = 0.005
 
+#: the samples' ages a typical one is the median of (detune_age)
+AGES_KEPT = 64
+
 
 def _finite(values: Sequence[float], idx: Sequence[int]) -> np.ndarray | None:
     """``values`` at ``idx`` as an array, or None where one of them is not finite."""
@@ -141,6 +144,21 @@ class ControllerRuntime:
     starved_k_factor: float = 2.0
     starved_release: float = 1.0
     starved_episodes: int = 0
+    #: Free-running: samples this late (s; their typical age, the median of the last 64, the way
+    #: back to the amplifier taken to be as long) detune the law as a starved loop is, and further
+    #: as they come later: the time constant times ``starved_tau_factor`` to the power n for the
+    #: least n with age <= detune_age * 2**(n-1), at most three. On the shipped 1 kHz loop a round trip
+    #: of 2 x 2 ms made the filtered loop run away (601 % past the set-point, 1741 samples at the
+    #: limit; runtime/inject.run_jittered), tau doubled held to 2 x 3 ms, times four to 2 x 4 ms
+    #: and times eight to 2 x 6 ms. A typical age below ``detune_age``, the shipped loop's own, keeps
+    #: the paper's gains; detuned, until the age has been below 0.7 of it for ``starved_release`` s.
+    #: 0: never.
+    detune_age: float = 1e-3
+    detune_episodes: int = 0
+    _ages: deque[float] = field(init=False)
+    _typical_age: float = 0.0
+    #: the power of starved_tau_factor the gains are slowed by now (0: as set)
+    _level: int = 0
     _backlog: bool = False
     _nominal: Gains | None = None  # the gains as set, while starved
     _last_late: float | None = None  # when the last backlog's samples came
@@ -201,6 +219,7 @@ class ControllerRuntime:
     def __post_init__(self) -> None:
         # the last estimates (a hold rewinds to the oldest) and |u| (a release's cap), bounded
         self._estimates = deque(maxlen=self.hold_lookback)
+        self._ages = deque(maxlen=AGES_KEPT)
 
     # ------------------------------------------------------------------ inputs
 
@@ -445,10 +464,11 @@ class ControllerRuntime:
                 self._take_late(pos, vel, now)
                 return None
             self._backlog = False  # on time: the next late sample starts another backlog
+            self._watch_age(now - stamp_ns * 1e-9 - self._clock_skew(), now)
             if self._nominal is not None and now >= self._starved_until:
                 if isinstance(self.controller, UdeSlidingModeController):  # (a law switched meanwhile: no UDE)
                     self.controller.set_gains(self._nominal)  # bumplessly back to the gains as set
-                self._nominal = None
+                self._nominal, self._level = None, 0
         if self.timer_trigger:
             if not self.lockstep:
                 return None  # the wall-clock timer steps on it (tick)
@@ -499,7 +519,7 @@ class ControllerRuntime:
         if not isinstance(law, UdeSlidingModeController):
             return
         if again and self._nominal is None and isinstance(law.gains, Gains):
-            self._nominal, self.starved_episodes = law.gains, self.starved_episodes + 1
+            self._nominal, self.starved_episodes, self._level = law.gains, self.starved_episodes + 1, 1
             law.set_gains(self._starved(law.gains))
         if self._nominal is not None:
             self._starved_until = now + self.starved_release
@@ -508,7 +528,32 @@ class ControllerRuntime:
     def _starved(self, gains: Gains) -> Gains:
         """The gains while starved (k at most half of 1/Ts, well inside what Gains accepts)."""
         k = min(gains.k * self.starved_k_factor, 0.5 / self.sample_time)
-        return dataclasses.replace(gains, k=k, tau=gains.tau * self.starved_tau_factor)
+        return dataclasses.replace(gains, k=k, tau=gains.tau * self.starved_tau_factor ** max(self._level, 1))
+
+    def _watch_age(self, age: float, now: float) -> None:
+        """Detune the law while the samples come late (``detune_age``), from their typical age. Not
+        with the observer: it predicts each sample to when its command lands (detuned as well, it went
+        30 % past the set-point at 2 x 4 ms against 21 %)."""
+        if isinstance(self.estimator, KalmanObserver):
+            return
+        ages = self._ages
+        ages.append(age)
+        if len(ages) < AGES_KEPT or self.steps % 16 or self.detune_age <= 0:  # (a median each 16 steps)
+            return
+        self._typical_age = typical = float(np.median(ages))
+        if typical > 0.7 * self.detune_age and self._nominal is not None:
+            self._starved_until = max(self._starved_until, now + self.starved_release)
+        want = 0
+        while want < 3 and typical > self.detune_age * 2.0**want:
+            want += 1
+        law = self.controller
+        if want <= self._level or not isinstance(law, UdeSlidingModeController) or not isinstance(law.gains, Gains):
+            return
+        if self._nominal is None:
+            self._nominal, self.detune_episodes = law.gains, self.detune_episodes + 1
+        self._level = want
+        self._starved_until = max(self._starved_until, now + self.starved_release)
+        law.set_gains(self._starved(self._nominal))
 
     def _catch_up(self, pos0: np.ndarray, pos1: np.ndarray, stamp0: int, stamp1: int) -> bool:
         """Advance over samples that never arrived, so that the estimator and the
@@ -587,8 +632,13 @@ class ControllerRuntime:
         t = (stamp - self._t0_ns) * 1e-9
         if self.lockstep or self._offset is None:
             return t, t
-        skew = self._offset if abs(self._offset) > SHARED_CLOCK_SKEW else 0.0
-        return t, self._now - skew - self._t0_ns * 1e-9
+        return t, self._now - self._clock_skew() - self._t0_ns * 1e-9
+
+    def _clock_skew(self) -> float:
+        """The plant's clock behind this host's, s: 0 on a shared wall clock (the nodes stamp with
+        it), else the least-delayed delivery's offset (another host, a board's own clock)."""
+        off = self._offset
+        return off if off is not None and abs(off) > SHARED_CLOCK_SKEW else 0.0
 
     def _at_rest(self, z: np.ndarray) -> bool:
         """The joint still (its estimated velocities within ``rest_speed``) and the law a sliding mode."""
@@ -754,6 +804,9 @@ class ControllerRuntime:
             "backlog_samples": self.backlog_samples,
             "starved_episodes": self.starved_episodes,
             "starved": self._nominal is not None,
+            "detune_episodes": self.detune_episodes,
+            "detune_level": self._level,
+            "typical_age_ms": round(self._typical_age * 1e3, 3),
             "starved_tau_factor": self.starved_tau_factor,
             "starved_k_factor": self.starved_k_factor,
             "starved_release_s": self.starved_release,
