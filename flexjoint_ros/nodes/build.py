@@ -75,6 +75,7 @@ def controller_runtime(cfg: ControllerConfig) -> ControllerRuntime:
         lockstep=cfg.lockstep,
         velocities_from_message=cfg.velocity_source == "message",
         applied_from_effort=cfg.applied_from_effort,
+        detune_age=cfg.detune_age,
         timer_trigger=cfg.trigger == "timer",
         joint_names=tuple(cfg.joint_names),
     )

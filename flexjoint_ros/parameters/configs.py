@@ -310,6 +310,7 @@ class ControllerConfig:
     command_period: float
     velocity_source: str
     applied_from_effort: bool
+    detune_age: float
     observer_disturbance_rate: float
     filter_cutoffs_hz: list[float]
     filter_damping: float

@@ -53,6 +53,7 @@ UNITS: dict[str, str] = {
     "observer_disturbance_rate": "V/sqrt(s)",
     "filter_cutoffs_hz": "Hz",
     "measurement_timeout": "s",
+    "detune_age": "s",
     "chunk_size": "bytes",
     "flush_period": "s",
     "fake_disturbance": "V",
@@ -337,6 +338,14 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         "plant and hardware nodes say it): until it reports one other than 0 V after a start or a "
         "re-initialisation, none of the commands has reached the motor, and the law starts afresh at each "
         "sample; false for a plant whose effort means something else",
+    ),
+    _p(
+        "detune_age",
+        0.001,
+        "free-running, velocity_source 'filter': samples whose typical age (the median of the last 64) is past "
+        "this detune the law, tau doubled per doubling of the age (at most 8 times) and k doubled, until it has "
+        "been below 0.7 of it for 1 s: a round trip of 2 x 2 ms ran the paper's gains away; 0: never",
+        range=(0.0, 1.0),
     ),
     _p(
         "observer_disturbance_rate",
