@@ -17,8 +17,9 @@ and the chatter bands: the standard deviation of u's sample-to-sample change and
 **Real runs** (``--real N``): ``flexjoint run --free-running [--separate] --duration 6 --no-plots``
 with ``velocity_source`` filter and observer, alternated, each beside one busy process
 (``python3 -c "while True: pass"``) started before it and killed after. Per run, from its summary: the
-tip past the set-point (% of the step), the time at the limit, max |u| commanded and asked, and the
-samples on time (the load it ran beside).
+tip past the set-point (% of the step), the time at the limit, max |u| commanded and asked, the
+samples on time (the load it ran beside), and from the controller's last status its detune episodes
+(``detune_age``) and the samples' typical age then.
 """
 
 from __future__ import annotations
@@ -91,7 +92,7 @@ def real(runs: int, busy: int = 1) -> None:
     print(f"\nreal runs beside {beside}: flexjoint run --free-running [--separate] --duration 6 ({runs} each)")
     print(
         f"{'mode':>10} {'source':>9} {'run':>4} {'past %':>7} {'@lim s':>7} {'max|u|':>7} {'asked':>7} {'on time %':>9}"
-        f" {'RMS rad':>8}"
+        f" {'RMS rad':>8} {'detuned':>7} {'age ms':>6}"
     )
     tally: dict[tuple[str, str], list[tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -115,10 +116,12 @@ def real(runs: int, busy: int = 1) -> None:
                     on_time = s["real_time"].get("on_time_fraction")
                     past, rms = 100 * s["tip_past_set_point_fraction"], s["rms_tracking_error"]
                     tally.setdefault((mode, source), []).append((past, rms))
+                    c = s.get("controller", {})  # its last status: detune episodes, the samples' typical age
                     print(
                         f"{mode:>10} {source:>9} {i:4d} {past:7.1f} "
                         f"{s['time_at_voltage_limit_s']:7.3f} {s['max_abs_voltage']:7.2f} {s['max_abs_demand']:7.2f} "
-                        f"{100 * on_time if on_time is not None else float('nan'):9.1f} {rms:8.5f}",
+                        f"{100 * on_time if on_time is not None else float('nan'):9.1f} {rms:8.5f} "
+                        f"{c.get('detune_episodes', '?'):>7} {c.get('typical_age_ms', float('nan')):6.2f}",
                         flush=True,
                     )
     for (mode, source), rows in tally.items():

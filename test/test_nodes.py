@@ -283,6 +283,27 @@ def test_the_plant_starts_stepping_for_a_controller_its_reader_is_matched_with_n
         assert spin_until(ex, lambda: plant.rt.started, 5.0) and matched.get_subscription_count() == 1
 
 
+def test_a_free_running_plants_stamps_are_never_ahead_of_the_wall_clock_they_are_read_on():
+    """Free-running, a sample is stamped with the wall time of its deadline: received, it is never
+    younger than 0. The controller's delay measurements (detune_age, the observer's round trip) read
+    it so; before, the start's log line came between the two clocks' readings, every stamp 0.2-0.7 ms
+    ahead, and the typical age came out negative."""
+    from sensor_msgs.msg import JointState
+
+    with ros_context() as (ctx, ex):
+        plant = PlantNode(context=ctx, parameter_overrides=[Parameter("lockstep", value=False)])
+        probe = plant.__class__.__mro__[1]("probe", context=ctx)
+        ages: list[float] = []
+        probe.create_subscription(JointState, "joint_states", lambda m: ages.append(
+            time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)), 1000)  # fmt: skip
+        pub = probe.create_publisher(Float64, "motor_voltage", 50)
+        for n in (plant, probe):
+            ex.add_node(n)
+        assert spin_until(ex, lambda: len(ages) >= 500, 10.0)
+        assert pub.get_subscription_count() == 1
+    assert min(ages) >= -20e-6, min(ages)  # (the two clocks' readings a few microseconds apart)
+
+
 def test_the_plant_reports_its_status_and_counters_on_diagnostics():
     with ros_context() as (ctx, ex):
         plant, pub, _ = _plant_alone(ctx, ex)

@@ -87,10 +87,11 @@ class PlantNode(entry.LoopNode):
         now = time.monotonic()
         if not self.rt.started and now >= self._next_check:
             self._next_check = now + 0.02
-            if self._ready():
-                self.get_logger().info("controller found: starting")
+            if self._ready():  # the sample clock's two ends read together: the log line took 0.7 ms
+                now, wall_ns = time.monotonic(), time.time_ns()  # (stamps ahead of time by it, before)
                 self._cpu0 = (time.process_time(), now)
-                self._publish(self.rt.start(now, 0 if self.cfg.lockstep else time.time_ns()))
+                self._publish(self.rt.start(now, 0 if self.cfg.lockstep else wall_ns))
+                self.get_logger().info("controller found: starting")
         if self.rt.started:
             self.rt.exclusive_hold = self.source.check(now, samples=self.rt.counters.published)
             self._publish(self.rt.tick(now))
