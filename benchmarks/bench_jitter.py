@@ -10,7 +10,8 @@ prints figures, asserts nothing.
 **Harness** (``runtime/inject.run_jittered``, the shipped configuration free-running, seeded): every
 message delayed ``base`` each way, and a ``fraction`` of them late by 2-10 ms more (the ones behind
 come bunched); or the plant's own ticks late by 2-10 ms at a tenth of its samples (it skips the
-samples between, and the controller catches up over them). Per case and velocity source: the tip's
+samples between, and the controller catches up over them). Per case, for the filter as shipped, the
+filter with ``detune_age`` 0 (the paper's gains whatever the samples' age) and the observer: the tip's
 largest excursion past the set-point (% of the 0.7 rad step), samples at the +/-10 V limit, max |u|,
 and the chatter bands: the standard deviation of u's sample-to-sample change and of sigma/b4.
 
@@ -60,12 +61,17 @@ CASES = (
 )
 
 
-def _harness(args: tuple[str, Jitter]) -> str:
-    source, jitter = args
+#: the harness's columns: (velocity_source, detune_age or None for the shipped one)
+COLUMNS = (("filter", None), ("filter", 0.0), ("observer", None))
+
+
+def _harness(args: tuple[tuple[str, float | None], Jitter]) -> str:
+    (source, detune), jitter = args
     loaded = load_params_file(CONFIG)
     plant = plant_runtime(replace(PlantConfig.from_params(loaded["plant"]), lockstep=False))
     cfg = ControllerConfig.from_params(loaded["controller"])
-    c = controller_runtime(replace(cfg, lockstep=False, command_period=10.0, velocity_source=source))
+    cfg = replace(cfg, lockstep=False, command_period=10.0, velocity_source=source)
+    c = controller_runtime(cfg if detune is None else replace(cfg, detune_age=detune))
     run = run_jittered(plant, c, STEPS, jitter)
     t = np.arange(1, STEPS) * 1e-3
     sp = np.where(t < 5.0, AMP, -AMP)
@@ -79,12 +85,14 @@ def _harness(args: tuple[str, Jitter]) -> str:
 def harness() -> None:
     print(f"harness: {STEPS / 1000:g} s free-running, the shipped set-point (edge at 5 s), runtime/inject.run_jittered")
     head = f"{'past %':>8} {'@lim':>6} {'max|u|':>6} {'du std':>7} {'sig/b4':>8}"
-    print(f"{'case':>28}   {'filter: ' + head:>48}   {'observer: ' + head:>50}")
-    jobs = [(s, j) for _, j in CASES for s in SOURCES]
+    titles = ("filter: ", "filter, detune_age 0: ", "observer: ")
+    print(f"{'case':>28}" + "".join(f"   {t + head:>{len(head) + 22}}" for t in titles))
+    jobs = [(col, j) for _, j in CASES for col in COLUMNS]
     with ProcessPoolExecutor(2) as ex:
         out = list(ex.map(_harness, jobs))
+    k = len(COLUMNS)
     for n, (name, _) in enumerate(CASES):
-        print(f"{name:>28}   {out[2 * n]:>48}   {out[2 * n + 1]:>50}")
+        print(f"{name:>28}" + "".join(f"   {o:>{len(head) + 22}}" for o in out[k * n : k * n + k]))
 
 
 def real(runs: int, busy: int = 1) -> None:
