@@ -58,6 +58,8 @@ CASES = (
     ("10 % late 2-10 ms, seed 2", Jitter(2, 0.1)),
     ("plant skips 10 %, seed 0", Jitter(0, 0.0, plant_fraction=0.1)),
     ("plant skips 10 %, seed 1", Jitter(1, 0.0, plant_fraction=0.1)),
+    ("plant skips 30 %, seed 0", Jitter(0, 0.0, plant_fraction=0.3)),
+    ("plant skips 30 %, seed 1", Jitter(1, 0.0, plant_fraction=0.3)),
 )
 
 

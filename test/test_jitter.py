@@ -103,6 +103,23 @@ def test_a_plant_that_skips_a_tenth_of_its_samples_leaves_the_observer_loop_on_i
     assert at_limit(run.u) == 0
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_plant_that_skips_most_of_its_samples_leaves_the_filtered_loop_detuned_on_its_set_point(seed):
+    """The plant's ticks late by 2-10 ms at 30 % of them: about 70 % of the samples never come. With
+    the paper's gains the filtered loop ran 367-417 % past the set-point; the share missing detunes it
+    (as a late loop is) and it stays within 20 % of the step, never at the limit."""
+    jitter = Jitter(seed=seed, fraction=0.0, plant_fraction=0.3)
+    plant, c = shipped("filter")
+    run = run_jittered(plant, c, STEPS, jitter)
+    assert c.missed > 3500 and c.detune_episodes >= 1
+    assert past_set_point(run.tip) <= 20
+    assert at_limit(run.u) == 0
+    plant, c = shipped("filter")
+    c.detune_age = 0.0
+    assert past_set_point(run_jittered(plant, c, STEPS, jitter).tip) > 100
+
+
 def test_a_jitter_on_an_unknown_channel_is_refused_by_name():
     from flexjoint_ros.errors import ParameterError
 

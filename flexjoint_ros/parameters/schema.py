@@ -344,7 +344,8 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
         0.001,
         "free-running, velocity_source 'filter': samples whose typical age (the median of the last 64) is past "
         "this detune the law, tau doubled per doubling of the age (at most 8 times) and k doubled, until it has "
-        "been below 0.7 of it for 1 s: a round trip of 2 x 2 ms ran the paper's gains away; 0: never",
+        "been below 0.7 of it for 1 s: a round trip of 2 x 2 ms ran the paper's gains away; so does more than "
+        "half of the samples never coming (a plant standing still); 0: never",
         range=(0.0, 1.0),
     ),
     _p(

@@ -152,11 +152,14 @@ class ControllerRuntime:
     #: limit; runtime/inject.run_jittered), tau doubled held to 2 x 3 ms, times four to 2 x 4 ms
     #: and times eight to 2 x 6 ms. A typical age below ``detune_age``, the shipped loop's own, keeps
     #: the paper's gains; detuned, until the age has been below 0.7 of it for ``starved_release`` s.
-    #: 0: never.
+    #: Most samples never coming detunes it too (the n-th level past 1 - 2**-(n+1) of them missing,
+    #: kept while more than 0.4 are: _watch_age). 0: never.
     detune_age: float = 1e-3
     detune_episodes: int = 0
     _ages: deque[float] = field(init=False)
+    _slots: deque[int] = field(init=False)
     _typical_age: float = 0.0
+    _missed_share: float = 0.0
     #: the power of starved_tau_factor the gains are slowed by now (0: as set)
     _level: int = 0
     _backlog: bool = False
@@ -220,6 +223,7 @@ class ControllerRuntime:
         # the last estimates (a hold rewinds to the oldest) and |u| (a release's cap), bounded
         self._estimates = deque(maxlen=self.hold_lookback)
         self._ages = deque(maxlen=AGES_KEPT)
+        self._slots = deque(maxlen=AGES_KEPT)
 
     # ------------------------------------------------------------------ inputs
 
@@ -464,7 +468,8 @@ class ControllerRuntime:
                 self._take_late(pos, vel, now)
                 return None
             self._backlog = False  # on time: the next late sample starts another backlog
-            self._watch_age(now - stamp_ns * 1e-9 - self._clock_skew(), now)
+            slots = 1 if previous is None else max(1, round((stamp_ns - previous) / (self.sample_time * 1e9)))
+            self._watch_age(now - stamp_ns * 1e-9 - self._clock_skew(), slots, now)
             if self._nominal is not None and now >= self._starved_until:
                 if isinstance(self.controller, UdeSlidingModeController):  # (a law switched meanwhile: no UDE)
                     self.controller.set_gains(self._nominal)  # bumplessly back to the gains as set
@@ -530,21 +535,28 @@ class ControllerRuntime:
         k = min(gains.k * self.starved_k_factor, 0.5 / self.sample_time)
         return dataclasses.replace(gains, k=k, tau=gains.tau * self.starved_tau_factor ** max(self._level, 1))
 
-    def _watch_age(self, age: float, now: float) -> None:
-        """Detune the law while the samples come late (``detune_age``), from their typical age. Not
-        with the observer: it predicts each sample to when its command lands (detuned as well, it went
-        30 % past the set-point at 2 x 4 ms against 21 %)."""
+    def _watch_age(self, age: float, slots: int, now: float) -> None:
+        """Detune the law while the samples come late (``detune_age``), from their typical age, or
+        while most never come: ``slots``, the sample periods since the last one taken. Not with the
+        observer: it predicts each sample to when its command lands (detuned as well, it went 30 %
+        past the set-point at 2 x 4 ms against 21 %)."""
         if isinstance(self.estimator, KalmanObserver):
             return
-        ages = self._ages
+        ages, gaps = self._ages, self._slots
         ages.append(age)
+        gaps.append(slots)
         if len(ages) < AGES_KEPT or self.steps % 16 or self.detune_age <= 0:  # (a median each 16 steps)
             return
         self._typical_age = typical = float(np.median(ages))
-        if typical > 0.7 * self.detune_age and self._nominal is not None:
+        # The share of the last samples' periods whose sample never came (a plant, or the whole composed
+        # loop, standing still: it skips them and the controller catches up). On the harness, with the
+        # plant's ticks 2-10 ms late, 69 % missing ran the paper's gains 417 % past the set-point, where
+        # tau doubled held at 5 %; 80 % needed it four times.
+        self._missed_share = missed = 1.0 - AGES_KEPT / sum(gaps)
+        if (typical > 0.7 * self.detune_age or missed > 0.4) and self._nominal is not None:
             self._starved_until = max(self._starved_until, now + self.starved_release)
         want = 0
-        while want < 3 and typical > self.detune_age * 2.0**want:
+        while want < 3 and (typical > self.detune_age * 2.0**want or missed > 1.0 - 0.5 ** (want + 1)):
             want += 1
         law = self.controller
         if want <= self._level or not isinstance(law, UdeSlidingModeController) or not isinstance(law.gains, Gains):
@@ -807,6 +819,7 @@ class ControllerRuntime:
             "detune_episodes": self.detune_episodes,
             "detune_level": self._level,
             "typical_age_ms": round(self._typical_age * 1e3, 3),
+            "missed_share": round(self._missed_share, 3),
             "starved_tau_factor": self.starved_tau_factor,
             "starved_k_factor": self.starved_k_factor,
             "starved_release_s": self.starved_release,
