@@ -54,13 +54,14 @@ CONTROL_QOS = QoSProfile(
 #: The controller's queue of joint_states. With one, as it was, each message of a second publisher
 #: (a NaN, wrongly named or one-joint JointState at 1 kHz) took the place of one of the plant's
 #: samples, which the controller then never saw: it caught up over half the samples, sent half the
-#: commands, and the loop went 114-366 % past the set-point (benchmarks/bench_badmsgs.py). With ten,
-#: a loaded controller (separate processes beside a busy one) lost 60-410 of such 3000 messages
-#: from its queue, uncounted, in 5 ms turns late; a hundred hold 50 ms of both streams, and lost
-#: 0-216 in the same hour (the most where the process stood still for longer). After a stall
-#: they are at most 0.1 s of history, which the runtime steps without a command (a backlog) or
-#: drops as stale, about 30 us each.
-MEASUREMENT_DEPTH = 100
+#: commands, and the loop went 114-366 % past the set-point (benchmarks/bench_badmsgs.py). Ten hold
+#: the plant's samples of a few late turns beside another's; after a stall they are at most ten
+#: samples of history, which the runtime steps without a command (a backlog) or drops as stale.
+#: A hundred lost fewer bad messages uncounted in a loaded hour (0-216 of 3000 against 60-410),
+#: but after each stall longer than measurement_timeout the controller then took up to 100 stale
+#: samples, which a loop catching up over the ones the queue dropped had never had to take: under a
+#: storm of parameter sets it accounted for fewer of the plant's samples than that test allows.
+MEASUREMENT_DEPTH = 10
 
 
 def control_qos(reliability: str = "reliable") -> QoSProfile:
