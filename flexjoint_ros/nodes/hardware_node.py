@@ -26,7 +26,7 @@ from flexjoint_ros.nodes import binding, build, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.parameters import HARDWARE_PARAMS, HardwareConfig
 from flexjoint_ros.runtime.hardware import HardwareSample, board_message
-from flexjoint_ros.runtime.plant import STATE_LABELS
+from flexjoint_ros.runtime.plant import STATE_LABELS, joint_efforts
 from flexjoint_ros.runtime.status import hardware_banner, hardware_status
 
 __all__ = ["HardwareNode", "main"]
@@ -123,7 +123,7 @@ class HardwareNode(entry.LoopNode):
 
     def _publish(self, s: HardwareSample) -> None:
         self.source.published(s.stamp_ns)  # a command that answers it is the controller's (runtime/senders.py)
-        self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions, (s.applied, 0.0)))
+        self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions, joint_efforts(s.applied)))
         if self.cfg.publish_true_state:
             prev, ts = self._prev, self.cfg.sample_time
             dt = ts if prev is None else (s.index - prev.index) * ts

@@ -19,7 +19,7 @@ from flexjoint_ros.io.cdr import JointStateCodec, decode_float64, encode_clock
 from flexjoint_ros.nodes import binding, build, entry, topics
 from flexjoint_ros.nodes.diagnostics import DiagnosticsPublisher
 from flexjoint_ros.parameters import PLANT_PARAMS, PlantConfig
-from flexjoint_ros.runtime.plant import STATE_LABELS, PlantSample
+from flexjoint_ros.runtime.plant import STATE_LABELS, PlantSample, joint_efforts
 from flexjoint_ros.runtime.status import plant_banner, plant_status, plant_waiting_line
 
 
@@ -126,10 +126,10 @@ class PlantNode(entry.LoopNode):
         if self.cfg.publish_velocities:
             j = self._joint
             j.header.stamp.sec, j.header.stamp.nanosec = divmod(s.stamp_ns, 1_000_000_000)
-            j.position, j.velocity, j.effort = list(s.positions), [s.state[2], s.state[3]], [s.applied, 0.0]
+            j.position, j.velocity, j.effort = list(s.positions), [s.state[2], s.state[3]], joint_efforts(s.applied)
             self.pub_joint.publish(j)
         else:  # serialized from a template: cheaper than rclpy's conversion (io/cdr.py)
-            self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions, (s.applied, 0.0)))
+            self.pub_joint.publish(self._codec.encode(s.stamp_ns, s.positions, joint_efforts(s.applied)))
         if self.cfg.publish_true_state:
             self.state.add((s.stamp_ns * 1e-9, s.t, *s.state, s.applied))
 

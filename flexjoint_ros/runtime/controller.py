@@ -344,15 +344,14 @@ class ControllerRuntime:
         v = float(efforts[first])
         return v if math.isfinite(v) else None
 
-    def _acting(self) -> float | None:
-        """The voltage to take for the one acting over the next sample, where it is not the command:
-        what the plant reports, until it has applied one of the commands since the (re)start."""
+    def _nothing_applied(self) -> bool:
+        """The plant reports it has applied none of the commands since the (re)start: it holds 0 V."""
         if self._report is None or self._confirmed:
-            return None
+            return False
         if self._report != 0.0:
             self._confirmed = True
-            return None
-        return self._report
+            return False
+        return True
 
     def _time_base_ok(self, stamp: int, now: float) -> bool:
         """Free-running: is ``stamp`` where the sample clock should be at ``now``?"""
@@ -468,7 +467,7 @@ class ControllerRuntime:
                 self._take_late(pos, vel, now)
                 return None
             self._backlog = False  # on time: the next late sample starts another backlog
-            slots = 1 if previous is None else max(1, round((stamp_ns - previous) / (self.sample_time * 1e9)))
+            slots = 1 if previous is None else max(1, self._periods(previous, stamp_ns))
             self._watch_age(now - stamp_ns * 1e-9 - self._clock_skew(), slots, now)
             if self._nominal is not None and now >= self._starved_until:
                 if isinstance(self.controller, UdeSlidingModeController):  # (a law switched meanwhile: no UDE)
@@ -567,12 +566,19 @@ class ControllerRuntime:
         self._starved_until = max(self._starved_until, now + self.starved_release)
         law.set_gains(self._starved(self._nominal))
 
+    @property
+    def _ts_ns(self) -> int:
+        return round(self.sample_time * 1e9)
+
+    def _periods(self, stamp0: int, stamp1: int) -> int:
+        """Sample periods from the sample stamped ``stamp0`` to the one stamped ``stamp1`` (ns)."""
+        return round((stamp1 - stamp0) / self._ts_ns)
+
     def _catch_up(self, pos0: np.ndarray, pos1: np.ndarray, stamp0: int, stamp1: int) -> bool:
         """Advance over samples that never arrived, so that the estimator and the
         integrators stay in step with the plant's time: the missing positions are
         interpolated, their commands are not sent. False: the gap is too long."""
-        ts_ns = round(self.sample_time * 1e9)
-        missing = round((stamp1 - stamp0) / ts_ns) - 1
+        ts_ns, missing = self._ts_ns, self._periods(stamp0, stamp1) - 1
         if missing <= 0:
             return True
         if missing * self.sample_time > self.measurement_timeout:
@@ -691,9 +697,9 @@ class ControllerRuntime:
     def _step(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> ControlOutput:
         if self.plant_holding:
             return self._sent(ControlOutput(0.0, []))  # the timer triggers: frozen as on a measurement
-        acting = self._acting()
-        if acting is not None and isinstance(self.estimator, KalmanObserver):
-            self.estimator.held(acting)  # what it was sent did not act: not predicted over
+        unapplied = self._nothing_applied()
+        if unapplied and isinstance(self.estimator, KalmanObserver):
+            self.estimator.held(0.0)  # what it was sent did not act: not predicted over
         z = self._estimate(pos, vel, stamp)
         u_m = self._u_m(stamp)
         if self._next_law is not None:
@@ -710,7 +716,7 @@ class ControllerRuntime:
             self.controller.voltage_limit = self._ramp
             if self._ramp >= full:  # the ramp is over: the amplifier's limit from the next step on
                 self._ramp = None
-        if acting is not None:
+        if unapplied:
             self.unconfirmed_steps += 1
             if isinstance(self.controller, UdeSlidingModeController):
                 keep, recover = self._restart  # nothing it commanded has acted: its first step, again

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime
-from flexjoint_ros.runtime.plant import PlantRuntime, PlantSample
+from flexjoint_ros.runtime.plant import PlantRuntime, PlantSample, joint_efforts
 
 __all__ = ["FAULTS", "FaultRun", "Jitter", "run_jittered", "run_with_fault"]
 
@@ -127,7 +127,7 @@ def run_with_fault(
             queue.append(s)
         if not (fault in ("controller", "starve") and stopped):
             for s in queue:
-                applied = (s.applied, 0.0)
+                applied = joint_efforts(s.applied)
                 out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now + delay, efforts=applied)
                 if out is not None:
                     if i >= deaf_until:
@@ -204,7 +204,8 @@ def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int,
             to_ctrl.append((at, s))
         while to_ctrl and to_ctrl[0][0] <= now:
             _, s = to_ctrl.pop(0)
-            out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now, efforts=(s.applied, 0.0))
+            applied = joint_efforts(s.applied)
+            out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now, efforts=applied)
             if out is not None:
                 to_plant.append((max(now + latency("commands"), to_plant[-1][0] if to_plant else 0.0), out.u))
                 u[s.index - 1] = out.u

@@ -42,12 +42,19 @@ import numpy as np
 from flexjoint_ros.core.plant import PlantSimulator
 from flexjoint_ros.runtime.stats import Percentiles
 
-__all__ = ["STATE_LABELS", "SUBSTEPS", "PlantRuntime", "PlantSample"]
+__all__ = ["STATE_LABELS", "SUBSTEPS", "PlantRuntime", "PlantSample", "joint_efforts"]
 
 #: Sub-steps per sample free-running: a command acts from the tenth of a sample it arrived in.
 SUBSTEPS = 10
 #: The columns of plant/state: the true state and the voltage applied over the sample.
 STATE_LABELS = "stamp,t,theta,alpha,theta_dot,alpha_dot,voltage"
+
+
+def joint_efforts(applied: float) -> tuple[float, float]:
+    """A sample's joint_states efforts: the servo's is the voltage applied over the sample before
+    (V; exactly 0 while the plant has no command), the arm's 0 (no actuator). The controller reads
+    the first back to know its commands act (``ControllerRuntime.applied_from_effort``)."""
+    return (applied, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
