@@ -10,7 +10,8 @@ prints figures, asserts nothing.
 **Harness** (``runtime/inject.run_jittered``, the shipped configuration free-running, seeded): every
 message delayed ``base`` each way, and a ``fraction`` of them late by 2-10 ms more (the ones behind
 come bunched); or the plant's own ticks late by 2-10 ms at a tenth of its samples (it skips the
-samples between, and the controller catches up over them). Per case, for the filter as shipped, the
+samples between, and the controller catches up over them); or the commands 3 or 5 ms later than the
+samples (the way back longer than the way in: a plant's callback taking them late). Per case, for the filter as shipped, the
 filter with ``detune_age`` 0 (the paper's gains whatever the samples' age) and the observer: the tip's
 largest excursion past the set-point (% of the 0.7 rad step), samples at the +/-10 V limit, max |u|,
 and the chatter bands: the standard deviation of u's sample-to-sample change and of sigma/b4.
@@ -20,7 +21,8 @@ with ``velocity_source`` filter and observer, alternated, each beside one busy p
 (``python3 -c "while True: pass"``) started before it and killed after. Per run, from its summary: the
 tip past the set-point (% of the step), the time at the limit, max |u| commanded and asked, the
 samples on time (the load it ran beside), and from the controller's last status its detune episodes
-(``detune_age``) and the samples' typical age then.
+(``detune_age``), the samples' typical age and the round trip measured from the plant's reports of
+the commands it applied, then.
 """
 
 from __future__ import annotations
@@ -60,6 +62,8 @@ CASES = (
     ("plant skips 10 %, seed 1", Jitter(1, 0.0, plant_fraction=0.1)),
     ("plant skips 30 %, seed 0", Jitter(0, 0.0, plant_fraction=0.3)),
     ("plant skips 30 %, seed 1", Jitter(1, 0.0, plant_fraction=0.3)),
+    ("commands 3 ms later", Jitter(0, 0.0, command_extra=3e-3)),
+    ("commands 5 ms later", Jitter(0, 0.0, command_extra=5e-3)),
 )
 
 
@@ -102,7 +106,7 @@ def real(runs: int, busy: int = 1) -> None:
     print(f"\nreal runs beside {beside}: flexjoint run --free-running [--separate] --duration 6 ({runs} each)")
     print(
         f"{'mode':>10} {'source':>9} {'run':>4} {'past %':>7} {'@lim s':>7} {'max|u|':>7} {'asked':>7} {'on time %':>9}"
-        f" {'RMS rad':>8} {'detuned':>7} {'age ms':>6}"
+        f" {'RMS rad':>8} {'detuned':>7} {'age ms':>6} {'trip ms':>7}"
     )
     tally: dict[tuple[str, str], list[tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -131,7 +135,8 @@ def real(runs: int, busy: int = 1) -> None:
                         f"{mode:>10} {source:>9} {i:4d} {past:7.1f} "
                         f"{s['time_at_voltage_limit_s']:7.3f} {s['max_abs_voltage']:7.2f} {s['max_abs_demand']:7.2f} "
                         f"{100 * on_time if on_time is not None else float('nan'):9.1f} {rms:8.5f} "
-                        f"{c.get('detune_episodes', '?'):>7} {c.get('typical_age_ms', float('nan')):6.2f}",
+                        f"{c.get('detune_episodes', '?'):>7} {c.get('typical_age_ms', float('nan')):6.2f}"
+                        f" {c.get('round_trip_ms', float('nan')):7.2f}",
                         flush=True,
                     )
     for (mode, source), rows in tally.items():

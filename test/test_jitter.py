@@ -126,3 +126,49 @@ def test_a_jitter_on_an_unknown_channel_is_refused_by_name():
     plant, c = shipped("observer")
     with pytest.raises(ParameterError, match="channels='both ways'"):
         run_jittered(plant, c, 10, Jitter(seed=0, fraction=0.1, channels="both ways"))
+
+
+def test_a_negative_extra_delay_of_the_commands_is_refused_by_name():
+    from flexjoint_ros.errors import ParameterError
+
+    plant, c = shipped("filter")
+    with pytest.raises(ParameterError, match=r"command_extra=-0\.001 s"):
+        run_jittered(plant, c, 10, Jitter(seed=0, fraction=0.0, command_extra=-1e-3))
+
+
+def test_the_round_trip_is_measured_from_the_tags_of_the_commands_the_plant_reports_applied():
+    """Samples 0.3 ms on their way, commands 3.3 ms: the command answering the sample stamped t acts
+    from t + 3.6 ms (to the harness's 0.1 ms). It is first reported by the sample stamped t + 4 ms,
+    and taken to have acted in the middle of the period before: 3.5 ms, within half a sample of
+    the true 3.6. The samples' age sees only the way in."""
+    plant, c = shipped("filter")
+    run_jittered(plant, c, 1000, Jitter(seed=0, fraction=0.0, command_extra=3e-3))
+    d = c.diagnostics()
+    assert abs(d["round_trip_ms"] - 3.6) <= 0.5 + 0.1
+    assert d["typical_age_ms"] < 0.5
+    # a plant that does not report what it applied: nothing is measured
+    plant, c = shipped("filter")
+    c.applied_from_effort = False
+    run_jittered(plant, c, 1000, Jitter(seed=0, fraction=0.0, command_extra=3e-3))
+    assert c.diagnostics()["round_trip_ms"] == 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("source", ["filter", "observer"])
+@pytest.mark.parametrize("extra", [3e-3, 5e-3])
+def test_commands_late_on_their_way_back_leave_the_loop_on_its_set_point_by_its_measured_round_trip(source, extra):
+    """The commands ``extra`` later than the samples (a plant's callback that takes them late, the way
+    back of another host): the samples are young, so their age alone saw nothing. Told the round trip
+    the plant's reports show, the filtered loop is detuned by it and the observer predicts over it;
+    both stay within 20 % of the step, never at the limit. Without the reports the filtered loop ran
+    151 and 772 % past the set-point, the observer 759 % at 5 ms."""
+    jitter = Jitter(seed=0, fraction=0.0, command_extra=extra)
+    plant, c = shipped(source)
+    run = run_jittered(plant, c, STEPS, jitter)
+    assert past_set_point(run.tip) <= 20
+    assert at_limit(run.u) == 0
+    if source == "filter" or extra > 4e-3:
+        plant, c = shipped(source)
+        c.applied_from_effort = False  # no reports: the way back unseen
+        blind = run_jittered(plant, c, STEPS, jitter)
+        assert past_set_point(blind.tip) > 100 and at_limit(blind.u) > 100

@@ -127,6 +127,7 @@ class KalmanObserver:
         self._ages: deque[float] = deque(maxlen=64)
         self._latency = 0.0 if command_latency is None else command_latency
         self._typical_age = 0.0
+        self._round_trip: float | None = None
 
     @property
     def T(self) -> FloatArray:
@@ -141,6 +142,12 @@ class KalmanObserver:
     def latency(self) -> float:
         """The command's way to the amplifier as used now, s."""
         return self._latency
+
+    def set_round_trip(self, seconds: float | None) -> None:
+        """The time from a sample to its command acting, as measured (the runtime: from the plant's
+        reports of the commands it applied), or None: unknown. Without ``command_latency``, the
+        command's way back is then taken as this less the samples' typical age, not as their age again."""
+        self._round_trip = None if seconds is None else min(max(float(seconds), 0.0), 2 * MAX_AHEAD)
 
     def reset(self, position: ArrayLike, t: float, velocity: ArrayLike | None = None) -> None:
         """Start at ``position`` at time ``t`` (and ``velocity``, else at rest); the disturbance
@@ -216,7 +223,11 @@ class KalmanObserver:
         self._ages.append(age)
         self._typical_age = float(np.median(self._ages))
         if self.command_latency is None:
-            self._latency = self._typical_age
+            trip = self._round_trip
+            # the trip is measured to within half a sample: the way back is taken longer than the way
+            # in only by what the trip shows beyond that (taken as is, 2 x 4 ms went 22 % past, not 20 %)
+            way_back = -math.inf if trip is None else trip - self._typical_age - 0.5 * self.sample_time
+            self._latency = min(max(self._typical_age, way_back), MAX_AHEAD)
         if self._t is None or t > self._t:  # (a timer stepping twice on one sample corrects once)
             self.correct(position, t)
         else:

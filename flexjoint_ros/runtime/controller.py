@@ -45,6 +45,7 @@ from flexjoint_ros.core.filters import PhaseEstimator
 from flexjoint_ros.core.model import ReferenceModel
 from flexjoint_ros.core.observer import KalmanObserver
 from flexjoint_ros.core.statefeedback import StateFeedbackController
+from flexjoint_ros.runtime.senders import command_tag, stamp_tag
 
 __all__ = ["INTERNALS_LABELS", "JOINT_NAMES", "REASONS", "ControlOutput", "ControllerRuntime"]
 
@@ -66,8 +67,10 @@ REASONS = (
 #: this host's wall clock (a local delivery takes well under a millisecond).
 SHARED_CLOCK_SKEW = 0.005
 
-#: the samples' ages a typical one is the median of (detune_age)
+#: the samples' ages a typical one is the median of (detune_age), and the round trips measured
 AGES_KEPT = 64
+#: the commands sent whose round trip may still be measured (each by the tag of its sample)
+TRIPS_PENDING = 256
 
 
 def _finite(values: Sequence[float], idx: Sequence[int]) -> np.ndarray | None:
@@ -218,12 +221,24 @@ class ControllerRuntime:
     unconfirmed_steps: int = 0
     #: how the law was last (re)started: ``reset``'s keep_estimate and recover, repeated while unconfirmed
     _restart: tuple[bool, float | None] = (False, None)
+    #: Free-running: the round trip, from a sample's time to its command acting on the plant, measured
+    #: on the plant's own clock. The node writes the tag of the sample each command answers into its low
+    #: bits (runtime/senders.tag_command); the plant's effort is the voltage it applied, tag and all.
+    #: The first sample whose effort carries a command's tag is the first taken after that command
+    #: acted: it acted within the sample period before, taken as its middle. The samples' age cannot see
+    #: the way back (a plant's callback taking the commands late, the way back of another host or a
+    #: board): with the commands 3 ms later than the samples, the filtered loop ran 151 % past the
+    #: set-point, its samples young (runtime/inject.run_jittered command_extra).
+    _answered: dict[int, int] = field(default_factory=dict)  # tag -> the stamp of the sample it answers
+    _trips: deque[float] = field(init=False)
+    _typical_trip: float = 0.0
 
     def __post_init__(self) -> None:
         # the last estimates (a hold rewinds to the oldest) and |u| (a release's cap), bounded
         self._estimates = deque(maxlen=self.hold_lookback)
         self._ages = deque(maxlen=AGES_KEPT)
         self._slots = deque(maxlen=AGES_KEPT)
+        self._trips = deque(maxlen=AGES_KEPT)
 
     # ------------------------------------------------------------------ inputs
 
@@ -344,6 +359,19 @@ class ControllerRuntime:
         v = float(efforts[first])
         return v if math.isfinite(v) else None
 
+    def _measure_trip(self, stamp: int) -> None:
+        """The round trip of the command the plant reports it applied over the sample stamped ``stamp``,
+        if this is the first sample that reports it (``_answered``)."""
+        tag = command_tag(self._report or 0.0)
+        answered = None if tag is None else self._answered.get(tag)
+        if answered is None or answered >= stamp:
+            return  # 0 V, another sender's, measured already, or a tag that answers no recent sample
+        self._trips.append((stamp - answered) * 1e-9 - 0.5 * self.sample_time)
+        pending = self._answered
+        while pending:  # it, and the ones before it (they acted before it, or never will), are done
+            if pending.pop(next(iter(pending))) == answered:
+                break
+
     def _nothing_applied(self) -> bool:
         """The plant reports it has applied none of the commands since the (re)start: it holds 0 V."""
         if self._report is None or self._confirmed:
@@ -437,6 +465,8 @@ class ControllerRuntime:
             return None
         pos, vel = parsed
         self._report = self._applied_report(names, efforts)
+        if self._report is not None and self._answered:
+            self._measure_trip(stamp_ns)
         previous, last = self._last_stamp, self._latest
         self._last_stamp = stamp_ns
         self._last_good = now
@@ -538,15 +568,25 @@ class ControllerRuntime:
         """Detune the law while the samples come late (``detune_age``), from their typical age, or
         while most never come: ``slots``, the sample periods since the last one taken. Not with the
         observer: it predicts each sample to when its command lands (detuned as well, it went 30 %
-        past the set-point at 2 x 4 ms against 21 %)."""
-        if isinstance(self.estimator, KalmanObserver):
-            return
+        past the set-point at 2 x 4 ms against 21 %): it is told the round trip measured instead.
+
+        The delay that detunes is the larger of the typical age and half the typical round trip
+        (``_measure_trip``): the way back is taken to be as long as the way in unless the plant's
+        reports of the commands it applied show it longer."""
         ages, gaps = self._ages, self._slots
         ages.append(age)
         gaps.append(slots)
-        if len(ages) < AGES_KEPT or self.steps % 16 or self.detune_age <= 0:  # (a median each 16 steps)
+        if len(ages) < AGES_KEPT or self.steps % 16:  # (a median each 16 steps)
             return
-        self._typical_age = typical = float(np.median(ages))
+        self._typical_age = float(np.median(ages))
+        trips = self._trips
+        self._typical_trip = trip = float(np.median(trips)) if len(trips) >= AGES_KEPT // 4 else 0.0
+        if isinstance(self.estimator, KalmanObserver):
+            self.estimator.set_round_trip(trip if trip > 0.0 else None)
+            return
+        if self.detune_age <= 0:
+            return
+        typical = max(self._typical_age, 0.5 * trip)
         # The share of the last samples' periods whose sample never came (a plant, or the whole composed
         # loop, standing still: it skips them and the controller catches up). On the harness, with the
         # plant's ticks 2-10 ms late, 69 % missing ran the paper's gains 417 % past the set-point, where
@@ -601,6 +641,7 @@ class ControllerRuntime:
     def _initialise(self, pos: np.ndarray, vel: np.ndarray | None, stamp: int) -> None:
         """At the start (the plant at rest): at once. After a gap: through a warm-up."""
         self._reset_estimate(pos, stamp)
+        self._answered.clear()  # (a new plant's clock: the tags of the old one's samples answer none of it)
         self._confirmed = False  # a new plant, or one that held 0 V meanwhile, has applied nothing yet
         if self.started:
             self.reinitialisations += 1
@@ -681,7 +722,13 @@ class ControllerRuntime:
         return self.estimator.step(pos, vel)
 
     def _sent(self, out: ControlOutput) -> ControlOutput:
-        """A command goes out now: the observer is driven by what the plant will hold."""
+        """A command goes out now: the observer is driven by what the plant will hold; its tag is kept
+        until the plant reports it applied (_measure_trip)."""
+        if out.u != 0.0 and not self.lockstep and self._last_stamp is not None:
+            pending = self._answered
+            pending[stamp_tag(self._last_stamp)] = self._last_stamp
+            if len(pending) > TRIPS_PENDING:
+                pending.pop(next(iter(pending)))
         if isinstance(self.estimator, KalmanObserver) and self._latest is not None:
             self.estimator.applied(out.u, self._observer_times(self._latest[2])[1])
         return out
@@ -825,6 +872,7 @@ class ControllerRuntime:
             "detune_episodes": self.detune_episodes,
             "detune_level": self._level,
             "typical_age_ms": round(self._typical_age * 1e3, 3),
+            "round_trip_ms": round(self._typical_trip * 1e3, 3),
             "missed_share": round(self._missed_share, 3),
             "starved_tau_factor": self.starved_tau_factor,
             "starved_k_factor": self.starved_k_factor,

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from flexjoint_ros.errors import ParameterError
 from flexjoint_ros.runtime.controller import INTERNALS_LABELS, ControllerRuntime
 from flexjoint_ros.runtime.plant import PlantRuntime, PlantSample, joint_efforts
+from flexjoint_ros.runtime.senders import tag_command
 
 __all__ = ["FAULTS", "FaultRun", "Jitter", "run_jittered", "run_with_fault"]
 
@@ -167,6 +168,8 @@ class Jitter:
     #: the plant's own ticks late by ``gaps_ms`` at this fraction of its samples (it then publishes the
     #: newest sample due and skips the ones between: the controller catches up over them)
     plant_fraction: float = 0.0
+    #: commands delivered this much later than the samples' ``base`` (the way back longer than the way in)
+    command_extra: float = 0.0
 
 
 def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int, jitter: Jitter) -> FaultRun:
@@ -175,12 +178,16 @@ def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int,
     if jitter.channels not in ("samples", "commands", "both"):
         msg = f"channels={jitter.channels!r} is not one of ['samples', 'commands', 'both']"
         raise ParameterError(msg)
+    if not (math.isfinite(jitter.command_extra) and jitter.command_extra >= 0.0):
+        msg = f"command_extra={jitter.command_extra!r} s: a delay, finite and not negative"
+        raise ParameterError(msg)
     rng = np.random.default_rng(jitter.seed)
     lo, hi = jitter.gaps_ms
 
     def latency(channel: str) -> float:
         late = jitter.channels in (channel, "both") and rng.random() < jitter.fraction
-        return jitter.base + (int(rng.integers(lo, hi + 1)) * 1e-3 if late else 0.0)
+        extra = jitter.command_extra if channel == "commands" else 0.0
+        return jitter.base + extra + (int(rng.integers(lo, hi + 1)) * 1e-3 if late else 0.0)
 
     ts, t0, res = plant.sample_time, 1000.0, 1e-4
     names = controller.joint_names
@@ -207,7 +214,8 @@ def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int,
             applied = joint_efforts(s.applied)
             out = controller.on_measurement(s.stamp_ns, names, list(s.positions), [], now, efforts=applied)
             if out is not None:
-                to_plant.append((max(now + latency("commands"), to_plant[-1][0] if to_plant else 0.0), out.u))
+                sent = tag_command(out.u, controller.sample_clock_ns)  # as the node sends it: the sample's tag
+                to_plant.append((max(now + latency("commands"), to_plant[-1][0] if to_plant else 0.0), sent))
                 u[s.index - 1] = out.u
                 if out.internals:
                     e_hat[s.index - 1] = out.internals[_E_HAT]
