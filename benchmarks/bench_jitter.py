@@ -11,10 +11,11 @@ prints figures, asserts nothing.
 message delayed ``base`` each way, and a ``fraction`` of them late by 2-10 ms more (the ones behind
 come bunched); or the plant's own ticks late by 2-10 ms at a tenth of its samples (it skips the
 samples between, and the controller catches up over them); or the commands 3 or 5 ms later than the
-samples (the way back longer than the way in: a plant's callback taking them late). Per case, for the filter as shipped, the
-filter with ``detune_age`` 0 (the paper's gains whatever the samples' age) and the observer: the tip's
-largest excursion past the set-point (% of the 0.7 rad step), samples at the +/-10 V limit, max |u|,
-and the chatter bands: the standard deviation of u's sample-to-sample change and of sigma/b4.
+samples (the way back longer than the way in: a plant's callback taking them late). Per case, for
+the filter as shipped, the filter with ``detune_age`` 0 (the paper's gains whatever the samples'
+age) and the observer: the tip's largest excursion past the set-point (% of the 0.7 rad step),
+samples at the +/-10 V limit, max |u|, and the chatter bands: the standard deviation of u's
+sample-to-sample change and of sigma/b4.
 
 **Real runs** (``--real N``): ``flexjoint run --free-running [--separate] --duration 6 --no-plots``
 with ``velocity_source`` filter and observer, alternated, each beside one busy process
