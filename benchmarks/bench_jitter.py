@@ -11,7 +11,9 @@ prints figures, asserts nothing.
 message delayed ``base`` each way, and a ``fraction`` of them late by 2-10 ms more (the ones behind
 come bunched); or the plant's own ticks late by 2-10 ms at a tenth of its samples (it skips the
 samples between, and the controller catches up over them); or the commands 3 or 5 ms later than the
-samples (the way back longer than the way in: a plant's callback taking them late). Per case, for
+samples (the way back longer than the way in: a plant's callback taking them late); or a chaotic
+start, the plant's ticks 5-30 ms late at 30 or 60 % of its samples for the first 0.2 s only (as
+separate processes beside a busy one start). Per case, for
 the filter as shipped, the filter with ``detune_age`` 0 (the paper's gains whatever the samples'
 age) and the observer: the tip's largest excursion past the set-point (% of the 0.7 rad step),
 samples at the +/-10 V limit, max |u|, and the chatter bands: the standard deviation of u's
@@ -65,6 +67,8 @@ CASES = (
     ("plant skips 30 %, seed 1", Jitter(1, 0.0, plant_fraction=0.3)),
     ("commands 3 ms later", Jitter(0, 0.0, command_extra=3e-3)),
     ("commands 5 ms later", Jitter(0, 0.0, command_extra=5e-3)),
+    ("start: stalls 5-30 ms, seed 0", Jitter(0, 0.0, gaps_ms=(5, 30), plant_fraction=0.3, plant_until=0.2)),
+    ("start: stalls 5-30 ms, seed 2", Jitter(2, 0.0, gaps_ms=(5, 30), plant_fraction=0.6, plant_until=0.2)),
 )
 
 
