@@ -172,24 +172,3 @@ def test_commands_late_on_their_way_back_leave_the_loop_on_its_set_point_by_its_
         c.applied_from_effort = False  # no reports: the way back unseen
         blind = run_jittered(plant, c, STEPS, jitter)
         assert past_set_point(blind.tip) > 100 and at_limit(blind.u) > 100
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("source", ["filter", "observer"])
-def test_a_chaotic_start_detunes_the_law_until_its_samples_come_steadily(source):
-    """The plant's ticks 5-30 ms late at 30 % of its samples for the first 0.2 s only, as separate
-    processes beside a busy one start. With the paper's gains from the first sample the filtered loop
-    ran 480 % past the set-point and the observer's was 22 samples at the limit. A stall in the law's
-    first 64 steps detunes it (runtime/controller.py START_LEVEL) until its samples have come steadily
-    for 1 s: within 20 % of the step, never at the limit, and the paper's gains back after."""
-    jitter = Jitter(seed=0, fraction=0.0, gaps_ms=(5, 30), plant_fraction=0.3, plant_until=0.2)
-    plant, c = shipped(source)
-    run = run_jittered(plant, c, STEPS, jitter)
-    assert c.detune_episodes >= 1 and c.diagnostics()["detune_level"] == 0
-    assert c.controller.gains == c.controller.gains.__class__(5.0, 0.01, 1e-3)
-    assert past_set_point(run.tip) <= 20
-    assert at_limit(run.u) == 0
-    plant, c = shipped(source)
-    c.detune_age = 0.0  # the paper's gains throughout
-    blind = run_jittered(plant, c, STEPS, jitter)
-    assert past_set_point(blind.tip) > 100 or at_limit(blind.u) > 10

@@ -72,19 +72,6 @@ AGES_KEPT = 64
 #: the commands sent whose round trip may still be measured (each by the tag of its sample)
 TRIPS_PENDING = 256
 
-#: Free-running, a stall within the law's first AGES_KEPT steps (more than backlog_after samples in a
-#: row missing, or a backlog's samples: a lossy link's lone losses are not one) detunes it to
-#: this level (the time constant times starved_tau_factor to this power, k times starved_k_factor),
-#: until its samples have come young and complete for starved_release s (_watch_age). Before the
-#: first AGES_KEPT samples the rules by age and share missing have nothing to go on, and a loop's first
-#: tenths of a second are its worst:
-#: in separate processes beside a busy one the samples came 5-30 ms apart for the first 0.1-0.3 s, and
-#: every observer run that ran away began there. On the harness such a start (the plant stalling 5-30
-#: ms at 30 % of its samples for 0.2 s) ran the paper's gains 480 % past the set-point; started at this
-#: level, 4.7 %. Level 1 left 15 samples at the limit there, level 3 cost up to 20 % past the set-point
-#: elsewhere (benchmarks/bench_jitter.py). Lockstep starts with the gains as set (the paper's run).
-START_LEVEL = 2
-
 
 def _finite(values: Sequence[float], idx: Sequence[int]) -> np.ndarray | None:
     """``values`` at ``idx`` as an array, or None where one of them is not finite."""
@@ -511,8 +498,6 @@ class ControllerRuntime:
                 return None
             self._backlog = False  # on time: the next late sample starts another backlog
             slots = 1 if previous is None else max(1, self._periods(previous, stamp_ns))
-            if slots > self.backlog_after + 1:
-                self._start_detuned()  # (a stall in the law's first steps: more than a backlog's samples missing)
             self._watch_age(now - stamp_ns * 1e-9 - self._clock_skew(), slots, now)
             if self._nominal is not None and now >= self._starved_until:
                 if isinstance(self.controller, UdeSlidingModeController):  # (a law switched meanwhile: no UDE)
@@ -567,7 +552,6 @@ class ControllerRuntime:
         law = self.controller
         if not isinstance(law, UdeSlidingModeController):
             return
-        self._start_detuned()  # (a backlog in the law's first steps)
         if again and self._nominal is None and isinstance(law.gains, Gains):
             self._nominal, self.starved_episodes, self._level = law.gains, self.starved_episodes + 1, 1
             law.set_gains(self._starved(law.gains))
@@ -668,18 +652,6 @@ class ControllerRuntime:
             self.controller.reset(self._estimate(pos, np.zeros(2) if vel is None else vel, stamp))
             self._restart = (False, None)
         self.started, self.stale = True, False
-
-    def _start_detuned(self) -> None:
-        """The free-running law's start at START_LEVEL, until its samples show it need not be."""
-        law = self.controller
-        if self._nominal is not None or self.steps >= AGES_KEPT or self.detune_age <= 0:
-            return  # detuned already, or the rules by age and share missing judge now (0: never)
-        if not isinstance(law, UdeSlidingModeController) or not isinstance(law.gains, Gains):
-            return
-        self.detune_episodes += 1
-        self._nominal, self._level = law.gains, START_LEVEL
-        law.set_gains(self._starved(self._nominal))
-        self._starved_until = self._now + self.starved_release
 
     def _warm_up(self, pos: np.ndarray, vel: np.ndarray | None) -> ControlOutput:
         assert self._latest is not None  # this sample's, set before a warm-up step
