@@ -112,3 +112,40 @@ def test_observer_settings_out_of_range_are_refused_by_name():
         from flexjoint_ros.parameters import ControllerConfig
 
         ControllerConfig.from_params({"velocity_source": "kalman"})
+
+
+def test_every_segment_up_to_two_samples_is_made_when_the_observer_is_built_and_is_the_exact_step(monkeypatch):
+    """Made lazily, each new interval between two command landings cost a 6 x 6 exponential (63 us),
+    at nearly every sample of a jittery start. The table of 10 us steps up to 2 samples is made as
+    exp(M h)^n at construction; each entry is the exact ZOH step (scipy's expm, written out here)."""
+    import flexjoint_ros.core.observer as observer
+
+    o = KalmanObserver(NOMINAL, sample_time=TS)
+    A, B = physical_state_space(NOMINAL)
+    M = np.zeros((6, 6))  # x = [s, d], x_dot = A s + B (u + d): [[Ax, Bx], [0, 0]]
+    M[:4, :4], M[:4, 4], M[:4, 5] = A, B, B
+
+    def extended_step(h):
+        E = scipy.linalg.expm(M * h)
+        return E[:5, :5], E[:5, 5]
+
+    for n in (1, 37, 99, 100, 101, 200):
+        Ad, Bd = o._segment(n * 1e-5)
+        want_A, want_B = extended_step(n * 1e-5)
+        np.testing.assert_allclose(Ad, want_A, rtol=0, atol=1e-12 * np.max(np.abs(want_A)))
+        np.testing.assert_allclose(Bd, want_B, rtol=0, atol=1e-12 * np.max(np.abs(want_B)))
+    made: list[float] = []
+
+    def zoh(A, B, h):
+        made.append(h)
+        return extended_step(h)
+
+    monkeypatch.setattr(observer, "_zoh", zoh)
+    rng = np.random.default_rng(3)
+    o.reset([0.0, 0.0], 0.0)
+    t = 0.0
+    for _ in range(500):  # samples at jittered intervals, commands landing at jittered times
+        t += TS * int(rng.integers(1, 3))
+        o.applied(float(rng.normal()), t + rng.uniform(0.0, 0.8e-3))
+        o.step([0.0, 0.0], t, t + rng.uniform(0.0, 0.4e-3))
+    assert made == []  # no exponential made at a sample

@@ -71,6 +71,29 @@ def _zoh(A: FloatArray, B: FloatArray, h: float) -> tuple[FloatArray, FloatArray
     return E[:n, :n], E[:n, n]
 
 
+#: The segments between two command landings, s, are cached at this resolution; every one up to
+#: SEGMENTS_AHEAD sample periods long is made when the observer is built.
+SEGMENT_STEP = 1e-5
+SEGMENTS_AHEAD = 2
+
+
+def _segment_table(A: FloatArray, B: FloatArray, sample_time: float) -> dict[int, tuple[FloatArray, FloatArray]]:
+    """``{n: zoh(n SEGMENT_STEP)}`` for every n from 0 to SEGMENTS_AHEAD sample periods: one exponential,
+    then one product each (``exp(M n h) = exp(M h)^n``). Made lazily, each new length cost a 6 x 6
+    exponential, 63 us here, and a jittery start met a new one or two at nearly every sample for its
+    first few hundred: the observer's loop then came late where it was least able to."""
+    n = len(B)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A, B
+    step = expm(M * SEGMENT_STEP)
+    E = np.eye(n + 1)
+    table: dict[int, tuple[FloatArray, FloatArray]] = {0: (E[:n, :n].copy(), E[:n, n].copy())}  # (no time: x as it is)
+    for k in range(1, round(SEGMENTS_AHEAD * sample_time / SEGMENT_STEP) + 1):
+        E = E @ step
+        table[k] = (E[:n, :n].copy(), E[:n, n].copy())
+    return table
+
+
 @lru_cache(maxsize=16)
 def kalman_gain(
     params: QuanserParams, sample_time: float, counts_per_rev: int, disturbance_rate: float
@@ -119,7 +142,8 @@ class KalmanObserver:
         self._A, self._B = _extended(params)
         self._Ad, self._Bd, self._K = kalman_gain(params, self.sample_time, int(counts_per_rev), disturbance_rate)
         self._TT = np.ascontiguousarray(phase_transform(params).T)
-        self._segments: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._segments = _segment_table(self._A, self._B, self.sample_time)
+        self._segments[round(self.sample_time / SEGMENT_STEP)] = (self._Ad, self._Bd)  # a whole sample: as corrected
         self.x = np.zeros(5)
         self._t: float | None = None  # the time of x: the last corrected sample's stamp
         #: (time the command reaches the amplifier, volts), oldest first; the first is the one held
@@ -174,11 +198,9 @@ class KalmanObserver:
         self._commands = deque([(-math.inf, float(volts))], maxlen=256)
 
     def _segment(self, h: float) -> tuple[FloatArray, FloatArray]:
-        key = round(h * 1e5)  # 10 us: a cache of at most a few thousand small exponentials
+        key = round(h / SEGMENT_STEP)  # a cache of at most a few thousand small exponentials
         if (m := self._segments.get(key)) is None:
-            m = self._segments[key] = (
-                (self._Ad, self._Bd) if key == round(self.sample_time * 1e5) else _zoh(self._A, self._B, key * 1e-5)
-            )
+            m = self._segments[key] = _zoh(self._A, self._B, key * SEGMENT_STEP)
         return m
 
     def _advance(self, x: FloatArray, t0: float, t1: float) -> FloatArray:
