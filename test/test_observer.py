@@ -18,10 +18,11 @@ NOMINAL = QuanserParams()
 
 def exact_step(A, B, h):
     """ZOH over h, written out here: expm of [[A, B], [0, 0]] (scipy, not the package's)."""
-    M = np.zeros((5, 5))
-    M[:4, :4], M[:4, 4] = A, B
+    n = len(B)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A, B
     E = scipy.linalg.expm(M * h)
-    return E[:4, :4], E[:4, 4]
+    return E[:n, :n], E[:n, n]
 
 
 def nominal_run(steps, volts, disturbance, *, counts=4096):
@@ -122,12 +123,12 @@ def test_every_segment_up_to_two_samples_is_made_when_the_observer_is_built_and_
 
     o = KalmanObserver(NOMINAL, sample_time=TS)
     A, B = physical_state_space(NOMINAL)
-    M = np.zeros((6, 6))  # x = [s, d], x_dot = A s + B (u + d): [[Ax, Bx], [0, 0]]
-    M[:4, :4], M[:4, 4], M[:4, 5] = A, B, B
+    Ax = np.zeros((5, 5))  # x = [s, d], x_dot = A s + B (u + d)
+    Ax[:4, :4], Ax[:4, 4] = A, B
+    Bx = np.append(B, 0.0)
 
     def extended_step(h):
-        E = scipy.linalg.expm(M * h)
-        return E[:5, :5], E[:5, 5]
+        return exact_step(Ax, Bx, h)
 
     for n in (1, 37, 99, 100, 101, 200):
         Ad, Bd = o._segment(n * 1e-5)

@@ -79,18 +79,15 @@ SEGMENTS_AHEAD = 2
 
 def _segment_table(A: FloatArray, B: FloatArray, sample_time: float) -> dict[int, tuple[FloatArray, FloatArray]]:
     """``{n: zoh(n SEGMENT_STEP)}`` for every n from 0 to SEGMENTS_AHEAD sample periods: one exponential,
-    then one product each (``exp(M n h) = exp(M h)^n``). Made lazily, each new length cost a 6 x 6
-    exponential, 63 us here, and a jittery start met a new one or two at nearly every sample for its
-    first few hundred: the observer's loop then came late where it was least able to."""
-    n = len(B)
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n], M[:n, n] = A, B
-    step = expm(M * SEGMENT_STEP)
-    E = np.eye(n + 1)
-    table: dict[int, tuple[FloatArray, FloatArray]] = {0: (E[:n, :n].copy(), E[:n, n].copy())}  # (no time: x as it is)
+    then the step applied once more each (``exp(M n h) = exp(M h)^n``). Made lazily, each new length
+    cost a 6 x 6 exponential, 63 us here, and a jittery start met a new one or two at nearly every
+    sample for its first few hundred: the observer's loop then came late where it was least able to."""
+    A1, B1 = _zoh(A, B, SEGMENT_STEP)
+    Ak, Bk = np.eye(len(B)), np.zeros(len(B))  # (no time: x as it is)
+    table = {0: (Ak, Bk)}
     for k in range(1, round(SEGMENTS_AHEAD * sample_time / SEGMENT_STEP) + 1):
-        E = E @ step
-        table[k] = (E[:n, :n].copy(), E[:n, n].copy())
+        Ak, Bk = A1 @ Ak, A1 @ Bk + B1  # one more step under the same held voltage
+        table[k] = (Ak, Bk)
     return table
 
 

@@ -147,8 +147,8 @@ class ControllerRuntime:
     starved_k_factor: float = 2.0
     starved_release: float = 1.0
     starved_episodes: int = 0
-    #: Free-running: samples this late (s; their typical age, the median of the last 64, the way
-    #: back to the amplifier taken to be as long) detune the law as a starved loop is, and further
+    #: Free-running: samples this late (s; their typical age, the median of the last 64, or half the
+    #: round trip measured where that is longer: _measure_trip) detune the law as a starved loop is, and further
     #: as they come later: the time constant times ``starved_tau_factor`` to the power n for the
     #: least n with age <= detune_age * 2**(n-1), at most three. On the shipped 1 kHz loop a round trip
     #: of 2 x 2 ms made the filtered loop run away (601 % past the set-point, 1741 samples at the
@@ -359,10 +359,10 @@ class ControllerRuntime:
         v = float(efforts[first])
         return v if math.isfinite(v) else None
 
-    def _measure_trip(self, stamp: int) -> None:
-        """The round trip of the command the plant reports it applied over the sample stamped ``stamp``,
-        if this is the first sample that reports it (``_answered``)."""
-        tag = command_tag(self._report or 0.0)
+    def _measure_trip(self, stamp: int, report: float) -> None:
+        """The round trip of the command the plant reports it applied (``report``) over the sample
+        stamped ``stamp``, if this is the first sample that reports it (``_answered``)."""
+        tag = command_tag(report)
         answered = None if tag is None else self._answered.get(tag)
         if answered is None or answered >= stamp:
             return  # 0 V, another sender's, measured already, or a tag that answers no recent sample
@@ -466,7 +466,7 @@ class ControllerRuntime:
         pos, vel = parsed
         self._report = self._applied_report(names, efforts)
         if self._report is not None and self._answered:
-            self._measure_trip(stamp_ns)
+            self._measure_trip(stamp_ns, self._report)
         previous, last = self._last_stamp, self._latest
         self._last_stamp = stamp_ns
         self._last_good = now
