@@ -14,11 +14,11 @@ publisher. The second publisher keeps 1000 messages for a slow reader, as the pa
 loop topics do: with ROS's usual 10, a reliable writer drops its oldest unacknowledged message
 once ten are outstanding, and what a loaded controller never got from it could not be counted.
 From each run's summary: the messages the second process sent, the controller's rejections under
-the kind's reason (a message overtaken in the controller's queue, topics.MEASUREMENT_DEPTH deep,
-before it was taken is neither stepped on nor rejected), holds and re-initialisations, the RMS
-tracking error and the tip past the set-point against the clean run's, and the samples on time.
-First, in this process, what one bad message costs the controller's callback, beside one call of
-rclpy's own throttled warning.
+the kind's reason (counted by its census of joint_states, topics.CENSUS_DEPTH deep, beside the
+short queue it steps from, topics.MEASUREMENT_DEPTH deep, which drops what a busy controller did
+not take in time), holds and re-initialisations, the RMS tracking error and the tip past the
+set-point against the clean run's, and the samples on time. First, in this process, what one bad
+message costs the controller's two callbacks, beside one call of rclpy's own throttled warning.
 """
 
 from __future__ import annotations
@@ -93,8 +93,9 @@ def one(mode: str, kind: str | None, out: Path, domain: int, busy: bool, pf: Pat
 
 
 def callback_cost(n: int = 3000) -> str:
-    """In this process, no DDS traffic: the controller node's callback on one bad message, and one
-    call of rclpy's own throttled warning (what the callback called before), each per call."""
+    """In this process, no DDS traffic: the controller node's two callbacks on one bad message (its
+    census and its short queue each take it), and one call of rclpy's own throttled warning (what
+    the callback called before), each per call."""
     import rclpy
     from rclpy.context import Context
     from rclpy.serialization import serialize_message
@@ -111,6 +112,7 @@ def callback_cost(n: int = 3000) -> str:
             data = serialize_message(JointState(**fields))  # the forger's message, as it sends it
             t0 = time.perf_counter()
             for _ in range(n):
+                node._on_census(data)
                 node._on_joint_states(data)
             costs.append((time.perf_counter() - t0) / n * 1e6)
         logger, t0 = node.get_logger(), time.perf_counter()
@@ -121,7 +123,7 @@ def callback_cost(n: int = 3000) -> str:
     finally:
         rclpy.try_shutdown(context=ctx)
     each = ", ".join(f"{k} {c:.1f} us" for k, c in zip(KINDS, costs))
-    return f"the controller's callback on a bad message: {each}; one throttled rclpy warning: {rclpy_us:.0f} us"
+    return f"the controller's callbacks on a bad message: {each}; one throttled rclpy warning: {rclpy_us:.0f} us"
 
 
 def main() -> None:

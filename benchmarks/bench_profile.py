@@ -107,6 +107,7 @@ def child(seconds: float, timers: bool) -> dict[str, object]:
 
         entry.make_executor = lambda kind, context=None: Timed(made(kind, context))
         timed(ControllerNode, "_on_joint_states", "controller callback")
+        timed(ControllerNode, "_on_census", "controller census (joint_states judged again)")
         timed(PlantNode, "_on_command", "plant callback")
         timed(RecorderNode, "_on_message", "recorder callback")
         timed(ControllerRuntime, "on_measurement", "the law (controller runtime)")

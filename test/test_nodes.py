@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rosutil import ros_context, spin_until, statuses
@@ -194,6 +195,19 @@ def _controller_alone(ctx, ex):
     client = AsyncParameterClient(probe, "controller")
     assert client.wait_for_services(5.0)
     return ctrl, client
+
+
+def _controller_and_a_probe(ctx, ex, msg_type, topic: str):
+    """A controller, and a probe node whose publisher of ``msg_type`` on ``topic`` every reader of the
+    controller's there has matched."""
+    ctrl = ControllerNode(context=ctx)
+    probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
+    pub = probe.create_publisher(msg_type, topic, 10)
+    for node in (ctrl, probe):
+        ex.add_node(node)
+    readers = sum(1 for sub in ctrl.subscriptions if sub.topic_name == pub.topic_name)
+    assert readers and spin_until(ex, lambda: pub.get_subscription_count() >= readers, 5.0)
+    return ctrl, probe, pub
 
 
 def _set(ex, client, **values):
@@ -547,12 +561,7 @@ def test_the_controller_freezes_while_its_plant_says_it_holds_and_no_other_plant
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
     with ros_context() as (ctx, ex):
-        ctrl = ControllerNode(context=ctx)
-        probe = ctrl.__class__.__mro__[1]("probe", context=ctx)
-        diag = probe.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        for n in (ctrl, probe):
-            ex.add_node(n)
-        assert spin_until(ex, lambda: diag.get_subscription_count() > 0, 5.0)
+        ctrl, _probe, diag = _controller_and_a_probe(ctx, ex, DiagnosticArray, "/diagnostics")
 
         def say(name: str, holding: bool) -> None:
             kv = [KeyValue(key="holding", value="true" if holding else "false")]
@@ -728,6 +737,60 @@ def test_bad_measurements_sent_between_the_plants_samples_push_none_of_them_out(
         assert spin_until(ex, lambda: len(volts.msgs) >= n, 2.0)  # a command for every sample
 
 
+@pytest.mark.parametrize(
+    ("bad", "reason"),
+    [
+        ({"name": ["servo", "arm"], "position": [float("nan"), 0.0]}, "non_finite"),
+        ({"name": ["motor", "link"], "position": [0.0, 0.0]}, "joint_names"),
+    ],
+    ids=["nan", "wrong-names"],
+)
+def test_bad_measurements_delivered_faster_than_the_controller_takes_them_are_each_counted(bad, reason):
+    """300 bad messages delivered while the controller takes none (a busy or preempted controller),
+    thirty times what its short queue of joint_states holds: its census counts every one as rejected,
+    and the plant's samples after them are each stepped on. With the short queue alone, the 290 it
+    dropped were never seen, and 10 of 300 were counted. (Lockstep: judged by the stamps alone.)"""
+    from sensor_msgs.msg import JointState
+
+    with ros_context() as (ctx, ex):
+        ctrl, volts, (a, good), _ = _controller_beside_a_plant_and_a_forger(ctx, ex, bad, lockstep=True)
+        forger = ctrl.__class__.__mro__[1]("forger", context=ctx)
+        ex.add_node(forger)
+        b = forger.create_publisher(JointState, "joint_states", 1000)  # deep enough to keep the whole burst
+        readers = sum(1 for sub in ctrl.subscriptions if sub.topic_name == "/joint_states")
+        assert spin_until(ex, lambda: b.get_subscription_count() == readers, 5.0)  # all the controller's
+        n, junk = 300, JointState(**bad)
+        for _ in range(n):
+            b.publish(junk)
+        assert b.wait_for_all_acked(Duration(seconds=5))  # in the controller's readers: none taken yet
+        assert ctrl.rt.rejected[reason] == 0
+        assert spin_until(ex, lambda: ctrl.rt.rejected[reason] >= n, 5.0), dict(ctrl.rt.rejected)
+        t0 = 1_000_000_000
+        for k in range(20):
+            _plant_sample(a, t0 + k * 1_000_000, good)
+            assert spin_until(ex, lambda k=k: ctrl.rt.steps >= k + 1, 1.0), (k, ctrl.rt.steps)
+        assert ctrl.rt.rejected[reason] == n and sum(ctrl.rt.rejected.values()) == n  # each once
+        assert ctrl.rt.steps == 20 and ctrl.rt.missed == 0 and not ctrl.source.holding
+        assert spin_until(ex, lambda: len(volts.msgs) >= 20, 2.0)  # a command for every sample
+
+
+def test_the_controllers_two_readers_of_joint_states_are_one_node_to_a_plant_waiting_for_readers():
+    """The controller reads joint_states twice (its short queue and its census). A plant that waits
+    for two readers (the controller and a recorder: flexjoint run --record-loop) counts nodes, so it
+    does not start for the controller alone, as it did when it counted the readers it matched."""
+    from sensor_msgs.msg import JointState
+
+    from flexjoint_ros.nodes import topics
+
+    with ros_context() as (ctx, ex):
+        _ctrl, probe, pub = _controller_and_a_probe(ctx, ex, JointState, "joint_states")
+        assert pub.get_subscription_count() == 2  # both of the controller's
+        assert spin_until(ex, lambda: len(probe.get_subscriptions_info_by_topic("/joint_states")) == 2, 5.0)
+        assert topics.reader_nodes(probe, pub) == 1
+        probe.create_subscription(JointState, "joint_states", lambda _m: None, 10)  # a second node reading
+        assert spin_until(ex, lambda: topics.reader_nodes(probe, pub) == 2, 5.0)
+
+
 def test_a_thousand_bad_measurements_call_the_logger_once_not_a_thousand_times():
     """rclpy's own throttle finds its caller's frame before it looks at the time (about 500 us a
     call here, said or not): the node's warnings for bad messages look at the time first."""
@@ -750,7 +813,7 @@ def test_a_thousand_bad_measurements_call_the_logger_once_not_a_thousand_times()
         bad = serialize_message(JointState(name=["motor", "link"], position=[0.0, 0.0]))
         t0 = time.monotonic()
         for _ in range(1000):
-            ctrl._on_joint_states(bad)
+            ctrl._on_census(bad)  # (the census counts; the short queue only steps)
         seconds = time.monotonic() - t0
         assert ctrl.rt.rejected["joint_names"] == 1000  # each one counted
         assert 1 <= len(calls) <= 1 + int(seconds), (len(calls), seconds)  # and said once a second at most

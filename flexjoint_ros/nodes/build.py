@@ -20,6 +20,7 @@ __all__ = [
     "controller_runtime",
     "hardware_runtime",
     "plant_runtime",
+    "retune_controller",
 ]
 
 
@@ -79,6 +80,21 @@ def controller_runtime(cfg: ControllerConfig) -> ControllerRuntime:
         timer_trigger=cfg.trigger == "timer",
         joint_names=tuple(cfg.joint_names),
     )
+
+
+def retune_controller(rt: ControllerRuntime, old: ControllerConfig, new: ControllerConfig) -> None:
+    """A validated set of the controller's live parameters, applied to its runtime: only what changed,
+    and the law, the gains and the reference bumplessly (ControllerRuntime's setters)."""
+    rt.set_voltage_limit(new.voltage_limit)
+    rt.measurement_timeout = new.measurement_timeout
+    command = (new.command_shape, new.command_amplitude, new.command_period)
+    changed = command != (old.command_shape, old.command_amplitude, old.command_period)
+    gains = new.gains if (old.k, old.tau) != (new.k, new.tau) else None
+    rt.set_gains_and_command(gains, new.command if changed else None)
+    if new.law != old.law or (new.law == "state_feedback" and new.feedback_gain != old.feedback_gain):
+        rt.switch_law(controller_law(new))
+    if new.reference != old.reference:
+        rt.set_reference(new.reference)
 
 
 def hardware_runtime(cfg: HardwareConfig) -> HardwareRuntime:

@@ -50,6 +50,9 @@ class ControllerNode(entry.LoopNode):
         # A short queue (topics.MEASUREMENT_DEPTH): a second publisher's messages do not push the plant's out
         queue = QoSProfile(depth=topics.MEASUREMENT_DEPTH, reliability=qos.reliability, durability=qos.durability)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, queue, raw=True)
+        # ...and the census, CENSUS_DEPTH deep, that only judges each one: what the short queue drops is counted
+        queue.depth = topics.CENSUS_DEPTH
+        self.create_subscription(JointState, "joint_states", self._on_census, queue, raw=True)
         self._codec = JointStateCodec(cfg.joint_names, effort=True)  # the plant's shape (its applied voltage)
         self.source = topics.SingleSource(self, "joint_states", cfg.sample_time, exclusive=cfg.exclusive_command)
         topics.watch_plant_hold(self, self.rt.on_plant_hold)  # 0 V held against the commands: frozen
@@ -69,20 +72,16 @@ class ControllerNode(entry.LoopNode):
 
     def _on_params(self, old: ControllerConfig, new: ControllerConfig) -> None:
         self.cfg, self._next_diag = new, 0.0  # the new values on /diagnostics at the next poll
-        self.rt.set_voltage_limit(new.voltage_limit)
-        self.rt.measurement_timeout, self.source.exclusive = new.measurement_timeout, new.exclusive_command
-        command = (new.command_shape, new.command_amplitude, new.command_period)
-        changed = command != (old.command_shape, old.command_amplitude, old.command_period)
-        gains = new.gains if (old.k, old.tau) != (new.k, new.tau) else None
-        self.rt.set_gains_and_command(gains, new.command if changed else None)
-        if new.law != old.law or (new.law == "state_feedback" and new.feedback_gain != old.feedback_gain):
-            self.rt.switch_law(build.controller_law(new))  # bumpless (ControllerRuntime.switch_law)
-        if new.reference != old.reference:
-            self.rt.set_reference(new.reference)  # bumpless (ControllerRuntime.set_reference)
+        self.source.exclusive = new.exclusive_command
+        build.retune_controller(self.rt, old, new)
 
     def _on_reference(self, msg: Float64) -> None:
         if not self.rt.on_reference(msg.data):
             self._warn_reference.warn(lambda: f"ignored a non-finite reference ({msg.data})")
+
+    def _on_census(self, data: bytes) -> None:
+        if not self.closed and self.rt.accept(*self._codec.decode(data)[1:4]) is None:  # counted
+            self._warn_if_rejected()
 
     def _on_joint_states(self, data: bytes) -> None:
         if self.closed:
@@ -90,26 +89,28 @@ class ControllerNode(entry.LoopNode):
         if self._cpu0 is None:
             self._cpu0 = (time.process_time(), time.monotonic())
         stamp, names, positions, velocities, efforts = self._codec.decode(data)  # from the bytes (io/cdr.py)
-        parsed = self.rt.accept(names, positions, velocities)  # a bad message: counted, and not a plant
-        if parsed is not None and self.source.arrived(time.monotonic(), stamp):  # two plants: re-init after
+        if (parsed := self.rt.accept(names, positions, velocities, count=False)) is None:
+            return  # the census counted it; and a bad message is not a plant
+        if self.source.arrived(time.monotonic(), stamp):  # two plants: re-init after
             self.rt.stale = True
             self.pub_u.publish(encode_float64(0.0))
             return
-        now, rt = time.time(), self.rt
-        out = parsed and rt.on_measurement(stamp, names, positions, velocities, now, parsed=parsed, efforts=efforts)
-        if out is not None:
-            self._publish(out)
-        elif (n := sum(self.rt.rejected.values())) != self._rejected:
+        out = self.rt.on_measurement(stamp, names, positions, velocities, time.time(), parsed=parsed, efforts=efforts)
+        self._publish(out)
+        if out is None:
+            self._warn_if_rejected()  # its stamp (stale, ahead, not advancing)
+
+    def _warn_if_rejected(self) -> None:
+        if (n := sum(self.rt.rejected.values())) != self._rejected:
             self._rejected, why = n, self.rt.last_reason
             self._warn_rejected.warn(lambda: f"ignored a measurement: {why} ({n} ignored so far)")
 
     def _publish(self, out: ControlOutput | None) -> None:
-        if out is None:
-            return
-        self.pub_u.publish(encode_float64(tag_command(out.u, self.rt.sample_clock_ns)))  # its sample (senders.py)
-        self._sent = True
-        if out.internals:
-            self.internals.add(out.internals)
+        if out is not None:
+            self.pub_u.publish(encode_float64(tag_command(out.u, self.rt.sample_clock_ns)))  # its sample (senders.py)
+            self._sent = True
+            if out.internals:
+                self.internals.add(out.internals)
 
     def poll_timeout(self) -> float:
         now = time.time()

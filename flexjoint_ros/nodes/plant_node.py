@@ -74,7 +74,7 @@ class PlantNode(entry.LoopNode):
             return self.start.is_set()
         # a writer matched to its own reader: the graph lists a controller's before discovery matches the two
         controller = self._commands.get_publisher_count() > 0 and self.count_subscribers("motor_voltage") >= n
-        return controller and self.pub_joint.get_subscription_count() >= max(n, 1 if c.lockstep else 0)
+        return controller and topics.reader_nodes(self, self.pub_joint) >= max(n, 1 if c.lockstep else 0)
 
     def poll_timeout(self) -> float:
         deadline = self.rt.next_deadline()

@@ -26,6 +26,7 @@ from flexjoint_ros.parameters.files import join_name
 from flexjoint_ros.runtime.senders import OWN_HOLD_S, OwnSenderWatch, SenderWatch, TagWatch
 
 __all__ = [
+    "CENSUS_DEPTH",
     "CONTROL_QOS",
     "MEASUREMENT_DEPTH",
     "NOT_OWN_SAID",
@@ -36,6 +37,7 @@ __all__ = [
     "control_publisher",
     "control_qos",
     "latched_trigger",
+    "reader_nodes",
     "to_bag_qos",
 ]
 
@@ -62,6 +64,12 @@ CONTROL_QOS = QoSProfile(
 #: samples, which a loop catching up over the ones the queue dropped had never had to take: under a
 #: storm of parameter sets it accounted for fewer of the plant's samples than that test allows.
 MEASUREMENT_DEPTH = 10
+#: The controller's census of joint_states: a second reader that only judges each message, so that
+#: a bad one the short queue dropped while the controller was busy is still counted as rejected
+#: (DDS reports no sample that a keep-last reader's queue drops; message info, which would show
+#: the gaps in a publisher's sequence numbers, fails in EventsExecutor callbacks in rclpy 7.1.6).
+#: At 1 kHz of the plant's and 1 kHz of another's, it holds half a second of stall.
+CENSUS_DEPTH = 1000
 
 
 def control_qos(reliability: str = "reliable") -> QoSProfile:
@@ -85,6 +93,17 @@ def control_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile = C
     return node.create_publisher(
         msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)
     )
+
+
+def reader_nodes(node: Node, pub: Any) -> int:
+    """How many nodes read ``pub``'s topic with every reader of theirs matched to it, at least.
+
+    Nodes, not readers: the controller reads joint_states twice (its census, CENSUS_DEPTH). The
+    graph lists a reader before discovery matches it to this writer, and matching says no names:
+    each listed reader not yet matched is taken to be a different node's."""
+    infos = node.get_subscriptions_info_by_topic(pub.topic_name)
+    unmatched = max(0, len(infos) - pub.get_subscription_count())
+    return max(0, len({(i.node_namespace, i.node_name) for i in infos}) - unmatched)
 
 
 #: What :class:`SingleSource` logs after the topic's name for a message the loop's own sender did

@@ -217,7 +217,8 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _p(
         "wait_for_subscribers",
         1,
-        "start once joint_states and motor_voltage each have this many subscribers (2 with a recorder)",
+        "start once this many nodes read joint_states (each reader matched) and motor_voltage has as many "
+        "subscribers (2 with a recorder)",
         range=(0, 100),
     ),
     _p(

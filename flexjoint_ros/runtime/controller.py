@@ -34,7 +34,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,6 +77,10 @@ def _finite(values: Sequence[float], idx: Sequence[int]) -> np.ndarray | None:
     """``values`` at ``idx`` as an array, or None where one of them is not finite."""
     taken = [values[i] for i in idx]
     return np.array(taken, dtype=np.float64) if all(map(math.isfinite, taken)) else None
+
+
+def _uncounted(key: str, text: str) -> None:
+    """A rejection already counted (ControllerRuntime.accept's count=False)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -317,8 +321,13 @@ class ControllerRuntime:
         self.last_reason = text
 
     def _parse(
-        self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float]
+        self,
+        names: Sequence[str],
+        positions: Sequence[float],
+        velocities: Sequence[float],
+        reject: Callable[[str, str], None] | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None] | None:
+        reject = reject or self._reject
         if tuple(names) == self.joint_names:  # the plant's own order, every message of the loop: no search
             idx: Sequence[int] = range(len(names))
         else:
@@ -327,26 +336,24 @@ class ControllerRuntime:
             if missing or len(set(names)) != len(names):
                 why = f"no joint {missing}" if missing else "a joint named twice"
                 joints = list(self.joint_names)
-                self._reject("joint_names", f"{why} in joint names {names[:6]} (joint_names: {joints})")
+                reject("joint_names", f"{why} in joint names {names[:6]} (joint_names: {joints})")
                 return None
             idx = [names.index(n) for n in self.joint_names]
         if len(positions) != len(names):
-            self._reject("lengths", f"{len(positions)} positions for {len(names)} joints")
+            reject("lengths", f"{len(positions)} positions for {len(names)} joints")
             return None
         pos = _finite(positions, idx)
         if pos is None:
-            self._reject("non_finite", "non-finite position")
+            reject("non_finite", "non-finite position")
             return None
         vel = None
         if self.velocities_from_message:
             if len(velocities) != len(names):
-                self._reject(
-                    "lengths", f"{len(velocities)} velocities for {len(names)} joints (velocity_source: message)"
-                )
+                reject("lengths", f"{len(velocities)} velocities for {len(names)} joints (velocity_source: message)")
                 return None
             vel = _finite(velocities, idx)
             if vel is None:
-                self._reject("non_finite", "non-finite velocity")
+                reject("non_finite", "non-finite velocity")
                 return None
         return pos, vel
 
@@ -425,11 +432,13 @@ class ControllerRuntime:
         return False
 
     def accept(
-        self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float]
+        self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float], *, count: bool = True
     ) -> tuple[np.ndarray, np.ndarray | None] | None:
-        """The joints of a measurement, or None (rejected and counted under its reason): what the node
-        checks before it judges who sent it, so that a bad message is never taken for a second sender."""
-        return self._parse(names, positions, velocities)
+        """The joints of a measurement, or None (rejected, and counted under its reason unless not
+        ``count``): what the node checks before it judges who sent it, so that a bad message is never
+        taken for a second sender. ``count=False``: the node counted this message already, from its
+        census of every message (controller_node), and only asks whether to step on it."""
+        return self._parse(names, positions, velocities, None if count else _uncounted)
 
     def on_measurement(
         self,
