@@ -69,6 +69,14 @@ CASES = (
     ("commands 5 ms later", Jitter(0, 0.0, command_extra=5e-3)),
     ("start: stalls 5-30 ms, seed 0", Jitter(0, 0.0, gaps_ms=(5, 30), plant_fraction=0.3, plant_until=0.2)),
     ("start: stalls 5-30 ms, seed 2", Jitter(2, 0.0, gaps_ms=(5, 30), plant_fraction=0.6, plant_until=0.2)),
+    (
+        "mid-run: 5-10 ms at 60 %, seed 0",
+        Jitter(0, 0.0, gaps_ms=(5, 10), plant_fraction=0.6, plant_from=2.0, plant_until=2.5),
+    ),
+    (
+        "mid-run: 5-10 ms at 60 %, seed 1",
+        Jitter(1, 0.0, gaps_ms=(5, 10), plant_fraction=0.6, plant_from=2.0, plant_until=2.5),
+    ),
 )
 
 
@@ -97,13 +105,13 @@ def harness() -> None:
     print(f"harness: {STEPS / 1000:g} s free-running, the shipped set-point (edge at 5 s), runtime/inject.run_jittered")
     head = f"{'past %':>8} {'@lim':>6} {'max|u|':>6} {'du std':>7} {'sig/b4':>8}"
     titles = ("filter: ", "filter, detune_age 0: ", "observer: ")
-    print(f"{'case':>28}" + "".join(f"   {t + head:>{len(head) + 22}}" for t in titles))
+    print(f"{'case':>32}" + "".join(f"   {t + head:>{len(head) + 22}}" for t in titles))
     jobs = [(col, j) for _, j in CASES for col in COLUMNS]
     with ProcessPoolExecutor(2) as ex:
         out = list(ex.map(_harness, jobs))
     k = len(COLUMNS)
     for n, (name, _) in enumerate(CASES):
-        print(f"{name:>28}" + "".join(f"   {o:>{len(head) + 22}}" for o in out[k * n : k * n + k]))
+        print(f"{name:>32}" + "".join(f"   {o:>{len(head) + 22}}" for o in out[k * n : k * n + k]))
 
 
 def real(runs: int, busy: int = 1) -> None:

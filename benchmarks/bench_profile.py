@@ -107,7 +107,7 @@ def child(seconds: float, timers: bool) -> dict[str, object]:
 
         entry.make_executor = lambda kind, context=None: Timed(made(kind, context))
         timed(ControllerNode, "_on_joint_states", "controller callback")
-        timed(ControllerNode, "_on_census", "controller census (joint_states judged again)")
+        timed(ControllerNode, "_on_census", "controller census")
         timed(PlantNode, "_on_command", "plant callback")
         timed(RecorderNode, "_on_message", "recorder callback")
         timed(ControllerRuntime, "on_measurement", "the law (controller runtime)")
@@ -158,11 +158,12 @@ def budget(runs: list[dict]) -> None:
     keys = runs[0]["times"].keys()
     us = {k: 1e6 * sum(r["times"][k][0] for r in runs) / samples for k in keys}
     per = {k: sum(r["times"][k][1] for r in runs) / samples for k in keys}
-    callbacks = us["controller callback"] + us["plant callback"] + us["recorder callback"]
+    callbacks = us["controller callback"] + us["controller census"] + us["plant callback"] + us["recorder callback"]
     rows = [
         ("rclpy's executor: its own part of the turns", us["executor turn"] - callbacks, per["executor turn"]),
         ("controller callback", us["controller callback"], per["controller callback"]),
         ("  of which the law (controller runtime)", us["the law (controller runtime)"], None),
+        ("controller census (joint_states judged)", us["controller census"], per["controller census"]),
         ("plant callback", us["plant callback"], per["plant callback"]),
         ("  of which the plant's step (runtime)", us["the plant (runtime, its step)"], None),
         ("recorder callback", us["recorder callback"], per["recorder callback"]),

@@ -69,6 +69,10 @@ SHARED_CLOCK_SKEW = 0.005
 
 #: the samples' ages a typical one is the median of (detune_age), and the round trips measured
 AGES_KEPT = 64
+#: the last samples taken whose periods give the share missed (a spell of stalls detunes within it)
+MISSED_WINDOW = 16
+#: ...in which this many gaps are a spell of stalls (one long stall is a gap, handled as one)
+SPELL_GAPS = 3
 #: the commands sent whose round trip may still be measured (each by the tag of its sample)
 TRIPS_PENDING = 256
 
@@ -585,11 +589,15 @@ class ControllerRuntime:
         ages, gaps = self._ages, self._slots
         ages.append(age)
         gaps.append(slots)
-        if len(ages) < AGES_KEPT or self.steps % 16:  # (a median each 16 steps)
+        spell = slots > 1 and len(gaps) >= MISSED_WINDOW  # a gap: judged at once, not at the next median
+        medians = len(ages) >= AGES_KEPT and not self.steps % 16  # (a median each 16 steps)
+        if not (medians or spell):
             return
-        self._typical_age = float(np.median(ages))
-        trips = self._trips
-        self._typical_trip = trip = float(np.median(trips)) if len(trips) >= AGES_KEPT // 4 else 0.0
+        if medians:
+            self._typical_age = float(np.median(ages))
+            trips = self._trips
+            self._typical_trip = float(np.median(trips)) if len(trips) >= AGES_KEPT // 4 else 0.0
+        trip = self._typical_trip
         if isinstance(self.estimator, KalmanObserver):
             self.estimator.set_round_trip(trip if trip > 0.0 else None)
             return
@@ -600,7 +608,15 @@ class ControllerRuntime:
         # loop, standing still: it skips them and the controller catches up). On the harness, with the
         # plant's ticks 2-10 ms late, 69 % missing ran the paper's gains 417 % past the set-point, where
         # tau doubled held at 5 %; 80 % needed it four times.
-        self._missed_share = missed = 1.0 - AGES_KEPT / sum(gaps)
+        # Over the last MISSED_WINDOW samples taken, and judged at each gap: within a spell of stalls
+        # (the plant's ticks 5-10 ms late at 60 % for 0.5 s mid-run, as a composed loop flooded with
+        # another's messages on a loaded machine has it) the paper's gains went 633 % past the set-point
+        # on the harness when the share was judged over the last 64 every 16 steps, 18 % now. A spell is
+        # gaps again and again (SPELL_GAPS of the window): one stall is a gap, not a spell.
+        recent = [gaps[i] for i in range(len(gaps) - MISSED_WINDOW, len(gaps))]
+        missed = 1.0 - MISSED_WINDOW / sum(recent)
+        self._missed_share = missed if sum(g > 1 for g in recent) >= SPELL_GAPS else 0.0
+        missed = self._missed_share
         if (typical > 0.7 * self.detune_age or missed > 0.4) and self._nominal is not None:
             self._starved_until = max(self._starved_until, now + self.starved_release)
         want = 0

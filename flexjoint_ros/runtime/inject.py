@@ -172,6 +172,8 @@ class Jitter:
     command_extra: float = 0.0
     #: the plant's ticks late (plant_fraction) only in the first this many seconds: a loop's start
     plant_until: float = math.inf
+    #: ...and only from this many seconds on (a spell of stalls mid-run: plant_from to plant_until)
+    plant_from: float = 0.0
 
 
 def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int, jitter: Jitter) -> FaultRun:
@@ -204,7 +206,12 @@ def run_jittered(plant: PlantRuntime, controller: ControllerRuntime, steps: int,
     for j in range(1, (steps - 1) * per_sample + 1):
         now = t0 + j * res + 1e-6
         i = plant.sim.steps
-        late = jitter.plant_fraction and j % per_sample == 0 and now >= blocked_until and now - t0 < jitter.plant_until
+        late = (
+            jitter.plant_fraction
+            and j % per_sample == 0
+            and now >= blocked_until
+            and jitter.plant_from <= now - t0 < jitter.plant_until
+        )
         if late and rng.random() < jitter.plant_fraction:
             blocked_until = now + int(rng.integers(lo, hi + 1)) * 1e-3
         s = plant.tick(now) if now >= blocked_until else None
