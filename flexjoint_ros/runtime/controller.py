@@ -73,6 +73,11 @@ AGES_KEPT = 64
 MISSED_WINDOW = 16
 #: ...in which this many gaps are a spell of stalls (one long stall is a gap, handled as one)
 SPELL_GAPS = 3
+#: ...and the share missed in a spell that detunes the law one level (each further level: half the
+#: rest). At 0.5, composed runs with 1 kHz of another's bad joint_states beside a busy process ran
+#: away in about half (47-1020 % past the set-point): a quarter to a third of the samples went
+#: missing there, one or two at a time. At 0.25, 1 of 12 went past 20 % (22.9 %, never at the limit).
+MISSED_DETUNE = 0.25
 #: the commands sent whose round trip may still be measured (each by the tag of its sample)
 TRIPS_PENDING = 256
 
@@ -611,16 +616,15 @@ class ControllerRuntime:
         # Over the last MISSED_WINDOW samples taken, and judged at each gap: within a spell of stalls
         # (the plant's ticks 5-10 ms late at 60 % for 0.5 s mid-run, as a composed loop flooded with
         # another's messages on a loaded machine has it) the paper's gains went 633 % past the set-point
-        # on the harness when the share was judged over the last 64 every 16 steps, 18 % now. A spell is
+        # on the harness when the share was judged over the last 64 every 16 steps, 18.6 % now. A spell is
         # gaps again and again (SPELL_GAPS of the window): one stall is a gap, not a spell.
         recent = [gaps[i] for i in range(len(gaps) - MISSED_WINDOW, len(gaps))]
-        missed = 1.0 - MISSED_WINDOW / sum(recent)
-        self._missed_share = missed if sum(g > 1 for g in recent) >= SPELL_GAPS else 0.0
-        missed = self._missed_share
-        if (typical > 0.7 * self.detune_age or missed > 0.4) and self._nominal is not None:
+        in_spell = sum(g > 1 for g in recent) >= SPELL_GAPS
+        self._missed_share = missed = 1.0 - MISSED_WINDOW / sum(recent) if in_spell else 0.0
+        if (typical > 0.7 * self.detune_age or missed > 0.8 * MISSED_DETUNE) and self._nominal is not None:
             self._starved_until = max(self._starved_until, now + self.starved_release)
         want = 0
-        while want < 3 and (typical > self.detune_age * 2.0**want or missed > 1.0 - 0.5 ** (want + 1)):
+        while want < 3 and (typical > self.detune_age * 2.0**want or missed > 1.0 - (1.0 - MISSED_DETUNE) * 0.5**want):
             want += 1
         law = self.controller
         if want <= self._level or not isinstance(law, UdeSlidingModeController) or not isinstance(law.gains, Gains):
