@@ -59,10 +59,10 @@ CONTROL_QOS = QoSProfile(
 #: commands, and the loop went 114-366 % past the set-point (benchmarks/bench_badmsgs.py). Ten hold
 #: the plant's samples of a few late turns beside another's; after a stall they are at most ten
 #: samples of history, which the runtime steps without a command (a backlog) or drops as stale.
-#: A hundred lost fewer bad messages uncounted in a loaded hour (0-216 of 3000 against 60-410),
-#: but after each stall longer than measurement_timeout the controller then took up to 100 stale
-#: samples, which a loop catching up over the ones the queue dropped had never had to take: under a
-#: storm of parameter sets it accounted for fewer of the plant's samples than that test allows.
+#: A hundred deep, after each stall longer than measurement_timeout the controller took up to 100
+#: stale samples, which a loop catching up over the ones the queue dropped had never had to take:
+#: under a storm of parameter sets it accounted for fewer of the plant's samples than that test
+#: allows. What this queue drops is counted by the census (CENSUS_DEPTH) instead.
 MEASUREMENT_DEPTH = 10
 #: The controller's census of joint_states: a second reader that only judges each message, so that
 #: a bad one the short queue dropped while the controller was busy is still counted as rejected
