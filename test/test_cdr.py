@@ -458,3 +458,27 @@ def test_random_batches_of_rows_built_here_are_what_rclpy_and_rosbags_read():
             (d.label, d.size, d.stride) for d in want.layout.dim
         ]
         np.testing.assert_array_equal(b.data, rows)
+
+
+@pytest.mark.parametrize(
+    ("fields", "finite"),
+    [
+        ({"name": ["servo", "arm"], "position": [0.1, -0.2], "effort": [1.5, 0.0]}, True),
+        ({"name": ["servo", "arm"], "position": [float("nan"), 0.0], "effort": [1.5, 0.0]}, False),
+        ({"name": ["servo", "arm"], "position": [0.0, float("inf")], "effort": [1.5, 0.0]}, False),
+        ({"name": ["servo", "arm"], "position": [0.1, -0.2], "effort": [float("nan"), 0.0]}, True),  # (not an angle)
+        ({"name": ["motor", "link"], "position": [0.1, -0.2], "effort": [1.5, 0.0]}, False),
+        ({"name": ["servo"], "position": [0.1], "effort": [1.5]}, False),
+        ({"name": ["servo", "arm"], "position": [0.1, -0.2], "velocity": [0.0, 0.0], "effort": [1.5, 0.0]}, False),
+    ],
+    ids=["plants", "nan", "inf", "nan-effort", "other-names", "one-joint", "with-velocities"],
+)
+def test_a_message_of_the_codecs_shape_with_finite_angles_is_told_without_decoding_it(fields, finite):
+    """The controller's census passes over the plant's own messages on this (``finite``) and judges the
+    rest in full: the answer must be rclpy's message read in full, and judged as the runtime would."""
+    codec = JointStateCodec(["servo", "arm"], effort=True)
+    data = serialize_message(JointState(**fields))
+    assert codec.finite(data) is finite
+    _, names, positions, velocities, _ = codec.decode(data)
+    in_full = list(names) == ["servo", "arm"] and not velocities and all(np.isfinite(positions))
+    assert in_full is finite

@@ -20,6 +20,7 @@ built, and the tests check them against rclpy's own serializer.
 from __future__ import annotations
 
 import functools
+import math
 import struct
 from collections.abc import Sequence
 from operator import itemgetter
@@ -237,11 +238,19 @@ class JointStateCodec:
             self._pos.pack_into(buf, self._eff_at, *efforts)
         return bytes(buf)
 
-    def decode(self, data: bytes) -> tuple[int, Sequence[str], Sequence[float], Sequence[float], Sequence[float]]:
-        """(stamp ns, names, positions, velocities, efforts) of a serialized JointState."""
+    def _shaped(self, data: bytes) -> bool:
         # The shape fixes every length, so the message ends at ``size``; rclpy's
         # serializer may append alignment bytes after it.
-        if len(data) >= self.size and all(data[i : i + len(run)] == run for i, run in self._fixed):
+        return len(data) >= self.size and all(data[i : i + len(run)] == run for i, run in self._fixed)
+
+    def finite(self, data: bytes) -> bool:
+        """Whether ``data`` is a JointState of this shape with every position finite (its names,
+        lengths and angles all a controller's of these joints takes), read without decoding it."""
+        return self._shaped(data) and all(map(math.isfinite, self._pos.unpack_from(data, self._pos_at)))
+
+    def decode(self, data: bytes) -> tuple[int, Sequence[str], Sequence[float], Sequence[float], Sequence[float]]:
+        """(stamp ns, names, positions, velocities, efforts) of a serialized JointState."""
+        if self._shaped(data):
             sec, nsec = _STAMP.unpack_from(data, self._stamp_at)
             eff = self._pos.unpack_from(data, self._eff_at) if self.effort else ()
             return sec * 1_000_000_000 + nsec, self.names, self._pos.unpack_from(data, self._pos_at), (), eff

@@ -58,7 +58,7 @@ class ControllerNode(entry.LoopNode):
         topics.watch_plant_hold(self, self.rt.on_plant_hold)  # 0 V held against the commands: frozen
         ref_qos = topics.control_qos("best_effort")  # matches a publisher of either reliability (a script)
         self.create_subscription(Float64, "reference", self._on_reference, ref_qos)
-        if on_clock:
+        if on_clock:  # lockstep on /clock: the timer steps on the sample stamped at its time
             self.create_timer(
                 cfg.sample_time, lambda: self._publish(self.rt.on_timer(self.get_clock().now().nanoseconds))
             )
@@ -80,14 +80,14 @@ class ControllerNode(entry.LoopNode):
             self._warn_reference.warn(lambda: f"ignored a non-finite reference ({msg.data})")
 
     def _on_census(self, data: bytes) -> None:
-        if not self.closed and self.rt.accept(*self._codec.decode(data)[1:4]) is None:  # counted
+        plants = self._codec.finite(data) and not self.rt.velocities_from_message  # (read, not decoded)
+        if not (self.closed or plants) and self.rt.accept(*self._codec.decode(data)[1:4]) is None:  # counted
             self._warn_if_rejected()
 
     def _on_joint_states(self, data: bytes) -> None:
         if self.closed:
             return  # the loop is over: what was still queued is not a step (entry.run_nodes)
-        if self._cpu0 is None:
-            self._cpu0 = (time.process_time(), time.monotonic())
+        self._cpu0 = self._cpu0 or (time.process_time(), time.monotonic())  # (at the first measurement)
         stamp, names, positions, velocities, efforts = self._codec.decode(data)  # from the bytes (io/cdr.py)
         if (parsed := self.rt.accept(names, positions, velocities, count=False)) is None:
             return  # the census counted it; and a bad message is not a plant
