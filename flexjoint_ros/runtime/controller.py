@@ -74,9 +74,10 @@ MISSED_WINDOW = 16
 #: ...in which this many gaps are a spell of stalls (one long stall is a gap, handled as one)
 SPELL_GAPS = 3
 #: ...and the share missed in a spell that detunes the law one level (each further level: half the
-#: rest). At 0.5, composed runs with 1 kHz of another's bad joint_states beside a busy process ran
-#: away in about half (47-1020 % past the set-point): a quarter to a third of the samples went
-#: missing there, one or two at a time. At 0.25, 1 of 12 went past 20 % (22.9 %, never at the limit).
+#: rest). Composed runs with 1 kHz of another's bad joint_states beside a busy process lose a
+#: quarter to a third of their samples, one or two at a time: judged from a half, all three of
+#: benchmarks/bench_badmsgs.py --runs 1 ran away (337-449 % past the set-point, at 0cfb2ea); from a
+#: quarter, 2 of 6 of --runs 2 in as slow an hour (docs/explanation/real-time.md).
 MISSED_DETUNE = 0.25
 #: the commands sent whose round trip may still be measured (each by the tag of its sample)
 TRIPS_PENDING = 256
