@@ -205,9 +205,15 @@ def _controller_and_a_probe(ctx, ex, msg_type, topic: str):
     pub = probe.create_publisher(msg_type, topic, 10)
     for node in (ctrl, probe):
         ex.add_node(node)
-    readers = sum(1 for sub in ctrl.subscriptions if sub.topic_name == pub.topic_name)
-    assert readers and spin_until(ex, lambda: pub.get_subscription_count() >= readers, 5.0)
+    assert _matched_by_every_reader(ex, ctrl, pub)
     return ctrl, probe, pub
+
+
+def _matched_by_every_reader(ex, node, pub) -> bool:
+    """Spin until ``pub`` is matched to every reader ``node`` has on its topic (the controller has two
+    on joint_states: its short queue and its census)."""
+    readers = sum(1 for sub in node.subscriptions if sub.topic_name == pub.topic_name)
+    return readers > 0 and spin_until(ex, lambda: pub.get_subscription_count() >= readers, 5.0)
 
 
 def _set(ex, client, **values):
@@ -757,8 +763,7 @@ def test_bad_measurements_delivered_faster_than_the_controller_takes_them_are_ea
         forger = ctrl.__class__.__mro__[1]("forger", context=ctx)
         ex.add_node(forger)
         b = forger.create_publisher(JointState, "joint_states", 1000)  # deep enough to keep the whole burst
-        readers = sum(1 for sub in ctrl.subscriptions if sub.topic_name == "/joint_states")
-        assert spin_until(ex, lambda: b.get_subscription_count() == readers, 5.0)  # all the controller's
+        assert _matched_by_every_reader(ex, ctrl, b)
         n, junk = 300, JointState(**bad)
         for _ in range(n):
             b.publish(junk)

@@ -32,6 +32,7 @@ What it guarantees, each tested on the runtime with an injected clock:
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -603,12 +604,11 @@ class ControllerRuntime:
             self._typical_age = float(np.median(ages))
             trips = self._trips
             self._typical_trip = float(np.median(trips)) if len(trips) >= AGES_KEPT // 4 else 0.0
+            if isinstance(self.estimator, KalmanObserver):  # (told at each median; the spell rule is the filter's)
+                self.estimator.set_round_trip(self._typical_trip if self._typical_trip > 0.0 else None)
+        if isinstance(self.estimator, KalmanObserver) or self.detune_age <= 0:
+            return
         trip = self._typical_trip
-        if isinstance(self.estimator, KalmanObserver):
-            self.estimator.set_round_trip(trip if trip > 0.0 else None)
-            return
-        if self.detune_age <= 0:
-            return
         typical = max(self._typical_age, 0.5 * trip)
         # The share of the last samples' periods whose sample never came (a plant, or the whole composed
         # loop, standing still: it skips them and the controller catches up). On the harness, with the
@@ -619,7 +619,7 @@ class ControllerRuntime:
         # another's messages on a loaded machine has it) the paper's gains went 633 % past the set-point
         # on the harness when the share was judged over the last 64 every 16 steps, 18.6 % now. A spell is
         # gaps again and again (SPELL_GAPS of the window): one stall is a gap, not a spell.
-        recent = [gaps[i] for i in range(len(gaps) - MISSED_WINDOW, len(gaps))]
+        recent = list(itertools.islice(gaps, len(gaps) - MISSED_WINDOW, None))
         in_spell = sum(g > 1 for g in recent) >= SPELL_GAPS
         self._missed_share = missed = 1.0 - MISSED_WINDOW / sum(recent) if in_spell else 0.0
         if (typical > 0.7 * self.detune_age or missed > 0.8 * MISSED_DETUNE) and self._nominal is not None:
